@@ -1,0 +1,32 @@
+"""reach_ca: reachability-based collision avoidance with time-varying control sets.
+
+The public API (no ROS needed):
+
+    Ellipsoid(center, shape)                      a set E(c, M) with support functions
+    LinearModel(A, B), quadrotor_hover_model(mass, inertia, g=9.81)
+    ControlTube.constant(ubar, dt, steps)         the sets U_k = E(q_k, alpha_k Mbar)
+    ReachTube(model, initial, controls)           .support(directions, t), exact at any t
+    load_scenario(path), design(scenario)         a whole offline design, verified
+"""
+
+from .core.control_tube import ControlTube
+from .core.designer import ControlSetDesigner, Design, DesignSettings
+from .core.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid
+from .core.encounter import DesignReport, design, predict_intruders
+from .core.errors import InvalidInput, ReachCaError, SolverFailure
+from .core.intruder import IntruderTube, PredictionSettings, predict
+from .core.models import LinearModel, Vehicle, constant_velocity_model, discretise, quadrotor_hover_model
+from .core.reach import ReachTube
+from .core.scenario import Scenario, load_scenario
+from .core.tracks import EgoEstimate, Track
+from .core.verify import SeparationReport, verify_separation
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ControlTube", "ControlSetDesigner", "Design", "DesignSettings", "DesignReport", "Ellipsoid",
+    "EllipsoidSum", "tight_external_ellipsoid", "design", "predict_intruders", "InvalidInput",
+    "ReachCaError", "SolverFailure", "IntruderTube", "PredictionSettings", "predict", "LinearModel",
+    "Vehicle", "constant_velocity_model", "discretise", "quadrotor_hover_model", "ReachTube",
+    "Scenario", "load_scenario", "EgoEstimate", "Track", "SeparationReport", "verify_separation",
+]

@@ -1,0 +1,290 @@
+"""One design update: tubes in, control-set tube out (MATH.md sections 6 and 7).
+
+`ControlSetDesigner` owns what does not change between updates (the ego model's grid geometry,
+the lift matrices, the convex programs, one per number of intruders) and on every call of
+`design` rebuilds only the numbers: the separation rows for the new ego initial set, the
+intruders' tubes and the directions.
+
+Constraint times. The paper constrains the grid times t_k = k dt only. Between two grid points
+the tubes move, and measured on the paper's head-on encounter the verified margin dips about
+1.4 mm below zero between grid points that are exactly safe. `constraint_phases` F adds rows at
+k dt + f dt / F (f = 1..F-1) as well; the default F = 2 (grid points and midpoints) and a small
+`buffer` on the separation close that gap, and the independent verifier checks the result on a
+finer grid still.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .checks import as_positive
+from .control_tube import ControlTube
+from .directions import difference, maximise_margin, unit_rows
+from .ellipsoid import Ellipsoid
+from .errors import InvalidInput
+from .intruder import IntruderTube
+from .models import LinearModel
+from .program import CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
+from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_geometry, grid_sums
+
+__all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
+
+DIRECTION_MODES = ("fixed", "refine")
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """dt (s), steps N, separation (m, between the two vehicles' position sets), buffer (m, added
+    to the separation in the program only; the verifier checks the plain separation), mu (N,)
+    the size weights (paper's mu_k), smoothness (w_smooth), containment 'soc' | 'lmi', directions
+    'fixed' (paper: from the nominal trajectories) | 'refine' (alternate, section 7),
+    refine_iterations (max), refine_tol (relative objective gain to stop), constraint_phases
+    (rows per step: 1 = the paper's grid points only), nodes (Gauss-Legendre points per step),
+    max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
+    of shortfall)."""
+
+    dt: float = 0.25
+    steps: int = 20
+    separation: float = 1.0
+    buffer: float = 0.005
+    mu: tuple = ()
+    smoothness: float = 0.1
+    containment: str = "soc"
+    directions: str = "refine"
+    refine_iterations: int = 5
+    refine_tol: float = 1e-4
+    constraint_phases: int = 2
+    nodes: int = DEFAULT_NODES
+    max_intruders: int = 8
+    penalty: float = 1e3
+
+    def __post_init__(self):
+        as_positive(self.dt, "dt")
+        as_positive(self.separation, "separation", allow_zero=True)
+        as_positive(self.buffer, "buffer", allow_zero=True)
+        as_positive(self.smoothness, "smoothness", allow_zero=True)
+        as_positive(self.penalty, "penalty")
+        for name in ("steps", "constraint_phases", "max_intruders", "nodes"):
+            if int(getattr(self, name)) < 1:
+                raise InvalidInput(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
+            object.__setattr__(self, name, int(getattr(self, name)))
+        if int(self.refine_iterations) < 0:
+            raise InvalidInput(f"refine_iterations: expected an integer >= 0, got {self.refine_iterations}")
+        if self.containment not in CONTAINMENT_FORMS:
+            raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {self.containment!r}")
+        if self.directions not in DIRECTION_MODES:
+            raise InvalidInput(f"directions: expected one of {DIRECTION_MODES}, got {self.directions!r}")
+        mu = np.ones(self.steps) if len(self.mu) == 0 else np.asarray(self.mu, dtype=float)
+        if mu.shape != (self.steps,) or np.any(mu < 0) or not np.all(np.isfinite(mu)):
+            raise InvalidInput(f"mu: expected {self.steps} finite weights >= 0, got shape {np.shape(self.mu)}")
+        object.__setattr__(self, "mu", tuple(float(v) for v in mu))
+
+    @property
+    def phases(self) -> np.ndarray:
+        """The constraint phases (s) within a step: 0, dt/F, ..., (F-1) dt/F."""
+        return np.arange(self.constraint_phases) * self.dt / self.constraint_phases
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """The result of one update.
+
+    controls: the designed ControlTube (physical input units). directions (F, N, J, 3): the unit
+    separating directions of the last solve, per constraint phase, row and intruder (row r of
+    phase 0 is t = (r+1) dt; of phase f > 0, t = r dt + f dt / F). planned_margin (F, N, J):
+    distance minus separation along them (m; the program's view, not the verifier's).
+    shortfall: the largest slack (m), 0 when the program found a design meeting every row.
+    binding: (time s, intruder index) of the smallest planned margin. objective_fixed: the
+    optimum with the first directions; objective: after refinement; history: every solve's
+    objective in order. solve_time: solver wall time (s); refine_time: direction searches (s).
+    """
+
+    controls: ControlTube
+    directions: np.ndarray
+    planned_margin: np.ndarray
+    shortfall: float
+    binding: tuple
+    objective_fixed: float
+    objective: float
+    history: tuple
+    solve_time: float
+    refine_time: float
+    solutions: int
+
+    @property
+    def refinement_gain(self) -> float:
+        return self.objective - self.objective_fixed
+
+    @property
+    def feasible(self) -> bool:
+        """The program met every separation row without slack."""
+        return self.shortfall <= 1e-6
+
+
+def as_intruder(tube, index: int = 0) -> IntruderTube:
+    """An IntruderTube as given, or a ReachTube read from its start."""
+    if isinstance(tube, IntruderTube):
+        return tube
+    if isinstance(tube, ReachTube):
+        return IntruderTube(f"intruder_{index}", tube, 0.0)
+    raise InvalidInput(f"intruder {index}: expected an IntruderTube or ReachTube, got {type(tube).__name__}")
+
+
+class ControlSetDesigner:
+    """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (MATH.md section 6)."""
+
+    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings):
+        if ubar.dim != model.m:
+            raise InvalidInput(f"control bound has dimension {ubar.dim}, model has {model.m} inputs")
+        if np.linalg.eigvalsh(ubar.shape)[0] <= 0:
+            raise InvalidInput("control bound: Mbar must be positive definite (every input needs room)")
+        self.model, self.ubar, self.settings = model, ubar, settings
+        self.L = np.linalg.cholesky(ubar.shape)
+        self.C = model.C
+        s = settings
+        self.geometries = [grid_geometry(model, s.dt, s.steps, float(ph), s.nodes) for ph in s.phases]
+        # Row r of phase 0 is time (r+1) dt; of a phase > 0, r dt + phase.
+        self.row_ks = [np.arange(1, s.steps + 1) if f == 0 else np.arange(s.steps) for f in range(len(s.phases))]
+        self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
+        self._programs: dict[int, ControlSetProgram] = {}
+
+    def _lift(self, geom, ks) -> np.ndarray:
+        """(N p, N m): z (row-major) -> position offset of the ego's mean at each row time."""
+        steps, m, p = self.settings.steps, self.model.m, self.C.shape[0]
+        lift = np.zeros((steps * p, steps * m))
+        for r, k in enumerate(ks):
+            for i in range(k):
+                lift[r * p:(r + 1) * p, i * m:(i + 1) * m] = self.C @ geom.gain[k - 1 - i] @ self.L
+            if geom.phase > 0 and k < steps:
+                lift[r * p:(r + 1) * p, k * m:(k + 1) * m] = self.C @ geom.partial_gain @ self.L
+        return lift
+
+    def program(self, intruders: int) -> ControlSetProgram:
+        """The program for this many intruders, built on first use and kept: a change in the
+        number of tracks costs one build, every other update only new parameter values."""
+        if intruders not in self._programs:
+            s = self.settings
+            self._programs[intruders] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty)
+        return self._programs[intruders]
+
+    # -- tubes ---------------------------------------------------------------------------
+    def bound_tube(self) -> ControlTube:
+        return ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+
+    def controls_from(self, z: np.ndarray, a: np.ndarray) -> ControlTube:
+        q = self.ubar.center + z @ self.L.T
+        return ControlTube(self.settings.dt, q, np.clip(a, 0, 1) ** 2, self.ubar.shape)
+
+    def row_times(self) -> np.ndarray:
+        """(F, N) the time (s) of every constraint row."""
+        return np.stack([ks * self.settings.dt + g.phase for g, ks in zip(self.geometries, self.row_ks)])
+
+    def nominal_directions(self, ego_initial: Ellipsoid, intruders: list) -> np.ndarray:
+        """The paper's l*: from the ego's centre under cbar to each intruder's centre, (F, N, J, 3)."""
+        intruders = [as_intruder(t, j) for j, t in enumerate(intruders)]
+        bound = self.bound_tube()
+        out = []
+        for g, ks in zip(self.geometries, self.row_ks):
+            ego = grid_sums(g, ego_initial, bound, self.C, ks)[0]
+            cols = [t.stacked_sets(g.phase, ks)[0] for t in intruders]
+            out.append(unit_rows(np.stack(cols, axis=1) - ego[:, None, :]))
+        return np.stack(out)
+
+    # -- one update ----------------------------------------------------------------------
+    def design(self, ego_initial: Ellipsoid, intruders: list,
+               directions: np.ndarray | None = None, warm: Design | None = None) -> Design:
+        """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
+        start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
+        previous update's, shifted); `warm` seeds the solver."""
+        s = self.settings
+        intruders = [as_intruder(t, j) for j, t in enumerate(intruders)]
+        if not intruders:
+            raise InvalidInput("design: expected at least one intruder tube (with none, Ubar itself is the answer)")
+        if len(intruders) > s.max_intruders:
+            raise InvalidInput(f"design: {len(intruders)} intruders but max_intruders is {s.max_intruders}")
+        if ego_initial.dim != self.model.n:
+            raise InvalidInput(f"design: ego initial set has dimension {ego_initial.dim}, expected {self.model.n}")
+        for t in intruders:
+            if abs(t.tube.controls.dt - s.dt) > 1e-12 or t.tube.horizon < s.steps * s.dt + t.offset - 1e-9:
+                raise InvalidInput(f"design: intruder {t.track_id} must use dt = {s.dt} s and cover the horizon")
+        want = (len(s.phases), s.steps, len(intruders), 3)
+        if directions is None:
+            ells = self.nominal_directions(ego_initial, intruders)
+        elif np.shape(directions) != want:
+            raise InvalidInput(f"design: expected directions of shape {want}, got {np.shape(directions)}")
+        else:
+            ells = unit_rows(np.asarray(directions, dtype=float))
+        warm_za = None if warm is None else self._normalised(warm.controls)
+
+        sol, margins = self._solve(ego_initial, intruders, ells, warm_za)
+        history, solve_time, refine_time, solves = [sol.objective], sol.solve_time, 0.0, 1
+        objective_fixed = sol.objective
+        if s.directions == "refine" and s.refine_iterations > 0:
+            intr_sets = [[t.stacked_sets(g.phase, ks) for t in intruders]
+                         for g, ks in zip(self.geometries, self.row_ks)]
+            for _ in range(s.refine_iterations):
+                t0 = time.perf_counter()
+                new_ells = self._best_directions(ego_initial, intr_sets, sol, ells)
+                refine_time += time.perf_counter() - t0
+                new, new_margins = self._solve(ego_initial, intruders, new_ells, (sol.z, sol.a))
+                solves += 1
+                solve_time += new.solve_time
+                history.append(new.objective)
+                gain = new.objective - sol.objective
+                # The old solution is feasible for the new directions, so a drop is solver noise.
+                if gain >= -1e-7 * max(1.0, abs(sol.objective)):
+                    sol, ells, margins = new, new_ells, new_margins
+                if gain <= s.refine_tol * max(1.0, abs(sol.objective)):
+                    break
+        f, r, j = np.unravel_index(np.argmin(margins), margins.shape)
+        binding = (float(self.row_times()[f, r]), int(j))
+        return Design(self.controls_from(sol.z, sol.a), ells, margins, sol.shortfall, binding, objective_fixed,
+                      sol.objective, tuple(history), solve_time, refine_time, solves)
+
+    # -- pieces ----------------------------------------------------------------------------
+    def _normalised(self, controls: ControlTube) -> tuple[np.ndarray, np.ndarray]:
+        z = np.linalg.solve(self.L, (controls.centers - self.ubar.center).T).T
+        return z, controls.a
+
+    def _rows(self, ego_initial: Ellipsoid, intruders: list, ells: np.ndarray):
+        """Per phase: the ego's affine support along ells (F, N, J, 3) and each intruder's
+        nearest point along them, -rho(-ell | intruder), (F, N, J) (m)."""
+        egos, nears = [], []
+        for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
+            egos.append(affine_support(g, ego_initial, self.ubar.shape, ells[f] @ self.C, ks))
+            nears.append(np.stack([-support_along(t, -ells[f, :, j], g.phase, ks)
+                                   for j, t in enumerate(intruders)], axis=1))
+        return egos, np.stack(nears)
+
+    def _solve(self, ego_initial, intruders, ells, warm) -> tuple[ProgramSolution, np.ndarray]:
+        """Solve with directions ells; returns the solution and the margins it plans (F, N, J)."""
+        s = self.settings
+        egos, near = self._rows(ego_initial, intruders, ells)
+        const = np.stack([e.const + np.einsum("tpim,m->tp", e.mean, self.ubar.center) for e in egos])
+        spread = np.stack([e.spread for e in egos])
+        b = near - s.separation - s.buffer - const
+        sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm)
+        controls = self.controls_from(sol.z, sol.a)
+        margins = near - s.separation - np.stack([e.evaluate(controls) for e in egos])
+        return sol, margins
+
+    def _best_directions(self, ego_initial, intr_sets, sol: ProgramSolution, ells) -> np.ndarray:
+        """For the current solution, the direction of largest margin at every row (section 7)."""
+        controls = self.controls_from(sol.z, sol.a)
+        new = np.empty_like(ells)
+        for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
+            ego = grid_sums(g, ego_initial, controls, self.C, ks)
+            for j, intr in enumerate(intr_sets[f]):
+                c, q, w = difference(ego, intr)
+                new[f, :, j], _ = maximise_margin(c, q, w, ells[None, f, :, j])
+        return new
+
+
+def support_along(intruder: IntruderTube, ells: np.ndarray, phase: float, ks) -> np.ndarray:
+    """rho(ell_r | intruder position set at design time k_r dt + phase), ells (T, 3) -> (T,)."""
+    geom, kk = intruder.grid(phase, ks)
+    t = intruder.tube
+    return affine_support(geom, t.initial, t.controls.shape, ells[:, None] @ t.model.C, kk).evaluate(t.controls)[:, 0]

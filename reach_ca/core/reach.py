@@ -1,0 +1,265 @@
+"""Support functions of reachable sets of x' = A x + B u (MATH.md section 4).
+
+For the initial set X0 = E(c0, M0) and controls u(s) in U_i = E(q_i, a_i^2 Mbar) on step i,
+i.e. s in [(i-1) dt, i dt):
+
+  rho(l | R(t)) = l'Phi(t) c0 + sqrt(l'Phi(t) M0 Phi(t)'l)
+                + sum_i [ l' (int_step Phi(t-s) B ds) q_i + a_i int_step sqrt(l'Phi(t-s) B Mbar B'Phi(t-s)'l) ds ]
+
+The first integral is exact (Van Loan); the second has no closed form and is Gauss-Legendre
+quadrature with `nodes` points per step (error bounded against adaptive quadrature in the tests).
+The expression is affine in (q, a): `affine_support` returns the coefficients, which both the
+convex program and the evaluation of a given tube use, so there is one formula in one place.
+
+Times are handled on a "phase grid": t = k dt + phase, k = 0..N, for a fixed phase in [0, dt).
+Steps completed before t contribute terms that depend only on k - i, so the matrices for a phase
+are computed once (`grid_geometry`, cached) and serve every k, every direction and every update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+
+from .control_tube import ControlTube
+from .ellipsoid import Ellipsoid, EllipsoidSum
+from .errors import InvalidInput
+from .models import LinearModel
+
+__all__ = ["GridGeometry", "grid_geometry", "affine_support", "ReachTube", "DEFAULT_NODES"]
+
+DEFAULT_NODES = 8
+
+
+@dataclass(frozen=True, eq=False)
+class GridGeometry:
+    """Transition data for times t_k = k dt + phase, k = 0..steps (s).
+
+    phi (steps+1, n, n): Phi(t_k).  gain (steps, n, m): Phi(d dt + phase) Gamma, the mean effect of
+    a step completed d steps before the current one.  node_gain (steps, nodes, n, m): Phi(tau) B at
+    the quadrature nodes tau of [d dt + phase, (d+1) dt + phase], with weights node_weight (nodes,)
+    (s).  partial_gain (n, m) = int_0^phase Phi B, and partial_node_gain (nodes, n, m) with
+    partial_weight (nodes,): the step in progress at t_k (absent when phase = 0).
+    """
+
+    model: LinearModel
+    dt: float
+    steps: int
+    phase: float
+    phi: np.ndarray
+    gain: np.ndarray
+    node_gain: np.ndarray
+    node_weight: np.ndarray
+    partial_gain: np.ndarray
+    partial_node_gain: np.ndarray
+    partial_weight: np.ndarray
+
+
+def _expm_batch(mats: np.ndarray) -> np.ndarray:
+    return expm(mats)  # scipy's expm is batched over leading axes
+
+
+def _transition(model: LinearModel, taus: np.ndarray) -> np.ndarray:
+    return _expm_batch(model.A[None] * taus.reshape(-1, 1, 1)).reshape(taus.shape + (model.n, model.n))
+
+
+def _input_gain(model: LinearModel, taus: np.ndarray) -> np.ndarray:
+    n, m = model.n, model.m
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = model.A, model.B
+    out = _expm_batch(aug[None] * taus.reshape(-1, 1, 1))[:, :n, n:]
+    return out.reshape(taus.shape + (n, m))
+
+
+@lru_cache(maxsize=256)
+def _cached_geometry(model: LinearModel, dt: float, steps: int, phase: float, nodes: int) -> GridGeometry:
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    unit = 0.5 * (x + 1.0)  # nodes on [0, 1]
+    d = np.arange(steps)
+    phi = _transition(model, np.arange(steps + 1) * dt + phase)
+    gamma = _input_gain(model, np.array(dt))
+    gain = _transition(model, d * dt + phase) @ gamma
+    taus = (d[:, None] + unit[None, :]) * dt + phase
+    node_gain = _transition(model, taus) @ model.B
+    partial_gain = _input_gain(model, np.array(phase))
+    partial_node_gain = _transition(model, unit * phase) @ model.B
+    return GridGeometry(
+        model, dt, steps, phase, phi, gain, node_gain, 0.5 * w * dt,
+        partial_gain, partial_node_gain, 0.5 * w * phase,
+    )
+
+
+def grid_geometry(model: LinearModel, dt: float, steps: int, phase: float = 0.0,
+                  nodes: int = DEFAULT_NODES) -> GridGeometry:
+    """The (cached) GridGeometry of `model` for step `dt` (s), `steps` steps and a phase in [0, dt)."""
+    if not (0.0 <= phase < dt):
+        raise InvalidInput(f"grid_geometry: expected phase in [0, dt={dt}), got {phase}")
+    return _cached_geometry(model, float(dt), int(steps), float(phase), int(nodes))
+
+
+@dataclass(frozen=True, eq=False)
+class AffineSupport:
+    """rho(l_tp | R(t_k)) = const[t,p] + sum_i mean[t,p,i,:] . q_i + sum_i spread[t,p,i] a_i.
+
+    Shapes: const (T, P), mean (T, P, steps, m), spread (T, P, steps); `ks` (T,) the time indices.
+    """
+
+    ks: np.ndarray
+    const: np.ndarray
+    mean: np.ndarray
+    spread: np.ndarray
+
+    def evaluate(self, controls: ControlTube) -> np.ndarray:
+        """The support values (T, P) for a given control tube."""
+        return (self.const + np.einsum("tpim,im->tp", self.mean, controls.centers)
+                + self.spread @ controls.a)
+
+
+def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarray,
+                   directions: np.ndarray, ks: np.ndarray) -> AffineSupport:
+    """Coefficients of the support function at times t_k (k in `ks`) along `directions`.
+
+    directions (T, P, n) in state space (T = len(ks)); ubar_shape (m, m) = Mbar. The result is
+    exact in q and a; the spread terms carry the quadrature.
+    """
+    ls = np.asarray(directions, dtype=float)
+    ks = np.asarray(ks, dtype=int)
+    steps, m = geom.steps, geom.model.m
+    if ls.ndim != 3 or ls.shape[0] != ks.shape[0] or ls.shape[2] != geom.model.n:
+        raise InvalidInput(f"affine_support: expected directions (T={len(ks)}, P, {geom.model.n}), got {ls.shape}")
+    if ks.size and (ks.min() < 0 or ks.max() > steps):
+        raise InvalidInput(f"affine_support: time indices must lie in 0..{steps}, got {ks.min()}..{ks.max()}")
+    t_count, p_count, n = ls.shape
+    flat = ls.reshape(-1, n)                                         # (T P, n)
+    lphi = np.einsum("tpi,tij->tpj", ls, geom.phi[ks])
+    const = lphi @ initial.center + np.sqrt(np.maximum(
+        np.sum((lphi @ _psd_sqrt(initial.shape)) ** 2, axis=-1), 0.0))
+
+    lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # d = k - i for 1-based step i+1
+    done = (lag >= 0)[:, None, :]
+    lagc = np.clip(lag, 0, steps - 1)[:, None, :]
+    # l' Phi(d dt) Gamma for every lag d, then placed at step i = k - 1 - d.
+    per_lag = (flat @ geom.gain.transpose(1, 0, 2).reshape(n, -1)).reshape(t_count, p_count, steps, m)
+    mean = np.take_along_axis(per_lag, np.broadcast_to(lagc[..., None], per_lag.shape), axis=2) * done[..., None]
+    # ||L' B' Phi(tau)' l|| at every node (sqrt(l' Phi B Mbar B' Phi' l)), summed with the weights.
+    fac = _psd_sqrt(ubar_shape)
+    nodes = geom.node_gain.shape[1]
+    lfb = (flat @ geom.node_gain.transpose(2, 0, 1, 3).reshape(n, -1)).reshape(-1, m) @ fac
+    nrm = np.sqrt(np.sum(lfb * lfb, axis=1)).reshape(t_count, p_count, steps, nodes)
+    spread_lag = nrm @ geom.node_weight                              # (T, P, steps)
+    spread = np.take_along_axis(spread_lag, np.broadcast_to(lagc, spread_lag.shape), axis=2) * done
+
+    if geom.phase > 0:
+        cur = ks < steps                                             # step k+1 is in progress
+        idx = np.clip(ks, 0, steps - 1)
+        tt = np.arange(len(ks))
+        mean[tt, :, idx, :] += (ls @ geom.partial_gain) * cur[:, None, None]
+        lpb = (flat @ geom.partial_node_gain.transpose(1, 0, 2).reshape(n, -1)).reshape(-1, m) @ fac
+        pn = np.sqrt(np.sum(lpb * lpb, axis=1)).reshape(t_count, p_count, -1) @ geom.partial_weight
+        spread[tt, :, idx] += pn * cur[:, None]
+    return AffineSupport(ks, const, mean, spread)
+
+
+class ReachTube:
+    """The reachable tube of `model` from `initial` (Ellipsoid, state space) under `controls`.
+
+    Defined on [0, controls.horizon] (s). `support` is exact for the linear model (up to the
+    stated quadrature) at any time, not only at the grid points.
+    """
+
+    def __init__(self, model: LinearModel, initial: Ellipsoid, controls: ControlTube,
+                 nodes: int = DEFAULT_NODES):
+        if initial.dim != model.n:
+            raise InvalidInput(f"ReachTube: initial set has dimension {initial.dim}, model has {model.n} states")
+        if controls.m != model.m:
+            raise InvalidInput(f"ReachTube: controls have {controls.m} inputs, model has {model.m}")
+        self.model, self.initial, self.controls, self.nodes = model, initial, controls, int(nodes)
+
+    @property
+    def horizon(self) -> float:
+        return self.controls.horizon
+
+    def _split(self, t: float) -> tuple[int, float]:
+        t = float(t)
+        if not (0.0 <= t <= self.horizon * (1 + 1e-12)):
+            raise InvalidInput(f"ReachTube: time {t} s outside the tube's [0, {self.horizon}] s")
+        dt = self.controls.dt
+        k = int(np.floor(t / dt + 1e-9))
+        phase = t - k * dt
+        if phase < 1e-9 * dt:
+            phase = 0.0
+        return min(k, self.controls.steps), phase
+
+    def geometry(self, phase: float) -> GridGeometry:
+        return grid_geometry(self.model, self.controls.dt, self.controls.steps, phase, self.nodes)
+
+    def support(self, directions, t: float):
+        """rho(l | R(t)) for l of shape (n,) (returns a float) or (k, n) (returns (k,))."""
+        ls = np.asarray(directions, dtype=float)
+        single = ls.ndim == 1
+        ls = np.atleast_2d(ls)
+        if ls.shape[1] != self.model.n:
+            raise InvalidInput(f"ReachTube.support: expected directions of length {self.model.n}, got {ls.shape}")
+        k, phase = self._split(t)
+        aff = affine_support(self.geometry(phase), self.initial, self.controls.shape, ls[None], np.array([k]))
+        val = aff.evaluate(self.controls)[0]
+        return float(val[0]) if single else val
+
+    def center(self, t: float) -> np.ndarray:
+        """The centre of R(t) (n,): the state under the nominal controls from c0."""
+        k, phase = self._split(t)
+        return self.stacked_sets(phase, [k])[0][0]
+
+    def set_at(self, t: float, rows=None) -> EllipsoidSum:
+        """R(t) as an exact (for the quadrature) weighted sum of ellipsoids, optionally projected
+        by `rows` (p, n), e.g. model.C for the position set."""
+        k, phase = self._split(t)
+        return self.sets_on_grid(phase, np.array([k]), rows)[0]
+
+    def sets_on_grid(self, phase: float, ks: np.ndarray, rows=None) -> list[EllipsoidSum]:
+        """[R(k dt + phase) for k in ks], each projected by `rows` (p, n) when given."""
+        c, q, w = self.stacked_sets(phase, ks, rows)
+        return [EllipsoidSum(c[t], q[t], w[t]) for t in range(len(c))]
+
+    def stacked_sets(self, phase: float, ks, rows=None):
+        """R(k dt + phase) for k in ks as stacked arrays: centers (T, p), shapes (T, P, p, p),
+        weights (T, P), projected by `rows` (p, n) (default: the identity). Steps not yet started
+        at a time carry weight 0, so every time has the same P and batches stay rectangular."""
+        return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks)
+
+
+def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
+    """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets)."""
+    ks = np.asarray(ks, dtype=int)
+    n, steps = geom.model.n, geom.steps
+    c_rows = np.eye(n) if rows is None else np.asarray(rows, dtype=float)
+    lmb = _psd_sqrt(controls.shape)
+    cphi = np.einsum("pn,tnr->tpr", c_rows, geom.phi[ks])
+    init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)[:, None]
+    fac = np.einsum("pn,dgnm,mr->dgpr", c_rows, geom.node_gain, lmb)
+    lag_shapes = np.einsum("dgpr,dgqr->dgpq", fac, fac)               # (steps, nodes, p, p)
+    lag = ks[:, None] - 1 - np.arange(steps)[None, :]
+    done = lag >= 0
+    shapes = lag_shapes[np.clip(lag, 0, steps - 1)]                    # (T, steps, nodes, p, p)
+    weights = (done * controls.a[None, :])[:, :, None] * geom.node_weight[None, None, :]
+    dim = c_rows.shape[0]
+    parts_q = [init, shapes.reshape(len(ks), -1, dim, dim)]
+    parts_w = [np.ones((len(ks), 1)), weights.reshape(len(ks), -1)]
+    centers = np.einsum("tpn,n->tp", cphi, initial.center)
+    centers = centers + np.einsum("pn,tinm,im->tp", c_rows, geom.gain[np.clip(lag, 0, steps - 1)] * done[:, :, None, None], controls.centers)
+    if geom.phase > 0:
+        cur = ks < steps
+        idx = np.clip(ks, 0, steps - 1)
+        pf = np.einsum("pn,gnm,mr->gpr", c_rows, geom.partial_node_gain, lmb)
+        parts_q.append(np.broadcast_to(np.einsum("gpr,gqr->gpq", pf, pf), (len(ks),) + (pf.shape[0], dim, dim)))
+        parts_w.append((cur * controls.a[idx])[:, None] * geom.partial_weight[None, :])
+        centers = centers + cur[:, None] * np.einsum("pn,nm,tm->tp", c_rows, geom.partial_gain, controls.centers[idx])
+    return centers, np.concatenate(parts_q, axis=1), np.concatenate(parts_w, axis=1)
+
+
+def _psd_sqrt(m: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(m)
+    return v * np.sqrt(np.maximum(w, 0.0))

@@ -1,0 +1,184 @@
+"""Scenarios as data: one YAML file describes an encounter for the CLI, the simulator and tests.
+
+Schema (units SI; vectors are lists; every key is documented in README.md "Scenario files"):
+
+  name: str                      description: str (optional)
+  vehicle: {mass, inertia: [Jxx, Jyy, Jzz] or 3x3, g}     (or vehicle_file: path, relative to the scenario)
+  control_bound: {center: [dF, tau_x, tau_y], semi_axes: [...]}   Ubar = E(center, diag(semi_axes^2))
+  ego: {position, velocity, sigma: {position, velocity, attitude, rate}, goal}
+  intruders: [{id, position, velocity, sigma: {position, velocity}, model, accel_sigma, beta}]
+  separation: m                  dt: s                horizon: s (a multiple of dt)
+  confidence: probability mass of every initial set (kappa^2 = chi2 quantile in the set's dimension)
+  weights: {mu: {start, end} (linear over the steps) or a list of N numbers, smoothness}
+  design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes}
+  simulation: {duration, rate, position_noise, velocity_noise, seed}   (sim node and closed loop)
+
+Sigmas are one-standard-deviation values of a diagonal covariance; the initial set is the
+confidence ellipsoid E(mean, kappa^2 Sigma).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .checks import as_positive, as_vector
+from .designer import DesignSettings
+from .ellipsoid import Ellipsoid
+from .errors import InvalidInput
+from .intruder import PredictionSettings, confidence_scale
+from .models import LinearModel, Vehicle
+from .tracks import PREDICTION_MODELS, Track
+
+__all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dict"]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """duration (s) of a closed-loop flight; rate (Hz) of odometry and tracks; position_noise (m)
+    and velocity_noise (m/s): standard deviations of the published estimates; seed."""
+
+    duration: float = 12.0
+    rate: float = 10.0
+    position_noise: float = 0.01
+    velocity_noise: float = 0.005
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A parsed scenario: everything `design` and the closed loop need, as core values."""
+
+    name: str
+    description: str
+    vehicle: Vehicle
+    control_bound: Ellipsoid
+    ego_initial: Ellipsoid
+    ego_sigma: np.ndarray
+    goal: np.ndarray
+    tracks: tuple
+    settings: DesignSettings
+    confidence: float
+    simulation: SimulationSettings
+    source: str = ""
+
+    @property
+    def model(self) -> LinearModel:
+        return self.vehicle.hover_model()
+
+    def prediction_settings(self) -> PredictionSettings:
+        return PredictionSettings(confidence=self.confidence, hover_model=self.model,
+                                  control_bound=self.control_bound, nodes=self.settings.nodes)
+
+
+def _get(data: dict, key: str, where: str, default=None, required: bool = True):
+    if key in data:
+        return data[key]
+    if required and default is None:
+        raise InvalidInput(f"{where}: missing key {key!r}")
+    return default
+
+
+def _sigma(data: dict, where: str, keys: tuple) -> dict:
+    sig = _get(data, "sigma", where)
+    if not isinstance(sig, dict):
+        raise InvalidInput(f"{where}.sigma: expected a mapping with keys {keys}, got {sig!r}")
+    unknown = set(sig) - set(keys)
+    if unknown:
+        raise InvalidInput(f"{where}.sigma: unknown keys {sorted(unknown)} (expected {keys})")
+    return {k: as_positive(_get(sig, k, f"{where}.sigma"), f"{where}.sigma.{k}", allow_zero=True) for k in keys}
+
+
+def _mu(weights: dict, steps: int) -> tuple:
+    mu = weights.get("mu", {"start": 1.0, "end": 1.0})
+    if isinstance(mu, dict):
+        return tuple(np.linspace(float(mu.get("start", 1.0)), float(mu.get("end", 1.0)), steps))
+    vals = as_vector(mu, "weights.mu", steps)
+    return tuple(vals)
+
+
+def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -> Scenario:
+    """Parse a scenario mapping; errors name the key and what was expected."""
+    if not isinstance(data, dict):
+        raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
+    known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
+             "dt", "horizon", "confidence", "weights", "design", "simulation"}
+    unknown = set(data) - known
+    if unknown:
+        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    if "vehicle_file" in data:
+        path = Path(data["vehicle_file"])
+        path = path if path.is_absolute() or base is None else base / path
+        vehicle = Vehicle.from_dict(_read_yaml(path))
+    else:
+        vehicle = Vehicle.from_dict(_get(data, "vehicle", "scenario"))
+    cb = _get(data, "control_bound", "scenario")
+    center = as_vector(_get(cb, "center", "control_bound"), "control_bound.center", 3)
+    semi = as_vector(_get(cb, "semi_axes", "control_bound"), "control_bound.semi_axes", 3)
+    if np.any(semi <= 0):
+        raise InvalidInput(f"control_bound.semi_axes: expected three numbers > 0, got {semi.tolist()}")
+    ubar = Ellipsoid(center, np.diag(semi**2))
+
+    dt = as_positive(_get(data, "dt", "scenario"), "dt")
+    horizon = as_positive(_get(data, "horizon", "scenario"), "horizon")
+    steps = int(round(horizon / dt))
+    if abs(steps * dt - horizon) > 1e-9 * horizon:
+        raise InvalidInput(f"horizon: expected a multiple of dt = {dt}, got {horizon}")
+    confidence = float(data.get("confidence", 0.997))
+
+    ego = _get(data, "ego", "scenario")
+    sig = _sigma(ego, "ego", ("position", "velocity", "attitude", "rate"))
+    ego_sigma = np.array([sig["position"]] * 3 + [sig["velocity"]] * 3 + [sig["attitude"]] * 2 + [sig["rate"]] * 2)
+    x0 = np.concatenate([as_vector(_get(ego, "position", "ego"), "ego.position", 3),
+                         as_vector(_get(ego, "velocity", "ego"), "ego.velocity", 3), np.zeros(4)])
+    kappa = confidence_scale(confidence, 10)
+    ego_initial = Ellipsoid(x0, np.diag((kappa * ego_sigma) ** 2))
+    goal = as_vector(ego.get("goal", x0[:3]), "ego.goal", 3)
+
+    tracks = []
+    for i, it in enumerate(_get(data, "intruders", "scenario")):
+        where = f"intruders[{i}]"
+        s = _sigma(it, where, ("position", "velocity"))
+        model = it.get("model", "constant_velocity")
+        if model not in PREDICTION_MODELS:
+            raise InvalidInput(f"{where}.model: expected one of {PREDICTION_MODELS}, got {model!r}")
+        cov = np.diag([s["position"] ** 2] * 3 + [s["velocity"] ** 2] * 3)
+        tracks.append(Track(str(it.get("id", f"intruder_{i + 1}")), 0.0,
+                            _get(it, "position", where), _get(it, "velocity", where), cov, model,
+                            float(it.get("accel_sigma", 0.02)), float(it.get("beta", 1.0))))
+    if not tracks:
+        raise InvalidInput("scenario.intruders: expected at least one intruder")
+
+    weights = data.get("weights", {}) or {}
+    design = data.get("design", {}) or {}
+    settings = DesignSettings(
+        dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
+        mu=_mu(weights, steps), smoothness=float(weights.get("smoothness", 0.1)),
+        containment=str(design.get("containment", "soc")), directions=str(design.get("directions", "refine")),
+        refine_iterations=int(design.get("refine_iterations", 5)), nodes=int(design.get("nodes", 8)),
+        max_intruders=max(8, len(tracks)),
+    )
+    sim = data.get("simulation", {}) or {}
+    simulation = SimulationSettings(**{k: type(getattr(SimulationSettings, k))(v) for k, v in sim.items()
+                                       if k in SimulationSettings.__dataclass_fields__})
+    return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
+                    ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source)
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return yaml.safe_load(fh)
+    except FileNotFoundError as exc:
+        raise InvalidInput(f"scenario file not found: {path}") from exc
+    except yaml.YAMLError as exc:
+        raise InvalidInput(f"{path}: not valid YAML ({exc})") from exc
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a scenario YAML file (see the module docstring for the schema)."""
+    path = Path(path)
+    return scenario_from_dict(_read_yaml(path), path.parent, str(path))

@@ -1,0 +1,48 @@
+"""Packaging for reach_ca (ROS 2 ament_python; also an ordinary pip-installable package).
+
+Executables go to lib/reach_ca (see setup.cfg), where `ros2 run reach_ca <node>` looks for them.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'reach_ca'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
+    ],
+    python_requires='>=3.10',
+    install_requires=[
+        'numpy',
+        'scipy',
+        'cvxpy>=1.5',
+        'clarabel',
+        'pyyaml',
+        'matplotlib',
+    ],
+    extras_require={
+        'test': ['pytest', 'hypothesis'],
+        'bench': ['ellipsoidal-toolbox'],
+    },
+    tests_require=['pytest'],
+    zip_safe=True,
+    maintainer='reach_ca maintainers',
+    maintainer_email='maintainer@example.com',
+    description='Reachability-based UAV collision avoidance: control-set tubes for ROS 2.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'avoider = reach_ca.nodes.avoider:main',
+            'sim = reach_ca.nodes.sim:main',
+            'mpc = reach_ca.nodes.mpc:main',
+            'reach-ca = reach_ca.cli:main',
+        ],
+    },
+)
