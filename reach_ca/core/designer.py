@@ -24,7 +24,7 @@ from .checks import as_positive
 from .control_tube import ControlTube
 from .directions import difference, maximise_margin, unit_rows
 from .ellipsoid import Ellipsoid
-from .errors import InvalidInput
+from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
 from .program import CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
@@ -195,10 +195,20 @@ class ControlSetDesigner:
 
     # -- one update ----------------------------------------------------------------------
     def design(self, ego_initial: Ellipsoid, intruders: list,
-               directions: np.ndarray | None = None, warm: Design | None = None) -> Design:
+               directions: np.ndarray | None = None, warm: Design | None = None,
+               deadline: float | None = None) -> Design:
         """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
         start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
-        previous update's, shifted); `warm` seeds the solver."""
+        previous update's, shifted); `warm` seeds the solver. `deadline` (s of wall time for the
+        whole call, not counting the one-time build of the program for a new number of
+        intruders): the first solve gets what is left of it as its time limit (SolverFailure past
+        it); refinement stops early rather than overrun it."""
+        self.program(len(intruders))
+        started = time.perf_counter()
+
+        def left() -> float | None:
+            return None if deadline is None else deadline - (time.perf_counter() - started)
+
         s = self.settings
         intruders = [as_intruder(t, j) for j, t in enumerate(intruders)]
         if not intruders:
@@ -219,17 +229,23 @@ class ControlSetDesigner:
             ells = unit_rows(np.asarray(directions, dtype=float))
         warm_za = None if warm is None else self._normalised(warm.controls)
 
-        sol, margins = self._solve(ego_initial, intruders, ells, warm_za)
+        sol, margins = self._solve(ego_initial, intruders, ells, warm_za, left())
         history, solve_time, refine_time, solves = [sol.objective], sol.solve_time, 0.0, 1
         objective_fixed = sol.objective
         if s.directions == "refine" and s.refine_iterations > 0:
             intr_sets = [[t.stacked_sets(g.phase, ks) for t in intruders]
                          for g, ks in zip(self.geometries, self.row_ks)]
             for _ in range(s.refine_iterations):
+                budget = left()
+                if budget is not None and budget < 2 * sol.solve_time:
+                    break
                 t0 = time.perf_counter()
                 new_ells = self._best_directions(ego_initial, intr_sets, sol, ells)
                 refine_time += time.perf_counter() - t0
-                new, new_margins = self._solve(ego_initial, intruders, new_ells, (sol.z, sol.a))
+                try:
+                    new, new_margins = self._solve(ego_initial, intruders, new_ells, (sol.z, sol.a), left())
+                except SolverFailure:
+                    break  # keep the solution we have; refinement is an improvement, not a need
                 solves += 1
                 solve_time += new.solve_time
                 history.append(new.objective)
@@ -259,14 +275,16 @@ class ControlSetDesigner:
                                    for j, t in enumerate(intruders)], axis=1))
         return egos, np.stack(nears)
 
-    def _solve(self, ego_initial, intruders, ells, warm) -> tuple[ProgramSolution, np.ndarray]:
+    def _solve(self, ego_initial, intruders, ells, warm, time_limit=None) -> tuple[ProgramSolution, np.ndarray]:
         """Solve with directions ells; returns the solution and the margins it plans (F, N, J)."""
         s = self.settings
         egos, near = self._rows(ego_initial, intruders, ells)
         const = np.stack([e.const + np.einsum("tpim,m->tp", e.mean, self.ubar.center) for e in egos])
         spread = np.stack([e.spread for e in egos])
         b = near - s.separation - s.buffer - const
-        sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm)
+        if time_limit is not None and time_limit <= 0:
+            raise SolverFailure("deadline passed before the solve started")
+        sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
         controls = self.controls_from(sol.z, sol.a)
         margins = near - s.separation - np.stack([e.evaluate(controls) for e in egos])
         return sol, margins

@@ -93,7 +93,9 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     step = 0.5 / scale
     eye = np.eye(dim)
     idx = np.arange(len(ell))                                        # rows still moving
-    for it in range(iterations):
+    for _ in range(iterations):
+        if idx.size == 0:
+            break
         e, gi, hi = ell[idx], g[idx], h[idx]
         proj = eye - e[:, :, None] * e[:, None, :]
         rg = np.matmul(proj, gi[..., None])[..., 0]
@@ -110,6 +112,7 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
         coef = np.einsum("bij,bi->bj", vec, rg) / np.maximum(np.abs(lam), floor)
         v = np.einsum("bij,bj->bi", vec, coef)
         v = np.where(np.all(np.isfinite(v), axis=1)[:, None], v, step[idx, None] * rg)
+        predicted = np.sum(v * rg, axis=1)                          # first-order gain of the step
         trial = unit_rows(e + v)
         ft, gt, ht = _value_grad(c[idx], q[idx], w[idx], trial)
         ok = ft > fi
@@ -123,7 +126,14 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
             ok[take] = True
             step[idx[miss]] *= np.where(better, 1.6, 0.35)
         upd = idx[ok]
+        gain = ft[ok] - f[upd]
         ell[upd], f[upd], g[upd], h[upd] = trial[ok], ft[ok], gt[ok], ht[ok]
+        # A row is done when no step improves it (converged to rounding) or the gain is negligible.
+        done = np.zeros(len(idx), dtype=bool)
+        tiny = 1e-12 * (np.abs(fi) + scale[idx])
+        done[~ok] = (predicted[~ok] <= tiny[~ok]) | (step[idx[~ok]] * np.linalg.norm(rg[~ok], axis=1) < 1e-9)
+        done[ok] = gain <= 1e-3 * tiny[ok]
+        idx = idx[~done]
     f = f.reshape(s_count, b_count)
     best = np.argmax(f, axis=0)
     ell = ell.reshape(s_count, b_count, dim)[best, np.arange(b_count)]

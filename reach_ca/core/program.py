@@ -132,13 +132,15 @@ class ControlSetProgram:
         return cons
 
     def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
-              smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None) -> ProgramSolution:
+              smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
+              time_limit: float | None = None) -> ProgramSolution:
         """Push new numbers and solve.
 
         ells (F, N, J, 3) unit directions per phase, row and intruder; spread (F, N, J, N) with
         spread[f, r, j, i] the coefficient of a_i in that row (only i <= r is read); b (F, N, J)
         right-hand sides (m); mu (N,) >= 0; smooth >= 0. `warm` = (z, a) seeds the solver where it
-        supports warm starts. The returned slack is (F, N, J).
+        supports warm starts; `time_limit` (s) bounds the solver's own time (past it the solve
+        fails with SolverFailure). The returned slack is (F, N, J).
         """
         want = (self.phases, self.steps, self.intruders)
         if ells.shape[:3] != want or spread.shape != want + (self.steps,) or b.shape != want:
@@ -160,7 +162,8 @@ class ControlSetProgram:
             self.a.value = np.clip(np.asarray(warm[1], dtype=float), 0, 1)
         start = time.perf_counter()
         try:
-            self.problem.solve(solver=SOLVER, warm_start=warm is not None)
+            opts = {} if time_limit is None else {"time_limit": float(time_limit)}
+            self.problem.solve(solver=SOLVER, warm_start=warm is not None, **opts)
         except cp.error.SolverError as exc:
             raise SolverFailure(f"{SOLVER} failed: {exc}") from exc
         elapsed = time.perf_counter() - start

@@ -19,7 +19,6 @@ are computed once (`grid_geometry`, cached) and serve every k, every direction a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import expm
@@ -74,16 +73,24 @@ def _input_gain(model: LinearModel, taus: np.ndarray) -> np.ndarray:
     return out.reshape(taus.shape + (n, m))
 
 
-@lru_cache(maxsize=256)
-def _cached_geometry(model: LinearModel, dt: float, steps: int, phase: float, nodes: int) -> GridGeometry:
+_GEOMETRY_CACHE: dict = {}
+
+
+def _build_geometry(model: LinearModel, dt: float, steps: int, phase: float, nodes: int) -> GridGeometry:
+    # Semigroup: Phi(d dt + s) = Phi(dt)^d Phi(s), so N + 2 nodes + 3 exponentials serve every
+    # time of the phase grid (the batched expm of all N nodes cost ~1 s for N = 20 here).
     x, w = np.polynomial.legendre.leggauss(nodes)
     unit = 0.5 * (x + 1.0)  # nodes on [0, 1]
-    d = np.arange(steps)
-    phi = _transition(model, np.arange(steps + 1) * dt + phase)
+    step_phi = _transition(model, np.array(dt))
+    powers = [np.eye(model.n)]
+    for _ in range(steps):
+        powers.append(step_phi @ powers[-1])
+    powers = np.stack(powers)                                        # Phi(k dt), k = 0..steps
+    phi = powers @ _transition(model, np.array(phase))
     gamma = _input_gain(model, np.array(dt))
-    gain = _transition(model, d * dt + phase) @ gamma
-    taus = (d[:, None] + unit[None, :]) * dt + phase
-    node_gain = _transition(model, taus) @ model.B
+    gain = phi[:steps] @ gamma
+    inner = _transition(model, unit * dt + phase) @ model.B            # (nodes, n, m)
+    node_gain = np.einsum("dij,gjm->dgim", powers[:steps], inner)
     partial_gain = _input_gain(model, np.array(phase))
     partial_node_gain = _transition(model, unit * phase) @ model.B
     return GridGeometry(
@@ -94,10 +101,20 @@ def _cached_geometry(model: LinearModel, dt: float, steps: int, phase: float, no
 
 def grid_geometry(model: LinearModel, dt: float, steps: int, phase: float = 0.0,
                   nodes: int = DEFAULT_NODES) -> GridGeometry:
-    """The (cached) GridGeometry of `model` for step `dt` (s), `steps` steps and a phase in [0, dt)."""
+    """The GridGeometry of `model` for step `dt` (s), `steps` steps and a phase in [0, dt).
+
+    Cached by the model's numbers (not its identity), so every designer, verifier and tube of the
+    same vehicle shares one computation per (dt, steps, phase, nodes)."""
     if not (0.0 <= phase < dt):
         raise InvalidInput(f"grid_geometry: expected phase in [0, dt={dt}), got {phase}")
-    return _cached_geometry(model, float(dt), int(steps), float(phase), int(nodes))
+    key = (model.A.tobytes(), model.B.tobytes(), model.A.shape, model.B.shape, float(dt), int(steps),
+           float(phase), int(nodes))
+    geom = _GEOMETRY_CACHE.get(key)
+    if geom is None:
+        if len(_GEOMETRY_CACHE) > 512:
+            _GEOMETRY_CACHE.clear()
+        geom = _GEOMETRY_CACHE[key] = _build_geometry(model, float(dt), int(steps), float(phase), int(nodes))
+    return geom
 
 
 @dataclass(frozen=True, eq=False)

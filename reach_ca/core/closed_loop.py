@@ -1,0 +1,131 @@
+"""The closed loop without ROS: world, avoider and MPC stepped on one clock.
+
+The same three pieces the nodes run (`World`, `RecedingHorizonAvoider`, `ControlSetMPC`), wired
+directly, so thousands of encounters fit in minutes (the campaign) and the loop's logic is tested
+deterministically. Events on a fixed physics step: estimates at `rate`, a plan on each estimate
+(or every `plan_every` estimates), an MPC command on each estimate and at each tube step boundary,
+held until the next event. `avoid=False` flies the same MPC inside the plain bound Ubar: the
+nominal encounter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .control_tube import ControlTube
+from .mpc import ControlSetMPC, MPCSettings
+from .quadrotor import hover_inputs
+from .receding import AvoiderSettings, Plan, RecedingHorizonAvoider
+from .scenario import Scenario
+from .world import World
+
+__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for"]
+
+
+@dataclass(frozen=True)
+class FlightSettings:
+    """duration (s, default: the scenario's), physics_dt (s), rate (Hz, default: the scenario's),
+    plan_every (plan on every n-th estimate), avoid (run the avoider), seed, mpc settings,
+    drop (probability that an estimate is lost before the avoider sees it)."""
+
+    duration: float | None = None
+    physics_dt: float = 0.01
+    rate: float | None = None
+    plan_every: int = 1
+    avoid: bool = True
+    seed: int = 0
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    drop: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class FlightLog:
+    """times (T,) s; ego (T, 3) and intruders (J, T, 3) true positions (m); distance (J, T) m.
+    plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
+    the hover-model inputs flown; tubes: (start, ControlTube, Plan) per published plan."""
+
+    times: np.ndarray
+    ego: np.ndarray
+    intruders: np.ndarray
+    distance: np.ndarray
+    plans: list
+    commands: np.ndarray
+    tubes: list
+    intruder_ids: tuple
+
+    @property
+    def min_distance(self) -> float:
+        return float(self.distance.min())
+
+    @property
+    def closest_time(self) -> float:
+        return float(self.times[np.unravel_index(np.argmin(self.distance), self.distance.shape)[1]])
+
+    @property
+    def unsafe_plans(self) -> int:
+        return sum(1 for p in self.plans if p[3] is not None and p[3] < -1e-6)
+
+
+def avoider_for(scenario: Scenario, **overrides) -> RecedingHorizonAvoider:
+    settings = replace(AvoiderSettings(design=scenario.settings, confidence=scenario.confidence), **overrides)
+    return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+
+
+def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
+        on_step=None) -> FlightLog:
+    """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection)."""
+    rng = np.random.default_rng(settings.seed)
+    world = World(scenario)
+    dt = settings.physics_dt
+    duration = scenario.simulation.duration if settings.duration is None else settings.duration
+    rate = scenario.simulation.rate if settings.rate is None else settings.rate
+    period = int(round(1.0 / (rate * dt)))
+    step_len = int(round(scenario.settings.dt / dt))
+    mpc = ControlSetMPC(scenario.model, scenario.control_bound, scenario.settings.dt, settings.mpc)
+    if settings.avoid:
+        avoider = avoider or avoider_for(scenario)
+    bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
+    tube, start, u = (None, 0.0, np.zeros(3)) if settings.avoid else (bound, 0.0, np.zeros(3))
+    estimate = None
+    times, ego, intr, cmds, plans, tubes = [], [], [], [], [], []
+    n_steps = int(round(duration / dt))
+    for i in range(n_steps + 1):
+        t = i * dt
+        if on_step is not None:
+            on_step(world, t)
+        event = False
+        if i % period == 0:
+            estimate = world.ego_estimate(rng)
+            event = True
+            if settings.avoid and rng.uniform() >= settings.drop:
+                avoider.update_ego(estimate)
+                for tr in world.tracks(rng):
+                    avoider.update_track(tr)
+                if (i // period) % settings.plan_every == 0:
+                    plan: Plan = avoider.plan(t)
+                    plans.append((t, plan.level, plan.source, plan.verified_margin,
+                                  plan.design.solve_time if plan.design else 0.0))
+                    if plan.tube is not None:
+                        tube, start = plan.tube, plan.start
+                        tubes.append((start, tube, plan))
+            elif not settings.avoid:
+                start = t  # the bound tube, re-anchored so it never runs out
+        if tube is not None and not event:
+            event = ((i * dt - start) / scenario.settings.dt) % 1.0 < dt / scenario.settings.dt / 2 and \
+                    abs(round((t - start) / dt) % step_len) == 0
+        if event and estimate is not None:
+            hold = min(period * dt, dt * (step_len - (round((t - start) / dt) % step_len))) if tube is not None else period * dt
+            u = mpc.command(estimate.state, scenario.goal, tube, start, t, hold).u
+        times.append(t)
+        ego.append(world.ego_position)
+        intr.append([it.position.copy() for it in world.intruders])
+        cmds.append(u.copy())
+        thrust, torque = hover_inputs(u, scenario.vehicle)
+        world.step(dt, thrust, torque)
+    times = np.array(times)
+    ego = np.array(ego)
+    intr = np.array(intr).transpose(1, 0, 2)
+    dist = np.linalg.norm(intr - ego[None], axis=2)
+    return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders))

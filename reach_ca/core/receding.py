@@ -1,0 +1,280 @@
+"""The avoider's loop without ROS: estimates in, a checked control-set tube out (MATH.md section 9).
+
+`RecedingHorizonAvoider` is what the `avoider` node (and the campaign's closed loop) calls. It
+keeps the latest ego estimate and tracks, and on every `plan(now)`:
+
+1. with no ego estimate yet, plans nothing (nothing permissive is ever published blind);
+2. with an ego estimate older than `odom_timeout`, plans the declared fallback (ERROR);
+3. drops tracks older than `track_timeout`, saying which and why;
+4. predicts each remaining track to the ego's time (tubes grow with the track's age);
+5. designs the sets for the horizon starting at the ego's stamp, warm-started from the previous
+   plan's directions shifted by the elapsed steps, within `deadline`;
+6. when the solver fails or overruns, flies the previous tube shifted by the elapsed steps while
+   enough of it is left (WARN), then the fallback (ERROR);
+7. checks every tube before it is returned, independently of the solver: finite, inside Ubar, and
+   the verifier's margin against every intruder; an unsafe design is returned flagged (ERROR),
+   with its worst margin, the intruder and time that bind.
+
+The fallback is hover-hold: nominal hover inputs (dF = 0, zero torque) with the smallest set
+(alpha = 0), i.e. the downstream controller is told to fly exactly hover thrust, level.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .checks import as_positive
+from .control_tube import ControlTube
+from .designer import ControlSetDesigner, Design, DesignSettings
+from .ellipsoid import Ellipsoid
+from .errors import InvalidInput, ReachCaError
+from .intruder import IntruderTube, PredictionSettings, confidence_scale, predict
+from .models import LinearModel
+from .reach import ReachTube
+from .tracks import EgoEstimate, Track
+from .verify import SeparationReport, verify_separation
+
+__all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
+
+LEVELS = ("OK", "WARN", "ERROR")
+SOURCES = ("designed", "bound", "previous", "fallback")
+
+
+@dataclass(frozen=True)
+class AvoiderSettings:
+    """design: the program's settings. confidence: mass of the ego's and tracks' initial sets.
+    track_timeout (s): a track not refreshed for this long is dropped. odom_timeout (s): with no
+    ego estimate for this long the avoider plans the fallback. deadline (s): wall-time budget of
+    one design. min_previous_steps: a previous tube is reused only while at least this many of
+    its steps are left. verify_samples: verifier samples per step for the tube check.
+    max_track_range (m): tracks farther than this from the ego are not designed against (and are
+    reported as out of range)."""
+
+    design: DesignSettings = field(default_factory=DesignSettings)
+    confidence: float = 0.997
+    track_timeout: float = 1.0
+    odom_timeout: float = 0.5
+    deadline: float = 0.2
+    min_previous_steps: int = 4
+    verify_samples: int = 2
+    max_track_range: float = 50.0
+
+    def __post_init__(self):
+        for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range"):
+            as_positive(getattr(self, name), name)
+        if not 0 < self.confidence < 1:
+            raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
+        if int(self.min_previous_steps) < 1 or int(self.verify_samples) < 1:
+            raise InvalidInput("min_previous_steps and verify_samples: expected integers >= 1")
+
+
+@dataclass(frozen=True)
+class TubeCheck:
+    """What the independent check of a tube found: finite numbers, containment in Ubar (largest
+    ||z_k|| + a_k, <= 1 inside), and the verifier's report (None when there was no intruder)."""
+
+    finite: bool
+    containment: float
+    separation: SeparationReport | None
+
+    @property
+    def inside_bound(self) -> bool:
+        return self.containment <= 1.0 + 1e-6
+
+    @property
+    def safe(self) -> bool:
+        sep_ok = self.separation is None or self.separation.safe
+        return self.finite and self.inside_bound and sep_ok
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """One planning result. start: the tube's time origin (s, the ego estimate's stamp); tube:
+    the ControlTube to fly (None: nothing to publish). source: one of SOURCES. level: one of
+    LEVELS, message: one line an operator can act on. check: the independent TubeCheck.
+    tracks_used: ids designed against; tracks_dropped: id -> reason. design: the Design when
+    one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s)."""
+
+    start: float
+    tube: ControlTube | None
+    source: str
+    level: str
+    message: str
+    check: TubeCheck | None = None
+    tracks_used: tuple = ()
+    tracks_dropped: dict = field(default_factory=dict)
+    design: Design | None = None
+    ego_tube: ReachTube | None = None
+    intruder_tubes: tuple = ()
+    update_time: float = 0.0
+
+    @property
+    def verified_margin(self) -> float | None:
+        if self.check is None or self.check.separation is None:
+            return None
+        return self.check.separation.worst_margin
+
+
+class RecedingHorizonAvoider:
+    """See the module docstring. `model` and `ubar` are the ego's hover model and bound."""
+
+    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings):
+        self.model, self.ubar, self.settings = model, ubar, settings
+        self.designer = ControlSetDesigner(model, ubar, settings.design)
+        self.designer.program(1)  # the common case is built before the first odometry arrives
+        self.prediction = PredictionSettings(confidence=settings.confidence, hover_model=model,
+                                             control_bound=ubar, nodes=settings.design.nodes)
+        self._kappa2 = confidence_scale(settings.confidence, model.n) ** 2
+        self.ego: EgoEstimate | None = None
+        self.tracks: dict[str, Track] = {}
+        self.last: Plan | None = None
+        self._last_design: tuple | None = None      # (start, track ids, Design)
+
+    # -- inputs ----------------------------------------------------------------------------
+    def update_ego(self, estimate: EgoEstimate) -> None:
+        self.ego = estimate
+
+    def update_track(self, track: Track) -> None:
+        self.tracks[track.track_id] = track
+
+    # -- the loop ----------------------------------------------------------------------------
+    def plan(self, now: float) -> Plan:
+        """Plan at time `now` (s, the same clock as the stamps). Never raises for bad numbers in
+        a design: failures become WARN/ERROR plans (see the module docstring)."""
+        t0 = time.perf_counter()
+        plan = self._plan(now)
+        plan = _with_time(plan, time.perf_counter() - t0)
+        if plan.tube is not None:
+            self.last = plan
+        return plan
+
+    def _plan(self, now: float) -> Plan:
+        s = self.settings
+        if self.ego is None:
+            return Plan(now, None, "fallback", "ERROR", "no valid ego odometry yet: publishing nothing")
+        age = now - self.ego.stamp
+        if age > s.odom_timeout:
+            return self._fallback(now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
+        start = self.ego.stamp
+        dropped = self._drop_stale(now)
+        ego_initial = Ellipsoid(self.ego.state, self._kappa2 * self.ego.covariance)
+        active = self._in_range(start, dropped)
+        if not active:
+            tube = self.designer.bound_tube()
+            check = self.check(tube, ego_initial, [])
+            level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
+                ("ERROR", "the control bound itself failed the tube check")
+            return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
+                        ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
+        intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
+        try:
+            design = self.designer.design(ego_initial, intruders, self._warm_directions(start, active),
+                                          self._warm_design(), deadline=s.deadline)
+        except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return self._previous_or_fallback(now, start, f"design failed: {exc}", dropped)
+        self._last_design = (start, tuple(active), design)
+        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        check = self.check(design.controls, ego_initial, intruders, ego_tube)
+        if not (check.finite and check.inside_bound):
+            return self._previous_or_fallback(now, start, "designed tube failed the finite/bound check", dropped)
+        sep = check.separation
+        worst = intruders[sep.worst_intruder].track_id
+        if check.safe:
+            level, msg = "OK", f"safe: verified margin {sep.worst_margin:+.3f} m (closest {worst} at t+{sep.worst_time:.2f} s)"
+        else:
+            level = "ERROR"
+            msg = (f"UNSAFE: no tube keeps {s.design.separation:.2f} m; best worst margin {sep.worst_margin:+.3f} m "
+                   f"against {worst} at t+{sep.worst_time:.2f} s (program binds at t+{design.binding[0]:.2f} s "
+                   f"on {intruders[design.binding[1]].track_id})")
+        return Plan(start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active),
+                    dropped, design, ego_tube, tuple(intruders))
+
+    def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
+              ego_tube: ReachTube | None = None) -> TubeCheck:
+        """The independent check of a tube before it goes out."""
+        finite = bool(np.all(np.isfinite(tube.centers)) and np.all(np.isfinite(tube.alpha)))
+        if not finite:
+            return TubeCheck(False, float("inf"), None)
+        z = np.linalg.solve(np.linalg.cholesky(self.ubar.shape), (tube.centers - self.ubar.center).T).T
+        containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a))
+        if not intruders:
+            return TubeCheck(True, containment, None)
+        ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, self.settings.design.nodes)
+        sep = verify_separation(ego_tube, intruders, self.settings.design.separation, self.settings.verify_samples)
+        return TubeCheck(True, containment, sep)
+
+    # -- pieces ----------------------------------------------------------------------------
+    def _drop_stale(self, now: float) -> dict:
+        dropped = {}
+        for tid, tr in list(self.tracks.items()):
+            if now - tr.stamp > self.settings.track_timeout:
+                dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {self.settings.track_timeout} s)"
+                del self.tracks[tid]
+        return dropped
+
+    def _in_range(self, start: float, dropped: dict) -> list[str]:
+        """Track ids to design against, nearest first, at most max_intruders; others are noted."""
+        s = self.settings
+        dist = {tid: float(np.linalg.norm(tr.position - self.ego.state[:3])) for tid, tr in self.tracks.items()}
+        order = sorted(dist, key=dist.get)
+        active = []
+        for tid in order:
+            if dist[tid] > s.max_track_range:
+                dropped[tid] = f"out of range: {dist[tid]:.1f} m (max_track_range {s.max_track_range} m)"
+            elif len(active) >= s.design.max_intruders:
+                dropped[tid] = f"beyond max_intruders = {s.design.max_intruders} (nearer tracks took the rows)"
+            else:
+                active.append(tid)
+        return sorted(active)
+
+    def _elapsed_steps(self, start: float, then: float) -> int:
+        return max(0, int(np.floor((start - then) / self.settings.design.dt + 1e-9)))
+
+    def _warm_directions(self, start: float, active: list[str]) -> np.ndarray | None:
+        """The previous design's directions shifted by the elapsed steps (same tracks only)."""
+        if self._last_design is None:
+            return None
+        then, ids, design = self._last_design
+        if list(ids) != list(active):
+            return None
+        k = self._elapsed_steps(start, then)
+        d = design.directions
+        if k >= d.shape[1]:
+            return None
+        return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1)
+
+    def _warm_design(self) -> Design | None:
+        return None if self._last_design is None else self._last_design[2]
+
+    def _previous_or_fallback(self, now: float, start: float, why: str, dropped: dict) -> Plan:
+        """The previous tube shifted to `start` while enough of it is left (WARN), else the fallback."""
+        prev = self.last
+        if prev is not None and prev.tube is not None and prev.source in ("designed", "previous", "bound"):
+            k = self._elapsed_steps(start, prev.start)
+            left = prev.tube.steps - k
+            if left >= self.settings.min_previous_steps:
+                fill = Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape))
+                tube = prev.tube.shifted(k, fill)
+                new_start = prev.start + k * self.settings.design.dt
+                msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
+                return Plan(new_start, tube, "previous", "WARN", _dropped_note(msg, dropped), prev.check,
+                            prev.tracks_used, dropped)
+        return self._fallback(now, f"{why}; no usable previous tube", dropped)
+
+    def _fallback(self, now: float, why: str, dropped: dict | None = None) -> Plan:
+        s = self.settings.design
+        tube = ControlTube(s.dt, np.tile(self.ubar.center, (s.steps, 1)), np.zeros(s.steps), self.ubar.shape)
+        return Plan(now, tube, "fallback", "ERROR", f"{why}: hover-hold fallback (nominal hover, smallest set)",
+                    None, (), dropped or {})
+
+
+def _with_time(plan: Plan, seconds: float) -> Plan:
+    return Plan(plan.start, plan.tube, plan.source, plan.level, plan.message, plan.check, plan.tracks_used,
+                plan.tracks_dropped, plan.design, plan.ego_tube, plan.intruder_tubes, seconds)
+
+
+def _dropped_note(msg: str, dropped: dict) -> str:
+    return msg if not dropped else f"{msg}; dropped {len(dropped)} track(s): " + ", ".join(sorted(dropped))

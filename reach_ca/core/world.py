@@ -1,0 +1,103 @@
+"""The simulated world: the nonlinear ego quadrotor and the intruders, with honest estimates.
+
+Used by the `sim` node and by the closed loop without ROS. Pure state plus `step`; randomness
+comes from the caller's numpy Generator, so a seeded run repeats exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .models import Vehicle
+from .quadrotor import QuadrotorState, euler_zyx_from_rotation, integrate, to_hover_coordinates
+from .scenario import Scenario
+from .tracks import EgoEstimate, Track
+
+__all__ = ["IntruderState", "World", "EstimateNoise"]
+
+
+@dataclass
+class IntruderState:
+    """A simulated intruder: position (3,) m, velocity (3,) m/s (world), and an optional
+    manoeuvre: from time `manoeuvre_start` (s) on it accelerates at `manoeuvre_accel` (3,) m/s^2."""
+
+    track_id: str
+    position: np.ndarray
+    velocity: np.ndarray
+    model: str = "constant_velocity"
+    accel_sigma: float = 0.02
+    beta: float = 1.0
+    manoeuvre_start: float = float("inf")
+    manoeuvre_accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def step(self, t: float, dt: float) -> None:
+        acc = self.manoeuvre_accel if t >= self.manoeuvre_start else np.zeros(3)
+        self.position = self.position + dt * self.velocity + 0.5 * dt * dt * acc
+        self.velocity = self.velocity + dt * acc
+
+
+@dataclass(frozen=True)
+class EstimateNoise:
+    """Standard deviations of the estimates the world publishes: position (m), velocity (m/s),
+    attitude (rad), body rate (rad/s). The published covariance is exactly diag(sigma^2)."""
+
+    position: float = 0.01
+    velocity: float = 0.005
+    attitude: float = 1e-4
+    rate: float = 2e-5
+
+    def hover_sigmas(self) -> np.ndarray:
+        return np.array([self.position] * 3 + [self.velocity] * 3 + [self.attitude] * 2 + [self.rate] * 2)
+
+
+class World:
+    """Time `t` (s), the ego's nonlinear state (18,) and the intruders."""
+
+    def __init__(self, scenario: Scenario, noise: EstimateNoise | None = None):
+        self.vehicle: Vehicle = scenario.vehicle
+        x0 = scenario.ego_initial.center
+        self.ego = QuadrotorState.hover(x0[0:3], x0[3:6]).as_vector()
+        sim = scenario.simulation
+        self.noise = noise or EstimateNoise(sim.position_noise, sim.velocity_noise,
+                                            float(scenario.ego_sigma[6]), float(scenario.ego_sigma[8]))
+        self.intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model,
+                                        t.accel_sigma, t.beta) for t in scenario.tracks]
+        self.t = 0.0
+
+    def step(self, dt: float, thrust: float, torque: np.ndarray) -> None:
+        """Advance dt (s) with the ego's thrust (N) and body torque (3,) (N m) held."""
+        self.ego = integrate(self.ego, thrust, torque, dt, self.vehicle, substeps=2)
+        for it in self.intruders:
+            it.step(self.t, dt)
+        self.t += dt
+
+    @property
+    def ego_position(self) -> np.ndarray:
+        return self.ego[0:3].copy()
+
+    def ego_state(self) -> QuadrotorState:
+        return QuadrotorState.from_vector(self.ego)
+
+    def ego_hover(self) -> np.ndarray:
+        return to_hover_coordinates(self.ego)
+
+    def yaw(self) -> float:
+        return float(euler_zyx_from_rotation(self.ego[6:15].reshape(3, 3))[2])
+
+    def distances(self) -> np.ndarray:
+        """(J,) centre-to-centre distance (m) from the ego to each intruder."""
+        return np.array([np.linalg.norm(it.position - self.ego[0:3]) for it in self.intruders])
+
+    def ego_estimate(self, rng: np.random.Generator) -> EgoEstimate:
+        """A noisy estimate of the ego's hover coordinates with its true covariance."""
+        sig = self.noise.hover_sigmas()
+        return EgoEstimate(self.t, self.ego_hover() + rng.normal(size=10) * sig, np.diag(sig**2))
+
+    def tracks(self, rng: np.random.Generator) -> list[Track]:
+        n = self.noise
+        cov = np.diag([n.position**2] * 3 + [n.velocity**2] * 3)
+        return [Track(it.track_id, self.t, it.position + rng.normal(size=3) * n.position,
+                      it.velocity + rng.normal(size=3) * n.velocity, cov, it.model, it.accel_sigma, it.beta)
+                for it in self.intruders]

@@ -1,0 +1,474 @@
+"""Figures of a design (the paper's Figs. 1-3) and of a flown encounter, from exact outlines.
+
+Every set drawn is the exact x-y projection of a reachable set: `ReachTube.set_at` (or its stacked
+form) gives the position set as an `EllipsoidSum`, and `EllipsoidSum.outline_2d` its boundary
+(support points over a circle of directions). Nothing is replaced by an external ellipsoid, so
+what looks separated in a picture is separated (in x-y; the verifier works in 3-D).
+
+matplotlib only, no pyplot and no ROS: figures are `matplotlib.figure.Figure` objects rendered by
+the Agg canvas, so importing this module changes no global backend and leaks no figures.
+
+  plot_tubes(ax, report, which)   the two tubes before/after design on a 3-D (x, y, t) or a 2-D axes
+  design_figure(report, path)     one PNG: tubes before, after, top view, margin, control sets
+  flight_figure(...)              flown closed-loop paths over the designed tubes, and distance
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the '3d' projection)
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+from .core.ellipsoid import EllipsoidSum
+from .core.intruder import IntruderTube
+from .core.reach import ReachTube
+
+__all__ = ["EGO_COLOR", "INTRUDER_COLORS", "tube_outlines", "plot_tubes", "plot_margins",
+           "plot_controls", "design_figure", "flight_figure"]
+
+EGO_COLOR = "#1f77b4"
+INTRUDER_COLORS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
+NONLINEAR_COLOR = "#222222"
+SAFE_COLOR, UNSAFE_COLOR = "#2ca02c", "#d62728"
+OUTLINE_SAMPLES = 96
+DPI = 120
+
+
+def _intruder_color(j: int) -> str:
+    return INTRUDER_COLORS[j % len(INTRUDER_COLORS)]
+
+
+# --------------------------------------------------------------------------- sets in x-y
+
+def _xy_sets(tube, phase: float, ks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x-y position sets of an ego ReachTube or an IntruderTube at times k dt + phase, stacked."""
+    if isinstance(tube, IntruderTube):
+        c, q, w = tube.stacked_sets(phase, ks)
+        return c[:, :2], q[:, :, :2, :2], w
+    return tube.stacked_sets(phase, ks, tube.model.C[:2])
+
+
+def _dt_steps(tube) -> tuple[float, int]:
+    ctl = (tube.tube if isinstance(tube, IntruderTube) else tube).controls
+    return ctl.dt, ctl.steps
+
+
+def tube_outlines(tube, dt: float, steps: int, samples: int = OUTLINE_SAMPLES):
+    """Exact x-y outlines of `tube` (ReachTube of the ego, or IntruderTube) at t_k = k dt,
+    k = 0..steps. Returns times (K,) s, outlines (K, samples, 2) m, centres (K, 2) m."""
+    ks = np.arange(steps + 1)
+    c, q, w = _xy_sets(tube, 0.0, ks)
+    outlines = np.stack([EllipsoidSum(c[i], q[i], w[i]).outline_2d(samples) for i in range(len(ks))])
+    return ks * dt, outlines, c
+
+
+def _centre_path(tube, dt: float, steps: int, per_step: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal centre path in x-y on a grid of `per_step` points per step: times (K,), (K, 2)."""
+    times, centres = [], []
+    for j in range(per_step):
+        phase = j * dt / per_step
+        ks = np.arange(steps + 1) if j == 0 else np.arange(steps)
+        times.append(ks * dt + phase)
+        centres.append(_xy_sets(tube, phase, ks)[0])
+    times = np.concatenate(times)
+    order = np.argsort(times)
+    return times[order], np.concatenate(centres)[order]
+
+
+def _set_at(tube, t: float) -> EllipsoidSum:
+    """The 3-D position set of an ego ReachTube or an IntruderTube at design time t (s)."""
+    dt, steps = _dt_steps(tube)
+    k = int(np.floor(t / dt + 1e-9))
+    phase = t - k * dt
+    if phase < 1e-9 * dt or k >= steps:
+        k, phase = min(k, steps), 0.0
+    if isinstance(tube, IntruderTube):
+        c, q, w = tube.stacked_sets(phase, [k])
+    else:
+        c, q, w = tube.stacked_sets(phase, [k], tube.model.C)
+    return EllipsoidSum(c[0], q[0], w[0])
+
+
+def _ball(dim: int, radius: float) -> EllipsoidSum:
+    return EllipsoidSum(np.zeros(dim), (radius**2 * np.eye(dim))[None], np.ones(1))
+
+
+def _worst(report, which: str) -> tuple[float, int, np.ndarray]:
+    sep = report.before if which == "before" else report.after
+    i = int(np.argmin(sep.margins[:, sep.worst_intruder]))
+    return sep.worst_time, sep.worst_intruder, sep.directions[i, sep.worst_intruder]
+
+
+# --------------------------------------------------------------------------- tubes
+
+def _is_3d(ax) -> bool:
+    return getattr(ax, "name", "") == "3d"
+
+
+def _draw_tube(ax, tube, dt: float, steps: int, color: str, t0: float = 0.0, fill: float = 0.06,
+               lw: float = 0.8, alpha: float = 0.75):
+    times, outlines, _ = tube_outlines(tube, dt, steps)
+    times = times + t0
+    if _is_3d(ax):
+        polys = [np.column_stack([o, np.full(len(o), t)]) for t, o in zip(times, outlines)]
+        if fill > 0:
+            ax.add_collection3d(Poly3DCollection(polys, facecolors=color, edgecolors="none", alpha=fill))
+        for p in polys:
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], color=color, lw=lw, alpha=alpha)
+    else:
+        # Later times darker: the top view superposes all times, so shade by time.
+        for i, o in enumerate(outlines):
+            shade = 0.25 + 0.65 * i / max(len(outlines) - 1, 1)
+            ax.plot(o[:, 0], o[:, 1], color=color, lw=lw, alpha=shade * alpha)
+    return outlines
+
+
+def _draw_path(ax, times, xy, color, start: bool = False, **kw):
+    """A path in x-y (over time on a 3-D axes); `start` marks its first point with a dot."""
+    if _is_3d(ax):
+        out = ax.plot(xy[:, 0], xy[:, 1], times, color=color, **kw)
+        if start:
+            ax.scatter([xy[0, 0]], [xy[0, 1]], [times[0]], color=color, s=22, depthshade=False)
+        return out
+    out = ax.plot(xy[:, 0], xy[:, 1], color=color, **kw)
+    if start:
+        ax.plot([xy[0, 0]], [xy[0, 1]], "o", color=color, ms=5)
+    return out
+
+
+def plot_tubes(ax, report, which: str = "after", nonlinear: bool | None = None, legend: bool = True,
+               highlight_worst: bool = True):
+    """Draw the ego's and the intruders' tubes of `report` (a DesignReport) in x-y.
+
+    which: 'before' (the ego tube under the bound Ubar held, the undesigned encounter, Fig. 1) or
+    'after' (the designed tube, Figs. 2-3). On a 3-D axes time is the vertical axis and an
+    outline is drawn at every step t_k = k dt; on a 2-D axes (a top view) all outlines are
+    superposed, later ones darker, and the pair at the verifier's worst time is drawn bold with the
+    ego's set grown by the separation (dashed): the intruder's set must stay outside that line.
+    Nominal centre paths are drawn; nonlinear sample trajectories (report.nonlinear) on 'after'
+    unless nonlinear=False. Returns the legend handles.
+    """
+    if which not in ("before", "after"):
+        raise ValueError(f"plot_tubes: which must be 'before' or 'after', got {which!r}")
+    s = report.scenario.settings
+    ego = report.bound_tube if which == "before" else report.ego_tube
+    dt, steps = s.dt, s.steps
+    handles = []
+    _draw_tube(ax, ego, dt, steps, EGO_COLOR)
+    tt, cxy = _centre_path(ego, dt, steps)
+    _draw_path(ax, tt, cxy, EGO_COLOR, start=True, lw=2.0, ls="--")
+    handles.append(Line2D([], [], color=EGO_COLOR, lw=1.2, label=f"ego set, every {dt:g} s"))
+    for j, intr in enumerate(report.intruders):
+        col = _intruder_color(j)
+        _draw_tube(ax, intr, dt, steps, col)
+        tt, ixy = _centre_path(intr, dt, steps)
+        _draw_path(ax, tt, ixy, col, start=True, lw=2.0, ls="--")
+        handles.append(Line2D([], [], color=col, lw=1.2, label=f"{intr.track_id} set"))
+    handles.append(Line2D([], [], color="0.3", lw=2.0, ls="--", marker="o", ms=4, markevery=[0],
+                          label="nominal centre paths (dot: t = 0)"))
+
+    show_nl = (which == "after") if nonlinear is None else nonlinear
+    nl = report.nonlinear
+    if show_nl and nl is not None:
+        for p in nl.positions:
+            _draw_path(ax, nl.times, p[:, :2], NONLINEAR_COLOR, lw=0.7, alpha=0.8)
+        handles.append(Line2D([], [], color=NONLINEAR_COLOR, lw=0.7,
+                              label=f"nonlinear flights ({nl.positions.shape[0]}, Eq. 8)"))
+
+    if highlight_worst:
+        handles += _draw_worst(ax, report, which, ego)
+    _frame(ax, report)
+    if legend:
+        ax.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
+    return handles
+
+
+def _draw_worst(ax, report, which, ego):
+    """Bold sets at the worst time; on a top view also the grown ego set and the gap."""
+    sep = report.scenario.settings.separation
+    tw, j, ell = _worst(report, which)
+    e3, i3 = _set_at(ego, tw), _set_at(report.intruders[j], tw)
+    e2, i2 = e3.project(np.eye(3)[:2]), i3.project(np.eye(3)[:2])
+    eo, io = e2.outline_2d(OUTLINE_SAMPLES), i2.outline_2d(OUTLINE_SAMPLES)
+    col = _intruder_color(j)
+    margin = (report.before if which == "before" else report.after).worst_margin
+    if _is_3d(ax):
+        for o, c in ((eo, EGO_COLOR), (io, col)):
+            ax.plot(o[:, 0], o[:, 1], np.full(len(o), tw), color=c, lw=2.4)
+        return [Line2D([], [], color="k", lw=2.4, label=f"sets at worst t = {tw:.2f} s")]
+    ax.fill(eo[:, 0], eo[:, 1], color=EGO_COLOR, alpha=0.25, lw=0)
+    ax.fill(io[:, 0], io[:, 1], color=col, alpha=0.25, lw=0)
+    ax.plot(eo[:, 0], eo[:, 1], color=EGO_COLOR, lw=2.2)
+    ax.plot(io[:, 0], io[:, 1], color=col, lw=2.2)
+    grown = (e2 + _ball(2, sep)).outline_2d(OUTLINE_SAMPLES)
+    ax.plot(grown[:, 0], grown[:, 1], color=EGO_COLOR, lw=1.4, ls=(0, (4, 2)))
+    handles = [Patch(facecolor="0.6", alpha=0.5, edgecolor="k", label=f"sets at worst t = {tw:.2f} s"),
+               Line2D([], [], color=EGO_COLOR, lw=1.4, ls=(0, (4, 2)),
+                      label=f"ego set grown by separation {sep:g} m")]
+    if margin >= 0:
+        a, b = e3.support_point(ell)[:2], i3.support_point(-ell)[:2]
+        ax.annotate("", xy=b, xytext=a, arrowprops=dict(arrowstyle="<->", color="k", lw=1.2))
+        mid = 0.5 * (a + b)
+        ax.annotate(f"gap {margin + sep:.3f} m", mid, xytext=(8, -14), textcoords="offset points",
+                    fontsize=8, bbox=dict(boxstyle="round,pad=0.2", fc="w", ec="0.5", alpha=0.9))
+    else:
+        c = 0.5 * (e3.center + i3.center)[:2]
+        ax.annotate(f"overlap: distance - separation\n= {margin:.2f} m at t = {tw:.2f} s", c,
+                    xytext=(10, 10), textcoords="offset points", fontsize=8,
+                    bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=UNSAFE_COLOR, alpha=0.9))
+    return handles
+
+
+def _frame(ax, report):
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if _is_3d(ax):
+        ax.set_zlabel("t [s]")
+        ax.set_zlim(0.0, report.scenario.settings.dt * report.scenario.settings.steps)
+        ax.view_init(elev=22, azim=-62)
+        _equal_xy_3d(ax)
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, lw=0.4, alpha=0.5)
+
+
+def _equal_xy_3d(ax):
+    """Equal x and y scales on a 3-D axes (time keeps its own scale)."""
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    half = 0.5 * max(x1 - x0, y1 - y0)
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    ax.set_xlim(cx - half, cx + half)
+    ax.set_ylim(cy - half, cy + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+
+
+# --------------------------------------------------------------------------- margins, controls
+
+def plot_margins(ax, report):
+    """Verified margin (distance between the position sets minus the separation, m) over [0, T],
+    per intruder, after design (solid) and before (dashed), with the separation line at 0."""
+    after, before = report.after, report.before
+    for j, intr in enumerate(report.intruders):
+        col = _intruder_color(j)
+        ax.plot(after.times, after.margins[:, j], color=col, lw=2.0, label=f"after design, vs {intr.track_id}")
+        ax.plot(before.times, before.margins[:, j], color=col, lw=1.2, ls="--",
+                label=f"before design (Ubar held), vs {intr.track_id}")
+    lo = min(after.margins.min(), before.margins.min())
+    hi = max(after.margins.max(), before.margins.max())
+    pad = 0.06 * (hi - lo + 1e-9)
+    ax.axhspan(lo - pad, 0.0, color=UNSAFE_COLOR, alpha=0.07, lw=0)
+    ax.axhline(0.0, color="k", lw=1.2, label=f"separation {report.scenario.settings.separation:g} m (margin 0)")
+    col = SAFE_COLOR if after.safe else UNSAFE_COLOR
+    ax.plot([after.worst_time], [after.worst_margin], "o", ms=7, mfc="none", mec=col, mew=2)
+    ax.annotate(f"worst after: {_mm(after.worst_margin)}\nat t = {after.worst_time:.2f} s",
+                (after.worst_time, after.worst_margin), xytext=(12, 18), textcoords="offset points",
+                fontsize=8, color=col, arrowprops=dict(arrowstyle="-", color=col, lw=0.8),
+                bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
+    ax.set_ylim(lo - pad, hi + pad)
+    ax.set_xlim(0.0, after.times[-1])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("margin = set distance - separation [m]")
+    ax.set_title("Verified margin over [0, T] (fine grid, 3-D, independent of the solver)", fontsize=10)
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.legend(loc="lower right", fontsize=7.5, framealpha=0.85)
+
+
+def plot_controls(ax, report):
+    """Designed alpha_k and the nominal controls q_k normalised by the bound, (q_k - cbar) / semi-axis,
+    as step plots over the steps [(k-1) dt, k dt). Containment in Ubar is |w_k| + sqrt(alpha_k) <= 1,
+    w_k the normalised q_k."""
+    ctl = report.design.controls
+    ubar = report.scenario.control_bound
+    semi = np.sqrt(np.diag(ubar.shape))
+    edges = np.arange(ctl.steps + 1) * ctl.dt
+    step = lambda v: np.append(v, v[-1])  # noqa: E731
+    ax.step(edges, step(ctl.alpha), where="post", color="k", lw=2.2, label="alpha_k (U_k size / Ubar size)")
+    names = report.scenario.model.input_names
+    units = ("N", "N m", "N m")
+    colors = ("#ff7f0e", "#2ca02c", "#9467bd")
+    norm = (ctl.centers - ubar.center) / semi
+    for i in range(ctl.m):
+        unit = f" {units[i]}" if ctl.m == 3 else ""
+        label = f"q_k {names[i]}: (q - cbar) / {semi[i]:.3g}{unit}"
+        ax.step(edges, step(norm[:, i]), where="post", color=colors[i % 3], lw=1.5, label=label)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    for v in (-1.0, 1.0):
+        ax.axhline(v, color="0.5", lw=0.8, ls=":")
+    ax.set_ylim(-1.08, 1.08)
+    ax.set_xlim(0.0, edges[-1])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("dimensionless (bound = +-1)")
+    ax.set_title("Designed control sets U_k = E(q_k, alpha_k Mbar): size and normalised centre", fontsize=10)
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.legend(loc="lower right", fontsize=7.5, framealpha=0.85)
+
+
+def _mm(m: float) -> str:
+    return f"{m * 1e3:+.1f} mm" if abs(m) < 0.1 else f"{m:+.3f} m"
+
+
+# --------------------------------------------------------------------------- figures
+
+def _save(fig: Figure, path) -> Path:
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def design_figure(report, path) -> Path:
+    """One PNG of a design (DesignReport) at ~14 x 10 in: the tubes before design (Fig. 1), after
+    design with nonlinear flights (Figs. 2-3), a top view at the worst time, the verified margin
+    over time (before for contrast), and the designed alpha_k and normalised q_k. Returns the path."""
+    s = report.scenario
+    fig = Figure(figsize=(14, 10), layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=(1.3, 1.0))
+    ax1 = top.add_subplot(1, 3, 1, projection="3d")
+    ax2 = top.add_subplot(1, 3, 2, projection="3d")
+    ax3 = top.add_subplot(1, 3, 3)
+    ax4, ax5 = bottom.subplots(1, 2)
+    horizon = s.settings.dt * s.settings.steps
+    plot_tubes(ax1, report, "before", legend=False)
+    ax1.set_title(f"1. Before design: ego with the full bound Ubar (Fig. 1)\nx-y sets over t in [0, {horizon:g}] s",
+                  fontsize=10)
+    h2 = plot_tubes(ax2, report, "after", legend=False)
+    ax2.set_title("2. After design, with nonlinear flights (Figs. 2-3)\nx-y sets over t (vertical)",
+                  fontsize=10)
+    h3 = plot_tubes(ax3, report, "after", legend=False, nonlinear=False)
+    ax3.set_title("3. After design, top view (all times, later = darker)\nbold: the sets at the worst time",
+                  fontsize=10)
+    plot_margins(ax4, report)
+    plot_controls(ax5, report)
+    ax4.set_title("4. " + ax4.get_title(), fontsize=10)
+    ax5.set_title("5. " + ax5.get_title(), fontsize=10)
+    handles, seen = [], set()
+    for h in h2 + h3:
+        if h.get_label() not in seen:
+            seen.add(h.get_label())
+            handles.append(h)
+    top.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8.5,
+               frameon=False)
+    fig.suptitle(_design_title(report), fontsize=12, color=SAFE_COLOR if report.after.safe else UNSAFE_COLOR)
+    return _save(fig, path)
+
+
+def _design_title(report) -> str:
+    s, a, b = report.scenario, report.after, report.before
+    wid = report.intruders[a.worst_intruder].track_id
+    bid = report.intruders[b.worst_intruder].track_id
+    nl = report.nonlinear
+    nl_txt = "no nonlinear check" if nl is None else (
+        f"nonlinear excursion outside the tube {nl.max_excursion * 1e3:.1f} mm ({nl.positions.shape[0]} flights)")
+    tm = report.timings
+    return (f"{s.name}: {report.status.upper()}  -  verified margin {_mm(a.worst_margin)} at t = {a.worst_time:.2f} s "
+            f"(vs {wid});  margin before design {b.worst_margin:+.2f} m (vs {bid})\n"
+            f"separation {s.settings.separation:g} m, dt {s.settings.dt:g} s, N = {s.settings.steps} steps;  "
+            f"{nl_txt};  design {tm.get('design', float('nan')):.2f} s, verify {tm.get('verify', float('nan')):.2f} s")
+
+
+def flight_figure(times, ego_positions, intruder_positions, tubes=None, separation: float = 1.0,
+                  path="flight.png", title: str | None = None, max_tubes: int = 3) -> Path:
+    """The flown closed-loop encounter over the designed tubes, and the distance between vehicles.
+
+    times (T,) s; ego_positions (T, 3) m; intruder_positions (J, T, 3) m (or (T, 3) for one);
+    tubes: None or a list of (t0 s, ego ReachTube, [IntruderTube]) designed at t0 (receding
+    horizon); at most `max_tubes` of them, evenly spread, are drawn (outline every step, placed at
+    t0 + k dt). separation (m). Panels: (x, y, t) with the tubes, a top view, and the distance
+    between the ego and each intruder over time with the separation line. Returns the path.
+    """
+    t = np.asarray(times, dtype=float)
+    ego = np.asarray(ego_positions, dtype=float)
+    intr = np.asarray(intruder_positions, dtype=float)
+    if intr.ndim == 2:
+        intr = intr[None]
+    if ego.shape != (len(t), 3) or intr.shape[1:] != (len(t), 3):
+        raise ValueError(f"flight_figure: expected times (T,), ego (T, 3), intruders (J, T, 3); got "
+                         f"{t.shape}, {ego.shape}, {intr.shape}")
+    fig = Figure(figsize=(14, 10), layout="constrained")
+    gs = fig.add_gridspec(2, 2, height_ratios=(1.35, 1.0))
+    ax3 = fig.add_subplot(gs[0, 0], projection="3d")
+    axt = fig.add_subplot(gs[0, 1])
+    axd = fig.add_subplot(gs[1, :])
+
+    chosen = []
+    if tubes:
+        idx = np.unique(np.linspace(0, len(tubes) - 1, min(max_tubes, len(tubes))).round().astype(int))
+        chosen = [tubes[i] for i in idx]
+    handles = []
+    for n, (t0, etube, itubes) in enumerate(chosen):
+        dt, steps = etube.controls.dt, etube.controls.steps
+        for ax in (ax3, axt):
+            _draw_tube(ax, etube, dt, steps, EGO_COLOR, t0=t0, fill=0.04, lw=0.6, alpha=0.55)
+            for j, it in enumerate(itubes):
+                _draw_tube(ax, it, dt, steps, _intruder_color(j), t0=t0, fill=0.04, lw=0.6, alpha=0.55)
+    if chosen:
+        starts = ", ".join(f"{c[0]:.1f}" for c in chosen)
+        handles.append(Patch(facecolor=EGO_COLOR, alpha=0.3, label=f"designed ego tubes (t0 = {starts} s)"))
+        handles.append(Patch(facecolor=INTRUDER_COLORS[0], alpha=0.3, label="predicted intruder tubes"))
+
+    for ax in (ax3, axt):
+        _draw_path(ax, t, ego[:, :2], "k", lw=2.4)
+        for j in range(intr.shape[0]):
+            _draw_path(ax, t, intr[j, :, :2], _intruder_color(j), lw=2.4)
+    handles.insert(0, Line2D([], [], color="k", lw=2.4, label="ego, flown"))
+    for j in range(intr.shape[0]):
+        handles.insert(1 + j, Line2D([], [], color=_intruder_color(j), lw=2.4, label=f"intruder {j + 1}, flown"))
+
+    dist = np.linalg.norm(intr - ego[None], axis=2)                   # (J, T)
+    jmin, imin = np.unravel_index(np.argmin(dist), dist.shape)
+    tmin, dmin = t[imin], dist[jmin, imin]
+    # Closest approach: the two vehicles joined by a line, and separation circles on the top view.
+    a, b = ego[imin], intr[jmin, imin]
+    ax3.plot([a[0], b[0]], [a[1], b[1]], [tmin, tmin], color="0.2", lw=1.2, ls=":")
+    axt.plot([a[0], b[0]], [a[1], b[1]], color="0.2", lw=1.2, ls=":")
+    th = np.linspace(0, 2 * np.pi, 97)
+    axt.plot(a[0] + separation * np.cos(th), a[1] + separation * np.sin(th), color="k", lw=1.0, ls="--")
+    for ax in (ax3, axt):
+        for p, c in [(ego[0], "k")] + [(intr[j, 0], _intruder_color(j)) for j in range(intr.shape[0])]:
+            if ax is ax3:
+                ax.scatter([p[0]], [p[1]], [t[0]], color=c, marker="o", s=25)
+            else:
+                ax.plot([p[0]], [p[1]], "o", color=c, ms=5)
+    handles.append(Line2D([], [], color="k", lw=1.0, ls="--",
+                          label=f"separation {separation:g} m around the ego at closest approach"))
+    ax3.set_xlabel("x [m]")
+    ax3.set_ylabel("y [m]")
+    ax3.set_zlabel("t [s]")
+    ax3.set_zlim(t[0], t[-1])
+    ax3.view_init(elev=22, azim=-62)
+    _equal_xy_3d(ax3)
+    ax3.set_title("Flown paths over the designed tubes, x-y over time", fontsize=10)
+    axt.set_xlabel("x [m]")
+    axt.set_ylabel("y [m]")
+    axt.set_aspect("equal", adjustable="datalim")
+    axt.grid(True, lw=0.4, alpha=0.5)
+    axt.set_title(f"Top view (dots: start; dotted: closest approach at t = {tmin:.2f} s)", fontsize=10)
+    axt.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
+
+    for j in range(intr.shape[0]):
+        axd.plot(t, dist[j], color=_intruder_color(j), lw=2.0, label=f"|ego - intruder {j + 1}|")
+    axd.axhline(separation, color="k", lw=1.2, label=f"separation {separation:g} m")
+    axd.axhspan(0.0, separation, color=UNSAFE_COLOR, alpha=0.07, lw=0)
+    col = SAFE_COLOR if dmin >= separation else UNSAFE_COLOR
+    axd.plot([tmin], [dmin], "o", ms=7, mfc="none", mec=col, mew=2)
+    axd.annotate(f"closest {dmin:.3f} m at t = {tmin:.2f} s", (tmin, dmin), xytext=(12, -22),
+                 textcoords="offset points", fontsize=8, color=col,
+                 bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
+    axd.set_xlim(t[0], t[-1])
+    axd.set_ylim(0.0, max(dist.max(), separation) * 1.08)
+    axd.set_xlabel("t [s]")
+    axd.set_ylabel("distance between vehicles [m]")
+    axd.set_title("Distance between the ego and each intruder (flown)", fontsize=10)
+    axd.grid(True, lw=0.4, alpha=0.5)
+    axd.legend(loc="upper right", fontsize=8, framealpha=0.85)
+    status = "kept" if dmin >= separation else "VIOLATED"
+    fig.suptitle(title or f"Closed-loop flight: separation {status}, closest approach {dmin:.3f} m "
+                 f"at t = {tmin:.2f} s (separation {separation:g} m)", fontsize=12, color=col)
+    return _save(fig, path)
