@@ -18,9 +18,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the '3d' projection)
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -32,7 +34,8 @@ __all__ = ["EGO_COLOR", "INTRUDER_COLORS", "tube_outlines", "plot_tubes", "plot_
            "plot_controls", "design_figure", "flight_figure"]
 
 EGO_COLOR = "#1f77b4"
-INTRUDER_COLORS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
+INTRUDER_COLORS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
+CONTROL_COLORS = ("#ff7f0e", "#2ca02c", "#17becf")
 NONLINEAR_COLOR = "#222222"
 SAFE_COLOR, UNSAFE_COLOR = "#2ca02c", "#d62728"
 OUTLINE_SAMPLES = 96
@@ -111,9 +114,11 @@ def _is_3d(ax) -> bool:
 
 
 def _draw_tube(ax, tube, dt: float, steps: int, color: str, t0: float = 0.0, fill: float = 0.06,
-               lw: float = 0.8, alpha: float = 0.75):
+               lw: float = 0.8, alpha: float = 0.75, t_max: float = np.inf):
     times, outlines, _ = tube_outlines(tube, dt, steps)
     times = times + t0
+    keep = times <= t_max + 1e-9
+    times, outlines = times[keep], outlines[keep]
     if _is_3d(ax):
         polys = [np.column_stack([o, np.full(len(o), t)]) for t, o in zip(times, outlines)]
         if fill > 0:
@@ -192,24 +197,27 @@ def _draw_worst(ax, report, which, ego):
     """Bold sets at the worst time; on a top view also the grown ego set and the gap."""
     sep = report.scenario.settings.separation
     tw, j, ell = _worst(report, which)
-    e3, i3 = _set_at(ego, tw), _set_at(report.intruders[j], tw)
-    e2, i2 = e3.project(np.eye(3)[:2]), i3.project(np.eye(3)[:2])
-    eo, io = e2.outline_2d(OUTLINE_SAMPLES), i2.outline_2d(OUTLINE_SAMPLES)
-    col = _intruder_color(j)
+    xy = np.eye(3)[:2]
+    e3 = _set_at(ego, tw)
+    i3s = [_set_at(it, tw) for it in report.intruders]
+    eo = e3.project(xy).outline_2d(OUTLINE_SAMPLES)
+    ios = [i3.project(xy).outline_2d(OUTLINE_SAMPLES) for i3 in i3s]
     margin = (report.before if which == "before" else report.after).worst_margin
     if _is_3d(ax):
-        for o, c in ((eo, EGO_COLOR), (io, col)):
+        for n, o in enumerate([eo] + ios):
+            c = EGO_COLOR if n == 0 else _intruder_color(n - 1)
             ax.plot(o[:, 0], o[:, 1], np.full(len(o), tw), color=c, lw=2.4)
         return [Line2D([], [], color="k", lw=2.4, label=f"sets at worst t = {tw:.2f} s")]
-    ax.fill(eo[:, 0], eo[:, 1], color=EGO_COLOR, alpha=0.25, lw=0)
-    ax.fill(io[:, 0], io[:, 1], color=col, alpha=0.25, lw=0)
-    ax.plot(eo[:, 0], eo[:, 1], color=EGO_COLOR, lw=2.2)
-    ax.plot(io[:, 0], io[:, 1], color=col, lw=2.2)
-    grown = (e2 + _ball(2, sep)).outline_2d(OUTLINE_SAMPLES)
+    for n, o in enumerate([eo] + ios):
+        c = EGO_COLOR if n == 0 else _intruder_color(n - 1)
+        ax.fill(o[:, 0], o[:, 1], color=c, alpha=0.25, lw=0)
+        ax.plot(o[:, 0], o[:, 1], color=c, lw=2.2)
+    grown = (e3.project(xy) + _ball(2, sep)).outline_2d(OUTLINE_SAMPLES)
     ax.plot(grown[:, 0], grown[:, 1], color=EGO_COLOR, lw=1.4, ls=(0, (4, 2)))
     handles = [Patch(facecolor="0.6", alpha=0.5, edgecolor="k", label=f"sets at worst t = {tw:.2f} s"),
                Line2D([], [], color=EGO_COLOR, lw=1.4, ls=(0, (4, 2)),
                       label=f"ego set grown by separation {sep:g} m")]
+    i3 = i3s[j]
     if margin >= 0:
         a, b = e3.support_point(ell)[:2], i3.support_point(-ell)[:2]
         ax.annotate("", xy=b, xytext=a, arrowprops=dict(arrowstyle="<->", color="k", lw=1.2))
@@ -218,8 +226,9 @@ def _draw_worst(ax, report, which, ego):
                     fontsize=8, bbox=dict(boxstyle="round,pad=0.2", fc="w", ec="0.5", alpha=0.9))
     else:
         c = 0.5 * (e3.center + i3.center)[:2]
-        ax.annotate(f"overlap: distance - separation\n= {margin:.2f} m at t = {tw:.2f} s", c,
-                    xytext=(10, 10), textcoords="offset points", fontsize=8,
+        ax.annotate(f"sets overlap: distance - separation\n= {margin:.2f} m at t = {tw:.2f} s", c,
+                    xytext=(-60, 45), textcoords="offset points", fontsize=8,
+                    arrowprops=dict(arrowstyle="-", color=UNSAFE_COLOR, lw=0.8),
                     bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=UNSAFE_COLOR, alpha=0.9))
     return handles
 
@@ -246,6 +255,8 @@ def _equal_xy_3d(ax):
     ax.set_xlim(cx - half, cx + half)
     ax.set_ylim(cy - half, cy + half)
     ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.xaxis.set_major_locator(MaxNLocator(6, steps=[1, 2, 5, 10]))
+    ax.yaxis.set_major_locator(MaxNLocator(6, steps=[1, 2, 5, 10]))
 
 
 # --------------------------------------------------------------------------- margins, controls
@@ -266,8 +277,10 @@ def plot_margins(ax, report):
     ax.axhline(0.0, color="k", lw=1.2, label=f"separation {report.scenario.settings.separation:g} m (margin 0)")
     col = SAFE_COLOR if after.safe else UNSAFE_COLOR
     ax.plot([after.worst_time], [after.worst_margin], "o", ms=7, mfc="none", mec=col, mew=2)
+    right = after.worst_time > 0.6 * after.times[-1]
     ax.annotate(f"worst after: {_mm(after.worst_margin)}\nat t = {after.worst_time:.2f} s",
-                (after.worst_time, after.worst_margin), xytext=(12, 18), textcoords="offset points",
+                (after.worst_time, after.worst_margin), xytext=(-110 if right else 12, 18),
+                textcoords="offset points",
                 fontsize=8, color=col, arrowprops=dict(arrowstyle="-", color=col, lw=0.8),
                 bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
     ax.set_ylim(lo - pad, hi + pad)
@@ -276,7 +289,7 @@ def plot_margins(ax, report):
     ax.set_ylabel("margin = set distance - separation [m]")
     ax.set_title("Verified margin over [0, T] (fine grid, 3-D, independent of the solver)", fontsize=10)
     ax.grid(True, lw=0.4, alpha=0.5)
-    ax.legend(loc="lower right", fontsize=7.5, framealpha=0.85)
+    ax.legend(loc="lower left", fontsize=7.5, framealpha=0.85)
 
 
 def plot_controls(ax, report):
@@ -288,15 +301,15 @@ def plot_controls(ax, report):
     semi = np.sqrt(np.diag(ubar.shape))
     edges = np.arange(ctl.steps + 1) * ctl.dt
     step = lambda v: np.append(v, v[-1])  # noqa: E731
-    ax.step(edges, step(ctl.alpha), where="post", color="k", lw=2.2, label="alpha_k (U_k size / Ubar size)")
+    ax.step(edges, step(ctl.alpha), where="post", color="k", lw=2.2, zorder=4,
+            label="alpha_k (U_k size / Ubar size)")
     names = report.scenario.model.input_names
     units = ("N", "N m", "N m")
-    colors = ("#ff7f0e", "#2ca02c", "#9467bd")
     norm = (ctl.centers - ubar.center) / semi
     for i in range(ctl.m):
         unit = f" {units[i]}" if ctl.m == 3 else ""
         label = f"q_k {names[i]}: (q - cbar) / {semi[i]:.3g}{unit}"
-        ax.step(edges, step(norm[:, i]), where="post", color=colors[i % 3], lw=1.5, label=label)
+        ax.step(edges, step(norm[:, i]), where="post", color=CONTROL_COLORS[i % 3], lw=1.5, label=label)
     ax.axhline(0.0, color="0.5", lw=0.6)
     for v in (-1.0, 1.0):
         ax.axhline(v, color="0.5", lw=0.8, ls=":")
@@ -319,6 +332,7 @@ def _save(fig: Figure, path) -> Path:
     path = Path(path)
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)  # render with Agg whatever pyplot's backend is
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -373,14 +387,31 @@ def _design_title(report) -> str:
             f"{nl_txt};  design {tm.get('design', float('nan')):.2f} s, verify {tm.get('verify', float('nan')):.2f} s")
 
 
+def _tube_entries(tubes) -> list:
+    """(t0, ego ReachTube, [IntruderTube]) entries from `tubes`; also accepts FlightLog.tubes
+    entries (start, ControlTube, Plan), taking the Plan's ego_tube and intruder_tubes, and skips
+    entries without an ego ReachTube (a fallback plan)."""
+    out = []
+    for entry in tubes or ():
+        t0, ego, intr = entry
+        if not isinstance(ego, ReachTube):
+            ego, intr = getattr(intr, "ego_tube", None), getattr(intr, "intruder_tubes", ())
+        if isinstance(ego, ReachTube):
+            out.append((float(t0), ego, list(intr or ())))
+    return out
+
+
 def flight_figure(times, ego_positions, intruder_positions, tubes=None, separation: float = 1.0,
-                  path="flight.png", title: str | None = None, max_tubes: int = 3) -> Path:
+                  path="flight.png", title: str | None = None, max_tubes: int = 3,
+                  intruder_ids=None) -> Path:
     """The flown closed-loop encounter over the designed tubes, and the distance between vehicles.
 
     times (T,) s; ego_positions (T, 3) m; intruder_positions (J, T, 3) m (or (T, 3) for one);
     tubes: None or a list of (t0 s, ego ReachTube, [IntruderTube]) designed at t0 (receding
-    horizon); at most `max_tubes` of them, evenly spread, are drawn (outline every step, placed at
-    t0 + k dt). separation (m). Panels: (x, y, t) with the tubes, a top view, and the distance
+    horizon), or FlightLog.tubes as it is ((start, ControlTube, Plan)); at most `max_tubes` of them, evenly spread, are drawn (outline every step, placed at
+    t0 + k dt). separation (m). intruder_ids: the track ids of the rows of intruder_positions
+    (FlightLog.intruder_ids), used for labels and to colour each predicted tube like its flown
+    path (tubes are matched by IntruderTube.track_id; without ids, by order). Panels: (x, y, t) with the tubes, a top view, and the distance
     between the ego and each intruder over time with the separation line. Returns the path.
     """
     t = np.asarray(times, dtype=float)
@@ -391,23 +422,37 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     if ego.shape != (len(t), 3) or intr.shape[1:] != (len(t), 3):
         raise ValueError(f"flight_figure: expected times (T,), ego (T, 3), intruders (J, T, 3); got "
                          f"{t.shape}, {ego.shape}, {intr.shape}")
+    ids = [str(i) for i in intruder_ids] if intruder_ids is not None else [f"intruder {j + 1}"
+                                                                          for j in range(intr.shape[0])]
+    if len(ids) != intr.shape[0]:
+        raise ValueError(f"flight_figure: {len(ids)} intruder ids for {intr.shape[0]} intruder paths")
+
+    def tube_color(j: int, it) -> str:
+        name = getattr(it, "track_id", None)
+        return _intruder_color(ids.index(name) if intruder_ids is not None and name in ids else j)
     fig = Figure(figsize=(14, 10), layout="constrained")
     gs = fig.add_gridspec(2, 2, height_ratios=(1.35, 1.0))
     ax3 = fig.add_subplot(gs[0, 0], projection="3d")
     axt = fig.add_subplot(gs[0, 1])
     axd = fig.add_subplot(gs[1, :])
 
+    entries = _tube_entries(tubes)
+    # Tubes that start late in the flight would show only a sliver: prefer those with at least
+    # half their horizon inside it.
+    inside = [e for e in entries if e[0] + 0.5 * e[1].horizon <= t[-1] + 1e-9]
+    entries = inside or entries
     chosen = []
-    if tubes:
-        idx = np.unique(np.linspace(0, len(tubes) - 1, min(max_tubes, len(tubes))).round().astype(int))
-        chosen = [tubes[i] for i in idx]
+    if entries:
+        idx = np.unique(np.linspace(0, len(entries) - 1, min(max_tubes, len(entries))).round().astype(int))
+        chosen = [entries[i] for i in idx]
     handles = []
     for n, (t0, etube, itubes) in enumerate(chosen):
         dt, steps = etube.controls.dt, etube.controls.steps
         for ax in (ax3, axt):
-            _draw_tube(ax, etube, dt, steps, EGO_COLOR, t0=t0, fill=0.04, lw=0.6, alpha=0.55)
+            _draw_tube(ax, etube, dt, steps, EGO_COLOR, t0=t0, fill=0.04, lw=0.6, alpha=0.55, t_max=t[-1])
             for j, it in enumerate(itubes):
-                _draw_tube(ax, it, dt, steps, _intruder_color(j), t0=t0, fill=0.04, lw=0.6, alpha=0.55)
+                _draw_tube(ax, it, dt, steps, tube_color(j, it), t0=t0, fill=0.04, lw=0.6, alpha=0.55,
+                           t_max=t[-1])
     if chosen:
         starts = ", ".join(f"{c[0]:.1f}" for c in chosen)
         handles.append(Patch(facecolor=EGO_COLOR, alpha=0.3, label=f"designed ego tubes (t0 = {starts} s)"))
@@ -419,7 +464,7 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
             _draw_path(ax, t, intr[j, :, :2], _intruder_color(j), lw=2.4)
     handles.insert(0, Line2D([], [], color="k", lw=2.4, label="ego, flown"))
     for j in range(intr.shape[0]):
-        handles.insert(1 + j, Line2D([], [], color=_intruder_color(j), lw=2.4, label=f"intruder {j + 1}, flown"))
+        handles.insert(1 + j, Line2D([], [], color=_intruder_color(j), lw=2.4, label=f"{ids[j]}, flown"))
 
     dist = np.linalg.norm(intr - ego[None], axis=2)                   # (J, T)
     jmin, imin = np.unravel_index(np.argmin(dist), dist.shape)
@@ -444,7 +489,8 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     ax3.set_zlim(t[0], t[-1])
     ax3.view_init(elev=22, azim=-62)
     _equal_xy_3d(ax3)
-    ax3.set_title("Flown paths over the designed tubes, x-y over time", fontsize=10)
+    ax3.set_title("Flown paths over the designed tubes, x-y over time" if chosen else
+                  "Flown paths, x-y over time", fontsize=10)
     axt.set_xlabel("x [m]")
     axt.set_ylabel("y [m]")
     axt.set_aspect("equal", adjustable="datalim")
@@ -453,12 +499,12 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     axt.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
 
     for j in range(intr.shape[0]):
-        axd.plot(t, dist[j], color=_intruder_color(j), lw=2.0, label=f"|ego - intruder {j + 1}|")
+        axd.plot(t, dist[j], color=_intruder_color(j), lw=2.0, label=f"|ego - {ids[j]}|")
     axd.axhline(separation, color="k", lw=1.2, label=f"separation {separation:g} m")
     axd.axhspan(0.0, separation, color=UNSAFE_COLOR, alpha=0.07, lw=0)
     col = SAFE_COLOR if dmin >= separation else UNSAFE_COLOR
     axd.plot([tmin], [dmin], "o", ms=7, mfc="none", mec=col, mew=2)
-    axd.annotate(f"closest {dmin:.3f} m at t = {tmin:.2f} s", (tmin, dmin), xytext=(12, -22),
+    axd.annotate(f"closest {dmin:.3f} m at t = {tmin:.2f} s", (tmin, dmin), xytext=(12, 14),
                  textcoords="offset points", fontsize=8, color=col,
                  bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
     axd.set_xlim(t[0], t[-1])

@@ -103,13 +103,15 @@ def simulate(model, initial, controls, t, ls, extra=200, sub=40, seed=1):
     x = np.vstack([initial.center + gm / np.sqrt(np.sum(gm * g, axis=1, keepdims=True)),
                    initial.center + unit(rng, extra, model.n) @ f0.T])
     steps_cache = {}
-    for i, s0, s1 in sub_intervals(t, sub):
+    pieces = sub_intervals(t, sub)
+    to_go = expm(a_mat[None] * (t - np.array([s1 for _, _, s1 in pieces]))[:, None, None])
+    for (i, s0, s1), phi_to_go in zip(pieces, to_go):
         key = round(s1 - s0, 13)
         if key not in steps_cache:
             steps_cache[key] = zoh(a_mat, b_mat, s1 - s0)
         ph, gh = steps_cache[key]
         w = unit(rng, d + extra, model.m)
-        v = ls @ expm(a_mat * (t - s1)) @ gh @ fu               # (F' G' Phi' l)'
+        v = ls @ phi_to_go @ gh @ fu                            # (F' G' Phi(t - s1)' l)'
         nv = np.linalg.norm(v, axis=1, keepdims=True)
         w[:d] = np.where(nv > 0, v / np.where(nv > 0, nv, 1.0), w[:d])
         u = controls.centers[i] + controls.a[i] * w @ fu.T
@@ -254,10 +256,14 @@ def test_tight_external_ellipsoid_touches_along_l_and_holds_the_trajectories(nam
     assert outer.support(ell) == pytest.approx(pos_set.support(ell), rel=1e-9)
     dirs = unit(rng, 400, 3)
     assert np.all(outer.support(dirs) >= pos_set.support(dirs) - 1e-10 * np.abs(pos_set.support(dirs)).max())
-    # Trajectories (positions at t): the best one along ell and its opposite, then random ones.
-    x = simulate(model, initial, controls, t, np.stack([ell @ model.C, -ell @ model.C]), extra=300)
+    # Trajectories (positions at t): the best ones along ell, -ell and a perpendicular direction,
+    # then random ones.
+    perp = np.array([0.8, -0.6, 0.0])
+    x = simulate(model, initial, controls, t, np.stack([ell, -ell, perp]) @ model.C, extra=300)
     p = x @ model.C.T - outer.center
     norm2 = np.einsum("ki,ki->k", p, np.linalg.solve(outer.shape, p.T).T)
     assert np.all(norm2 <= 1.0 + 1e-6)
-    assert norm2[0] >= 1.0 - 1e-5          # the point along ell lies on the ellipsoid's boundary
-    assert norm2[1] < 1.0 - 1e-3           # the opposite side is not where it touches
+    # It touches at the extreme points along ell and -ell (the summands are symmetric), not
+    # elsewhere: the extreme point along a perpendicular direction is strictly inside.
+    assert norm2[0] >= 1.0 - 1e-5 and norm2[1] >= 1.0 - 1e-5
+    assert norm2[2] < 0.99

@@ -6,13 +6,16 @@ vehicle_file: ../vehicle.yaml
 # Ubar = E(center, diag(semi_axes^2)) over (dF [N, from hover thrust m g], tau_x [N m], tau_y [N m]).
 # The tube is open loop through a chain of four integrators (torque -> rate -> angle -> velocity
 # -> position): a constant torque tau moves the vehicle by g tau T^4 / (24 J) in T seconds,
-# 1.1e5 m per N m at T = 5 s for J = 2.3e-3 kg m^2. A torque bound of 3e-5 N m therefore gives
-# the ego about 3.3 m of lateral authority over the horizon: enough to clear the intruder, and a
-# tube that, held at Ubar, swallows it (the encounter is meaningful). Thrust: 0.1 N is 2 percent
-# of hover thrust, 1.25 m of vertical authority over 5 s.
+# 1.1e5 m per N m at T = 5 s for J = 2.3e-3 kg m^2. A torque bound of 6e-5 N m therefore gives
+# the ego about 6.7 m of lateral authority over the horizon: enough to clear the intruder with
+# room to spare in closed loop (at 3e-5 N m the design is safe but so tight that a 0.3 s track
+# delay makes the re-designs infeasible), and a tube that, held at Ubar, swallows the intruder
+# (the encounter is meaningful). At 1.2e-4 N m the tilts grow past the linearisation: the
+# nonlinear check measured 0.22 m of excursion outside the linear tube, against 0 at 6e-5.
+# Thrust: 0.1 N is 2 percent of hover thrust, 1.25 m of vertical authority over 5 s.
 control_bound:
   center: [0.0, 0.0, 0.0]
-  semi_axes: [0.1, 3.0e-5, 3.0e-5]
+  semi_axes: [0.1, 6.0e-5, 6.0e-5]
 ego:
   position: [-1.0, 0.5, 0.0]
   velocity: [0.2, 0.0, 0.0]

@@ -26,9 +26,11 @@ __all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for"]
 
 @dataclass(frozen=True)
 class FlightSettings:
-    """duration (s, default: the scenario's), physics_dt (s), rate (Hz, default: the scenario's),
-    plan_every (plan on every n-th estimate), avoid (run the avoider), seed, mpc settings,
-    drop (probability that an estimate is lost before the avoider sees it)."""
+    """duration (s, default: the scenario's), physics_dt (s), rate (Hz of estimates, default: the
+    scenario's), plan_every (plan on every n-th estimate tick), avoid (run the avoider), seed,
+    mpc settings. Faults: drop (probability that each message, the ego estimate and every track
+    independently, is lost before the avoider and MPC see it), track_delay (s: tracks arrive this
+    late, stamped when they were measured)."""
 
     duration: float | None = None
     physics_dt: float = 0.01
@@ -38,6 +40,7 @@ class FlightSettings:
     seed: int = 0
     mpc: MPCSettings = field(default_factory=MPCSettings)
     drop: float = 0.0
+    track_delay: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,49 +78,64 @@ def avoider_for(scenario: Scenario, **overrides) -> RecedingHorizonAvoider:
 
 def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
         on_step=None) -> FlightLog:
-    """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection)."""
+    """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection).
+
+    Clock in integer ticks of physics_dt. On an estimate tick the world measures the ego and the
+    tracks; each message survives with probability 1 - drop, tracks after track_delay. The
+    avoider plans on every plan_every-th estimate tick (its timer: also when the ego estimate was
+    lost, so timeouts show). The MPC recomputes on every estimate tick and on every step boundary
+    of the tube it flies, and its input is held until the next of those events, so a held input
+    never crosses into a step whose set it was not chosen for.
+    """
     rng = np.random.default_rng(settings.seed)
     world = World(scenario)
     dt = settings.physics_dt
     duration = scenario.simulation.duration if settings.duration is None else settings.duration
     rate = scenario.simulation.rate if settings.rate is None else settings.rate
-    period = int(round(1.0 / (rate * dt)))
-    step_len = int(round(scenario.settings.dt / dt))
+    period = max(1, int(round(1.0 / (rate * dt))))
+    step_len = max(1, int(round(scenario.settings.dt / dt)))
+    delay = int(round(settings.track_delay / dt))
     mpc = ControlSetMPC(scenario.model, scenario.control_bound, scenario.settings.dt, settings.mpc)
     if settings.avoid:
         avoider = avoider or avoider_for(scenario)
     bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
-    tube, start, u = (None, 0.0, np.zeros(3)) if settings.avoid else (bound, 0.0, np.zeros(3))
-    estimate = None
+    tube, start_tick = (None, 0) if settings.avoid else (bound, 0)
+    u = np.zeros(scenario.model.m)
+    estimate, next_mpc = None, 0
+    in_flight: list = []                       # (tick due, Track) for delayed tracks
     times, ego, intr, cmds, plans, tubes = [], [], [], [], [], []
-    n_steps = int(round(duration / dt))
-    for i in range(n_steps + 1):
+    for i in range(int(round(duration / dt)) + 1):
         t = i * dt
         if on_step is not None:
             on_step(world, t)
-        event = False
-        if i % period == 0:
-            estimate = world.ego_estimate(rng)
-            event = True
-            if settings.avoid and rng.uniform() >= settings.drop:
-                avoider.update_ego(estimate)
-                for tr in world.tracks(rng):
-                    avoider.update_track(tr)
-                if (i // period) % settings.plan_every == 0:
-                    plan: Plan = avoider.plan(t)
-                    plans.append((t, plan.level, plan.source, plan.verified_margin,
-                                  plan.design.solve_time if plan.design else 0.0))
-                    if plan.tube is not None:
-                        tube, start = plan.tube, plan.start
-                        tubes.append((start, tube, plan))
-            elif not settings.avoid:
-                start = t  # the bound tube, re-anchored so it never runs out
-        if tube is not None and not event:
-            event = ((i * dt - start) / scenario.settings.dt) % 1.0 < dt / scenario.settings.dt / 2 and \
-                    abs(round((t - start) / dt) % step_len) == 0
-        if event and estimate is not None:
-            hold = min(period * dt, dt * (step_len - (round((t - start) / dt) % step_len))) if tube is not None else period * dt
-            u = mpc.command(estimate.state, scenario.goal, tube, start, t, hold).u
+        measure = i % period == 0
+        if measure:
+            got = world.ego_estimate(rng)
+            if rng.uniform() >= settings.drop:
+                estimate = got
+                if settings.avoid:
+                    avoider.update_ego(got)
+            if not settings.avoid:
+                start_tick = i  # the bound tube, re-anchored so it never runs out
+            in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
+        if settings.avoid:
+            for due, tr in [x for x in in_flight if x[0] <= i]:
+                avoider.update_track(tr)
+            in_flight = [x for x in in_flight if x[0] > i]
+            if measure and (i // period) % settings.plan_every == 0:
+                plan: Plan = avoider.plan(t)
+                plans.append((t, plan.level, plan.source, plan.verified_margin,
+                              plan.design.solve_time if plan.design else 0.0))
+                if plan.tube is not None:
+                    tube, start_tick = plan.tube, int(round(plan.start / dt))
+                    tubes.append((plan.start, tube, plan))
+        boundary = tube is not None and i >= start_tick and (i - start_tick) % step_len == 0
+        if (measure or boundary or i >= next_mpc) and estimate is not None:
+            to_measure = period - i % period
+            to_boundary = step_len - (i - start_tick) % step_len if tube is not None else to_measure
+            hold = min(to_measure, to_boundary)
+            next_mpc = i + hold
+            u = mpc.command(estimate.state, scenario.goal, tube, start_tick * dt, t, hold * dt).u
         times.append(t)
         ego.append(world.ego_position)
         intr.append([it.position.copy() for it in world.intruders])

@@ -110,6 +110,14 @@ class ControlSetProgram:
         self.problem = cp.Problem(cp.Maximize(objective), cons)
         if not self.problem.is_dcp(dpp=True):
             raise AssertionError("control-set program must be DPP")
+        self._compile()
+
+    def _compile(self) -> None:
+        """Canonicalise now (cvxpy caches the DPP reduction), so the first real update costs a
+        re-solve like every later one instead of the compilation (~0.1 s)."""
+        for param in self.problem.parameters():
+            param.value = np.zeros(param.shape)
+        self.problem.get_problem_data(SOLVER)
 
     def _containment(self) -> list:
         if self.containment == "soc":

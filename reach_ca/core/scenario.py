@@ -10,7 +10,8 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
   separation: m                  dt: s                horizon: s (a multiple of dt)
   confidence: probability mass of every initial set (kappa^2 = chi2 quantile in the set's dimension)
   weights: {mu: {start, end} (linear over the steps) or a list of N numbers, smoothness}
-  design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes}
+  design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes, buffer (m),
+           constraint_phases, penalty}
   simulation: {duration, rate, position_noise, velocity_noise, seed}   (sim node and closed loop)
 
 Sigmas are one-standard-deviation values of a diagonal covariance; the initial set is the
@@ -101,7 +102,17 @@ def _mu(weights: dict, steps: int) -> tuple:
 
 
 def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -> Scenario:
-    """Parse a scenario mapping; errors name the key and what was expected."""
+    """Parse a scenario mapping; errors (InvalidInput) name the key and what was expected."""
+    try:
+        return _parse(data, base, source)
+    except InvalidInput:
+        raise
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise InvalidInput(f"scenario {source or '(mapping)'}: malformed value ({type(exc).__name__}: {exc}); "
+                           "see the schema in README.md, 'Scenario files'") from exc
+
+
+def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     if not isinstance(data, dict):
         raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
     known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
@@ -116,6 +127,8 @@ def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -
     else:
         vehicle = Vehicle.from_dict(_get(data, "vehicle", "scenario"))
     cb = _get(data, "control_bound", "scenario")
+    if not isinstance(cb, dict):
+        raise InvalidInput(f"control_bound: expected a mapping with center and semi_axes, got {cb!r}")
     center = as_vector(_get(cb, "center", "control_bound"), "control_bound.center", 3)
     semi = as_vector(_get(cb, "semi_axes", "control_bound"), "control_bound.semi_axes", 3)
     if np.any(semi <= 0):
@@ -127,7 +140,9 @@ def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -
     steps = int(round(horizon / dt))
     if abs(steps * dt - horizon) > 1e-9 * horizon:
         raise InvalidInput(f"horizon: expected a multiple of dt = {dt}, got {horizon}")
-    confidence = float(data.get("confidence", 0.997))
+    confidence = _number(data, "confidence", "scenario", 0.997)
+    if not 0 < confidence < 1:
+        raise InvalidInput(f"confidence: expected a probability in (0, 1), got {confidence}")
 
     ego = _get(data, "ego", "scenario")
     sig = _sigma(ego, "ego", ("position", "velocity", "attitude", "rate"))
@@ -152,18 +167,26 @@ def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -
     if not tracks:
         raise InvalidInput("scenario.intruders: expected at least one intruder")
 
-    weights = data.get("weights", {}) or {}
-    design = data.get("design", {}) or {}
+    weights = _section(data, "weights", ("mu", "smoothness"))
+    design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
+                                       "constraint_phases", "penalty"))
+    defaults = DesignSettings()
     settings = DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
-        mu=_mu(weights, steps), smoothness=float(weights.get("smoothness", 0.1)),
-        containment=str(design.get("containment", "soc")), directions=str(design.get("directions", "refine")),
-        refine_iterations=int(design.get("refine_iterations", 5)), nodes=int(design.get("nodes", 8)),
-        max_intruders=max(8, len(tracks)),
+        mu=_mu(weights, steps), smoothness=_number(weights, "smoothness", "weights", defaults.smoothness),
+        containment=str(design.get("containment", defaults.containment)),
+        directions=str(design.get("directions", defaults.directions)),
+        refine_iterations=int(_number(design, "refine_iterations", "design", defaults.refine_iterations)),
+        nodes=int(_number(design, "nodes", "design", defaults.nodes)),
+        buffer=_number(design, "buffer", "design", defaults.buffer),
+        constraint_phases=int(_number(design, "constraint_phases", "design", defaults.constraint_phases)),
+        penalty=_number(design, "penalty", "design", defaults.penalty),
+        max_intruders=max(defaults.max_intruders, len(tracks)),
     )
-    sim = data.get("simulation", {}) or {}
-    simulation = SimulationSettings(**{k: type(getattr(SimulationSettings, k))(v) for k, v in sim.items()
-                                       if k in SimulationSettings.__dataclass_fields__})
+    sim = _section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__))
+    sim_defaults = SimulationSettings()
+    simulation = SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
+                                       for k in sim})
     return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
                     ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source)
 
@@ -182,3 +205,25 @@ def load_scenario(path) -> Scenario:
     """Read and validate a scenario YAML file (see the module docstring for the schema)."""
     path = Path(path)
     return scenario_from_dict(_read_yaml(path), path.parent, str(path))
+
+
+def _section(data: dict, key: str, known: tuple) -> dict:
+    """An optional sub-mapping, with unknown keys refused (a typo must not pass silently)."""
+    sec = data.get(key) or {}
+    if not isinstance(sec, dict):
+        raise InvalidInput(f"{key}: expected a mapping with some of {sorted(known)}, got {sec!r}")
+    unknown = set(sec) - set(known)
+    if unknown:
+        raise InvalidInput(f"{key}: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    return sec
+
+
+def _number(sec: dict, key: str, where: str, default: float) -> float:
+    value = sec.get(key, default)
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{where}.{key}: expected a number, got {value!r}") from exc
+    if not np.isfinite(out):
+        raise InvalidInput(f"{where}.{key}: expected a finite number, got {value!r}")
+    return out

@@ -21,7 +21,8 @@ __all__ = ["IntruderState", "World", "EstimateNoise"]
 @dataclass
 class IntruderState:
     """A simulated intruder: position (3,) m, velocity (3,) m/s (world), and an optional
-    manoeuvre: from time `manoeuvre_start` (s) on it accelerates at `manoeuvre_accel` (3,) m/s^2."""
+    manoeuvre: from time `manoeuvre_start` (s) on it accelerates at `manoeuvre_accel` (3,) m/s^2.
+    `visible` False: it flies on but produces no track (a tracker that lost it)."""
 
     track_id: str
     position: np.ndarray
@@ -31,6 +32,7 @@ class IntruderState:
     beta: float = 1.0
     manoeuvre_start: float = float("inf")
     manoeuvre_accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    visible: bool = True
 
     def step(self, t: float, dt: float) -> None:
         acc = self.manoeuvre_accel if t >= self.manoeuvre_start else np.zeros(3)
@@ -100,4 +102,4 @@ class World:
         cov = np.diag([n.position**2] * 3 + [n.velocity**2] * 3)
         return [Track(it.track_id, self.t, it.position + rng.normal(size=3) * n.position,
                       it.velocity + rng.normal(size=3) * n.velocity, cov, it.model, it.accel_sigma, it.beta)
-                for it in self.intruders]
+                for it in self.intruders if it.visible]

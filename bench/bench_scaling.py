@@ -1,0 +1,121 @@
+#!/usr/bin/env python
+"""(c) How one update (`designer.design(...)`, directions='fixed') grows with the horizon's step
+count N and with the number of intruders J.
+
+Horizon: T = 5 s is kept (the head_on encounter is at t = 5 s), so dt = T / N: N = 10, 20, 40, 80
+means dt = 0.5, 0.25, 0.125, 0.0625 s. Intruders: the scenario's own, then J - 1 more that reach
+the same point at the same time from directions on a 45-degree cone about its approach (same
+speed, covariance and prediction model), J = 1, 2, 4, 8 at N = 20; and the point N = 40 with
+J = 4 (target: median <= 50 ms).
+
+Each configuration has its designer built once (its program canonicalised once, reported as
+'build', not in the update time); every update perturbs the ego initial set and every track by a
+few mm, predicts the intruders (untimed) and times `design`. Configurations are interleaved:
+every round runs each once, in a shuffled order.
+
+Correctness (asserted, exit 1 on failure): every design returns a finite objective and its
+planned margins honour the program (min planned margin >= buffer - shortfall - 1e-5 m).
+
+Run: .venv/bin/python bench/bench_scaling.py [--rounds 25] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
+from reach_ca import ControlSetDesigner, predict
+
+HORIZON = 5.0
+STEPS = (10, 20, 40, 80)
+INTRUDERS = (1, 2, 4, 8)
+POINT = (40, 4)
+POINT_TARGET_MS = 50.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rounds", type=int, default=25)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+
+    print("bench_scaling: update time against N (T = 5 s kept, dt = T/N) and the number of intruders")
+    print("env:", bl.environment())
+    sc = bl.load_head_on()
+    model = sc.model
+    base = bl.with_settings(sc.settings, directions="fixed")
+    ps = sc.prediction_settings()
+    configs = sorted({(n, 1) for n in STEPS} | {(20, j) for j in INTRUDERS} | {POINT})
+    tracks = {j: bl.converging_tracks(sc.tracks[0], j) for j in {c[1] for c in configs}}
+
+    designers, builds = {}, {}
+    for n, j in configs:
+        settings = bl.with_settings(base, steps=n, dt=HORIZON / n, mu=(), max_intruders=max(8, j))
+        t0 = time.perf_counter()
+        d = ControlSetDesigner(model, sc.control_bound, settings)
+        d.program(j)
+        builds[(n, j)] = time.perf_counter() - t0
+        designers[(n, j)] = d
+
+    def update(cfg):
+        d = designers[cfg]
+        s = d.settings
+        ego = bl.perturbed_ego(sc.ego_initial, rng)
+        intr = [predict(bl.perturbed_track(tr, rng), 0.0, s.dt, s.steps, ps) for tr in tracks[cfg[1]]]
+        design, elapsed = bl.timed(d.design, ego, intr)
+        if not np.isfinite(design.objective):
+            raise bl.CheckFailed(f"N={cfg[0]} J={cfg[1]}: objective {design.objective}")
+        floor = s.buffer - design.shortfall - 1e-5
+        if design.planned_margin.min() < floor:
+            raise bl.CheckFailed(f"N={cfg[0]} J={cfg[1]}: planned margin {design.planned_margin.min():.3e} m "
+                                 f"below buffer - shortfall = {floor + 1e-5:.3e} m")
+        return design, elapsed
+
+    times = {c: [] for c in configs}
+    last = {}
+    for rnd in range(args.warmup + args.rounds):
+        for idx in rng.permutation(len(configs)):
+            cfg = configs[idx]
+            last[cfg], elapsed = update(cfg)
+            if rnd >= args.warmup:
+                times[cfg].append(elapsed)
+    bl.check(True, f"all {len(configs) * (args.warmup + args.rounds)} designs finite, planned margins >= "
+                   f"buffer - shortfall")
+
+    med = {c: bl.stats_ms(v)[0] for c, v in times.items()}
+    print()
+    print(f"{'N':>4} {'dt s':>7} {'J':>3} {'rows':>5} {'median ms':>10} {'p90 ms':>8} {'build s':>8} "
+          f"{'shortfall m':>12} {'objective':>10}")
+    for cfg in configs:
+        n, j = cfg
+        d, des = designers[cfg], last[cfg]
+        rows = d.settings.constraint_phases * n * j
+        m, p90 = bl.stats_ms(times[cfg])
+        print(f"{n:>4} {d.settings.dt:>7.4f} {j:>3} {rows:>5} {m:>10.2f} {p90:>8.2f} {builds[cfg]:>8.2f} "
+              f"{des.shortfall:>12.2e} {des.objective:>10.4f}")
+    print(f"(rows = separation rows = constraint phases x N x J; {args.rounds} rounds, interleaved)")
+
+    print()
+    print("growth (ratio of medians; exponent = log2 of the ratio per doubling):")
+    for label, seq in (("N (J = 1)", [(n, 1) for n in STEPS]), ("J (N = 20)", [(20, j) for j in INTRUDERS])):
+        parts = []
+        for a, b in zip(seq, seq[1:]):
+            r = med[b] / med[a]
+            parts.append(f"{a[0] if label[0] == 'N' else a[1]}->{b[0] if label[0] == 'N' else b[1]}: "
+                         f"{r:.2f}x (exp {np.log2(r):.2f})")
+        total = med[seq[-1]] / med[seq[0]]
+        parts.append(f"overall {total:.2f}x for 8x (mean exp {np.log2(total) / 3:.2f})")
+        print(f"  {label:<11} " + "; ".join(parts))
+    pm = med[POINT]
+    bl.target(pm <= POINT_TARGET_MS, f"N = {POINT[0]}, {POINT[1]} intruders: median {pm:.2f} ms <= "
+                                     f"{POINT_TARGET_MS:.0f} ms (p90 {bl.stats_ms(times[POINT])[1]:.2f} ms)")
+
+
+if __name__ == "__main__":
+    bl.main_guard(main)

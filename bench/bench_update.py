@@ -1,0 +1,256 @@
+#!/usr/bin/env python
+"""(a) One receding-horizon update of the head_on scenario (N = 20, one intruder).
+
+Ours: a ControlSetDesigner built once (its DPP program canonicalised once); per update a new
+ego initial set and intruder track (centres shifted by a few mm, as a new odometry / track report
+gives), and `designer.design(...)` re-solves with the new numbers. Timed: the wall time of
+`designer.design(...)`, with directions='fixed' (the paper's nominal directions; the target) and,
+separately, directions='refine' (the alternation of MATH.md section 7).
+
+Baseline: the paper's formulation of the same program -- the S-procedure LMI containment with a
+multiplier lambda_k per step, the separation rows written densely over all of z (no position-
+offset variables), built as a FRESH cvxpy problem on every update (constants, no Parameters) and
+solved with Clarabel. Its numbers (nominal directions, affine support coefficients) come from
+the same core routines, and its timed wall time includes computing them, like ours. It is built
+in normalised control coordinates w = L^-1 (u - cbar), L L' = Mbar, as ours is: in raw physical
+units Clarabel fails on it (MATH.md section 6); the script shows that once, and what SCS returns
+there, outside the timing.
+
+Correctness (asserted, exit 1 on failure): on every update the baseline's optimum equals ours
+(objective to 1e-4 relative), and the baseline's a stays in [0, 1].
+Targets (reported only): ours median <= 10 ms and >= 20x faster than the fresh-LMI baseline.
+
+Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from collections import Counter
+
+import numpy as np
+
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
+import cvxpy as cp
+
+from reach_ca import ControlSetDesigner, predict
+from reach_ca.core.designer import support_along
+from reach_ca.core.reach import affine_support
+
+OBJ_RTOL = 1e-4
+SCS_LIMIT = 15.0  # s: SCS's own time limit for the raw-units attempt (it ran ~1-50 s here)
+
+
+# -- the baseline: the paper's program, fresh every update -------------------------------------
+
+def baseline_numbers(designer: ControlSetDesigner, ego, intruders):
+    """The same numbers ours pushes into its Parameters, from the core's public routines:
+    nominal directions (F, N, J, 3), the ego's affine support coefficients along them and the
+    intruders' nearest points. Returns (ells, mean (F, N, J, N, m) per physical q_i, spread
+    (F, N, J, N), rhs b (F, N, J) for the physical-q form with cbar folded in as in ours)."""
+    s, ubar = designer.settings, designer.ubar
+    ells = designer.nominal_directions(ego, intruders)
+    means, spreads, consts, nears = [], [], [], []
+    for f, (g, ks) in enumerate(zip(designer.geometries, designer.row_ks)):
+        aff = affine_support(g, ego, ubar.shape, ells[f] @ designer.C, ks)
+        means.append(aff.mean)
+        spreads.append(aff.spread)
+        consts.append(aff.const)
+        nears.append(np.stack([-support_along(t, -ells[f, :, j], g.phase, ks) for j, t in enumerate(intruders)],
+                              axis=1))
+    mean, spread, const, near = map(np.stack, (means, spreads, consts, nears))
+    rhs = near - s.separation - s.buffer - const          # for: mean . q + spread . a - slack <= rhs
+    return ells, mean, spread, rhs
+
+
+def baseline_problem(designer: ControlSetDesigner, mean, spread, rhs, raw_units: bool = False):
+    """The paper's Problem 3.3 with our objective, slack and constraint phases, as one fresh cvxpy
+    problem: LMI containment (multiplier lambda_k), dense separation rows. Normalised
+    coordinates z (u = cbar + L z) unless raw_units (then the variable is q in N and N m)."""
+    s, ubar = designer.settings, designer.ubar
+    f_count, steps, j_count, _, m = mean.shape
+    L = designer.L
+    x = cp.Variable((steps, m), name="q" if raw_units else "z")
+    a = cp.Variable(steps, name="a")
+    lam = cp.Variable(steps, nonneg=True, name="lambda")
+    slack = cp.Variable((f_count * steps, j_count), nonneg=True, name="slack")
+    worst = cp.Variable(nonneg=True, name="shortfall")
+    xvec = cp.vec(x, order="C")
+    cons = [a >= 0, a <= 1, slack <= worst]
+    for f in range(f_count):
+        for j in range(j_count):
+            if raw_units:
+                dense = mean[f, :, j].reshape(steps, steps * m)          # coefficients of q
+                b = rhs[f, :, j]
+            else:
+                dense = (mean[f, :, j] @ L).reshape(steps, steps * m)    # coefficients of z
+                b = rhs[f, :, j] - mean[f, :, j].reshape(steps, -1) @ np.tile(ubar.center, steps)
+            cons.append(dense @ xvec + spread[f, :, j] @ a - slack[f * steps:(f + 1) * steps, j] <= b)
+    # E(q_k, a_k^2 Mbar) in E(cbar, Mbar) as the paper's S-procedure LMI (in normalised
+    # coordinates Mbar = I and q_k - cbar = z_k); a_k >= 0 kept explicitly (MATH.md section 6).
+    eye = np.eye(m)
+    half = L if raw_units else eye                       # Mbar^(1/2): diagonal Mbar, so Cholesky = sqrt
+    shape = ubar.shape if raw_units else eye
+    for k in range(steps):
+        dk = cp.reshape(x[k] - (ubar.center if raw_units else 0.0), (m, 1), order="C")
+        block = cp.bmat([
+            [cp.reshape(1 - lam[k], (1, 1), order="C"), np.zeros((1, m)), dk.T],
+            [np.zeros((m, 1)), lam[k] * eye, a[k] * half],
+            [dk, a[k] * half, shape],
+        ])
+        cons.append(0.5 * (block + block.T) >> 0)
+    if raw_units:
+        w = np.diag(1.0 / np.sqrt(np.diag(ubar.shape)))
+        smooth = cp.norm((x[1:] - x[:-1]) @ w, "fro")
+    else:
+        smooth = cp.norm(x[1:] - x[:-1], "fro")
+    objective = (np.asarray(s.mu) @ a / steps - s.smoothness * smooth
+                 - s.penalty * (worst + cp.sum(slack) / (f_count * steps * j_count)))
+    return cp.Problem(cp.Maximize(objective), cons), x, a
+
+
+def baseline_update(designer, ego, intruders):
+    """One full baseline update; returns (objective, a, timings dict)."""
+    t0 = time.perf_counter()
+    _, mean, spread, rhs = baseline_numbers(designer, ego, intruders)
+    t1 = time.perf_counter()
+    prob, _, a = baseline_problem(designer, mean, spread, rhs)
+    t2 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # 'may be inaccurate': counted via the status
+        prob.solve(solver=cp.CLARABEL)
+    t3 = time.perf_counter()
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        raise bl.CheckFailed(f"baseline (normalised LMI, Clarabel) returned status {prob.status}")
+    return float(prob.value), np.asarray(a.value), {
+        "total": t3 - t0, "numbers": t1 - t0, "construct": t2 - t1, "solve": t3 - t2,
+        "clarabel": float(prob.solver_stats.solve_time or np.nan), "status": prob.status}
+
+
+def raw_units_attempt(designer, ego, intruders, reference: float) -> None:
+    """Once, untimed for the ratio: the baseline in raw physical units."""
+    _, mean, spread, rhs = baseline_numbers(designer, ego, intruders)
+    prob, _, _ = baseline_problem(designer, mean, spread, rhs, raw_units=True)
+    for solver, opts in ((cp.CLARABEL, {}), (cp.SCS, {"time_limit_secs": SCS_LIMIT})):
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=solver, **opts)
+            val = prob.value
+            rel = abs(val - reference) / max(1.0, abs(reference)) if val is not None and np.isfinite(val) else np.nan
+            print(f"  raw units, {solver}: status {prob.status}, objective {val}, "
+                  f"{time.perf_counter() - t0:.2f} s; relative difference from the normalised optimum {rel:.2e}"
+                  + ("  <- NOT the optimum (unusable)" if not rel <= OBJ_RTOL else ""))
+        except cp.error.SolverError as exc:
+            print(f"  raw units, {solver}: FAILED after {time.perf_counter() - t0:.2f} s "
+                  f"({str(exc).splitlines()[0][:100]})")
+
+
+# -- the run -------------------------------------------------------------------------------------
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=60)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-raw", action="store_true", help="skip the raw-units baseline attempt")
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+
+    print("bench_update: one receding-horizon update, head_on, one intruder")
+    print("env:", bl.environment())
+    sc = bl.load_head_on()
+    model = sc.model  # one model object: the grid-geometry cache is keyed by it
+    base = sc.settings
+    ps = sc.prediction_settings()
+    print(f"N = {base.steps}, dt = {base.dt} s, constraint phases = {base.constraint_phases}, "
+          f"nodes = {base.nodes}, containment (ours) = {base.containment}")
+    t0 = time.perf_counter()
+    ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
+            for mode in ("fixed", "refine")}
+    for d in ours.values():
+        d.program(1)
+    print(f"designers built once (both programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
+
+    def make_update():
+        ego = bl.perturbed_ego(sc.ego_initial, rng)
+        intr = [predict(bl.perturbed_track(tr, rng), 0.0, base.dt, base.steps, ps) for tr in sc.tracks]
+        return ego, intr
+
+    times = {"ours fixed": [], "ours refine": [], "baseline": []}
+    parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
+    ours_solve, gains, worst_rel, worst_a = [], [], 0.0, 0.0
+    statuses = Counter()
+    refine_solves = []
+    variants = list(times)
+    for rep in range(args.warmup + args.repeats):
+        ego, intr = make_update()
+        res = {}
+        for idx in rng.permutation(len(variants)):
+            name = variants[idx]
+            if name == "baseline":
+                res[name] = baseline_update(ours["fixed"], ego, intr)
+                dt_s = res[name][2]["total"]
+            else:
+                res[name], dt_s = bl.timed(ours[name.split()[1]].design, ego, intr)
+            if rep >= args.warmup:
+                times[name].append(dt_s)
+        fixed, refine = res["ours fixed"], res["ours refine"]
+        obj_b, a_b, tb = res["baseline"]
+        rel = abs(obj_b - fixed.objective) / max(1.0, abs(fixed.objective))
+        if not rel <= OBJ_RTOL:
+            raise bl.CheckFailed(f"update {rep}: baseline optimum {obj_b:.8f} != ours {fixed.objective:.8f} "
+                                 f"(relative {rel:.2e} > {OBJ_RTOL})")
+        if np.any(a_b < -1e-6) or np.any(a_b > 1 + 1e-6):
+            raise bl.CheckFailed(f"update {rep}: baseline a outside [0, 1]: {a_b.min():.3g}..{a_b.max():.3g}")
+        if not refine.objective >= fixed.objective - 1e-6 * max(1.0, abs(fixed.objective)):
+            raise bl.CheckFailed(f"update {rep}: refine objective {refine.objective} below fixed {fixed.objective}")
+        worst_rel = max(worst_rel, rel)
+        statuses[tb["status"]] += 1
+        worst_a = max(worst_a, float(np.max(np.abs(a_b - fixed.controls.a))))
+        if rep >= args.warmup:
+            for k in parts:
+                parts[k].append(tb[k])
+            ours_solve.append(fixed.solve_time)
+            gains.append(refine.refinement_gain)
+            refine_solves.append(refine.solutions)
+
+    n = args.repeats
+    bl.check(True, f"baseline optimum == ours on all {args.warmup + n} updates: worst relative objective "
+                   f"difference {worst_rel:.2e} (<= {OBJ_RTOL}); worst |a_baseline - a_ours| {worst_a:.2e}; "
+                   f"baseline Clarabel statuses {dict(statuses)}")
+    print(f"last update: objective {fixed.objective:.6f} (fixed), {refine.objective:.6f} (refine, "
+          f"median gain {np.median(gains):+.2e}, median {np.median(refine_solves):.0f} solves); "
+          f"shortfall {fixed.shortfall:.2e} m")
+    print()
+    print("wall time of one update (interleaved, shuffled order per update):")
+    for name in variants:
+        print(f"  {name:<12} {bl.fmt(times[name])}")
+    print("  baseline parts: " + ", ".join(f"{k} {bl.stats_ms(v)[0]:.2f}" for k, v in parts.items())
+          + " ms (medians; 'solve' = cvxpy canonicalisation + Clarabel, 'clarabel' = solver's own time)")
+    print(f"  ours fixed, program solve (cvxpy parameter update + Clarabel): median {bl.stats_ms(ours_solve)[0]:.2f} ms")
+    print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
+          "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
+    med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
+    paired = np.median(np.asarray(times["baseline"]) / np.asarray(times["ours fixed"]))
+    ratio = med["baseline"] / med["ours fixed"]
+    print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
+    print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
+          f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
+    bl.target(med["ours fixed"] <= 10.0, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 10 ms")
+    bl.target(ratio >= 20.0, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline (>= 20x)")
+
+    if not args.no_raw:
+        print()
+        print("the same baseline in raw physical units (q in N, N m; once, not timed for the ratio):")
+        ego, intr = make_update()
+        reference = ours["fixed"].design(ego, intr).objective
+        raw_units_attempt(ours["fixed"], ego, intr, reference)
+
+
+if __name__ == "__main__":
+    bl.main_guard(main)

@@ -1,0 +1,161 @@
+"""Shared helpers of the benchmarks in bench/ (not a benchmark itself: `make bench` runs only
+bench/*.py, and this package lives one folder down).
+
+Timing conventions (the machine has 2 shared cores and is noisy): every number is a median over
+repeats, with the 90th percentile beside it; the variants compared are interleaved repeat by
+repeat (in a shuffled order per repeat), so drifts in machine load hit all of them alike.
+Speed targets are reported ('TARGET MET' / 'TARGET MISSED' lines), never asserted; correctness
+checks raise `CheckFailed`, and `main_guard` turns that into a non-zero exit status.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+import traceback
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:  # run from a checkout without the editable install too
+    sys.path.insert(0, str(ROOT))
+
+HEAD_ON = ROOT / "config" / "scenarios" / "head_on.yaml"
+
+
+class CheckFailed(AssertionError):
+    """A correctness check of a benchmark failed (the script exits non-zero)."""
+
+
+def check(ok: bool, message: str) -> None:
+    if not ok:
+        raise CheckFailed(message)
+    print(f"CHECK OK: {message}")
+
+
+def main_guard(main) -> None:
+    """Run main(); exit 1 on a failed correctness check or an error, 0 otherwise (missed speed
+    targets included)."""
+    try:
+        main()
+    except CheckFailed as exc:
+        print(f"CHECK FAILED: {exc}", flush=True)
+        sys.exit(1)
+    except Exception:  # noqa: BLE001 - a crashed benchmark is a failed one
+        traceback.print_exc()
+        sys.exit(1)
+
+
+def environment() -> str:
+    import cvxpy
+    import scipy
+
+    parts = [f"python {platform.python_version()}", f"numpy {np.__version__}", f"scipy {scipy.__version__}",
+             f"cvxpy {cvxpy.__version__}"]
+    try:
+        import clarabel
+        parts.append(f"clarabel {clarabel.__version__}")
+    except Exception:  # noqa: BLE001
+        pass
+    parts.append(f"cores {os.cpu_count()}")
+    blas = {k: v for k, v in os.environ.items() if k.startswith("OPENBLAS")}
+    parts.append(f"OPENBLAS env: {blas or 'unset'}")
+    return ", ".join(parts)
+
+
+def stats_ms(seconds) -> tuple[float, float]:
+    """(median, p90) in ms of a list of durations in s."""
+    arr = np.asarray(seconds, dtype=float) * 1e3
+    return float(np.median(arr)), float(np.percentile(arr, 90))
+
+
+def fmt(seconds) -> str:
+    med, p90 = stats_ms(seconds)
+    return f"median {med:8.2f} ms  p90 {p90:8.2f} ms  (n={len(seconds)})"
+
+
+def target(ok: bool, text: str) -> None:
+    print(f"{'TARGET MET' if ok else 'TARGET MISSED'}: {text}")
+
+
+def timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
+
+
+def clear_geometry_cache() -> bool:
+    """Empty the core's grid-geometry cache (for a 'cold' measurement); False if not found."""
+    from reach_ca.core import reach
+
+    done = False
+    for name in ("_GEOMETRY_CACHE",):
+        cache = getattr(reach, name, None)
+        if isinstance(cache, dict):
+            cache.clear()
+            done = True
+    for name in ("_cached_geometry",):
+        fn = getattr(reach, name, None)
+        if hasattr(fn, "cache_clear"):
+            fn.cache_clear()
+            done = True
+    return done
+
+
+# -- scenario pieces ----------------------------------------------------------------------------
+
+def load_head_on():
+    from reach_ca import load_scenario
+
+    return load_scenario(HEAD_ON)
+
+
+def with_settings(settings, **changes):
+    return replace(settings, **changes)
+
+
+def perturbed_ego(ego, rng, position_mm: float = 3.0, velocity_mm_s: float = 1.0):
+    """The ego initial set after a new odometry: centre shifted by a few mm (and mm/s)."""
+    from reach_ca import Ellipsoid
+
+    c = np.array(ego.center, dtype=float)
+    c[0:3] += rng.normal(scale=position_mm * 1e-3, size=3)
+    c[3:6] += rng.normal(scale=velocity_mm_s * 1e-3, size=3)
+    return Ellipsoid(c, np.array(ego.shape))
+
+
+def perturbed_track(track, rng, position_mm: float = 3.0, velocity_mm_s: float = 1.0):
+    """A new report of the same track: centre shifted by a few mm (and mm/s)."""
+    return replace(track,
+                   position=np.asarray(track.position) + rng.normal(scale=position_mm * 1e-3, size=3),
+                   velocity=np.asarray(track.velocity) + rng.normal(scale=velocity_mm_s * 1e-3, size=3))
+
+
+def converging_tracks(base_track, count: int, meet=(0.0, 0.0, 0.0), cone_deg: float = 45.0):
+    """`count` intruder tracks: the scenario's own first, then intruders that reach the point
+    `meet` at the same time as it (t = 5 s for head_on), coming from directions on a cone of
+    half-angle `cone_deg` about its approach direction, spread evenly around it. Each keeps the
+    base track's speed, covariance and prediction model."""
+    p0 = np.asarray(base_track.position, dtype=float)
+    v0 = np.asarray(base_track.velocity, dtype=float)
+    meet = np.asarray(meet, dtype=float)
+    rel = p0 - meet
+    dist, speed = float(np.linalg.norm(rel)), float(np.linalg.norm(v0))
+    axis = rel / dist
+    # An orthonormal pair perpendicular to the approach axis.
+    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    tracks = [base_track]
+    cone = np.radians(cone_deg)
+    for j in range(1, count):
+        psi = 2 * np.pi * (j - 1) / max(count - 1, 1)
+        u = np.cos(cone) * axis + np.sin(cone) * (np.cos(psi) * e1 + np.sin(psi) * e2)
+        tracks.append(replace(base_track, track_id=f"{base_track.track_id}_c{j}",
+                              position=meet + dist * u, velocity=-speed * u))
+    return tracks

@@ -1,0 +1,413 @@
+"""The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
+
+A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (MATH.md section 9). All the
+numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube check
+live there; this node converts messages (reach_ca.nodes.convert), validates them at the boundary,
+and publishes what the core planned.
+
+Topics (relative names, so a namespace per vehicle works):
+  sub  odom               nav_msgs/Odometry   ego estimate (pose in world_frame, twist in body_frame)
+  sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
+  pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
+  pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
+  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
+
+Threading: the design takes ~0.1 s of CPU. It runs in one planner thread owned by this node, so
+the executor keeps taking messages while a design is running: every intruder message is ingested
+(none waits in a queue behind a design), and an ego estimate that arrives during a design replaces
+the one waiting (the stale work is dropped and counted, never queued). The planner always starts
+from the newest ego estimate and the newest message of every track. Because the planner is not an
+executor callback, this node also does not block other nodes that share its executor.
+
+Behaviour on bad, late or missing input (issue 4, items 1-3):
+- every message is validated (OdometryValidator); a rejection is counted by reason, logged
+  (throttled), never raised out of a callback; the last good state is kept until it is stale;
+- before the first valid ego odometry no control_set is published (diagnostics say why);
+- with no valid ego odometry for odom_timeout the core plans its declared fallback (hover-hold,
+  ERROR), which this node publishes on the plan_period watchdog;
+- a tube is published only if every number in it is finite (checked here, at the boundary, on
+  top of the core's own check).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import Counter
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from reach_ca.core.ellipsoid import EllipsoidSum
+from reach_ca.core.errors import InvalidInput
+from reach_ca.core.receding import Plan, RecedingHorizonAvoider
+from reach_ca.nodes.convert import (
+    OdometryValidator,
+    Rejected,
+    diagnostic_status,
+    odometry_to_ego,
+    odometry_to_track,
+    outline_markers,
+    shape_to_multiarray,
+    tube_to_joint_trajectory,
+)
+from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
+
+__all__ = ["AvoiderNode", "main", "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS",
+           "DIAGNOSTICS_QOS"]
+
+# Ego odometry: sensor data (best effort, keep last 1). A newer estimate supersedes an older one,
+# so a lost or dropped sample costs nothing and there is never a backlog of stale states; a
+# best-effort subscription also matches any publisher (reliable or not).
+ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+# Intruder tracks: reliable, keep last 20. One topic carries every track, one message per track:
+# keep-last-1 would let track B's message overwrite track A's in a burst, so the depth is the most
+# tracks expected per burst. Reliable, because each message is the only news of its track.
+INTRUDERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+# The tube: reliable, keep last 1, transient local. The newest tube is the only one that matters
+# (keep last 1: no stale tubes queue up at a slow consumer), it must arrive (reliable), and a
+# controller that starts or restarts late gets the newest one at once (transient local; it is
+# stamped, so the consumer sees its age). A volatile subscriber is compatible too.
+TUBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Mbar: published once at start and constant; latched (transient local) so late joiners get it.
+SHAPE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# RViz: RViz's default subscription is reliable/volatile; keep last 1 since only the newest
+# outlines are drawn (each array starts with DELETEALL).
+MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# /diagnostics: what diagnostic_updater and the aggregator use (reliable, depth 10).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+_LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
+_EGO_COLOR = (0.12, 0.47, 0.71)
+_INTRUDER_COLOR = (0.84, 0.15, 0.16)
+
+
+class NonFinite(InvalidInput):
+    """A number about to be published is not finite (never published)."""
+
+
+def _finite_or_raise(name: str, values) -> None:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise NonFinite(f"{name}: non-finite values; refusing to publish")
+
+
+class AvoiderNode(Node):
+    """See the module docstring. kwargs go to rclpy.node.Node (context=, parameter_overrides=, ...)."""
+
+    def __init__(self, node_name: str = "avoider", **kwargs):
+        super().__init__(node_name, **kwargs)
+        values, scenario = declare_with_scenario(self, AVOIDER)
+        self.config: AvoiderConfig = avoider_config(values, scenario)
+        cfg = self.config
+        self.model = cfg.vehicle.hover_model()
+        self.hover_thrust = cfg.vehicle.hover_thrust
+        # Builds the grid geometry and the one-intruder program before any message is taken.
+        self.core = RecedingHorizonAvoider(self.model, cfg.ubar, cfg.settings)
+        self._ego_validator = OdometryValidator(**cfg.validator)
+        self._track_validator = OdometryValidator(**cfg.validator)
+
+        self._lock = threading.Lock()          # guards the pending inputs and the counters
+        self._wake = threading.Event()
+        self._stopping = False
+        self._pending_ego = None
+        self._pending_tracks: dict = {}
+        self.rejected = {"odom": Counter(), "intruders": Counter()}
+        self.stats = Counter()                 # odometry_accepted, odometry_superseded, plans, ...
+        self.last_plan: Plan | None = None
+        self.last_tube_msg: JointTrajectory | None = None
+        self.last_diagnostics: DiagnosticStatus | None = None
+        self._last_ego_stamp: float | None = None
+        self._last_request = -math.inf
+
+        self._shape_pub = self.create_publisher(Float64MultiArray, "control_set/shape", SHAPE_QOS)
+        self._tube_pub = self.create_publisher(JointTrajectory, "control_set", TUBE_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, "~/tubes", MARKERS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.shape_msg = shape_to_multiarray(cfg.ubar.shape)
+        _finite_or_raise("control_set/shape", self.shape_msg.data)
+        self._shape_pub.publish(self.shape_msg)
+
+        self._planner = threading.Thread(target=self._planner_loop, name=f"{node_name}_planner", daemon=True)
+        self._planner.start()
+        # The intruders subscription is created first: when both topics are ready in one wait, the
+        # executor takes the tracks before the ego estimate that triggers the plan.
+        self.create_subscription(Odometry, "intruders", self._on_intruder, INTRUDERS_QOS)
+        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self._watchdog = self.create_timer(cfg.plan_period, self._on_watchdog)
+        install_validation(self, AVOIDER, lambda v: avoider_config(v, scenario), self._apply)
+        s = cfg.settings.design
+        self.get_logger().info(
+            f"avoider ready ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
+            f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
+            f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}")
+
+    # ------------------------------------------------------------------ parameters
+    def _apply(self, cfg: AvoiderConfig) -> None:
+        """A validated change of the run-time parameters (the read-only ones cannot change)."""
+        self.config = cfg
+        self.core.settings = cfg.settings
+        for v in (self._ego_validator, self._track_validator):
+            for key in ("max_future", "max_sigma_pos", "max_sigma_vel", "quat_tolerance"):
+                setattr(v, key, cfg.validator[key])
+        self.get_logger().info("parameters updated")
+
+    # ------------------------------------------------------------------ time
+    def now(self) -> float:
+        """This node's clock (s): ROS time, i.e. /clock when use_sim_time is set."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ inputs
+    def _reject(self, topic: str, exc: Exception) -> None:
+        reason = exc.reason if isinstance(exc, Rejected) else ("invalid" if isinstance(exc, InvalidInput)
+                                                               else "internal_error")
+        with self._lock:
+            self.rejected[topic][reason] += 1
+        detail = exc.detail if isinstance(exc, Rejected) else f"{type(exc).__name__}: {exc}"
+        self.get_logger().warning(f"{topic}: rejected ({reason}): {detail}", throttle_duration_sec=2.0)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            if msg.child_frame_id != self.config.body_frame:
+                raise Rejected("child_frame_id", f"ego odometry child_frame_id is {msg.child_frame_id!r}; expected "
+                                                 f"the body frame {self.config.body_frame!r}")
+            ego = odometry_to_ego(self._ego_validator.check(msg, self.now()))
+        except Exception as exc:  # noqa: BLE001 - nothing may escape a callback
+            self._reject("odom", exc)
+            return
+        with self._lock:
+            if self._pending_ego is not None:
+                self.stats["odometry_superseded"] += 1   # a newer estimate replaced one not yet planned on
+            self._pending_ego = ego
+            self._last_ego_stamp = ego.stamp
+            self.stats["odometry_accepted"] += 1
+        self.request_plan()
+
+    def _on_intruder(self, msg: Odometry) -> None:
+        cfg = self.config
+        try:
+            if msg.child_frame_id == cfg.body_frame:
+                raise Rejected("child_frame_id", f"intruder child_frame_id is the ego's body frame {cfg.body_frame!r}")
+            valid = self._track_validator.check(msg, self.now())
+            track = odometry_to_track(valid, model=cfg.track_model, accel_sigma=cfg.track_accel_sigma,
+                                      beta=cfg.track_beta)
+        except Exception as exc:  # noqa: BLE001
+            self._reject("intruders", exc)
+            return
+        with self._lock:
+            if track.track_id in self._pending_tracks:
+                self.stats["track_superseded"] += 1
+            self._pending_tracks[track.track_id] = track
+            self.stats["tracks_accepted"] += 1
+
+    def _on_watchdog(self) -> None:
+        """Plan when no odometry asked for a plan within plan_period (timeouts, fallback)."""
+        if self.now() - self._last_request >= 0.999 * self.config.plan_period:
+            self.request_plan(watchdog=True)
+
+    def request_plan(self, watchdog: bool = False) -> None:
+        self._last_request = self.now()
+        if watchdog:
+            self.stats["watchdog_plans"] += 1
+        self._wake.set()
+
+    # ------------------------------------------------------------------ planner thread
+    def _planner_loop(self) -> None:
+        while True:
+            self._wake.wait()
+            if self._stopping:
+                return
+            self._wake.clear()
+            try:
+                self.plan_once()
+            except Exception as exc:  # noqa: BLE001 - the planner must survive anything
+                if self._stopping:
+                    return
+                with self._lock:
+                    self.stats["planner_faults"] += 1
+                try:
+                    self.get_logger().error(f"planner fault: {type(exc).__name__}: {exc}", throttle_duration_sec=2.0)
+                    self._publish_fault(exc)
+                except Exception:  # noqa: BLE001 - e.g. the context is shutting down
+                    pass
+
+    def plan_once(self) -> Plan:
+        """Move the pending inputs into the core, plan at the current time, publish."""
+        with self._lock:
+            ego, self._pending_ego = self._pending_ego, None
+            tracks, self._pending_tracks = self._pending_tracks, {}
+        if ego is not None:
+            self.core.update_ego(ego)
+        for track in tracks.values():
+            self.core.update_track(track)
+        now = self.now()
+        plan = self.core.plan(now)
+        self._publish(plan, now)
+        return plan
+
+    # ------------------------------------------------------------------ outputs
+    def _publish(self, plan: Plan, now: float) -> None:
+        published = False
+        if plan.tube is not None:
+            tube = plan.tube
+            try:
+                _finite_or_raise("tube centers", tube.centers)
+                _finite_or_raise("tube alpha", tube.alpha)
+                _finite_or_raise("tube start", [plan.start])
+                msg = tube_to_joint_trajectory(tube, plan.start, self.hover_thrust, self.config.body_frame)
+                for p in msg.points:
+                    _finite_or_raise("control_set point", list(p.positions) + list(p.effort))
+            except InvalidInput as exc:
+                with self._lock:
+                    self.stats["refused_non_finite"] += 1
+                self.get_logger().error(f"not publishing the tube: {exc}")
+            else:
+                self._tube_pub.publish(msg)
+                self.last_tube_msg = msg
+                published = True
+        with self._lock:
+            self.stats["plans"] += 1
+            self.stats["tubes_published"] += int(published)
+        self.last_plan = plan
+        self._publish_diagnostics(plan, now, published)
+        if self.config.markers and self._marker_pub.get_subscription_count() > 0:
+            try:
+                self._marker_pub.publish(self._markers(plan))
+            except InvalidInput as exc:
+                self.get_logger().warning(f"not publishing markers: {exc}", throttle_duration_sec=5.0)
+
+    def _status_text(self, plan: Plan, published: bool) -> str:
+        if plan.tube is None:
+            return "no output: waiting for valid ego odometry"
+        if not published:
+            return "no output: the tube had non-finite numbers"
+        if plan.source == "fallback":
+            return "fallback: hover-hold"
+        if plan.source == "previous":
+            return "previous tube, shifted"
+        return "safe" if plan.check is not None and plan.check.safe else "unsafe"
+
+    def diagnostic_values(self, plan: Plan, now: float, published: bool) -> dict:
+        """The KeyValues of the /diagnostics status (an ordered dict, stable keys first)."""
+        cfg = self.config
+        design = plan.design
+        with self._lock:
+            rejected = {t: dict(c) for t, c in self.rejected.items()}
+            stats = dict(self.stats)
+            ego_stamp = self._last_ego_stamp
+        margin = plan.verified_margin
+        check = plan.check
+        values = {
+            "status": self._status_text(plan, published),
+            "level": plan.level,
+            "source": plan.source,
+            "tube start s": plan.start if published else "",
+            "solve time ms": 1e3 * design.solve_time if design is not None else "",
+            "refine time ms": 1e3 * design.refine_time if design is not None else "",
+            "update time ms": 1e3 * plan.update_time,
+            "verified margin m": margin if margin is not None and math.isfinite(margin) else "",
+            "separation m": cfg.settings.design.separation,
+            "tube inside bound": (check.inside_bound if check is not None else ""),
+            "tube containment": (check.containment if check is not None and math.isfinite(check.containment) else ""),
+            "tracks used": len(plan.tracks_used),
+            "tracks used ids": ", ".join(plan.tracks_used),
+            "tracks dropped": len(plan.tracks_dropped),
+        }
+        for tid, reason in sorted(plan.tracks_dropped.items()):
+            values[f"dropped {tid}"] = reason
+        for topic in ("odom", "intruders"):
+            values[f"rejected {topic}"] = sum(rejected[topic].values())
+            for reason, n in sorted(rejected[topic].items()):
+                values[f"rejected {topic} {reason}"] = n
+        values["last odometry age s"] = (now - ego_stamp) if ego_stamp is not None else ""
+        values["odometry accepted"] = stats.get("odometry_accepted", 0)
+        values["odometry superseded"] = stats.get("odometry_superseded", 0)
+        values["tracks accepted"] = stats.get("tracks_accepted", 0)
+        values["plans"] = stats.get("plans", 0)
+        values["tubes published"] = stats.get("tubes_published", 0)
+        values["planner faults"] = stats.get("planner_faults", 0)
+        return values
+
+    def _publish_diagnostics(self, plan: Plan, now: float, published: bool) -> None:
+        level = _LEVEL[plan.level] if published or plan.tube is None else DiagnosticStatus.ERROR
+        status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame, level,
+                                   plan.message, self.diagnostic_values(plan, now, published))
+        self._send_status(status, now)
+
+    def _publish_fault(self, exc: Exception) -> None:
+        status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame,
+                                   DiagnosticStatus.ERROR, f"planner fault: {type(exc).__name__}: {exc}",
+                                   {"status": "planner fault", "planner faults": self.stats["planner_faults"]})
+        self._send_status(status, self.now())
+
+    def _send_status(self, status: DiagnosticStatus, now: float) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self.last_diagnostics = status
+        self._diag_pub.publish(msg)
+
+    def _markers(self, plan: Plan) -> MarkerArray:
+        """x-y outlines of the ego's and every intruder's position set at t_k = k dt, k = 0..N,
+        each at the height of its set's centre, from the exact EllipsoidSum outlines."""
+        outlines = []
+        samples = self.config.marker_samples
+        if plan.ego_tube is not None:
+            steps = plan.ego_tube.controls.steps
+            ks = np.arange(steps + 1)
+            sets = [("ego", plan.ego_tube.stacked_sets(0.0, ks, self.model.C), _EGO_COLOR)]
+            for it in plan.intruder_tubes:
+                sets.append((f"intruder/{it.track_id}", it.stacked_sets(0.0, ks), _INTRUDER_COLOR))
+            for ns, (c, q, w), rgb in sets:
+                for k in ks:
+                    xy = EllipsoidSum(c[k], q[k], w[k]).project(np.eye(3)[:2]).outline_2d(samples)
+                    pts = np.column_stack([xy, np.full(len(xy), c[k][2])])
+                    fade = 1.0 - 0.7 * k / max(steps, 1)
+                    outlines.append((ns, int(k), pts, (*rgb, fade)))
+        return outline_markers(outlines, self.config.world_frame, plan.start)
+
+    # ------------------------------------------------------------------ teardown
+    def destroy_node(self):
+        self._stopping = True
+        self._wake.set()
+        if self._planner.is_alive() and threading.current_thread() is not self._planner:
+            self._planner.join(timeout=10.0)
+        return super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = AvoiderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidInput, ParameterException) as exc:
+        # A refused parameter or scenario at start: one clear line, not a traceback.
+        rclpy.logging.get_logger("avoider").fatal(f"cannot start: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""The `mpc` node: the downstream controller (the paper's step 2), flying to a goal inside U_k.
+
+A thin layer over reach_ca.core.mpc.ControlSetMPC: on a timer at `rate` (and at once when a new
+tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest published tube
+(not only its box), that best steers the ego toward `goal`, and sends it as `cmd`, held 1/rate s.
+
+  sub  odom               nav_msgs/Odometry                 ego estimate
+  sub  control_set        trajectory_msgs/JointTrajectory   the tube (decoded with Mbar)
+  sub  control_set/shape  std_msgs/Float64MultiArray        Mbar (latched)
+  pub  cmd                geometry_msgs/WrenchStamped       force.z thrust (N), torque x, y (N m), body
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   what it flies and why (1 Hz and on change)
+
+Without a usable tube (none yet, no Mbar yet, or the newest has run out) it holds hover
+(thrust m g, zero torque) and says so (log and diagnostics, WARN). With no valid odometry for
+odom_timeout it holds hover too (ERROR). `require_tube: false` flies inside the plain bound Ubar
+instead, i.e. without avoidance: the nominal encounter the tests compare against.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from reach_ca.core.control_tube import ControlTube
+from reach_ca.core.errors import InvalidInput
+from reach_ca.core.mpc import ControlSetMPC, MPCCommand
+from reach_ca.nodes.avoider import DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
+from reach_ca.nodes.convert import (
+    OdometryValidator,
+    Rejected,
+    diagnostic_status,
+    hover_inputs_to_wrench,
+    joint_trajectory_to_tube,
+    multiarray_to_shape,
+    odometry_to_ego,
+)
+from reach_ca.nodes.params import MPC, MpcConfig, declare_with_scenario, install_validation, mpc_config
+
+__all__ = ["MpcNode", "main", "CMD_QOS"]
+
+# Commands out: reliable, keep last 1 (the newest wrench is the one to apply; nothing stale queues).
+CMD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+
+_LEVEL = {"tracking": DiagnosticStatus.OK, "bound": DiagnosticStatus.OK, "nominal": DiagnosticStatus.WARN,
+          "hover": DiagnosticStatus.WARN, "no_odometry": DiagnosticStatus.ERROR}
+
+
+class MpcNode(Node):
+    """See the module docstring. kwargs go to rclpy.node.Node (context=, parameter_overrides=, ...)."""
+
+    def __init__(self, node_name: str = "mpc", **kwargs):
+        super().__init__(node_name, **kwargs)
+        values, scenario = declare_with_scenario(self, MPC)
+        self.config: MpcConfig = mpc_config(values, scenario)
+        cfg = self.config
+        self.model = cfg.vehicle.hover_model()
+        self.hover_thrust = cfg.vehicle.hover_thrust
+        self.controller = ControlSetMPC(self.model, cfg.ubar, cfg.dt, cfg.settings)
+        self._validator = OdometryValidator(**cfg.validator)
+        self.estimate = None                  # EgoEstimate of the newest valid odometry
+        self.shape: np.ndarray | None = None  # Mbar as received
+        self.tube: ControlTube | None = None  # the newest decoded tube
+        self.tube_start: float | None = None
+        self._undecoded: JointTrajectory | None = None
+        self.last_command: MPCCommand | None = None
+        self.last_cmd_stamp: float | None = None
+        self.status = "hover"
+        self.rejected = Counter()
+        self.stats = Counter()
+        self._last_diag_time = -math.inf
+        self._last_diag_status = None
+
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, "control_set/shape", self._on_shape, SHAPE_QOS)
+        self.create_subscription(JointTrajectory, "control_set", self._on_tube, TUBE_QOS)
+        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        # Created last: a `cmd` publisher in the graph means this node is ready to command.
+        self._cmd_pub = self.create_publisher(WrenchStamped, "cmd", CMD_QOS)
+        self._timer = self.create_timer(cfg.period, self.step) if cfg.use_timer else None
+        install_validation(self, MPC, lambda v: mpc_config(v, scenario), self._apply)
+        self.get_logger().info(
+            f"mpc ready: goal {cfg.goal.tolist()} m, {1 / cfg.period:g} Hz, horizon {cfg.settings.horizon} x "
+            f"{cfg.dt} s, require_tube {cfg.require_tube}")
+
+    def _apply(self, cfg: MpcConfig) -> None:
+        self.config = cfg
+        for key in ("max_future", "max_sigma_pos", "max_sigma_vel", "quat_tolerance"):
+            setattr(self._validator, key, cfg.validator[key])
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ inputs
+    def _count(self, what: str, exc: Exception) -> None:
+        reason = exc.reason if isinstance(exc, Rejected) else type(exc).__name__
+        self.rejected[f"{what} {reason}"] += 1
+        self.get_logger().warning(f"{what} rejected ({reason}): {exc}", throttle_duration_sec=2.0)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            if msg.child_frame_id != self.config.body_frame:
+                raise Rejected("child_frame_id", f"ego odometry child_frame_id is {msg.child_frame_id!r}; expected "
+                                                 f"{self.config.body_frame!r}")
+            self.estimate = odometry_to_ego(self._validator.check(msg, self.now()))
+            self.stats["odometry"] += 1
+        except Exception as exc:  # noqa: BLE001 - nothing may escape a callback
+            self._count("odom", exc)
+
+    def _on_shape(self, msg: Float64MultiArray) -> None:
+        try:
+            shape = multiarray_to_shape(msg)
+            mine = self.config.ubar.shape
+            if not np.allclose(shape, mine, rtol=1e-9, atol=1e-12 * np.abs(mine).max()):
+                raise Rejected("shape_invalid", f"Mbar {shape.tolist()} differs from this node's control bound "
+                                                f"{mine.tolist()}: the avoider and the mpc are configured for "
+                                                "different vehicles")
+        except Exception as exc:  # noqa: BLE001
+            self._count("control_set/shape", exc)
+            return
+        self.shape = shape
+        if self._undecoded is not None:
+            msg, self._undecoded = self._undecoded, None
+            self._on_tube(msg)
+
+    def _on_tube(self, msg: JointTrajectory) -> None:
+        if self.shape is None:
+            self._undecoded = msg       # decoded as soon as Mbar arrives
+            return
+        try:
+            start, tube = joint_trajectory_to_tube(msg, self.shape, self.hover_thrust)
+        except Exception as exc:  # noqa: BLE001
+            self._count("control_set", exc)
+            return
+        if abs(tube.dt - self.controller.dt) > 1e-9:
+            self.get_logger().info(f"tube dt {tube.dt} s differs from {self.controller.dt} s: rebuilding the MPC")
+            self.controller = ControlSetMPC(self.model, self.config.ubar, tube.dt, self.config.settings)
+        self.tube, self.tube_start = tube, start
+        self.stats["tubes"] += 1
+        if self.config.command_on_tube and self.config.use_timer:
+            self.step()
+
+    # ------------------------------------------------------------------ commanding
+    def step(self) -> MPCCommand:
+        """Compute and publish one command for now (s); returns it."""
+        cfg = self.config
+        now = self.now()
+        est = self.estimate
+        if est is None or now - est.stamp > cfg.odom_timeout:
+            age = "none yet" if est is None else f"{now - est.stamp:.2f} s old"
+            cmd = MPCCommand(np.zeros(3), None, "no_odometry",
+                             f"no valid ego odometry ({age}, odom_timeout {cfg.odom_timeout} s): holding hover")
+        elif not cfg.require_tube:
+            bound = ControlTube.constant(cfg.ubar, self.controller.dt, cfg.steps)
+            cmd = self._solve(est.state, bound, now, now)
+            cmd = MPCCommand(cmd.u, cmd.set_index, "bound" if cmd.status == "tracking" else cmd.status,
+                             "require_tube is false: flying inside the plain bound Ubar (no avoidance)",
+                             cmd.solve_time)
+        elif self.tube is None:
+            why = "no control-set tube received yet" if self.shape is not None or self._undecoded is None \
+                else "a tube arrived but no control_set/shape (Mbar) yet"
+            cmd = MPCCommand(np.zeros(3), None, "hover", f"{why}: holding hover thrust, level")
+        elif now > self.tube_start + self.tube.horizon:
+            cmd = MPCCommand(np.zeros(3), None, "hover",
+                             f"the newest tube ended {now - self.tube_start - self.tube.horizon:.2f} s ago: holding hover")
+        else:
+            cmd = self._solve(est.state, self.tube, self.tube_start, now)
+        if not np.all(np.isfinite(cmd.u)):
+            cmd = MPCCommand(np.zeros(3), None, "hover", "the MPC returned non-finite numbers: holding hover")
+        self._cmd_pub.publish(hover_inputs_to_wrench(cmd.u, self.hover_thrust, now, cfg.body_frame))
+        self.last_command, self.last_cmd_stamp = cmd, now
+        self.stats["commands"] += 1
+        if cmd.status != self.status:
+            log = self.get_logger().info if cmd.status in ("tracking", "bound") else self.get_logger().warning
+            log(cmd.message)
+        elif cmd.status in ("hover", "no_odometry"):
+            self.get_logger().warning(cmd.message, throttle_duration_sec=5.0)
+        self.status = cmd.status
+        self._diagnostics(cmd, now)
+        return cmd
+
+    def _solve(self, x0, tube: ControlTube, start: float, now: float) -> MPCCommand:
+        try:
+            return self.controller.command(x0, self.config.goal, tube, start, now, self.config.period)
+        except Exception as exc:  # noqa: BLE001 - the centre of U_k is always inside U_k
+            k = tube.index_at(now - start)
+            self.stats["mpc_faults"] += 1
+            return MPCCommand(tube.centers[k].copy(), k, "nominal", f"MPC fault ({type(exc).__name__}: {exc}): "
+                                                                     f"flying the centre of U_{k}")
+
+    def _diagnostics(self, cmd: MPCCommand, now: float) -> None:
+        if cmd.status == self._last_diag_status and now - self._last_diag_time < 1.0:
+            return
+        self._last_diag_status, self._last_diag_time = cmd.status, now
+        values = {
+            "status": cmd.status,
+            "set index": "" if cmd.set_index is None else cmd.set_index,
+            "solve time ms": 1e3 * cmd.solve_time,
+            "tube start s": "" if self.tube_start is None else self.tube_start,
+            "tube age s": "" if self.tube_start is None else now - self.tube_start,
+            "odometry age s": "" if self.estimate is None else now - self.estimate.stamp,
+            "goal distance m": "" if self.estimate is None else
+            float(np.linalg.norm(self.estimate.state[:3] - self.config.goal)),
+            "tubes received": self.stats["tubes"],
+            "commands": self.stats["commands"],
+        }
+        for k, n in sorted(self.rejected.items()):
+            values[f"rejected {k}"] = n
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [diagnostic_status(f"{self.get_name()}: command", self.config.body_frame,
+                                        _LEVEL.get(cmd.status, DiagnosticStatus.WARN), cmd.message, values)]
+        self._diag_pub.publish(msg)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MpcNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidInput, ParameterException) as exc:
+        rclpy.logging.get_logger("mpc").fatal(f"cannot start: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

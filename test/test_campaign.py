@@ -1,0 +1,198 @@
+"""The Monte Carlo campaign (reach_ca/campaign.py): sampler, geometry, statistics, end to end."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.stats import binomtest, norm
+
+from reach_ca import campaign as cm
+from reach_ca.core.closed_loop import FlightSettings, fly
+
+R = cm.RANGES
+
+
+# ------------------------------------------------------------------------ the sampler
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), index=st.integers(0, 10**6))
+def test_sampler_respects_the_documented_distribution(seed, index):
+    spec = cm.sample_encounter(seed, index)
+    assert R["ego_speed"][0] <= spec.ego_speed <= R["ego_speed"][1]
+    assert R["position_noise"][0] <= spec.position_noise <= R["position_noise"][1]
+    assert R["velocity_noise"][0] <= spec.velocity_noise <= R["velocity_noise"][1]
+    assert 1 <= len(spec.intruders) <= 3
+    s = cm.CampaignSettings()
+    for it in spec.intruders:
+        assert it.kind in cm.KINDS
+        assert R["speed"][0] <= it.speed <= R["speed"][1]
+        assert s.cpa_min <= it.cpa_time <= s.cpa_max
+        assert 0.0 <= it.miss <= R["miss_fraction"][1] * 1.0
+        assert 0.0 <= it.miss_angle <= 360.0
+        assert -180.0 < it.course <= 180.0
+        c = abs(it.course)
+        if it.kind == "head_on":
+            assert R["head_on_course"][0] - 1e-9 <= c <= 180.0 and it.climb == 0.0
+        elif it.kind == "crossing":
+            assert R["crossing_course"][0] <= c <= R["crossing_course"][1] and it.climb == 0.0
+        elif it.kind == "overtaking":
+            assert c <= R["overtaking_course"][1] and it.climb == 0.0
+            assert abs(it.speed - spec.ego_speed) >= R["overtaking_speed_difference"]
+        else:
+            assert R["vertical_climb"][0] <= abs(it.climb) <= R["vertical_climb"][1]
+        # Start-range rule, against the straight ego path it is decided on.
+        assert np.linalg.norm(cm._straight_start(it, spec.ego_speed)) >= R["start_range_separations"]
+
+
+def test_sampler_is_reproducible_and_independent_of_order():
+    a = [cm.sample_encounter(7, i) for i in range(20)]
+    b = [cm.sample_encounter(7, i) for i in reversed(range(20))][::-1]
+    assert a == b
+    assert cm.sample_encounter(7, 3) != cm.sample_encounter(8, 3)
+
+
+def test_sampler_mixture_proportions():
+    specs = [cm.sample_encounter(1, i) for i in range(2000)]
+    counts = np.bincount([len(s.intruders) for s in specs], minlength=4)[1:] / len(specs)
+    assert np.allclose(counts, cm.COUNT_PROBS, atol=0.04)
+    kinds = [it.kind for s in specs for it in s.intruders]
+    # The start-range rule redraws some overtakers (slow closers start close), so only roughly.
+    for k, p in zip(cm.KINDS, cm.KIND_PROBS):
+        assert abs(kinds.count(k) / len(kinds) - p) < 0.06, k
+    # Nominal conflicts (miss < separation) in most encounters: at least one in well over half.
+    conflict = np.mean([any(it.miss < 1.0 for it in s.intruders) for s in specs])
+    assert conflict > 0.7
+
+
+# ------------------------------------------------------------------------ geometry
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 10**6), speed=st.floats(0.1, 0.3))
+def test_placement_puts_the_closest_approach_at_the_drawn_time_and_miss(seed, speed):
+    spec = cm.sample_encounter(seed, 0)
+    times = np.linspace(0.0, 12.0, 4801)
+    ego = np.outer(times, [speed, 0.0, 0.0])        # a straight ego path
+    placed = cm.place_intruders(spec, times, ego)
+    for it, p in zip(spec.intruders, placed):
+        traj = np.asarray(p["position"]) + np.outer(times, p["velocity"])
+        d, k = cm.segment_min_distance(traj - ego)
+        assert d == pytest.approx(it.miss, abs=1e-6)
+        # Constant relative velocity: the closest time is exactly cpa_time.
+        rel_v = np.asarray(p["velocity"]) - [speed, 0.0, 0.0]
+        rel_0 = np.asarray(p["position"])
+        t_star = -rel_0 @ rel_v / (rel_v @ rel_v)
+        assert t_star == pytest.approx(it.cpa_time, abs=1e-6)
+        assert np.linalg.norm(p["velocity"]) == pytest.approx(it.speed)
+
+
+def test_segment_min_distance_against_dense_sampling():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        pts = rng.normal(size=(6, 3))
+        d, _ = cm.segment_min_distance(pts)
+        s = np.linspace(0, 1, 20001)[:, None]
+        dense = np.concatenate([a + s * (b - a) for a, b in zip(pts[:-1], pts[1:])])
+        assert d == pytest.approx(np.linalg.norm(dense, axis=1).min(), abs=1e-7)
+        assert d <= np.linalg.norm(pts, axis=1).min() + 1e-15
+
+
+def test_nominal_shortcut_equals_a_nominal_flight_of_the_final_scenario():
+    """The campaign flies the nominal ego once (intruders placed afterwards); that must be the
+    same as fly(avoid=False) on the final scenario, which is what 'flown nominal' means."""
+    s = cm.CampaignSettings()
+    base = cm._base_dict("")
+    spec = cm.sample_encounter(0, 1)
+    duration = 4.0
+    fs = FlightSettings(duration=duration, physics_dt=s.physics_dt, rate=s.rate, seed=spec.flight_seed, avoid=False)
+    probe = fly(cm.scenario_for(spec, [cm._PLACEHOLDER], *base, duration, s), fs)
+    placed = cm.place_intruders(spec, probe.times, probe.ego)
+    intr = cm._nominal_intruders(placed, probe.times, s.physics_dt)
+    real = fly(cm.scenario_for(spec, placed, *base, duration, s), fs)
+    assert np.array_equal(real.ego, probe.ego)
+    assert np.allclose(real.intruders, intr, atol=1e-12)
+
+
+# ------------------------------------------------------------------------ statistics
+
+def test_katz_risk_ratio_by_hand():
+    r = cm.risk_ratio_katz(10, 100, 40, 100)
+    se = math.sqrt(1 / 10 - 1 / 100 + 1 / 40 - 1 / 100)
+    z = norm.ppf(0.975)
+    assert r["ratio"] == pytest.approx(0.25)
+    assert r["low"] == pytest.approx(0.25 * math.exp(-z * se))
+    assert r["high"] == pytest.approx(0.25 * math.exp(z * se))
+    assert r["low"] == pytest.approx(0.13248, abs=1e-4) and r["high"] == pytest.approx(0.47179, abs=1e-4)
+    assert not r["corrected"]
+
+
+def test_katz_with_zero_mitigated_violations_uses_haldane_correction():
+    r = cm.risk_ratio_katz(0, 200, 120, 200)
+    rr = (0.5 / 201) / (120.5 / 201)
+    se = math.sqrt(1 / 0.5 - 1 / 201 + 1 / 120.5 - 1 / 201)
+    z = norm.ppf(0.975)
+    assert r["ratio"] == 0.0 and r["corrected"]
+    assert r["corrected_ratio"] == pytest.approx(rr)
+    assert r["low"] == pytest.approx(rr * math.exp(-z * se))
+    assert r["high"] == pytest.approx(rr * math.exp(z * se))
+    assert cm.risk_ratio_katz(0, 10, 0, 10)["low"] is None
+
+
+@pytest.mark.parametrize("k,n", [(0, 1), (0, 30), (0, 3000), (1, 50), (7, 40), (40, 40), (13, 1000)])
+def test_clopper_pearson_against_scipy(k, n):
+    lo, hi = cm.clopper_pearson(k, n)
+    ci = binomtest(k, n).proportion_ci(0.95, method="exact")
+    assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)
+    up = binomtest(k, n, alternative="less").proportion_ci(0.95, method="exact").high
+    assert cm.clopper_pearson_upper(k, n) == pytest.approx(up, rel=1e-9)
+    if k == 0:
+        assert cm.clopper_pearson_upper(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
+    assert cm.clopper_pearson_upper(0, 3000) < 1e-3  # the issue's target is reachable at n = 3000
+
+
+def test_paired_bootstrap_ratio():
+    rng = np.random.default_rng(0)
+    nom = (rng.uniform(size=400) < 0.6).astype(int)
+    mit = nom * (rng.uniform(size=400) < 0.2)
+    b = cm.paired_bootstrap_ratio(mit, nom, resamples=1000, seed=1)
+    point = mit.sum() / nom.sum()
+    assert b["low"] < point < b["high"]
+    assert b == cm.paired_bootstrap_ratio(mit, nom, resamples=1000, seed=1)
+    z = cm.paired_bootstrap_ratio(np.zeros(50), np.ones(50), resamples=100)
+    assert z["low"] == z["high"] == 0.0 and "note" in z
+
+
+# ------------------------------------------------------------------------ end to end
+
+def test_small_campaign_end_to_end(tmp_path, capsys):
+    # Cheaper than the real settings (2 Hz plans, short tails) so the test stays quick; the
+    # code path is the same.
+    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8)
+    rows, summary = cm.campaign(4, 11, 1, tmp_path, s, progress=True)
+    assert "4/4" in capsys.readouterr().err
+    assert {p.name for p in tmp_path.iterdir()} == {"encounters.csv", "summary.json", "summary.png"}
+    with open(tmp_path / "encounters.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 4 and list(table[0]) == cm.CSV_COLUMNS
+    assert all(r["error"] == "" for r in table)
+    js = json.loads((tmp_path / "summary.json").read_text())
+    assert js["flown"] == 4 and js["errors"] == 0
+    for r in rows:
+        assert r["nominal_violation"] == int(r["nominal_min_distance"] < 1.0)
+        assert r["mitigated_violation"] == int(r["mitigated_min_distance"] < 1.0)
+        assert r["plans"] == r["plans_ok"] + r["plans_warn"] + r["plans_error"]
+        # The nominal minimum is close to the smallest drawn miss (the ego path is placed exactly).
+        misses = [it.miss for it in cm.sample_encounter(11, r["index"]).intruders]
+        assert r["nominal_min_distance"] == pytest.approx(min(misses), abs=0.02)
+    assert js["nominal_violations"]["count"] == sum(r["nominal_violation"] for r in rows)
+    assert (tmp_path / "summary.png").stat().st_size > 10_000
+    assert "timing" in cm.format_summary(summary)
+
+
+def test_cli_registers_the_command_and_rejects_bad_options(tmp_path, capsys):
+    from reach_ca.cli import main
+    assert main(["campaign", "--encounters", "0"]) == 2
+    assert main(["campaign", "--cpa-min", "5", "--cpa-max", "4", "--out", str(tmp_path)]) == 2
+    assert "cpa-max" in capsys.readouterr().err
