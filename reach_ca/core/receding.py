@@ -132,6 +132,7 @@ class RecedingHorizonAvoider:
         self.tracks: dict[str, Track] = {}
         self.last: Plan | None = None
         self._last_design: tuple | None = None      # (start, track ids, Design)
+        self._last_good: Plan | None = None         # the newest designed tube that passed its check
 
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:
@@ -149,6 +150,8 @@ class RecedingHorizonAvoider:
         plan = _with_time(plan, time.perf_counter() - t0)
         if plan.tube is not None:
             self.last = plan
+            if plan.source in ("designed", "bound") and plan.check is not None and plan.check.safe:
+                self._last_good = plan
         return plan
 
     def _plan(self, now: float) -> Plan:
@@ -250,9 +253,11 @@ class RecedingHorizonAvoider:
         return None if self._last_design is None else self._last_design[2]
 
     def _previous_or_fallback(self, now: float, start: float, why: str, dropped: dict) -> Plan:
-        """The previous tube shifted to `start` while enough of it is left (WARN), else the fallback."""
-        prev = self.last
-        if prev is not None and prev.tube is not None and prev.source in ("designed", "previous", "bound"):
+        """The newest tube that passed its check, shifted to `start`, while enough of it is left
+        (WARN); else the fallback. Always shifted from that tube itself, never from a shifted
+        copy, so the steps left are real steps of a checked design."""
+        prev = self._last_good
+        if prev is not None:
             k = self._elapsed_steps(start, prev.start)
             left = prev.tube.steps - k
             if left >= self.settings.min_previous_steps:

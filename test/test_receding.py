@@ -1,0 +1,151 @@
+"""The avoider's loop without ROS (reach_ca.core.receding): what it plans when inputs are
+missing, late or wrong, and when the solver fails (issue 4, items 2 and 3)."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reach_ca.core.closed_loop import avoider_for
+from reach_ca.core.errors import SolverFailure
+from reach_ca.core.scenario import load_scenario
+from reach_ca.core.tracks import EgoEstimate, Track
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(SCENARIOS / "head_on.yaml")
+
+
+def ego_at(scenario, stamp, shift=0.0):
+    x = scenario.ego_initial.center.copy()
+    x[0] += 0.2 * stamp + shift
+    return EgoEstimate(stamp, x, np.diag(np.r_[[1e-4] * 3, [2.5e-5] * 3, [1e-8] * 2, [4e-10] * 2]))
+
+
+def track_at(scenario, stamp, track_id="intruder_1", position=None):
+    tr = scenario.tracks[0]
+    p = tr.position + tr.velocity * stamp if position is None else np.asarray(position, float)
+    return Track(track_id, stamp, p, tr.velocity, np.diag([4e-4] * 3 + [2.5e-5] * 3))
+
+
+@pytest.fixture
+def avoider(scenario):
+    return avoider_for(scenario, deadline=10.0)
+
+
+def test_nothing_before_the_first_ego_estimate(avoider, scenario):
+    avoider.update_track(track_at(scenario, 0.0))
+    plan = avoider.plan(0.0)
+    assert plan.tube is None and plan.level == "ERROR" and "no valid ego odometry" in plan.message
+
+
+def test_safe_design_is_checked_independently(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    plan = avoider.plan(0.0)
+    assert plan.source == "designed" and plan.level == "OK"
+    assert plan.check.finite and plan.check.inside_bound and plan.check.separation.safe
+    assert plan.verified_margin >= 0 and "safe" in plan.message
+    assert np.all(np.isfinite(plan.tube.centers)) and np.all(np.isfinite(plan.tube.alpha))
+
+
+def test_no_intruder_gives_the_bound(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 0.0))
+    plan = avoider.plan(0.0)
+    assert plan.source == "bound" and plan.level == "OK"
+    assert np.allclose(plan.tube.alpha, 1.0) and np.allclose(plan.tube.centers, scenario.control_bound.center)
+
+
+def test_odometry_timeout_gives_the_fallback(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    avoider.plan(0.0)
+    plan = avoider.plan(0.6)   # odom_timeout is 0.5 s
+    assert plan.source == "fallback" and plan.level == "ERROR"
+    assert "odometry is 0.60 s old" in plan.message
+    assert np.allclose(plan.tube.alpha, 0.0) and np.allclose(plan.tube.centers, 0.0)
+
+
+def test_stale_track_is_dropped_with_its_reason(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 1.2))
+    avoider.update_track(track_at(scenario, 0.0))      # 1.2 s old, track_timeout 1 s
+    plan = avoider.plan(1.2)
+    assert plan.source == "bound"
+    assert "stale" in plan.tracks_dropped["intruder_1"] and "dropped 1 track" in plan.message
+
+
+def test_old_track_is_predicted_forward(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 0.5))
+    avoider.update_track(track_at(scenario, 0.2))
+    plan = avoider.plan(0.5)
+    assert plan.source == "designed"
+    assert plan.intruder_tubes[0].offset == pytest.approx(0.3)
+
+
+def test_far_track_is_out_of_range(scenario):
+    avoider = avoider_for(scenario, deadline=10.0, max_track_range=5.0)
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0, "far", position=[40.0, 0.0, 0.0]))
+    plan = avoider.plan(0.0)
+    assert plan.source == "bound" and "out of range" in plan.tracks_dropped["far"]
+
+
+def test_infeasible_encounter_is_flagged_with_what_binds():
+    scenario = load_scenario(SCENARIOS / "infeasible.yaml")
+    avoider = avoider_for(scenario, deadline=10.0)
+    avoider.update_ego(ego_at(scenario, 0.0))
+    tr = scenario.tracks[0]
+    avoider.update_track(Track(tr.track_id, 0.0, tr.position, tr.velocity, tr.covariance))
+    plan = avoider.plan(0.0)
+    assert plan.source == "designed" and plan.level == "ERROR"
+    assert plan.verified_margin < 0 and not plan.check.safe
+    assert "UNSAFE" in plan.message and tr.track_id in plan.message and "binds at t+" in plan.message
+
+
+def test_solver_failure_flies_the_previous_tube_then_the_fallback(avoider, scenario, monkeypatch):
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    first = avoider.plan(0.0)
+    assert first.source == "designed"
+
+    def fail(*args, **kwargs):
+        raise SolverFailure("CLARABEL returned status 'user_limit' (expected optimal)")
+    monkeypatch.setattr(avoider.designer, "design", fail)
+    dt = scenario.settings.dt
+    # 2 steps later: the previous tube shifted by 2 steps, WARN.
+    avoider.update_ego(ego_at(scenario, 2 * dt))
+    avoider.update_track(track_at(scenario, 2 * dt))
+    plan = avoider.plan(2 * dt)
+    assert plan.source == "previous" and plan.level == "WARN" and "shifted by 2 steps" in plan.message
+    assert plan.start == pytest.approx(2 * dt)
+    assert np.allclose(plan.tube.centers[:-2], first.tube.centers[2:])
+    assert np.allclose(plan.tube.alpha[:-2], first.tube.alpha[2:]) and np.allclose(plan.tube.alpha[-2:], 0)
+    # Once fewer than min_previous_steps (4) of the first tube are left: the fallback, ERROR.
+    t = (scenario.settings.steps - 3) * dt
+    avoider.update_ego(ego_at(scenario, t))
+    avoider.update_track(track_at(scenario, t))
+    plan = avoider.plan(t)
+    assert plan.source == "fallback" and plan.level == "ERROR" and "no usable previous tube" in plan.message
+
+
+def test_a_tiny_deadline_never_returns_an_unchecked_tube(scenario):
+    avoider = avoider_for(scenario, deadline=1e-4)
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    plan = avoider.plan(0.0)
+    assert plan.source in ("designed", "fallback")
+    if plan.source == "designed":
+        assert plan.check is not None
+    else:
+        assert plan.level == "ERROR" and "deadline" in plan.message
+
+
+def test_settings_are_validated(scenario):
+    with pytest.raises(ValueError, match="track_timeout"):
+        avoider_for(scenario, track_timeout=-1.0)
+    with pytest.raises(ValueError, match="confidence"):
+        avoider_for(scenario, confidence=1.5)
