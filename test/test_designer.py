@@ -102,12 +102,10 @@ def test_diverging_is_safe_with_larger_sets_than_its_head_on_twin():
     assert div.alpha.sum() > head.alpha.sum()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (config drift): diverging.yaml says it differs from head_on.yaml only in the intruder's "
-    "velocity so the figures compare directly, but head_on.yaml's torque bound is now 6e-5 N m "
-    "against diverging.yaml's 3e-5 N m; the head_on design's sum of alpha (15.11) then exceeds "
-    "diverging's (14.76), the opposite of the paper's Fig. 3 claim."))
 def test_diverging_and_head_on_files_compare_directly(head_on):
+    """diverging.yaml says it differs from head_on.yaml only in the intruder's velocity, so the
+    two designs compare directly (the paper's Figs. 2 and 3): hold the files to that, and to the
+    claim that the diverging sets are larger."""
     data = _diverging_or_skip()
     ours = yaml.safe_load(HEAD_ON.read_text())
     for d in (data, ours):
@@ -146,8 +144,12 @@ def _match_times(report_times, times):
 def test_verifier_looks_between_the_grid_points():
     """Constraints at t_k only (constraint_phases = 1) and no buffer: the plan meets every row,
     the verifier agrees at every t_k (it can only find a better direction than the program's),
-    and it finds the tube too close between two grid points, so the design is unsafe."""
-    scenario = load_scenario(HEAD_ON)
+    and it finds the tube too close between two grid points, so the design is unsafe.
+    The torque bound is pinned at 3e-5 N m (head_on.yaml's first value; measured dip -1.4 mm)
+    so the test does not move with the scenario file's tuning."""
+    data = yaml.safe_load(HEAD_ON.read_text())
+    data["control_bound"]["semi_axes"] = [0.1, 3.0e-5, 3.0e-5]
+    scenario = scenario_from_dict(data, SCENARIOS)
     settings = dataclasses.replace(scenario.settings, constraint_phases=1, buffer=0.0)
     designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
     intruders = reach_ca.predict_intruders(scenario)
@@ -164,8 +166,8 @@ def test_verifier_looks_between_the_grid_points():
         np.isclose((rep.times / settings.dt) % 1.0, 1.0, atol=1e-9)
     assert np.any(~on_grid)
     assert rep.margins[on_grid].min() >= -1e-7
-    assert rep.margins[~on_grid].min() < -1e-4    # the dip between grid points
-    assert not rep.safe and rep.worst_margin < -1e-4
+    assert rep.margins[~on_grid].min() < -5e-4    # the dip between grid points
+    assert not rep.safe and rep.worst_margin < -5e-4
     k = rep.worst_time / settings.dt
     assert abs(k - round(k)) > 0.05
 
@@ -182,6 +184,9 @@ def test_verifier_matches_planned_margins_on_all_rows(head_on):
     assert np.all(verified >= d.planned_margin[..., 0] - 1e-9)
     assert np.all(verified <= d.planned_margin[..., 0] + 1e-4)
     assert d.planned_margin.min() >= head_on.scenario.settings.buffer - 1e-7
+    # binding: the (time, intruder) of the smallest planned margin
+    f, r, j = np.unravel_index(np.argmin(d.planned_margin), d.planned_margin.shape)
+    assert d.binding == (pytest.approx(times[f, r]), j)
 
 
 @pytest.mark.parametrize("which", ["worst", "grid", "early", "late"])
@@ -276,6 +281,24 @@ def sampled_excursion(tube, times, positions, dirs):
     return out
 
 
+def refined_excursion(tube, t, x, seed=0):
+    """max over unit l of l'x - rho(l | position set at t) for one point x: a sphere of
+    directions, then halving caps around the best one (a lower bound that converges)."""
+    rng = np.random.default_rng(seed)
+    pos = tube.set_at(t, tube.model.C)
+    dirs = fibonacci_sphere(3000)
+    vals = dirs @ x - pos.support(dirs)
+    best_l, best = dirs[int(np.argmax(vals))], vals.max()
+    radius = 0.1
+    for _ in range(16):
+        cand = cap(rng, best_l, radius, 400)
+        vals = cand @ x - pos.support(cand)
+        if vals.max() > best:
+            best, best_l = vals.max(), cand[int(np.argmax(vals))]
+        radius *= 0.5
+    return best
+
+
 def test_designed_tube_holds_the_nonlinear_flights(head_on):
     nl = head_on.nonlinear
     assert nl.max_excursion < 0.01
@@ -299,7 +322,9 @@ def test_nonlinear_check_has_teeth_too_small_initial_set(head_on):
     assert nl.max_excursion > 0.02
     mine = sampled_excursion(measured, nl.times, nl.positions, fibonacci_sphere(3000))
     assert np.all(nl.excursion >= np.maximum(mine, 0.0) - 1e-9)
-    assert nl.max_excursion == pytest.approx(mine.max(), rel=1e-3)
+    s_i, t_i = np.unravel_index(np.argmax(nl.excursion), nl.excursion.shape)
+    exact = refined_excursion(measured, nl.times[t_i], nl.positions[s_i, t_i])
+    assert nl.max_excursion == pytest.approx(exact, rel=1e-6)
     # the same flights against the tube they came from stay inside (up to the 1 cm tolerance)
     assert check_nonlinear(scenario.vehicle, flown, samples=16).max_excursion < 0.01
 

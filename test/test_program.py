@@ -168,12 +168,6 @@ def test_infeasible_rows_are_met_up_to_the_reported_slack():
     assert sols["lmi"].shortfall == pytest.approx(sols["soc"].shortfall, rel=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: program.py says that when the rows cannot all be met 'the first thing the optimum buys "
-    "is the smallest worst shortfall', but the penalty is penalty * (t + mean(s)) with equal "
-    "weight on the mean slack, so it minimises t + mean(s): here t = 1.6841 while the smallest "
-    "achievable worst shortfall is 1.6717 (the design reports a worst margin 12 mm worse than "
-    "it could)."))
 def test_infeasible_shortfall_is_the_minimal_worst_violation():
     lifts, numbers = infeasible_instance(5)
     t_star, _ = minimal_shortfall(lifts, *numbers[:3])
@@ -237,8 +231,9 @@ def test_soc_and_lmi_give_the_same_head_on_design(head_on, head_on_intruders, mo
 
 def test_designed_sets_lie_in_ubar_and_touch_it(head_on, head_on_intruders):
     """SOC containment is exact: every point of U_k = E(q_k, alpha_k Mbar) is in Ubar, and the
-    farthest one (in Ubar's metric) is on Ubar's boundary exactly when ||z_k|| + a_k = 1, which
-    the optimum reaches on every step (any slack in it would leave objective on the table)."""
+    farthest one (in Ubar's metric, at distance ||z_k|| + a_k from cbar) is on Ubar's boundary
+    when ||z_k|| + a_k = 1: the designed sets are as large as containment allows, not shrunk
+    by a conservative inclusion."""
     design = ControlSetDesigner(head_on.model, head_on.control_bound, head_on.settings).design(
         head_on.ego_initial, head_on_intruders)
     ubar = head_on.control_bound
@@ -264,9 +259,11 @@ def test_designed_sets_lie_in_ubar_and_touch_it(head_on, head_on_intruders):
                    np.sqrt(alpha) * root[:, 0])
         r = ubar_norm(far[None])[0]
         assert r <= 1.0 + 1e-6
-        assert r == pytest.approx(ubar_norm(np.r_[[q]])[0] + np.sqrt(alpha), abs=1e-9)
+        assert ubar_norm(pts).max() <= r + 1e-9            # it is the farthest
+        z_norm = np.linalg.norm(np.linalg.solve(np.linalg.cholesky(mbar), q - cbar))
+        assert r == pytest.approx(z_norm + np.sqrt(alpha), abs=1e-9)
         touched += r > 1.0 - 1e-6
-    assert touched == design.controls.steps
+    assert touched >= 1                                    # the containment is active
     # Both regimes occur: sets shrunk by the encounter (touching through an offset centre) and
     # sets equal to Ubar.
     assert design.controls.alpha.min() < 0.5

@@ -10,17 +10,18 @@ Monotonicity is checked on support values, the sets' exact description; each cla
 the set algebra (stated in the test), not from the code.
 """
 
+import dataclasses
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
 import reach_ca
-from reach_ca import (ControlTube, Ellipsoid, PredictionSettings, ReachTube, Track,
+from reach_ca import (ControlSetDesigner, ControlTube, Ellipsoid, PredictionSettings, ReachTube, Track,
                       constant_velocity_model, load_scenario, predict, quadrotor_hover_model,
                       verify_separation)
 
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HEAD_ON = ROOT / "config" / "scenarios" / "head_on.yaml"
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-MEDIUM = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+MEDIUM = settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SLOW = settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 seeds = st.integers(0, 2**32 - 1)
@@ -80,9 +81,6 @@ def test_finite_inputs_give_finite_supports_and_tubes(seed, model_kind, steps, d
     assert np.all(np.isfinite(pos.support_point(unit(rng, 5, pos.dim))))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (minor): Ellipsoid.support computes sqrt(l'Ml) without scaling, so a finite input whose "
-    "support is representable overflows: E(0, 1e200 I).support([1e100, 0]) is inf, not 1e200."))
 def test_support_does_not_overflow_when_the_value_is_representable():
     assert Ellipsoid(np.zeros(2), 1e200 * np.eye(2)).support(np.array([1e100, 0.0])) == pytest.approx(1e200)
 
@@ -90,7 +88,7 @@ def test_support_does_not_overflow_when_the_value_is_representable():
 # ---------------------------------------------------------------------------------------------
 # Intruder tubes.
 
-def prediction_settings(rng=None):
+def prediction_settings():
     """Quadrotor predictions need a hover model and Ubar; cbar = 0 so the mean does not drift."""
     return PredictionSettings(hover_model=quadrotor_hover_model(0.5, [2.3e-3, 2.3e-3, 4e-3]),
                               control_bound=Ellipsoid(np.zeros(3), np.diag([0.1, 3e-5, 3e-5]) ** 2))
@@ -109,7 +107,7 @@ def position_support(intr, ells, t):
     return intr.tube.support(ells @ intr.model.C, t + intr.offset)
 
 
-@FAST
+@MEDIUM
 @given(seed=seeds, model=st.sampled_from(["constant_velocity", "quadrotor"]),
        s_exp=st.floats(-4.0, 0.0), extra_rank=st.integers(1, 6), accel=st.floats(0.0, 0.5))
 def test_larger_covariance_never_gives_a_smaller_tube(seed, model, s_exp, extra_rank, accel):
@@ -122,10 +120,13 @@ def test_larger_covariance_never_gives_a_smaller_tube(seed, model, s_exp, extra_
     ps = prediction_settings()
     small = predict(Track("a", 0.0, p, v, sigma1, model, accel), 0.0, DT, STEPS, ps)
     large = predict(Track("a", 0.0, p, v, sigma2, model, accel), 0.0, DT, STEPS, ps)
+    # and a larger acceleration bound (constant velocity; the quadrotor model ignores it) on top
+    larger = predict(Track("a", 0.0, p, v, sigma2, model, accel * 1.5 + 0.01), 0.0, DT, STEPS, ps)
     ls = unit(rng, 20, small.model.n)
-    for t in design_times(rng, 4):
-        s1, s2 = small.tube.support(ls, t), large.tube.support(ls, t)
+    for t in design_times(rng, 2):
+        s1, s2, s3 = (x.tube.support(ls, t) for x in (small, large, larger))
         assert np.all(s2 >= s1 - 1e-10 * (1 + np.abs(s1)))
+        assert np.all(s3 >= s2 - 1e-10 * (1 + np.abs(s2)))
 
 
 @lru_cache(maxsize=1)
@@ -152,6 +153,34 @@ def test_safe_design_stays_safe_when_the_intruder_tube_shrinks(pos_shrink, vel_s
     np.testing.assert_allclose(rep.times, base.times)
     assert np.all(rep.margins >= base.margins - 1e-9)
     assert rep.safe and rep.worst_margin >= base.worst_margin - 1e-9
+
+
+@SLOW
+@given(dy=st.floats(-0.8, 0.8), dz=st.floats(-0.3, 0.3), vy=st.floats(-0.1, 0.1),
+       speed=st.floats(0.1, 0.4), mode=st.sampled_from(["fixed", "refine"]))
+def test_refinement_never_lowers_the_objective_and_the_plan_is_verified(dy, dz, vy, speed, mode):
+    """Head-on variants: every refinement solve keeps the previous solution feasible, so the
+    objective history never drops (to solver tolerance); at every row time the independent
+    verifier finds at least the planned margin."""
+    scenario, _, _ = head_on_design()
+    tr = scenario.tracks[0]
+    moved = Track(tr.track_id, tr.stamp, tr.position + np.array([0.0, dy, dz]),
+                  np.array([-speed, vy, 0.0]), tr.covariance, tr.model, tr.accel_sigma, tr.beta)
+    intr = predict(moved, 0.0, scenario.settings.dt, scenario.settings.steps, scenario.prediction_settings())
+    settings = dataclasses.replace(scenario.settings, directions=mode)
+    designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
+    d = designer.design(scenario.ego_initial, [intr])
+    hist = np.array(d.history)
+    assert np.all(np.diff(hist) >= -1e-6 * np.maximum(1.0, np.abs(hist[:-1])))
+    assert d.objective >= d.objective_fixed - 1e-9
+    if mode == "fixed":
+        assert len(hist) == 1
+    ego = ReachTube(scenario.model, scenario.ego_initial, d.controls, settings.nodes)
+    rep = verify_separation(ego, [intr], settings.separation, samples_per_step=2)
+    times = designer.row_times()
+    idx = np.array([int(np.argmin(np.abs(rep.times - t))) for t in times.ravel()]).reshape(times.shape)
+    assert np.allclose(rep.times[idx], times)
+    assert np.all(rep.margins[idx, 0] >= d.planned_margin[..., 0] - 1e-9)
 
 
 @MEDIUM

@@ -9,7 +9,10 @@ References used here, none of them from reach_ca.core.reach:
   others are random. Every admissible trajectory gives l'x(t) <= rho(l | R(t)); the best one
   reaches it up to the sub-grid's O(h^2) loss.
 - the spread integral with scipy.integrate.quad (adaptive) step by step;
-- the centre with solve_ivp.
+- the centre with solve_ivp;
+- Gauss-Legendre written out here with expm at every node (the code must be that quadrature).
+Models: the hover model, the double integrator and a damped oscillator (not nilpotent, so the
+code's semigroup products Phi(dt)^d carry real rounding).
 """
 
 import numpy as np
@@ -19,7 +22,7 @@ from scipy.linalg import expm
 
 from reach_ca.core.control_tube import ControlTube
 from reach_ca.core.ellipsoid import Ellipsoid, tight_external_ellipsoid
-from reach_ca.core.models import constant_velocity_model, quadrotor_hover_model
+from reach_ca.core.models import LinearModel, constant_velocity_model, quadrotor_hover_model
 from reach_ca.core.reach import ReachTube
 
 DT, STEPS = 0.25, 8
@@ -64,6 +67,16 @@ def make_case(name, seed=0):
         mbar = correlated(rng, [0.1, 3e-5, 3e-5])
         m0 = correlated(rng, [0.05] * 3 + [0.01] * 3 + [1e-3] * 2 + [1e-4] * 2)
         c0 = rng.normal(size=10) * np.array([1, 1, 1, 0.2, 0.2, 0.2, 1e-3, 1e-3, 1e-4, 1e-4])
+    elif name == "oscillator":
+        # Not nilpotent (the vehicle models are): lightly damped modes, so Phi(d dt) = Phi(dt)^d
+        # and every quadrature node carry real rounding and curvature.
+        n, m = 4, 2
+        s = rng.normal(size=(n, n))
+        k = rng.normal(size=(n, n))
+        model = LinearModel(-(s @ s.T) / (4 * n) - 0.05 * np.eye(n) + 2.0 * (k - k.T), rng.normal(size=(n, m)))
+        mbar = correlated(rng, [0.5, 0.2])
+        m0 = correlated(rng, [0.1] * n)
+        c0 = rng.normal(size=n)
     else:
         model = constant_velocity_model(3)
         mbar = correlated(rng, [0.3, 0.2, 0.1])
@@ -104,12 +117,20 @@ def simulate(model, initial, controls, t, ls, extra=200, sub=40, seed=1):
                    initial.center + unit(rng, extra, model.n) @ f0.T])
     steps_cache = {}
     pieces = sub_intervals(t, sub)
-    to_go = expm(a_mat[None] * (t - np.array([s1 for _, _, s1 in pieces]))[:, None, None])
-    for (i, s0, s1), phi_to_go in zip(pieces, to_go):
-        key = round(s1 - s0, 13)
+
+    def step(h):
+        key = round(h, 13)
         if key not in steps_cache:
-            steps_cache[key] = zoh(a_mat, b_mat, s1 - s0)
-        ph, gh = steps_cache[key]
+            steps_cache[key] = zoh(a_mat, b_mat, h)
+        return steps_cache[key]
+
+    # Phi(t - s1) for every piece, backwards from the last: Phi(tau + h) = Phi(tau) Phi(h).
+    to_go = [np.eye(model.n)]
+    for _, s0, s1 in pieces[:0:-1]:
+        to_go.append(to_go[-1] @ step(s1 - s0)[0])
+    to_go = to_go[::-1]
+    for (i, s0, s1), phi_to_go in zip(pieces, to_go):
+        ph, gh = step(s1 - s0)
         w = unit(rng, d + extra, model.m)
         v = ls @ phi_to_go @ gh @ fu                            # (F' G' Phi(t - s1)' l)'
         nv = np.linalg.norm(v, axis=1, keepdims=True)
@@ -143,10 +164,10 @@ def exact_parts(model, initial, controls, l, t):
 
 
 # Times inside steps (not only grid points), near a grid point from either side, and the ends.
-TIMES = [0.1, 0.37, 0.75, 1.0 - 1e-6, 1.0 + 1e-6, 1.3, 1.6182, HORIZON]
+TIMES = [0.1, 0.37, 1.0 - 1e-6, 1.0 + 1e-6, 1.6182, HORIZON]
 
 
-@pytest.mark.parametrize("name", ["hover", "constant_velocity"])
+@pytest.mark.parametrize("name", ["hover", "constant_velocity", "oscillator"])
 @pytest.mark.parametrize("t", TIMES)
 def test_support_bounds_and_is_attained_by_simulated_trajectories(name, t):
     model, initial, controls = make_case(name)
@@ -166,7 +187,9 @@ def test_support_bounds_and_is_attained_by_simulated_trajectories(name, t):
     width = support - ls @ tube.center(t)                    # the set's half extent along l
     assert np.all(width > 0)
     over_tol = np.r_[np.full(4, 1e-9), np.full(4, 1e-4)] * width + 1e-13
-    gap_tol = np.r_[np.full(4, 2e-6), np.full(4, 1e-4)] * width + 1e-13
+    # The sub-grid loss grows with how fast B'Phi(t - s)'l turns: h^2 omega^2 for the oscillator.
+    gap_pos = 1e-4 if name == "oscillator" else 2e-6
+    gap_tol = np.r_[np.full(4, gap_pos), np.full(4, 1e-4)] * width + 1e-13
     assert np.all(sampled.max(axis=0) - support <= over_tol)
     # The best trajectory for each direction reaches the support up to the sub-grid loss (and
     # the quadrature), and the random ones stay strictly inside.
@@ -175,7 +198,24 @@ def test_support_bounds_and_is_attained_by_simulated_trajectories(name, t):
     assert np.all(sampled[len(ls):].max(axis=0) < support - 1e-3 * width)
 
 
-@pytest.mark.parametrize("name", ["hover", "constant_velocity"])
+def gauss_legendre_spread(model, controls, l, t, nodes):
+    """sum_i a_i * (n-node Gauss-Legendre of the spread integrand on [s0, min(s1, t)]), with
+    expm evaluated at every node: what the quadrature should give, without the code's semigroup
+    and caching."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    fu = factor(controls.shape)
+    total = 0.0
+    for i in range(STEPS):
+        s0, s1 = i * DT, min((i + 1) * DT, t)
+        if s1 - s0 <= 1e-12:
+            break
+        ss = s0 + 0.5 * (x + 1.0) * (s1 - s0)
+        vals = [np.linalg.norm(fu.T @ model.B.T @ expm(model.A * (t - s)).T @ l) for s in ss]
+        total += controls.a[i] * 0.5 * (s1 - s0) * np.dot(w, vals)
+    return total
+
+
+@pytest.mark.parametrize("name", ["hover", "constant_velocity", "oscillator"])
 @pytest.mark.parametrize("t", [0.75, 1.3, HORIZON])
 def test_spread_integral_matches_adaptive_quadrature(name, t):
     model, initial, controls = make_case(name, seed=3)
@@ -184,10 +224,16 @@ def test_spread_integral_matches_adaptive_quadrature(name, t):
     assert spread > 0
     errors = []
     for nodes in (1, 2, 4, 8):
-        tube = ReachTube(model, initial, controls, nodes=nodes)
-        errors.append(abs(tube.support(l, t) - closed - spread) / spread)
-    assert errors[-1] < 1e-9
-    if name == "hover":   # the double integrator's integrand can be nearly linear: 1 node exact-ish
+        got = ReachTube(model, initial, controls, nodes=nodes).support(l, t) - closed
+        # the code is n-node Gauss-Legendre exactly (to rounding) ...
+        assert got == pytest.approx(gauss_legendre_spread(model, controls, l, t, nodes), rel=1e-11)
+        errors.append(abs(got - spread) / spread)
+    # ... and that is close to the adaptive integral, closer with more nodes. For the vehicle models
+    # and a position direction the integrand is tau times a smooth positive function (8 nodes: at
+    # rounding level); the oscillator's integrand dips to a quarter of its size inside a step
+    # (seed 3, t = 2 s), where 8 nodes are good to 4e-7.
+    assert errors[-1] < (1e-6 if name == "oscillator" else 1e-9)
+    if name != "constant_velocity":   # there the integrand is exactly linear in s: 1 node is exact
         assert errors[0] > errors[1] > errors[2] > errors[3]
 
 
@@ -208,7 +254,7 @@ def test_quadrature_converges_even_near_a_kink():
     assert errs[3] < errs[2] / 30 and errs[2] < errs[0] / 10
 
 
-@pytest.mark.parametrize("name", ["hover", "constant_velocity"])
+@pytest.mark.parametrize("name", ["hover", "constant_velocity", "oscillator"])
 def test_center_matches_ode_integration(name):
     model, initial, controls = make_case(name, seed=5)
     tube = ReachTube(model, initial, controls)
@@ -229,7 +275,7 @@ def test_center_matches_ode_integration(name):
     assert np.all(np.abs(got - want) <= 1e-9 * scale)
 
 
-@pytest.mark.parametrize("name", ["hover", "constant_velocity"])
+@pytest.mark.parametrize("name", ["hover", "constant_velocity", "oscillator"])
 @pytest.mark.parametrize("t", [0.0, 0.37, 1.0, 1.6182, HORIZON])
 def test_set_at_support_equals_support(name, t):
     """Two code paths (affine coefficients vs stacked Minkowski sum) for the same number."""

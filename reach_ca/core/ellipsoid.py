@@ -59,8 +59,11 @@ class Ellipsoid:
     def support(self, directions) -> np.ndarray | float:
         """rho(l | E) for l of shape (n,) (returns a float) or (k, n) (returns (k,))."""
         ls, single = _directions(directions, self.dim)
-        quad = np.einsum("ki,ij,kj->k", ls, self.shape, ls)
-        val = ls @ self.center + np.sqrt(np.maximum(quad, 0.0))
+        # rho is positively homogeneous: evaluate on unit directions so l'Ml cannot overflow.
+        norm = np.linalg.norm(ls, axis=1)
+        unit = ls / np.where(norm > 0, norm, 1.0)[:, None]
+        quad = np.einsum("ki,ij,kj->k", unit, self.shape, unit)
+        val = norm * (unit @ self.center + np.sqrt(np.maximum(quad, 0.0)))
         return float(val[0]) if single else val
 
     def contains(self, points, tol: float = 1e-9) -> np.ndarray | bool:
@@ -142,8 +145,10 @@ class EllipsoidSum:
     def support(self, directions) -> np.ndarray | float:
         """rho(l | S) = l'c + sum_p w_p sqrt(l'Q_p l), for l (n,) or (k, n)."""
         ls, single = _directions(directions, self.dim)
-        quad = np.einsum("ki,pij,kj->kp", ls, self.shapes, ls)
-        val = ls @ self.center + np.sqrt(np.maximum(quad, 0.0)) @ self.weights
+        norm = np.linalg.norm(ls, axis=1)
+        unit = ls / np.where(norm > 0, norm, 1.0)[:, None]
+        quad = np.einsum("ki,pij,kj->kp", unit, self.shapes, unit)
+        val = norm * (unit @ self.center + np.sqrt(np.maximum(quad, 0.0)) @ self.weights)
         return float(val[0]) if single else val
 
     def support_point(self, directions) -> np.ndarray:

@@ -5,7 +5,7 @@ the unit ball and U_k = E(z_k, a_k^2 I)):  z (N, m), a (N,), slack s >= 0 per se
 t >= 0 the worst shortfall, and for each constraint phase the position offsets y = Lift z that
 the designed centres give the ego's mean (a constant lower block-triangular map).
 
-  maximise   mu'a / N - w_smooth ||z_{k+1} - z_k||_F - penalty (t + mean(s))
+  maximise   mu'a / N - w_smooth ||z_{k+1} - z_k||_F - penalty (t + 1e-3 mean(s))
   subject to ell_rj' y_r + sum_{i<=r} c_rji a_i - s_rj <= b_rj   (separation, per phase, row r, intruder j)
              s <= t
              containment of U_k in Ubar      (SOC: ||z_k|| <= 1 - a_k; or the paper's LMI)
@@ -105,8 +105,10 @@ class ControlSetProgram:
                 cons.append(mean + spread - self.s[f * steps:(f + 1) * steps, j] <= self.b[f][:, j])
         cons += self._containment()
         smooth = cp.norm(self.z[1:] - self.z[:-1], "fro") if steps > 1 else 0
+        # The worst shortfall t first (exact penalty); the mean slack, weighted 1000 times less, only
+        # decides among designs with the same worst shortfall (s <= t, so it is 0 whenever t is).
         objective = (self.mu @ self.a / steps - self.smooth * smooth
-                     - penalty * (self.t + cp.sum(self.s) / (self.phases * steps * intruders)))
+                     - penalty * (self.t + 1e-3 * cp.sum(self.s) / (self.phases * steps * intruders)))
         self.problem = cp.Problem(cp.Maximize(objective), cons)
         if not self.problem.is_dcp(dpp=True):
             raise AssertionError("control-set program must be DPP")
