@@ -6,7 +6,9 @@ Horizon: T = 5 s is kept (the head_on encounter is at t = 5 s), so dt = T / N: N
 means dt = 0.5, 0.25, 0.125, 0.0625 s. Intruders: the scenario's own, then J - 1 more that reach
 the same point at the same time from directions on a 45-degree cone about its approach (same
 speed, covariance and prediction model), J = 1, 2, 4, 8 at N = 20; and the point N = 40 with
-J = 4 (target: median <= 50 ms).
+J = 4 (target: median <= 50 ms). The points N = 20, J = 1 and N = 40, J = 4 are also timed with
+numpy's and scipy's OpenBLAS held to one thread (on a loaded 2-core machine its threads can turn
+a 0.1 ms matrix product into 25 ms).
 
 Each configuration has its designer built once (its program canonicalised once, reported as
 'build', not in the update time); every update perturbs the ego initial set and every track by a
@@ -24,9 +26,10 @@ from __future__ import annotations
 import argparse
 import time
 
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
 import numpy as np
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
 
 from reach_ca import ControlSetDesigner, predict
 
@@ -35,11 +38,12 @@ STEPS = (10, 20, 40, 80)
 INTRUDERS = (1, 2, 4, 8)
 POINT = (40, 4)
 POINT_TARGET_MS = 50.0
+ONE_THREAD = ((20, 1), POINT)   # also timed with numpy's/scipy's OpenBLAS held to one thread
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--rounds", type=int, default=25)
+    ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -77,29 +81,44 @@ def main() -> None:
                                  f"below buffer - shortfall = {floor + 1e-5:.3e} m")
         return design, elapsed
 
-    times = {c: [] for c in configs}
+    default_threads = bl.default_blas_threads()
+    one_thread = bl.set_blas_threads(default_threads)
+    runs = [(c, False) for c in configs] + ([(c, True) for c in ONE_THREAD] if one_thread else [])
+    times = {r: [] for r in runs}
+    solves = {r: [] for r in runs}
     last = {}
     for rnd in range(args.warmup + args.rounds):
-        for idx in rng.permutation(len(configs)):
-            cfg = configs[idx]
-            last[cfg], elapsed = update(cfg)
+        for idx in rng.permutation(len(runs)):
+            cfg, single = runs[idx]
+            bl.set_blas_threads(1 if single else default_threads)
+            try:
+                last[cfg], elapsed = update(cfg)
+            finally:
+                bl.set_blas_threads(default_threads)
             if rnd >= args.warmup:
-                times[cfg].append(elapsed)
-    bl.check(True, f"all {len(configs) * (args.warmup + args.rounds)} designs finite, planned margins >= "
+                times[(cfg, single)].append(elapsed)
+                solves[(cfg, single)].append(last[cfg].solve_time)
+    times1 = {c: times.pop((c, True)) for c in ONE_THREAD if (c, True) in times}
+    solves1 = {c: solves.pop((c, True)) for c in ONE_THREAD if (c, True) in solves}
+    times = {c: v for (c, _), v in times.items()}
+    solves = {c: v for (c, _), v in solves.items()}
+    bl.check(True, f"all {len(runs) * (args.warmup + args.rounds)} designs finite, planned margins >= "
                    f"buffer - shortfall")
 
     med = {c: bl.stats_ms(v)[0] for c, v in times.items()}
     print()
     print(f"{'N':>4} {'dt s':>7} {'J':>3} {'rows':>5} {'median ms':>10} {'p90 ms':>8} {'build s':>8} "
-          f"{'shortfall m':>12} {'objective':>10}")
+          f"{'solve ms':>9} {'shortfall m':>12} {'objective':>10}")
     for cfg in configs:
         n, j = cfg
         d, des = designers[cfg], last[cfg]
-        rows = d.settings.constraint_phases * n * j
+        rows = d.settings.rows_per_step * n * j
         m, p90 = bl.stats_ms(times[cfg])
         print(f"{n:>4} {d.settings.dt:>7.4f} {j:>3} {rows:>5} {m:>10.2f} {p90:>8.2f} {builds[cfg]:>8.2f} "
-              f"{des.shortfall:>12.2e} {des.objective:>10.4f}")
-    print(f"(rows = separation rows = constraint phases x N x J; {args.rounds} rounds, interleaved)")
+              f"{bl.stats_ms(solves[cfg])[0]:>9.2f} {des.shortfall:>12.2e} {des.objective:>10.4f}")
+    print(f"(rows = separation rows = constraint phases x N x J; 'solve ms' = median of Design.solve_time, the "
+          f"program's cvxpy parameter update + Clarabel, inside the update time; shortfall > 0: no design meets "
+          f"every row, the exact-penalty slack is active; {args.rounds} rounds, interleaved)")
 
     print()
     print("growth (ratio of medians; exponent = log2 of the ratio per doubling):")
@@ -112,6 +131,14 @@ def main() -> None:
         total = med[seq[-1]] / med[seq[0]]
         parts.append(f"overall {total:.2f}x for 8x (mean exp {np.log2(total) / 3:.2f})")
         print(f"  {label:<11} " + "; ".join(parts))
+    if times1:
+        print()
+        print(f"numpy's/scipy's OpenBLAS at 1 thread instead of {default_threads} (interleaved with the runs above):")
+        for c, v in times1.items():
+            print(f"  N = {c[0]:>2}, J = {c[1]}: {bl.fmt(v)}, solve median {bl.stats_ms(solves1[c])[0]:.2f} ms; "
+                  f"{med[c] / bl.stats_ms(v)[0]:.2f}x the default's speed")
+    else:
+        print("(OpenBLAS thread control not found: no 1-thread runs)")
     pm = med[POINT]
     bl.target(pm <= POINT_TARGET_MS, f"N = {POINT[0]}, {POINT[1]} intruders: median {pm:.2f} ms <= "
                                      f"{POINT_TARGET_MS:.0f} ms (p90 {bl.stats_ms(times[POINT])[1]:.2f} ms)")

@@ -21,7 +21,10 @@ toolbox runs: with the port's shipped ODE tolerances (rtol 1e-6, atol 1e-7, its
 REL_TOL / ABS_TOL) and with tightened ones (the MATLAB toolbox's ellOptions rel_tol / abs_tol;
 the port binds its defaults into ode_solve at import, so the bench passes them to ode_solve).
 Asserted (exit 1 on failure): the tightened run agrees to 1e-3 and is external (never below
-ours, beyond 1e-6 relative). The shipped-tolerance run is reported, not asserted.
+ours by more than 1e-4 of the half-width: both sides carry small errors), and at the two points
+where it is furthest from ours an independent adaptive-quadrature evaluation of the support
+function agrees with ours to 1e-4 of the half-width. The shipped-tolerance run is reported, not
+asserted.
 Target (reported only): ours >= 100x faster than the toolbox run that agrees.
 
 Run: .venv/bin/python bench/bench_support.py [--grid 8] [--repeats 30] [--seed 0]
@@ -34,9 +37,10 @@ import contextlib
 import functools
 import time
 
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
 import numpy as np
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
 
 from scipy.linalg import expm
 
@@ -46,6 +50,7 @@ import ellipsoidal_toolbox.systems.reach as et_reach
 from reach_ca import ControlSetDesigner, ReachTube, predict_intruders
 
 AGREE_RTOL = 1e-3
+EXTERNAL_TOL = 1e-4   # of the half-width: both sides carry errors (RK45 tolerance; ours' quadrature)
 TIGHT = {"rtol": 1e-7, "atol": 1e-9}
 _ORIGINAL_ODE_SOLVE = et_ode.ode_solve
 
@@ -72,6 +77,24 @@ def toolbox_support(sysm, x0, A, L, t: float, dt: float, grid: int) -> np.ndarra
     l0 = expm(A * t).T @ L.T                      # (n, P): l(t) = Phi(t)^-T l0 = L[i]
     rs = et_reach.reach_ea(sysm, x0, l0, (0.0, t), N_steps=grid * k + 1)
     return np.array([rs.ea_ellipsoid(-1, j).rho(L[j])[0] for j in range(L.shape[0])])
+
+
+def adaptive_support(model, initial, controls, l, t: float) -> float:
+    """An independent reference: section 4's support function with adaptive quadrature (scipy
+    quad) of every step's integrals instead of ours' Gauss-Legendre nodes."""
+    from scipy.integrate import quad
+
+    A, B, dt = model.A, model.B, controls.dt
+    phi = expm(A * t)
+    val = l @ phi @ initial.center + np.sqrt(max(l @ phi @ initial.shape @ phi.T @ l, 0.0))
+    half = np.linalg.cholesky(controls.shape)
+    for i in range(int(np.ceil(t / dt - 1e-9))):
+        lo, hi = i * dt, min((i + 1) * dt, t)
+        row = lambda s_: l @ expm(A * (t - s_)) @ B  # noqa: E731
+        val += quad(lambda s_: row(s_) @ controls.centers[i], lo, hi, epsabs=1e-13, epsrel=1e-11, limit=200)[0]
+        val += controls.a[i] * quad(lambda s_: np.linalg.norm(row(s_) @ half), lo, hi,
+                                    epsabs=1e-13, epsrel=1e-11, limit=200)[0]
+    return float(val)
 
 
 def main() -> None:
@@ -163,6 +186,18 @@ def main() -> None:
         print(f"  {name:<16} worst rel {rel.max():.2e} (t = {times[t_w]:.2f} s, direction {l_w}); "
               f"worst |diff| {np.abs(diff).max():.2e} m; worst |diff|/|rho| {(np.abs(diff) / np.abs(ours_vals)).max():.2e}; "
               f"most below ours {min(below.min(), 0.0):+.2e} of the half-width")
+    # An independent reference where the tight toolbox run is furthest from ours, either way.
+    diff_t = tb_vals["toolbox tight"] - ours_vals
+    picks = {"largest rel difference": np.unravel_index(np.argmax(np.abs(diff_t) / np.maximum(np.abs(ours_vals), halfw)), diff_t.shape),
+             "toolbox most below ours": np.unravel_index(np.argmin(diff_t / halfw), diff_t.shape)}
+    ref_err = 0.0
+    for label, (ti, li) in picks.items():
+        ref = adaptive_support(model, sc.ego_initial, controls, L[li], float(times[ti]))
+        e_ours = (ours_vals[ti, li] - ref) / halfw[ti, li]
+        e_tb = (tb_vals["toolbox tight"][ti, li] - ref) / halfw[ti, li]
+        ref_err = max(ref_err, abs(e_ours))
+        print(f"  adaptive-quadrature reference at the {label} (t = {times[ti]:.2f} s, direction {li}): "
+              f"ours {e_ours:+.2e}, toolbox tight {e_tb:+.2e} of the half-width")
     shipped_rel, shipped_below = report["toolbox shipped"]
     if shipped_rel > AGREE_RTOL or shipped_below < -1e-6:
         print(f"  NOTE: at its shipped tolerances the port misses the 1e-3 agreement (worst rel {shipped_rel:.2e})"
@@ -172,8 +207,10 @@ def main() -> None:
     tight_rel, tight_below = report["toolbox tight"]
     bl.check(tight_rel <= AGREE_RTOL, f"toolbox (tight tolerances) support == ours to {AGREE_RTOL:g} relative: "
                                       f"worst {tight_rel:.2e}")
-    bl.check(tight_below >= -1e-6, f"toolbox (tight) external ellipsoids contain the exact set along their "
-                                   f"directions: most below ours {min(tight_below, 0.0):+.2e} of the half-width (>= -1e-6)")
+    bl.check(tight_below >= -EXTERNAL_TOL, f"toolbox (tight) external ellipsoids contain the exact set along their "
+                                           f"directions: most below ours {min(tight_below, 0.0):+.2e} of the half-width "
+                                           f"(>= -{EXTERNAL_TOL:g})")
+    bl.check(ref_err <= 1e-4, f"ours == the adaptive-quadrature reference to {ref_err:.2e} of the half-width (<= 1e-4)")
 
     print()
     ours_sum = float(ours_time.sum())

@@ -16,8 +16,11 @@ in normalised control coordinates w = L^-1 (u - cbar), L L' = Mbar, as ours is: 
 units Clarabel fails on it (MATH.md section 6); the script shows that once, and what SCS returns
 there, outside the timing.
 
+Also timed, interleaved: ours (fixed) with numpy's/scipy's OpenBLAS held to one thread.
+
 Correctness (asserted, exit 1 on failure): on every update the baseline's optimum equals ours
-(objective to 1e-4 relative), and the baseline's a stays in [0, 1].
+(objective to 1e-4 relative), the baseline's a stays in [0, 1], refine never ends below fixed and
+the one-thread run gives the same optimum.
 Targets (reported only): ours median <= 10 ms and >= 20x faster than the fresh-LMI baseline.
 
 Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw]
@@ -30,9 +33,10 @@ import time
 import warnings
 from collections import Counter
 
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
 import numpy as np
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
 
 import cvxpy as cp
 
@@ -167,7 +171,7 @@ def main() -> None:
     model = sc.model  # one model object: the grid-geometry cache is keyed by it
     base = sc.settings
     ps = sc.prediction_settings()
-    print(f"N = {base.steps}, dt = {base.dt} s, constraint phases = {base.constraint_phases}, "
+    print(f"N = {base.steps}, dt = {base.dt} s, constraint phases = {base.rows_per_step}, "
           f"nodes = {base.nodes}, containment (ours) = {base.containment}")
     t0 = time.perf_counter()
     ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
@@ -181,7 +185,10 @@ def main() -> None:
         intr = [predict(bl.perturbed_track(tr, rng), 0.0, base.dt, base.steps, ps) for tr in sc.tracks]
         return ego, intr
 
+    blas_default = bl.default_blas_threads()
     times = {"ours fixed": [], "ours refine": [], "baseline": []}
+    if bl.set_blas_threads(blas_default):
+        times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
     ours_solve, gains, worst_rel, worst_a = [], [], 0.0, 0.0
     statuses = Counter()
@@ -195,11 +202,19 @@ def main() -> None:
             if name == "baseline":
                 res[name] = baseline_update(ours["fixed"], ego, intr)
                 dt_s = res[name][2]["total"]
+            elif name == "ours fixed 1T":
+                bl.set_blas_threads(1)
+                try:
+                    res[name], dt_s = bl.timed(ours["fixed"].design, ego, intr)
+                finally:
+                    bl.set_blas_threads(blas_default)
             else:
                 res[name], dt_s = bl.timed(ours[name.split()[1]].design, ego, intr)
             if rep >= args.warmup:
                 times[name].append(dt_s)
         fixed, refine = res["ours fixed"], res["ours refine"]
+        if "ours fixed 1T" in res and abs(res["ours fixed 1T"].objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
+            raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
         obj_b, a_b, tb = res["baseline"]
         rel = abs(obj_b - fixed.objective) / max(1.0, abs(fixed.objective))
         if not rel <= OBJ_RTOL:
@@ -229,7 +244,8 @@ def main() -> None:
     print()
     print("wall time of one update (interleaved, shuffled order per update):")
     for name in variants:
-        print(f"  {name:<12} {bl.fmt(times[name])}")
+        label = name.replace("1T", f"(1 BLAS thread, not {blas_default})")
+        print(f"  {label:<34} {bl.fmt(times[name])}")
     print("  baseline parts: " + ", ".join(f"{k} {bl.stats_ms(v)[0]:.2f}" for k, v in parts.items())
           + " ms (medians; 'solve' = cvxpy canonicalisation + Clarabel, 'clarabel' = solver's own time)")
     print(f"  ours fixed, program solve (cvxpy parameter update + Clarabel): median {bl.stats_ms(ours_solve)[0]:.2f} ms")

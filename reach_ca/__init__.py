@@ -9,6 +9,18 @@ The public API (no ROS needed):
     load_scenario(path), design(scenario)         a whole offline design, verified
 """
 
+import os
+import sys
+
+# reach_ca's matrices are small (10 states, a few hundred rows): BLAS worker threads only add
+# latency, and on a loaded machine a lot of it (measured on a 2-core machine at load 3: a
+# (160 x 10) @ (10 x 960) product took 24 ms with OpenBLAS's default threads, 0.08 ms with one;
+# the N = 40, 4-intruder update went from 157 to 51 ms). So unless the user chose otherwise, and
+# only if numpy is not loaded yet (then it is too late and we leave it alone), one thread.
+if "numpy" not in sys.modules:
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
 from .core.control_tube import ControlTube
 from .core.designer import ControlSetDesigner, Design, DesignSettings
 from .core.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid

@@ -18,11 +18,12 @@ import traceback
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:  # run from a checkout without the editable install too
     sys.path.insert(0, str(ROOT))
+
+import reach_ca  # noqa: E402,F401  (before numpy: reach_ca holds BLAS to one thread, as the nodes run)
+import numpy as np  # noqa: E402
 
 HEAD_ON = ROOT / "config" / "scenarios" / "head_on.yaml"
 
@@ -86,6 +87,54 @@ def timed(fn, *args, **kwargs):
     t0 = time.perf_counter()
     out = fn(*args, **kwargs)
     return out, time.perf_counter() - t0
+
+
+_BLAS_SETTERS: list | None = None
+
+
+def _blas_setters() -> list:
+    """ctypes setters of the thread count of the OpenBLAS builds numpy and scipy ship
+    (numpy.libs / scipy.libs, scipy-openblas wheels); [] where none is found."""
+    global _BLAS_SETTERS
+    if _BLAS_SETTERS is None:
+        import ctypes
+        import glob
+
+        import scipy
+
+        _BLAS_SETTERS = []
+        for pkg in (np, scipy):
+            folder = Path(pkg.__file__).resolve().parent.parent / f"{pkg.__name__}.libs"
+            for lib_path in sorted(glob.glob(str(folder / "libscipy_openblas*.so"))):
+                try:
+                    lib = ctypes.CDLL(lib_path)
+                except OSError:
+                    continue
+                for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads"):
+                    if hasattr(lib, sym):
+                        _BLAS_SETTERS.append(getattr(lib, sym))
+                        break
+    return _BLAS_SETTERS
+
+
+def default_blas_threads() -> int:
+    """OpenBLAS's own default: OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS) if set, else the cores."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        try:
+            return max(1, int(os.environ[var]))
+        except (KeyError, ValueError):
+            continue
+    return os.cpu_count() or 1
+
+
+def set_blas_threads(count: int) -> bool:
+    """Set the OpenBLAS thread count of numpy's and scipy's BLAS (False if not found)."""
+    import ctypes
+
+    setters = _blas_setters()
+    for fn in setters:
+        fn(ctypes.c_int(int(count)))
+    return bool(setters)
 
 
 def clear_geometry_cache() -> bool:

@@ -8,9 +8,12 @@ intruders' tubes and the directions.
 Constraint times. The paper constrains the grid times t_k = k dt only. Between two grid points
 the tubes move, and measured on the paper's head-on encounter the verified margin dips about
 1.4 mm below zero between grid points that are exactly safe. `constraint_phases` F adds rows at
-k dt + f dt / F (f = 1..F-1) as well; the default F = 2 (grid points and midpoints) and a small
-`buffer` on the separation close that gap, and the independent verifier checks the result on a
-finer grid still.
+k dt + f dt / F (f = 1..F-1) as well. The default (0, automatic) places rows at most 0.125 s
+apart: F = 2 (grid points and midpoints) at the paper's dt = 0.25 s, F = 1 from dt = 0.125 s
+down, where the grid is already that fine and doubling the rows would double the solve time
+(measured: N = 40, four intruders, 157 ms with F = 2 against 51 ms with F = 1). With a small
+`buffer` on the separation that closes the gap, and the independent verifier checks the result
+on a finer grid still.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_geometry, grid
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
 
 DIRECTION_MODES = ("fixed", "refine")
+CONSTRAINT_SPACING = 0.125  # s: the largest gap between separation rows when chosen automatically
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,8 @@ class DesignSettings:
     the size weights (paper's mu_k), smoothness (w_smooth), containment 'soc' | 'lmi', directions
     'fixed' (paper: from the nominal trajectories) | 'refine' (alternate, section 7),
     refine_iterations (max), refine_tol (relative objective gain to stop), constraint_phases
-    (rows per step: 1 = the paper's grid points only), nodes (Gauss-Legendre points per step),
+    (rows per step: 1 = the paper's grid points only; 0 = automatic, rows at most
+    CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
     of shortfall)."""
 
@@ -56,7 +61,7 @@ class DesignSettings:
     directions: str = "refine"
     refine_iterations: int = 5
     refine_tol: float = 1e-4
-    constraint_phases: int = 2
+    constraint_phases: int = 0
     nodes: int = DEFAULT_NODES
     max_intruders: int = 8
     penalty: float = 1e3
@@ -67,7 +72,10 @@ class DesignSettings:
         as_positive(self.buffer, "buffer", allow_zero=True)
         as_positive(self.smoothness, "smoothness", allow_zero=True)
         as_positive(self.penalty, "penalty")
-        for name in ("steps", "constraint_phases", "max_intruders", "nodes"):
+        if int(self.constraint_phases) < 0:
+            raise InvalidInput(f"constraint_phases: expected 0 (automatic) or an integer >= 1, got {self.constraint_phases}")
+        object.__setattr__(self, "constraint_phases", int(self.constraint_phases))
+        for name in ("steps", "max_intruders", "nodes"):
             if int(getattr(self, name)) < 1:
                 raise InvalidInput(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
             object.__setattr__(self, name, int(getattr(self, name)))
@@ -83,9 +91,18 @@ class DesignSettings:
         object.__setattr__(self, "mu", tuple(float(v) for v in mu))
 
     @property
+    def rows_per_step(self) -> int:
+        """F: constraint_phases, or when 0 the fewest that keep rows CONSTRAINT_SPACING apart
+        (derived, not stored, so dataclasses.replace(settings, dt=...) re-derives it)."""
+        if self.constraint_phases > 0:
+            return self.constraint_phases
+        return max(1, int(np.ceil(self.dt / CONSTRAINT_SPACING - 1e-9)))
+
+    @property
     def phases(self) -> np.ndarray:
         """The constraint phases (s) within a step: 0, dt/F, ..., (F-1) dt/F."""
-        return np.arange(self.constraint_phases) * self.dt / self.constraint_phases
+        f = self.rows_per_step
+        return np.arange(f) * self.dt / f
 
 
 @dataclass(frozen=True, eq=False)
