@@ -31,7 +31,7 @@ from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
 from .program import CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
-from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_geometry, grid_sums
+from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sums
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
 
@@ -205,8 +205,8 @@ class ControlSetDesigner:
         bound = self.bound_tube()
         out = []
         for g, ks in zip(self.geometries, self.row_ks):
-            ego = grid_sums(g, ego_initial, bound, self.C, ks)[0]
-            cols = [t.stacked_sets(g.phase, ks)[0] for t in intruders]
+            ego = grid_centers(g, ego_initial, bound, self.C, ks)
+            cols = [t.centers(g.phase, ks) for t in intruders]
             out.append(unit_rows(np.stack(cols, axis=1) - ego[:, None, :]))
         return np.stack(out)
 

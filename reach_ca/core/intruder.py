@@ -23,7 +23,7 @@ from .control_tube import ControlTube
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput
 from .models import LinearModel, constant_velocity_model
-from .reach import DEFAULT_NODES, GridGeometry, ReachTube
+from .reach import DEFAULT_NODES, GridGeometry, ReachTube, grid_centers
 from .tracks import Track
 
 __all__ = ["IntruderTube", "PredictionSettings", "predict", "confidence_scale"]
@@ -82,6 +82,12 @@ class IntruderTube:
         """The tube's geometry and time indices for design times k dt + phase, k in ks."""
         shifted, kk = self._shift(phase, ks)
         return self.tube.geometry(shifted), kk
+
+    def centers(self, phase: float, ks) -> np.ndarray:
+        """Position centres (T, 3) at design times k dt + phase."""
+        shifted, kk = self._shift(phase, ks)
+        t = self.tube
+        return grid_centers(t.geometry(shifted), t.initial, t.controls, t.model.C, kk)
 
     def stacked_sets(self, phase: float, ks):
         """Position sets at design times k dt + phase (see ReachTube.stacked_sets)."""

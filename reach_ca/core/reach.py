@@ -28,7 +28,7 @@ from .ellipsoid import Ellipsoid, EllipsoidSum
 from .errors import InvalidInput
 from .models import LinearModel
 
-__all__ = ["GridGeometry", "grid_geometry", "affine_support", "ReachTube", "DEFAULT_NODES"]
+__all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "ReachTube", "DEFAULT_NODES"]
 
 DEFAULT_NODES = 8
 
@@ -228,7 +228,7 @@ class ReachTube:
     def center(self, t: float) -> np.ndarray:
         """The centre of R(t) (n,): the state under the nominal controls from c0."""
         k, phase = self._split(t)
-        return self.stacked_sets(phase, [k])[0][0]
+        return grid_centers(self.geometry(phase), self.initial, self.controls, None, [k])[0]
 
     def set_at(self, t: float, rows=None) -> EllipsoidSum:
         """R(t) as an exact (for the quadrature) weighted sum of ellipsoids, optionally projected
@@ -248,6 +248,22 @@ class ReachTube:
         return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks)
 
 
+def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks) -> np.ndarray:
+    """The centres (T, p) of R(t_k), k in ks, projected by `rows` (p, n) (default: identity)."""
+    ks = np.asarray(ks, dtype=int)
+    steps = geom.steps
+    c_rows = np.eye(geom.model.n) if rows is None else np.asarray(rows, dtype=float)
+    lag = ks[:, None] - 1 - np.arange(steps)[None, :]
+    done = (lag >= 0)[:, :, None, None]
+    centers = np.einsum("pn,tnr,r->tp", c_rows, geom.phi[ks], initial.center)
+    centers = centers + np.einsum("pn,tinm,im->tp", c_rows, geom.gain[np.clip(lag, 0, steps - 1)] * done, controls.centers)
+    if geom.phase > 0:
+        cur = ks < steps
+        idx = np.clip(ks, 0, steps - 1)
+        centers = centers + cur[:, None] * np.einsum("pn,nm,tm->tp", c_rows, geom.partial_gain, controls.centers[idx])
+    return centers
+
+
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
     """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets)."""
     ks = np.asarray(ks, dtype=int)
@@ -265,15 +281,13 @@ def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, row
     dim = c_rows.shape[0]
     parts_q = [init, shapes.reshape(len(ks), -1, dim, dim)]
     parts_w = [np.ones((len(ks), 1)), weights.reshape(len(ks), -1)]
-    centers = np.einsum("tpn,n->tp", cphi, initial.center)
-    centers = centers + np.einsum("pn,tinm,im->tp", c_rows, geom.gain[np.clip(lag, 0, steps - 1)] * done[:, :, None, None], controls.centers)
     if geom.phase > 0:
         cur = ks < steps
         idx = np.clip(ks, 0, steps - 1)
         pf = np.einsum("pn,gnm,mr->gpr", c_rows, geom.partial_node_gain, lmb)
         parts_q.append(np.broadcast_to(np.einsum("gpr,gqr->gpq", pf, pf), (len(ks),) + (pf.shape[0], dim, dim)))
         parts_w.append((cur * controls.a[idx])[:, None] * geom.partial_weight[None, :])
-        centers = centers + cur[:, None] * np.einsum("pn,nm,tm->tp", c_rows, geom.partial_gain, controls.centers[idx])
+    centers = grid_centers(geom, initial, controls, c_rows, ks)
     return centers, np.concatenate(parts_q, axis=1), np.concatenate(parts_w, axis=1)
 
 
