@@ -1,7 +1,10 @@
 """Monte Carlo encounter campaign: random encounters, each flown nominal and mitigated (no ROS).
 
-    reach-ca campaign [--encounters N] [--seed S] [--workers W] [--out DIR] [--rate HZ]
-                      [--refine-iterations R] [--verify-samples S] [--deadline SEC] [--base SCENARIO]
+    reach-ca campaign [--encounters N] [--seed S] [--workers W] [--out DIR] [--time-limit SEC]
+                      [--rate HZ] [--refine-iterations R] [--verify-samples S] [--deadline SEC]
+                      [--cpa-min SEC] [--cpa-max SEC] [--base SCENARIO] [--quiet]
+    reach-ca campaign --seed S --replay I           (fly encounter I again, print every plan)
+    reach-ca campaign --from-csv FILE --out DIR     (summary and plot from an existing CSV)
 
 Every encounter is flown twice on the core's own closed loop (reach_ca.core.closed_loop.fly: the
 nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS) with the same
@@ -32,8 +35,13 @@ numpy.random.default_rng([seed, i]), so a run is reproducible whatever the numbe
                  angle psi ~ U(0, 360) deg about the relative velocity (psi = 0: horizontal, to
                  the relative velocity's right; 90: above), so most encounters have a vertical
                  offset; r < separation (probability 2/3 per intruder) is a nominal conflict
-  start range    an intruder that would start within 2 separations of the ego is redrawn (speed,
-                 class and all), since no avoider can do anything about it
+  start range    an intruder that would start less than 1.5 separations from the ego (judged
+                 against a straight ego path at v_e) is redrawn within its class (at most 200
+                 times, then its class is drawn again): the class mix is as stated, but within a
+                 class slow closers are thinned (a 15 deg crossing at equal speeds closes at
+                 0.05 m/s), and overtaking in practice means an intruder overtaking the ego from
+                 behind at least 0.3 m/s faster. summary.json ("realised") gives the realised mix,
+                 relative speeds and crossing angles.
   track noise    position sigma ~ U(0.005, 0.03) m, velocity sigma ~ U(0.002, 0.01) m/s: the
                  standard deviations of the published ego estimate and intruder tracks (world.py;
                  the covariance published is exactly that), and of the initial tracks
@@ -48,10 +56,11 @@ plan on every estimate (one plan per tube step of 0.25 s), refine_iterations 1, 
 (the avoider's own tube check: 2 samples per step), physics step 0.025 s (RK4 with 2 substeps on
 the nonlinear model), and a design deadline of 1 s of wall time instead of the node's 0.2 s so
 that results do not depend on the machine's load (the plan times are recorded, and the share of
-plans over 0.2 s is reported). The nominal ego path does not depend on the intruders (without the
-avoider nothing reads them), so the nominal flight is flown once with the intruders placed against
-its path afterwards; the intruders' nominal positions follow world.IntruderState.step exactly
-(test_campaign checks this against fly() with the final scenario). A mitigated flight ends early
+plans over 0.2 s is reported). The nominal ego path does not depend on where the intruders are (without
+the avoider nothing reads them), so the nominal flight is flown once with as many far-away stand-ins
+(the track noise comes from the same generator) and the intruders are placed against its path
+afterwards, their nominal positions stepped as world.IntruderState.step steps them (test_campaign
+checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends early
 once every intruder is past its closest time, more than separation + 1 m away and opening, for 1 s.
 
 Distances are centre to centre, minimised over the piecewise-linear path between physics steps. An
@@ -79,7 +88,7 @@ import os
 import sys
 import time
 import traceback
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +140,7 @@ class CampaignSettings:
     physics_dt: float = 0.025
     cpa_min: float = 3.5
     cpa_max: float = 5.0
-    tail: float = 6.0               # nominal flight: s after the last closest time
+    tail: float = 4.0               # nominal flight: s after the latest possible closest time
     extra: float = 4.0              # mitigated flight: at most this much longer than the nominal
     clear_margin: float = 1.0       # m beyond the separation for the early end of a flight
     clear_time: float = 1.0         # s the clear condition must hold
@@ -172,14 +181,15 @@ def _wrap(deg: float) -> float:
 
 
 def _draw_intruder(rng: np.random.Generator, ego_speed: float, separation: float,
-                   settings: CampaignSettings) -> IntruderSpec:
+                   settings: CampaignSettings, path: "_EgoPath") -> IntruderSpec:
     """One intruder: its class, then its parameters, redrawn within the class until it starts
-    far enough from the ego (at most MAX_REDRAWS times; then the class is drawn again)."""
+    at least start_range_separations from the ego on `path` (at most MAX_REDRAWS times; then the
+    class is drawn again)."""
     while True:
         kind = KINDS[int(rng.choice(len(KINDS), p=KIND_PROBS))]
         for _ in range(MAX_REDRAWS):
             spec = _draw_in_class(rng, kind, ego_speed, separation, settings)
-            if np.linalg.norm(_straight_start(spec, ego_speed)) >= RANGES["start_range_separations"] * separation:
+            if path.start_distance(spec) >= RANGES["start_range_separations"] * separation:
                 return spec
 
 
@@ -205,24 +215,47 @@ def _draw_in_class(rng: np.random.Generator, kind: str, ego_speed: float, separa
                         float(rng.uniform(*RANGES["miss_angle"])))
 
 
-def _straight_start(spec: IntruderSpec, ego_speed: float) -> np.ndarray:
-    """Where the intruder starts against a straight, constant-speed ego path (for the
-    start-range rule, which is decided at draw time)."""
-    v_e = np.array([ego_speed, 0.0, 0.0])
-    p_e = v_e * spec.cpa_time
-    v_i = _intruder_velocity(spec, v_e)
-    return p_e + _miss_vector(spec, v_i - v_e) - v_i * spec.cpa_time
+class _EgoPath:
+    """The ego's nominal path, times (T,) s and positions (T, 3) m, with its velocity."""
+
+    def __init__(self, times: np.ndarray, ego: np.ndarray):
+        self.times, self.ego = np.asarray(times, float), np.asarray(ego, float)
+        self.vel = np.gradient(self.ego, self.times, axis=0)
+
+    @classmethod
+    def straight(cls, speed: float, until: float, dt: float = 0.025) -> "_EgoPath":
+        times = np.arange(int(np.ceil(until / dt)) + 1) * dt
+        return cls(times, np.outer(times, [speed, 0.0, 0.0]))
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        p = np.array([np.interp(t, self.times, self.ego[:, i]) for i in range(3)])
+        v = np.array([np.interp(t, self.times, self.vel[:, i]) for i in range(3)])
+        return p, v
+
+    def start(self, spec: IntruderSpec) -> tuple[np.ndarray, np.ndarray, float]:
+        """Initial position and velocity of the intruder and its relative speed at cpa_time."""
+        p_e, v_e = self.at(spec.cpa_time)
+        v_i = _intruder_velocity(spec, v_e)
+        return p_e + _miss_vector(spec, v_i - v_e) - v_i * spec.cpa_time, v_i, float(np.linalg.norm(v_i - v_e))
+
+    def start_distance(self, spec: IntruderSpec) -> float:
+        return float(np.linalg.norm(self.start(spec)[0] - self.ego[0]))
 
 
 def sample_encounter(seed: int, index: int, separation: float = 1.0,
-                     settings: CampaignSettings = CampaignSettings()) -> EncounterSpec:
-    """Draw encounter `index` of the campaign with `seed` (module docstring)."""
+                     settings: CampaignSettings = CampaignSettings(),
+                     ego_path: tuple | None = None) -> EncounterSpec:
+    """Draw encounter `index` of the campaign with `seed` (module docstring). The ego's speed,
+    the number of intruders and the noise are drawn first and do not depend on `ego_path`
+    ((times, positions) of the ego's nominal flight; None: a straight path at the drawn speed),
+    against which the start-range rule is applied to the intruders drawn next."""
     rng = np.random.default_rng([int(seed), int(index)])
     ego_speed = float(rng.uniform(*RANGES["ego_speed"]))
     j = 1 + int(rng.choice(MAX_INTRUDERS, p=COUNT_PROBS))
-    intruders = [_draw_intruder(rng, ego_speed, separation, settings) for _ in range(j)]
     pos = float(rng.uniform(*RANGES["position_noise"]))
     vel = float(rng.uniform(*RANGES["velocity_noise"]))
+    path = _EgoPath.straight(ego_speed, settings.cpa_max + 1.0) if ego_path is None else _EgoPath(*ego_path)
+    intruders = [_draw_intruder(rng, ego_speed, separation, settings, path) for _ in range(j)]
     flight_seed = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
     return EncounterSpec(int(index), int(seed), flight_seed, ego_speed, pos, vel, tuple(intruders))
 
@@ -254,19 +287,20 @@ def place_intruders(spec: EncounterSpec, times: np.ndarray, ego: np.ndarray) -> 
     """Initial position and velocity of every intruder against the ego's nominal path (times (T,),
     ego (T, 3)): at cpa_time the intruder is at the ego's position plus the miss vector, the miss
     vector perpendicular to the relative velocity at that time."""
+    path = _EgoPath(times, ego)
     out = []
-    vel = np.gradient(ego, times, axis=0)
     for k, it in enumerate(spec.intruders):
-        p_e = np.array([np.interp(it.cpa_time, times, ego[:, i]) for i in range(3)])
-        v_e = np.array([np.interp(it.cpa_time, times, vel[:, i]) for i in range(3)])
-        v_i = _intruder_velocity(it, v_e)
-        p0 = p_e + _miss_vector(it, v_i - v_e) - v_i * it.cpa_time
+        p0, v_i, rel = path.start(it)
         out.append({"id": f"{it.kind}_{k + 1}", "position": p0.tolist(), "velocity": v_i.tolist(),
-                    "relative_speed": float(np.linalg.norm(v_i - v_e))})
+                    "relative_speed": rel, "start_distance": float(np.linalg.norm(p0 - ego[0]))})
     return out
 
 
-_PLACEHOLDER = {"id": "placeholder", "position": [1.0e3, 1.0e3, 0.0], "velocity": [0.0, 0.0, 0.0]}
+def _placeholders(count: int) -> list[dict]:
+    """Stand-ins far away, as many as the encounter has intruders: the closed loop draws every
+    track's noise from the flight's generator, so the same count keeps the ego's noise identical."""
+    return [{"id": f"placeholder_{k + 1}", "position": [1.0e3 + 10.0 * k, 1.0e3, 0.0],
+             "velocity": [0.0, 0.0, 0.0]} for k in range(count)]
 
 
 def _default_base() -> Path:
@@ -415,17 +449,19 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
 
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
     sep = float(base_data["separation"])
-    last_cpa = max(it.cpa_time for it in spec.intruders)
-    duration = last_cpa + settings.tail
+    duration = settings.cpa_max + settings.tail
     dt = settings.physics_dt
 
     # Nominal: the ego's path does not depend on the intruders (nothing reads them without the
     # avoider), so fly it once and place the intruders against it.
     t0 = time.perf_counter()
-    probe = scenario_for(spec, [_PLACEHOLDER], base_data, base_dir, duration, settings)
+    probe = scenario_for(spec, _placeholders(len(spec.intruders)), base_data, base_dir, duration, settings)
     fs = FlightSettings(duration=duration, physics_dt=dt, rate=settings.rate, plan_every=settings.plan_every,
                         seed=spec.flight_seed, avoid=False)
     nominal = fly(probe, fs)
+    # The intruders, drawn with the start-range rule against the path the ego really flies (the
+    # ego, the count and the noise are the same draws as in `spec`).
+    spec = sample_encounter(spec.seed, spec.index, sep, settings, (nominal.times, nominal.ego))
     intruders = place_intruders(spec, nominal.times, nominal.ego)
     nom_intr = _nominal_intruders(intruders, nominal.times, dt)
     nom_min, nom_t, nom_j = _min_over(nominal.times, nominal.ego, nom_intr)
@@ -446,6 +482,7 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         return p
 
     avoider.plan = plan
+    last_cpa = max(it.cpa_time for it in spec.intruders)
     rec = _Recorder(sep, last_cpa, settings)
     fs = replace(fs, avoid=True, duration=duration + settings.extra)
     ended_early = False
@@ -465,8 +502,10 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     solves = np.array([p["solve"] for p in plans if p["source"] == "designed"] or [0.0])
     updates = np.array([p["update"] for p in plans] or [0.0])
     levels = [p["level"] for p in plans]
-    out = {
+    out = _spec_row(spec)
+    out.update({
         "relative_speeds": ";".join(f"{it['relative_speed']:.4f}" for it in intruders),
+        "start_distances": ";".join(f"{it['start_distance']:.4f}" for it in intruders),
         "nominal_min_distance": nom_min, "nominal_closest_time": nom_t, "nominal_closest_intruder": ids[nom_j],
         "nominal_violation": int(nom_min < sep),
         "mitigated_min_distance": mit_min, "mitigated_closest_time": mit_t, "mitigated_closest_intruder": ids[mit_j],
@@ -487,7 +526,7 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         "nominal_time_s": t_nominal, "mitigated_time_s": t_mitigated,
         "first_unsafe_message": in_advance[0]["message"] if in_advance else "",
         "worst_message": _worst_message(plans),
-    }
+    })
     if keep_logs:
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "mitigated": (times, ego, intr),
                        "plans": plans, "intruders": intruders, "scenario": scenario}
@@ -517,7 +556,7 @@ CSV_COLUMNS = (
     ["index", "seed", "flight_seed", "n_intruders", "ego_speed", "position_noise", "velocity_noise"]
     + [f"{n}_{j}" for j in range(1, MAX_INTRUDERS + 1)
        for n in ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle")]
-    + ["relative_speeds", "nominal_min_distance", "nominal_closest_time", "nominal_closest_intruder",
+    + ["relative_speeds", "start_distances", "nominal_min_distance", "nominal_closest_time", "nominal_closest_intruder",
        "nominal_violation", "mitigated_min_distance", "mitigated_closest_time", "mitigated_closest_intruder",
        "mitigated_violation", "mitigated_margin", "separation", "flight_time", "ended_early", "plans",
        "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance",
@@ -559,11 +598,11 @@ def risk_ratio_katz(a: int, n1: int, b: int, n0: int, confidence: float = 0.95) 
     the point estimate is reported raw too. None fields when there is nothing to compare."""
     from scipy.stats import norm
     out = {"ratio": None, "low": None, "high": None, "corrected": False,
-           "method": "Katz log interval" + ""}
+           "method": "Katz log interval"}
     if n1 <= 0 or n0 <= 0 or b == 0 and a == 0:
         return out
     out["ratio"] = (a / n1) / (b / n0) if b > 0 else None
-    corrected = a == 0 or b == 0 or a == n1 or b == n0
+    corrected = a == 0 or b == 0
     aa, nn1, bb, nn0 = (a + 0.5, n1 + 1.0, b + 0.5, n0 + 1.0) if corrected else (a, n1, b, n0)
     rr = (aa / nn1) / (bb / nn0)
     se = math.sqrt(1 / aa - 1 / nn1 + 1 / bb - 1 / nn0)
@@ -605,6 +644,26 @@ def _rate(k: int, n: int) -> dict:
     lo, hi = clopper_pearson(k, n)
     return {"count": k, "of": n, "rate": (k / n) if n else None, "ci95": [lo, hi],
             "upper95_one_sided": clopper_pearson_upper(k, n)}
+
+
+def _realised(rows: list[dict]) -> dict:
+    """What the draws actually were (after the start-range rule): class shares, quantiles of the
+    relative speed and of the crossing angle."""
+    kinds, rel, cross = [], [], []
+    for r in rows:
+        speeds = [float(x) for x in str(r.get("relative_speeds", "")).split(";") if x]
+        for j in range(1, int(r["n_intruders"]) + 1):
+            kinds.append(r[f"kind_{j}"])
+            if j <= len(speeds):
+                rel.append(speeds[j - 1])
+            if r[f"kind_{j}"] == "crossing":
+                cross.append(abs(float(r[f"course_{j}"])))
+    q = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+    share = {k: (kinds.count(k) / len(kinds)) if kinds else None for k in KINDS}
+    return {"intruders": len(kinds), "class_share": share,
+            "quantiles": list(q),
+            "relative_speed_quantiles": np.quantile(rel, q).tolist() if rel else None,
+            "crossing_angle_quantiles": np.quantile(cross, q).tolist() if cross else None}
 
 
 def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
@@ -661,6 +720,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                                "first_unsafe_message", "worst_message")}
             for r in ok if int(r["mitigated_violation"])][:50],
         "by_kind": by_kind, "by_intruder_count": by_j,
+        "realised": _realised(ok),
         "targets": {
             "reported_safe_encounters_ge_3000": len(safe) >= 3000,
             "zero_violations_when_reported_safe": len(safe_viol) == 0,
@@ -793,8 +853,8 @@ def _worker_run(spec: EncounterSpec) -> dict:
 class _Progress:
     """One stderr line, rewritten in place: done/total, rate, ETA and the running counts."""
 
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.stream, self.t0 = total, stream, time.perf_counter()
+    def __init__(self, total: int, stream=None):
+        self.total, self.stream, self.t0 = total, stream or sys.stderr, time.perf_counter()
         self.done = self.nom = self.mit = self.err = self.adv = 0
 
     def update(self, row: dict) -> None:
@@ -827,8 +887,10 @@ def _hms(s: float) -> str:
 
 
 def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSettings,
-             progress: bool = True, args: dict | None = None) -> tuple[list[dict], dict]:
-    """Run `n` encounters and write encounters.csv, summary.json, summary.png into `out`."""
+             progress: bool = True, args: dict | None = None, time_limit: float = 0.0) -> tuple[list[dict], dict]:
+    """Run `n` encounters and write encounters.csv, summary.json, summary.png into `out`.
+    time_limit (s of wall time, 0: none): stop starting encounters once it is spent and keep the
+    encounters 0..k-1 that finished (a prefix, so the early stop does not favour quick ones)."""
     out.mkdir(parents=True, exist_ok=True)
     base = _base_dict(settings.base)
     sep = float(base[0]["separation"])
@@ -836,6 +898,7 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
     bar = _Progress(n) if progress else None
     rows = []
     t0 = time.perf_counter()
+    stopped = False
     partial = out / "encounters.partial.csv"
     with open(partial, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
@@ -848,20 +911,39 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
             if bar:
                 bar.update(row)
 
+        def over() -> bool:
+            return time_limit > 0 and time.perf_counter() - t0 > time_limit
+
         if workers <= 1:
             for spec in specs:
+                if over():
+                    stopped = True
+                    break
                 take(run_encounter(spec, settings, base))
         else:
             for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
                 os.environ.setdefault(var, "1")
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_worker_init, initargs=(settings,)) as pool:
+            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(settings,))
+            try:
                 for row in pool.imap_unordered(_worker_run, specs, chunksize=1):
                     take(row)
+                    if over():
+                        stopped = True
+                        break
+            finally:
+                pool.terminate()
+                pool.join()
     if bar:
         bar.close()
     wall = time.perf_counter() - t0
+    if stopped:
+        done = {int(r["index"]) for r in rows}
+        k = next(i for i in range(n + 1) if i not in done)
+        rows = [r for r in rows if int(r["index"]) < k]
     summary = summarise(rows, settings, workers, wall, args)
+    summary["requested"] = n
+    summary["stopped_by_time_limit"] = stopped
     write_csv(rows, out / "encounters.csv")
     partial.unlink(missing_ok=True)
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
@@ -873,6 +955,30 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
             for r in tb:
                 fh.write(f"encounter {r['index']}:\n{r['traceback']}\n")
     return rows, summary
+
+
+def resummarise(csv_path: Path, out: Path, settings: CampaignSettings, workers: int) -> dict:
+    """summary.json and summary.png from an encounters CSV. The wall time is estimated as the
+    encounters' summed cost over `workers` (timing.wall_estimated is then true)."""
+    from .core.errors import InvalidInput
+    try:
+        with open(csv_path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise InvalidInput(f"--from-csv {csv_path}: cannot read it ({exc.strerror or exc})") from exc
+    missing = set(CSV_COLUMNS) - set(rows[0]) if rows else set()
+    if not rows or missing:
+        raise InvalidInput(f"--from-csv {csv_path}: expected a campaign CSV (missing columns {sorted(missing)[:5]})")
+    for r in rows:
+        r["n_intruders"] = int(r["n_intruders"])
+    wall = sum(float(r["wall_time_s"]) for r in rows) / max(workers, 1)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(rows, settings, workers, wall, {"from_csv": str(csv_path)})
+    summary["timing"]["wall_estimated"] = True
+    with open(out / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
+    plot_summary(rows, summary, out / "summary.png")
+    return summary
 
 
 def _jsonable(v):
@@ -922,6 +1028,35 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def replay(seed: int, index: int, settings: CampaignSettings = CampaignSettings(), stream=None) -> int:
+    """Fly encounter `index` of campaign `seed` again and print its draw, the placed intruders,
+    the outcome and every plan of the mitigated flight (to dig into one encounter)."""
+    stream = stream or sys.stdout
+    base = _base_dict(settings.base)
+    spec = sample_encounter(seed, index, float(base[0]["separation"]), settings)
+    row = run_encounter(spec, settings, base, keep_logs=True)
+    p = lambda *a: print(*a, file=stream)  # noqa: E731
+    p(f"encounter {index} of seed {seed} (flight seed {spec.flight_seed}): ego {spec.ego_speed:.3f} m/s, "
+      f"noise {spec.position_noise:.4f} m / {spec.velocity_noise:.4f} m/s")
+    if row.get("error"):
+        p(row["traceback"])
+        return 3
+    logs = row["logs"]
+    for it, placed in zip(spec.intruders, logs["intruders"]):
+        p(f"  {placed['id']}: {asdict(it)}")
+        p(f"      start {np.round(placed['position'], 3).tolist()} m, velocity "
+          f"{np.round(placed['velocity'], 3).tolist()} m/s, relative speed at t_c {placed['relative_speed']:.3f} m/s")
+    p(f"nominal   min distance {row['nominal_min_distance']:.3f} m at t = {row['nominal_closest_time']:.2f} s "
+      f"({row['nominal_closest_intruder']})")
+    p(f"mitigated min distance {row['mitigated_min_distance']:.3f} m at t = {row['mitigated_closest_time']:.2f} s "
+      f"({row['mitigated_closest_intruder']}); flight {row['flight_time']:.2f} s")
+    for pl in logs["plans"]:
+        m = "   n/a" if pl["margin"] is None else f"{pl['margin']:+.3f}"
+        p(f"  t={pl['t']:5.2f} {pl['level']:<5} {pl['source']:<9} margin {m} m  {pl['update'] * 1e3:6.0f} ms  "
+          f"{pl['message']}")
+    return 1 if row["mitigated_violation"] else 0
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -965,6 +1100,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"latest nominal closest time (default {d.cpa_max:g} s)")
     parser.add_argument("--base", default="", metavar="SCENARIO",
                         help="base scenario for everything not drawn (default config/scenarios/head_on.yaml)")
+    parser.add_argument("--time-limit", type=float, default=0.0, metavar="SEC",
+                        help="stop starting encounters after SEC s of wall time and report the finished "
+                             "prefix 0..k-1 (default 0: no limit)")
+    parser.add_argument("--from-csv", default=None, metavar="FILE",
+                        help="fly nothing: rebuild summary.json and summary.png in --out from an encounters "
+                             "CSV (e.g. the encounters.partial.csv of an interrupted run)")
+    parser.add_argument("--replay", type=int, default=None, metavar="I",
+                        help="fly only encounter I of --seed again and print its draw and every plan")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -978,14 +1121,21 @@ def run(args) -> int:
     settings = CampaignSettings(rate=args.rate, refine_iterations=args.refine_iterations,
                                 verify_samples=args.verify_samples, deadline=args.deadline,
                                 cpa_min=args.cpa_min, cpa_max=args.cpa_max, base=args.base)
+    if args.replay is not None:
+        return replay(args.seed, args.replay, settings)
     out = Path(args.out)
+    if args.from_csv:
+        summary = resummarise(Path(args.from_csv), out, settings, args.workers)
+        print(format_summary(summary))
+        print(f"wrote {out / 'summary.json'}, {out / 'summary.png'}")
+        return 1 if summary["reported_safe"]["violations"] else 0
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InvalidInput(f"--out {out}: cannot create it ({exc.strerror or exc})") from exc
     cmd = {k: v for k, v in vars(args).items() if k != "run"}
     rows, summary = campaign(args.encounters, args.seed, args.workers, out, settings,
-                             progress=not args.quiet, args=cmd)
+                             progress=not args.quiet, args=cmd, time_limit=max(0.0, args.time_limit))
     print(format_summary(summary))
     print(f"wrote {out / 'encounters.csv'}, {out / 'summary.json'}, {out / 'summary.png'}")
     if summary["errors"]:

@@ -43,8 +43,9 @@ def test_sampler_respects_the_documented_distribution(seed, index):
             assert abs(it.speed - spec.ego_speed) >= R["overtaking_speed_difference"]
         else:
             assert R["vertical_climb"][0] <= abs(it.climb) <= R["vertical_climb"][1]
-        # Start-range rule, against the straight ego path it is decided on.
-        assert np.linalg.norm(cm._straight_start(it, spec.ego_speed)) >= R["start_range_separations"]
+        # Start-range rule, here against the straight ego path (no path given).
+        path = cm._EgoPath.straight(spec.ego_speed, s.cpa_max + 1.0)
+        assert path.start_distance(it) >= R["start_range_separations"]
 
 
 def test_sampler_is_reproducible_and_independent_of_order():
@@ -59,9 +60,9 @@ def test_sampler_mixture_proportions():
     counts = np.bincount([len(s.intruders) for s in specs], minlength=4)[1:] / len(specs)
     assert np.allclose(counts, cm.COUNT_PROBS, atol=0.04)
     kinds = [it.kind for s in specs for it in s.intruders]
-    # The start-range rule redraws some overtakers (slow closers start close), so only roughly.
+    # The start-range rule redraws within the class, so the class mix is as documented.
     for k, p in zip(cm.KINDS, cm.KIND_PROBS):
-        assert abs(kinds.count(k) / len(kinds) - p) < 0.06, k
+        assert abs(kinds.count(k) / len(kinds) - p) < 0.03, k
     # Nominal conflicts (miss < separation) in most encounters: at least one in well over half.
     conflict = np.mean([any(it.miss < 1.0 for it in s.intruders) for s in specs])
     assert conflict > 0.7
@@ -106,8 +107,9 @@ def test_nominal_shortcut_equals_a_nominal_flight_of_the_final_scenario():
     base = cm._base_dict("")
     spec = cm.sample_encounter(0, 1)
     duration = 4.0
+    assert spec.ego_speed == cm.sample_encounter(0, 1, ego_path=(np.arange(3) * 2.0, np.zeros((3, 3)))).ego_speed
     fs = FlightSettings(duration=duration, physics_dt=s.physics_dt, rate=s.rate, seed=spec.flight_seed, avoid=False)
-    probe = fly(cm.scenario_for(spec, [cm._PLACEHOLDER], *base, duration, s), fs)
+    probe = fly(cm.scenario_for(spec, cm._placeholders(len(spec.intruders)), *base, duration, s), fs)
     placed = cm.place_intruders(spec, probe.times, probe.ego)
     intr = cm._nominal_intruders(placed, probe.times, s.physics_dt)
     real = fly(cm.scenario_for(spec, placed, *base, duration, s), fs)
@@ -184,11 +186,27 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
         assert r["mitigated_violation"] == int(r["mitigated_min_distance"] < 1.0)
         assert r["plans"] == r["plans_ok"] + r["plans_warn"] + r["plans_error"]
         # The nominal minimum is close to the smallest drawn miss (the ego path is placed exactly).
-        misses = [it.miss for it in cm.sample_encounter(11, r["index"]).intruders]
+        misses = [float(r[f"miss_{j}"]) for j in range(1, r["n_intruders"] + 1)]
         assert r["nominal_min_distance"] == pytest.approx(min(misses), abs=0.02)
+        # The start-range rule holds against the path the ego really flew.
+        assert min(float(x) for x in r["start_distances"].split(";")) >= R["start_range_separations"]
     assert js["nominal_violations"]["count"] == sum(r["nominal_violation"] for r in rows)
     assert (tmp_path / "summary.png").stat().st_size > 10_000
     assert "timing" in cm.format_summary(summary)
+    # The summary rebuilt from the CSV alone (an interrupted run) gives the same counts.
+    again = cm.resummarise(tmp_path / "encounters.csv", tmp_path / "again", s, 1)
+    for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance"):
+        assert again[key] == js[key]
+
+
+def test_replay_prints_every_plan():
+    import io
+    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6)
+    buf = io.StringIO()
+    code = cm.replay(5, 0, s, stream=buf)
+    text = buf.getvalue()
+    assert code in (0, 1) and "mitigated min distance" in text
+    assert text.count(" designed ") + text.count(" bound ") + text.count(" fallback ") >= 5
 
 
 def test_cli_registers_the_command_and_rejects_bad_options(tmp_path, capsys):

@@ -34,23 +34,28 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import Counter
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from reach_ca.core.ellipsoid import EllipsoidSum
+from reach_ca.core.ellipsoid import Ellipsoid, EllipsoidSum
 from reach_ca.core.errors import InvalidInput
+from reach_ca.core.intruder import confidence_scale, predict
 from reach_ca.core.receding import Plan, RecedingHorizonAvoider
+from reach_ca.core.tracks import Track
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
@@ -63,7 +68,7 @@ from reach_ca.nodes.convert import (
 )
 from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
-__all__ = ["AvoiderNode", "main", "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS",
+__all__ = ["AvoiderNode", "main", "BACKWARD_JUMP", "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS",
            "DIAGNOSTICS_QOS"]
 
 # Ego odometry: sensor data (best effort, keep last 1). A newer estimate supersedes an older one,
@@ -93,6 +98,9 @@ MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
 
+# Any backward jump of the node's clock, and a change of its source (e.g. /clock appearing).
+BACKWARD_JUMP = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=True)
+
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
 _EGO_COLOR = (0.12, 0.47, 0.71)
 _INTRUDER_COLOR = (0.84, 0.15, 0.16)
@@ -120,6 +128,7 @@ class AvoiderNode(Node):
         self.hover_thrust = cfg.vehicle.hover_thrust
         # Builds the grid geometry and the one-intruder program before any message is taken.
         self.core = RecedingHorizonAvoider(self.model, cfg.ubar, cfg.settings)
+        self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
         self._track_validator = OdometryValidator(**cfg.validator)
 
@@ -133,6 +142,7 @@ class AvoiderNode(Node):
         self.last_plan: Plan | None = None
         self.last_tube_msg: JointTrajectory | None = None
         self.last_diagnostics: DiagnosticStatus | None = None
+        self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
         self._last_ego_stamp: float | None = None
         self._last_request = -math.inf
 
@@ -151,12 +161,35 @@ class AvoiderNode(Node):
         self.create_subscription(Odometry, "intruders", self._on_intruder, INTRUDERS_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._watchdog = self.create_timer(cfg.plan_period, self._on_watchdog)
+        self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
         install_validation(self, AVOIDER, lambda v: avoider_config(v, scenario), self._apply)
         s = cfg.settings.design
         self.get_logger().info(
             f"avoider ready ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
             f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
             f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}")
+
+    def _warm_up(self) -> None:
+        """One throw-away design and tube check on made-up inputs, before any message is taken.
+
+        The core builds the one-intruder program up front, but the intruder model's and the
+        verifier's grid geometries are built (and cached) on first use, which takes longer than a
+        deadline of 0.2 s: without this the first real update would overrun and fall back."""
+        t0 = time.perf_counter()
+        s = self.config.settings
+        kappa2 = confidence_scale(s.confidence, self.model.n) ** 2
+        ego = Ellipsoid(np.zeros(self.model.n), kappa2 * np.diag([1e-4] * 3 + [1e-5] * 3 + [1e-8] * 4))
+        cov = np.diag([1e-4] * 3 + [1e-5] * 3)
+        track = Track("warm_up", 0.0, [5.0, 0.0, 0.0], [-0.2, 0.0, 0.0], cov, self.config.track_model,
+                      self.config.track_accel_sigma, self.config.track_beta)
+        try:
+            intruder = predict(track, 0.0, s.design.dt, s.design.steps, self.core.prediction)
+            design = self.core.designer.design(ego, [intruder])
+            self.core.check(design.controls, ego, [intruder])
+        except Exception as exc:  # noqa: BLE001 - a warm-up failure is reported, not fatal
+            self.get_logger().warning(f"warm-up design failed ({type(exc).__name__}: {exc}); the first update "
+                                      "may overrun its deadline")
+        self.get_logger().debug(f"warm-up took {time.perf_counter() - t0:.2f} s")
 
     # ------------------------------------------------------------------ parameters
     def _apply(self, cfg: AvoiderConfig) -> None:
@@ -205,8 +238,8 @@ class AvoiderNode(Node):
             if msg.child_frame_id == cfg.body_frame:
                 raise Rejected("child_frame_id", f"intruder child_frame_id is the ego's body frame {cfg.body_frame!r}")
             valid = self._track_validator.check(msg, self.now())
-            track = odometry_to_track(valid, model=cfg.track_model, accel_sigma=cfg.track_accel_sigma,
-                                      beta=cfg.track_beta)
+            model, accel_sigma, beta = cfg.track_class(valid.child_frame_id)
+            track = odometry_to_track(valid, model=model, accel_sigma=accel_sigma, beta=beta)
         except Exception as exc:  # noqa: BLE001
             self._reject("intruders", exc)
             return
@@ -216,15 +249,30 @@ class AvoiderNode(Node):
             self._pending_tracks[track.track_id] = track
             self.stats["tracks_accepted"] += 1
 
+    def _on_time_jump(self, jump) -> None:
+        """The clock went back (a restarted simulation, a bag looping) or changed source: forget
+        the per-source stamp order, or every new message would be refused as going backwards."""
+        for v in (self._ego_validator, self._track_validator):
+            v.reset()
+        self.get_logger().warning("the clock jumped back or changed source: stamp order reset")
+
     def _on_watchdog(self) -> None:
-        """Plan when no odometry asked for a plan within plan_period (timeouts, fallback)."""
-        if self.now() - self._last_request >= 0.999 * self.config.plan_period:
+        """Plan when odometry has stopped: before the first one (to say so in diagnostics) and once
+        the newest is older than odom_timeout (the core then plans the fallback, ERROR). Between
+        the two a re-plan would only repeat the last design (same start, same inputs), so none is
+        made; a plan an odometry asked for within plan_period also makes this tick unnecessary."""
+        now = self.now()
+        if now - self._last_request < 0.999 * self.config.plan_period:
+            return
+        ego = self._last_ego_stamp
+        if ego is None or now - ego > self.config.settings.odom_timeout:
             self.request_plan(watchdog=True)
 
     def request_plan(self, watchdog: bool = False) -> None:
         self._last_request = self.now()
         if watchdog:
-            self.stats["watchdog_plans"] += 1
+            with self._lock:
+                self.stats["watchdog_plans"] += 1
         self._wake.set()
 
     # ------------------------------------------------------------------ planner thread
@@ -259,6 +307,8 @@ class AvoiderNode(Node):
         now = self.now()
         plan = self.core.plan(now)
         self._publish(plan, now)
+        # Set last: a harness waiting on it sees the plan's outputs already published.
+        self.last_input_stamp = None if self.core.ego is None else self.core.ego.stamp
         return plan
 
     # ------------------------------------------------------------------ outputs

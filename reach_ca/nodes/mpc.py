@@ -36,7 +36,7 @@ from trajectory_msgs.msg import JointTrajectory
 from reach_ca.core.control_tube import ControlTube
 from reach_ca.core.errors import InvalidInput
 from reach_ca.core.mpc import ControlSetMPC, MPCCommand
-from reach_ca.nodes.avoider import DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
+from reach_ca.nodes.avoider import BACKWARD_JUMP, DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
@@ -89,7 +89,8 @@ class MpcNode(Node):
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         # Created last: a `cmd` publisher in the graph means this node is ready to command.
         self._cmd_pub = self.create_publisher(WrenchStamped, "cmd", CMD_QOS)
-        self._timer = self.create_timer(cfg.period, self.step) if cfg.use_timer else None
+        self._timer = self.create_timer(cfg.period, self._on_timer) if cfg.use_timer else None
+        self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
         install_validation(self, MPC, lambda v: mpc_config(v, scenario), self._apply)
         self.get_logger().info(
             f"mpc ready: goal {cfg.goal.tolist()} m, {1 / cfg.period:g} Hz, horizon {cfg.settings.horizon} x "
@@ -99,6 +100,10 @@ class MpcNode(Node):
         self.config = cfg
         for key in ("max_future", "max_sigma_pos", "max_sigma_vel", "quat_tolerance"):
             setattr(self._validator, key, cfg.validator[key])
+
+    def _on_time_jump(self, jump) -> None:
+        """The clock went back or changed source: forget the stamp order (see AvoiderNode)."""
+        self._validator.reset()
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -150,9 +155,16 @@ class MpcNode(Node):
         self.tube, self.tube_start = tube, start
         self.stats["tubes"] += 1
         if self.config.command_on_tube and self.config.use_timer:
-            self.step()
+            self._on_timer()
 
     # ------------------------------------------------------------------ commanding
+    def _on_timer(self) -> None:
+        try:
+            self.step()
+        except Exception as exc:  # noqa: BLE001 - nothing may escape a callback; the sim holds the last cmd
+            self.stats["faults"] += 1
+            self.get_logger().error(f"command fault: {type(exc).__name__}: {exc}", throttle_duration_sec=2.0)
+
     def step(self) -> MPCCommand:
         """Compute and publish one command for now (s); returns it."""
         cfg = self.config
@@ -182,9 +194,10 @@ class MpcNode(Node):
         self._cmd_pub.publish(hover_inputs_to_wrench(cmd.u, self.hover_thrust, now, cfg.body_frame))
         self.last_command, self.last_cmd_stamp = cmd, now
         self.stats["commands"] += 1
-        if cmd.status != self.status:
-            log = self.get_logger().info if cmd.status in ("tracking", "bound") else self.get_logger().warning
-            log(cmd.message)
+        if cmd.status != self.status and cmd.status in ("tracking", "bound"):
+            self.get_logger().info(cmd.message)
+        elif cmd.status != self.status:
+            self.get_logger().warning(cmd.message)
         elif cmd.status in ("hover", "no_odometry"):
             self.get_logger().warning(cmd.message, throttle_duration_sec=5.0)
         self.status = cmd.status

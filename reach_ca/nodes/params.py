@@ -9,7 +9,9 @@ timers). The defaults here are the ones in config/{avoider,sim,mpc}.yaml
 (test_nodes_inprocess.py checks that they agree).
 
 `scenario`: when set to a scenario file, the vehicle, the control bound and the design settings
-come from that file (`SCENARIO_OWNED`), so the CLI, the sim and the avoider agree on them. Their
+come from that file (`SCENARIO_OWNED`), so the CLI, the sim and the avoider agree on them; so do
+the prediction models of the intruders the file names (other track ids get the track_*
+parameters). Their
 parameters are then declared with the file's values as defaults; an explicit override that
 disagrees with the file is refused at start (ParameterConflict), rather than silently flying a
 vehicle the file does not describe.
@@ -127,7 +129,7 @@ PLANT = (
     _s("vehicle.g", 9.81, "gravity (m/s^2)", low=1e-6, read_only=True),
     _s("control_bound.center", [0.0, 0.0, 0.0], "centre of Ubar over (dF [N, from hover thrust m g], tau_x [N m], "
        "tau_y [N m])", read_only=True),
-    _s("control_bound.semi_axes", [0.1, 3.0e-5, 3.0e-5], "semi-axes of Ubar (N, N m, N m); Ubar = "
+    _s("control_bound.semi_axes", [0.1, 6.0e-5, 6.0e-5], "semi-axes of Ubar (N, N m, N m); Ubar = "
        "E(center, diag(semi_axes^2))", low=0.0, read_only=True),
     _s("dt", 0.25, "step of the control-set tube (s)", low=1e-3, high=10.0, read_only=True),
 )
@@ -182,8 +184,8 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
 
 # Design parameters a scenario file owns (see the module docstring).
 SCENARIO_OWNED = ("vehicle.mass", "vehicle.inertia", "vehicle.g", "control_bound.center", "control_bound.semi_axes",
-                  "dt", "steps", "separation", "confidence", "containment", "directions", "refine_iterations",
-                  "smoothness", "mu_start", "mu_end")
+                  "dt", "steps", "separation", "buffer", "confidence", "containment", "directions",
+                  "refine_iterations", "smoothness", "mu_start", "mu_end")
 
 SIM = (
     _s("scenario", "", "scenario YAML file ('' = the installed head_on.yaml)", read_only=True),
@@ -259,7 +261,7 @@ def scenario_values(sc: Scenario) -> dict:
         "vehicle.g": float(sc.vehicle.g),
         "control_bound.center": [float(v) for v in sc.control_bound.center],
         "control_bound.semi_axes": [float(v) for v in np.sqrt(np.diag(sc.control_bound.shape))],
-        "dt": float(s.dt), "steps": int(s.steps), "separation": float(s.separation),
+        "dt": float(s.dt), "steps": int(s.steps), "separation": float(s.separation), "buffer": float(s.buffer),
         "confidence": float(sc.confidence), "containment": s.containment, "directions": s.directions,
         "refine_iterations": int(s.refine_iterations), "smoothness": float(s.smoothness),
         "mu_start": float(s.mu[0]), "mu_end": float(s.mu[-1]),
@@ -430,16 +432,21 @@ class AvoiderConfig:
     marker_samples: int
     source: str = "parameters"
     scenario: Scenario | None = field(default=None, repr=False)
+    known_tracks: dict = field(default_factory=dict)
+
+    def track_class(self, track_id: str) -> tuple[str, float, float]:
+        """(model, accel_sigma, beta) for a track: the scenario's for an intruder it names (so the
+        avoider predicts it as the CLI does), else the track_* parameters."""
+        return self.known_tracks.get(track_id, (self.track_model, self.track_accel_sigma, self.track_beta))
 
 
 def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderConfig:
     """AvoiderConfig from parameter values; with `scenario` the design comes from the file
-    (buffer and max_intruders from the parameters). Raises InvalidInput with what was wrong."""
+    (max_intruders from the parameters). Raises InvalidInput with what was wrong."""
     _check_frames(values)
     if scenario is not None:
         vehicle, ubar = scenario.vehicle, scenario.control_bound
-        design = replace(scenario.settings, buffer=float(values["buffer"]),
-                         max_intruders=int(values["max_intruders"]))
+        design = replace(scenario.settings, max_intruders=int(values["max_intruders"]))
         confidence = scenario.confidence
     else:
         vehicle, ubar = plant_from(values)
@@ -469,7 +476,9 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
     return AvoiderConfig(values["world_frame"], values["body_frame"], vehicle, ubar, settings,
                          validator_kwargs(values), values["track_model"], float(values["track_accel_sigma"]),
                          float(values["track_beta"]), plan_period, bool(values["markers"]),
-                         int(values["marker_samples"]), values["scenario"] or "parameters", scenario)
+                         int(values["marker_samples"]), values["scenario"] or "parameters", scenario,
+                         {} if scenario is None else {t.track_id: (t.model, t.accel_sigma, t.beta)
+                                                      for t in scenario.tracks})
 
 
 def _validator_check(values: dict) -> None:

@@ -37,6 +37,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -174,7 +175,14 @@ class SimNode(Node):
             n = cap
             self._anchor = (wall, self.world.t + n * cfg.physics_dt)
         if n > 0:
-            self.advance(n * cfg.physics_dt)
+            try:
+                self.advance(n * cfg.physics_dt)
+            except InvalidInput as exc:
+                # A state that no longer converts (non-finite after an absurd command): stop the
+                # world rather than publish it, and say so. Nothing escapes the timer callback.
+                self.stats["faults"] += 1
+                self.get_logger().error(f"simulation stopped: {exc}", throttle_duration_sec=5.0)
+                self.set_parameters([Parameter("paused", value=True)])
 
     def advance(self, dt: float) -> list[float]:
         """Advance the world by dt (s, rounded to whole physics steps), publishing what falls due

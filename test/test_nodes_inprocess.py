@@ -1,0 +1,270 @@
+"""The three nodes in one process (reach_ca.nodes.harness.InProcessLoop): a fresh rclpy Context on a
+private domain per test, all nodes on the loop's clock, stepped deterministically.
+
+What is checked: the tube message round-trips (mpc decodes what the avoider designed, to 1e-9);
+the diverging encounter gets a larger ego tube than head-on at the first update; nothing is
+published on control_set before the first valid ego odometry; a bad parameter is refused with a
+reason and the node keeps working; diagnostics carry the promised values (including rejected
+messages and dropped tracks); the config/*.yaml files match the declared defaults.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+import yaml  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+from reach_ca.core.tracks import Track  # noqa: E402
+from reach_ca.nodes import params  # noqa: E402
+from reach_ca.nodes.convert import joint_trajectory_to_tube, stamp_to_seconds, track_to_odometry  # noqa: E402
+from reach_ca.nodes.harness import set_remote_parameters  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Probe(Node):
+    """Listens on control_set and /diagnostics like an outside node would; can publish odometry."""
+
+    def __init__(self, **kwargs):
+        super().__init__("probe", **kwargs)
+        self.tubes = []
+        self.diagnostics = []
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(JointTrajectory, "control_set", self.tubes.append, qos)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.odom_pub = self.create_publisher(Odometry, "odom", 10)
+        self.intruder_pub = self.create_publisher(Odometry, "intruders", 10)
+
+    def _on_diag(self, msg):
+        self.diagnostics += [s for s in msg.status if s.name.startswith("avoider")]
+
+    def last_values(self) -> dict:
+        return {kv.key: kv.value for kv in self.diagnostics[-1].values}
+
+
+def test_tube_round_trips_from_avoider_to_mpc(inprocess_loop, scenario_path):
+    loop = inprocess_loop(scenario_path("head_on"))
+    for _ in range(6):          # 0.3 s: a few updates, so warm starts and shifts are exercised
+        loop.step()
+    plan = loop.avoider.last_plan
+    assert plan.source == "designed" and plan.tube is not None
+    sent, got = plan.tube, loop.mpc.tube
+    assert got is not None
+    assert loop.mpc.tube_start == pytest.approx(plan.start, abs=1e-9)
+    assert got.dt == pytest.approx(sent.dt, abs=1e-9)
+    np.testing.assert_allclose(got.centers, sent.centers, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.alpha, sent.alpha, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.shape, sent.shape, rtol=1e-12, atol=0)
+    # The designed sets are not the trivial bound: the round trip carries real information.
+    assert sent.alpha.min() < 0.99
+
+
+def _first_update_alpha(loop) -> float:
+    loop.step()
+    plan = loop.avoider.last_plan
+    assert plan.source == "designed", plan.message
+    assert plan.check.safe, plan.message
+    return float(np.sum(plan.tube.alpha))
+
+
+def test_diverging_encounter_gives_larger_ego_tube(inprocess_loop, scenario_path):
+    head_on = inprocess_loop(scenario_path("head_on"))
+    a_head_on = _first_update_alpha(head_on)
+    head_on.close()
+    diverging = inprocess_loop(scenario_path("diverging"))
+    a_diverging = _first_update_alpha(diverging)
+    assert a_diverging > a_head_on
+
+
+def test_nothing_on_control_set_before_first_odometry(inprocess_loop, scenario_path):
+    loop = inprocess_loop(scenario_path("head_on"))
+    probe = loop.add_node(Probe(context=loop.context))
+    period = loop.avoider.config.plan_period
+    # Time passes (the watchdog plans), but the sim publishes nothing: no odometry at all.
+    for k in range(1, 9):
+        loop.set_time(loop.now + period)
+        loop.spin_until(lambda: len(probe.diagnostics) >= k, "a watchdog plan's diagnostics")
+    loop.spin_for(0.2)
+    assert probe.tubes == []
+    assert loop.avoider.stats["tubes_published"] == 0
+    assert loop.avoider.stats["plans"] >= 8
+    status = probe.diagnostics[-1]
+    assert status.level == DiagnosticStatus.ERROR
+    assert "no valid ego odometry" in status.message
+    assert probe.last_values()["status"].startswith("no output")
+    # The mpc, with neither odometry nor a tube, holds hover and says why.
+    cmd = loop.mpc.step()
+    assert cmd.status == "no_odometry" and np.allclose(cmd.u, 0.0)
+    # The first odometry then produces the first tube.
+    loop.step()
+    loop.spin_until(lambda: len(probe.tubes) == 1, "the first tube")
+    assert stamp_to_seconds(probe.tubes[0].header.stamp) == pytest.approx(loop.sim.last_measurement_stamp, abs=1e-9)
+
+
+def test_bad_parameter_is_refused_with_reason_and_node_keeps_running(inprocess_loop, scenario_path):
+    loop = inprocess_loop(scenario_path("head_on"))
+    probe = loop.add_node(Probe(context=loop.context))
+    loop.step()
+    before = loop.avoider.stats["tubes_published"]
+
+    def set_(values):
+        return set_remote_parameters(probe, loop.executor, "/avoider", values)
+
+    (r,) = set_({"odom_timeout": -1.0})                     # out of its FloatingPointRange
+    assert not r.successful and "odom_timeout" in r.reason
+    (r,) = set_({"track_model": "banana"})                  # not one of the choices
+    assert not r.successful and "constant_velocity" in r.reason
+    (r,) = set_({"dt": 0.1})                                # read-only: the program is built for dt
+    assert not r.successful and "read-only" in r.reason.lower()
+    (r,) = set_({"odom_timeout": 1})                        # wrong type (an integer)
+    assert not r.successful
+    (r,) = set_({"min_previous_steps": 400})                # in range, but more steps than the tube has
+    assert not r.successful and "min_previous_steps" in r.reason
+    assert loop.avoider.get_parameter("odom_timeout").value == pytest.approx(0.5)
+    assert loop.avoider.core.settings.odom_timeout == pytest.approx(0.5)
+
+    (r,) = set_({"odom_timeout": 0.8})                      # a good value is applied to the core
+    assert r.successful, r.reason
+    assert loop.avoider.core.settings.odom_timeout == pytest.approx(0.8)
+    loop.step()
+    loop.step()
+    assert loop.avoider.stats["tubes_published"] > before   # still planning and publishing
+    assert loop.avoider.last_plan.level == "OK"
+
+
+def test_conflicting_parameter_and_scenario_refused_at_start(ros_domain, scenario_path):
+    import rclpy
+    from rclpy.context import Context
+
+    from reach_ca.nodes.avoider import AvoiderNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    try:
+        with pytest.raises(params.ParameterConflict, match="dt"):
+            AvoiderNode(context=ctx, parameter_overrides=[Parameter("scenario", value=scenario_path("head_on")),
+                                                          Parameter("dt", value=0.1)])
+    finally:
+        ctx.try_shutdown()
+
+
+def _bad_odometry(stamp: float) -> Odometry:
+    msg = Odometry()
+    msg.header.frame_id, msg.child_frame_id = "map", "base_link"
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp), int(round((stamp % 1) * 1e9))
+    msg.pose.pose.position.x = math.nan
+    return msg
+
+
+def test_diagnostics_carry_the_promised_values(inprocess_loop, scenario_path):
+    loop = inprocess_loop(scenario_path("head_on"))
+    probe = loop.add_node(Probe(context=loop.context))
+    loop.step()
+    # A ghost track, once: it goes stale and must be reported as dropped, with the reason.
+    ghost = Track("ghost", loop.now, [3.0, 3.0, 0.0], [0.0, 0.0, 0.0], np.diag([1e-4] * 6))
+    probe.intruder_pub.publish(track_to_odometry(ghost, "map"))
+    # A broken ego odometry: rejected, counted by reason, never raised.
+    probe.odom_pub.publish(_bad_odometry(loop.now))
+    loop.spin_until(lambda: loop.avoider.rejected["odom"]["non_finite"] == 1, "the rejection of a NaN odometry")
+    timeout = loop.avoider.config.settings.track_timeout
+    for _ in range(int(round((timeout + 0.3) / loop.period))):
+        loop.step()
+    loop.spin_until(lambda: len(probe.diagnostics) >= loop.avoider.stats["plans"], "every plan's diagnostics")
+    status = probe.diagnostics[-1]
+    values = probe.last_values()
+    for key in ("status", "level", "source", "solve time ms", "update time ms", "verified margin m",
+                "tracks used", "tracks used ids", "tracks dropped", "rejected odom", "rejected intruders",
+                "last odometry age s", "odometry accepted", "odometry superseded", "tubes published"):
+        assert key in values, key
+    assert status.level == DiagnosticStatus.OK and status.message.startswith("safe")
+    assert values["status"] == "safe" and values["source"] == "designed"
+    assert float(values["solve time ms"]) > 0 and float(values["update time ms"]) >= float(values["solve time ms"])
+    assert float(values["verified margin m"]) >= 0
+    assert values["tracks used ids"] == "intruder_1" and values["tracks used"] == "1"
+    assert values["rejected odom"] == "1" and values["rejected odom non_finite"] == "1"
+    assert float(values["last odometry age s"]) == pytest.approx(0.0, abs=0.051)
+    # The ghost was dropped as stale in one of the plans; that plan's diagnostics said so.
+    dropped = [s for s in probe.diagnostics if any(kv.key == "dropped ghost" for kv in s.values)]
+    assert dropped, "no diagnostics reported the stale ghost track"
+    reason = {kv.key: kv.value for kv in dropped[0].values}["dropped ghost"]
+    assert reason.startswith("stale")
+    assert "ghost" in dropped[0].message
+
+
+def test_markers_outline_both_tubes(inprocess_loop, scenario_path):
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    loop = inprocess_loop(scenario_path("head_on"))
+    got = []
+    probe = loop.add_node(Node("marker_probe", context=loop.context))
+    probe.create_subscription(MarkerArray, "/avoider/tubes", got.append, 10)
+    loop.spin_until(lambda: loop.avoider.count_subscribers("/avoider/tubes") > 0, "the marker subscription")
+    loop.step()
+    loop.spin_until(lambda: got, "markers")
+    markers = got[-1].markers
+    assert markers[0].action == Marker.DELETEALL
+    steps = loop.avoider.config.settings.design.steps
+    ns = {m.ns for m in markers[1:]}
+    assert ns == {"ego", "intruder/intruder_1"}
+    assert len(markers) == 1 + 2 * (steps + 1)
+    pts = np.array([[p.x, p.y, p.z] for m in markers[1:] for p in m.points])
+    assert np.all(np.isfinite(pts))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+@pytest.mark.parametrize("node,specs,optional", [
+    ("avoider", params.AVOIDER, set()),
+    ("sim", params.SIM, set()),
+    ("mpc", params.MPC, {"goal"}),
+])
+def test_config_files_match_declared_defaults(node, specs, optional):
+    data = yaml.safe_load((REPO / "config" / f"{node}.yaml").read_text())
+    values = _flatten(data[node]["ros__parameters"])
+    names = {s.name for s in specs}
+    assert set(values) <= names, f"unknown keys in config/{node}.yaml: {set(values) - names}"
+    assert names - set(values) <= optional, f"missing from config/{node}.yaml: {names - set(values) - optional}"
+    for spec in specs:
+        if spec.name in values:
+            v = values[spec.name]
+            assert type(v) is type(spec.default), f"{spec.name}: {v!r} is not typed like {spec.default!r}"
+            assert v == spec.default, f"{spec.name}: file {v!r} != code {spec.default!r}"
+
+
+def test_explicit_defaults_describe_the_head_on_vehicle(scenario_path):
+    """The code's explicit defaults are the vehicle, bound and design of config/scenarios/head_on.yaml."""
+    from reach_ca.core.scenario import load_scenario
+
+    file_values = params.scenario_values(load_scenario(scenario_path("head_on")))
+    defaults = {s.name: s.default for s in params.AVOIDER}
+    for name, v in file_values.items():
+        assert params._same(defaults[name], v), f"{name}: default {defaults[name]!r}, head_on {v!r}"
+
+
+def test_decoding_a_tube_needs_the_matching_shape(inprocess_loop, scenario_path):
+    """Decoding with the mpc's own Mbar equals decoding with the published shape message."""
+    loop = inprocess_loop(scenario_path("head_on"))
+    loop.step()
+    msg = loop.avoider.last_tube_msg
+    start, tube = joint_trajectory_to_tube(msg, loop.avoider.shape_msg, loop.avoider.hover_thrust)
+    _, tube2 = joint_trajectory_to_tube(msg, loop.mpc.config.ubar.shape, loop.mpc.hover_thrust)
+    np.testing.assert_allclose(tube.alpha, tube2.alpha, atol=1e-12)
+    assert start == pytest.approx(loop.avoider.last_plan.start, abs=1e-9)
