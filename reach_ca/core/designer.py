@@ -212,14 +212,18 @@ class ControlSetDesigner:
 
     # -- one update ----------------------------------------------------------------------
     def design(self, ego_initial: Ellipsoid, intruders: list,
-               directions: np.ndarray | None = None, warm: Design | None = None,
-               deadline: float | None = None) -> Design:
+               directions: np.ndarray | None = None, warm: ControlTube | None = None,
+               deadline: float | None = None, refine_iterations: int | None = None) -> Design:
         """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
         start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
-        previous update's, shifted); `warm` seeds the solver. `deadline` (s of wall time for the
-        whole call, not counting the one-time build of the program for a new number of
-        intruders): the first solve gets what is left of it as its time limit (SolverFailure past
-        it); refinement stops early rather than overrun it."""
+        previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
+        update's, shifted to this start); with directions 'refine' the first solve already uses
+        the directions of largest margin for it, so in a receding horizon the alternation of
+        MATH.md section 7 goes on across updates and `refine_iterations` can be 0 online.
+        `deadline` (s of wall time for the whole call, not counting the one-time build of the
+        program for a new number of intruders): the first solve gets what is left of it as its
+        time limit (SolverFailure past it); refinement stops early rather than overrun it.
+        `refine_iterations` overrides the settings' for this call."""
         self.program(len(intruders))
         started = time.perf_counter()
 
@@ -237,6 +241,8 @@ class ControlSetDesigner:
         for t in intruders:
             if abs(t.tube.controls.dt - s.dt) > 1e-12 or t.tube.horizon < s.steps * s.dt + t.offset - 1e-9:
                 raise InvalidInput(f"design: intruder {t.track_id} must use dt = {s.dt} s and cover the horizon")
+        if warm is not None and (warm.steps != s.steps or warm.m != self.model.m):
+            raise InvalidInput(f"design: warm tube must have {s.steps} steps of {self.model.m} inputs")
         want = (len(s.phases), s.steps, len(intruders), 3)
         if directions is None:
             ells = self.nominal_directions(ego_initial, intruders)
@@ -244,20 +250,29 @@ class ControlSetDesigner:
             raise InvalidInput(f"design: expected directions of shape {want}, got {np.shape(directions)}")
         else:
             ells = unit_rows(np.asarray(directions, dtype=float))
-        warm_za = None if warm is None else self._normalised(warm.controls)
+        intr_sets = None
+        refine_time = 0.0
+        warm_za = None
+        if warm is not None:
+            warm_za = self._normalised(warm)
+            if s.directions == "refine":
+                t0 = time.perf_counter()
+                intr_sets = self._intruder_sets(intruders)
+                ells = self._best_directions(ego_initial, intr_sets, warm, ells)
+                refine_time += time.perf_counter() - t0
 
         sol, margins = self._solve(ego_initial, intruders, ells, warm_za, left())
-        history, solve_time, refine_time, solves = [sol.objective], sol.solve_time, 0.0, 1
+        history, solve_time, solves = [sol.objective], sol.solve_time, 1
         objective_fixed = sol.objective
-        if s.directions == "refine" and s.refine_iterations > 0:
-            intr_sets = [[t.stacked_sets(g.phase, ks) for t in intruders]
-                         for g, ks in zip(self.geometries, self.row_ks)]
-            for _ in range(s.refine_iterations):
+        rounds = s.refine_iterations if refine_iterations is None else int(refine_iterations)
+        if s.directions == "refine" and rounds > 0:
+            intr_sets = intr_sets or self._intruder_sets(intruders)
+            for _ in range(rounds):
                 budget = left()
                 if budget is not None and budget < 2 * sol.solve_time:
                     break
                 t0 = time.perf_counter()
-                new_ells = self._best_directions(ego_initial, intr_sets, sol, ells)
+                new_ells = self._best_directions(ego_initial, intr_sets, self.controls_from(sol.z, sol.a), ells)
                 refine_time += time.perf_counter() - t0
                 try:
                     new, new_margins = self._solve(ego_initial, intruders, new_ells, (sol.z, sol.a), left())
@@ -306,9 +321,12 @@ class ControlSetDesigner:
         margins = near - s.separation - np.stack([e.evaluate(controls) for e in egos])
         return sol, margins
 
-    def _best_directions(self, ego_initial, intr_sets, sol: ProgramSolution, ells) -> np.ndarray:
-        """For the current solution, the direction of largest margin at every row (section 7)."""
-        controls = self.controls_from(sol.z, sol.a)
+    def _intruder_sets(self, intruders: list) -> list:
+        return [[t.stacked_sets(g.phase, ks) for t in intruders] for g, ks in zip(self.geometries, self.row_ks)]
+
+    def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
+        """For the tube `controls`, the direction of largest margin at every row (section 7),
+        searched from `ells` (never worse than them)."""
         new = np.empty_like(ells)
         for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
             ego = grid_sums(g, ego_initial, controls, self.C, ks)

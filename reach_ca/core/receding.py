@@ -51,7 +51,11 @@ class AvoiderSettings:
     one design. min_previous_steps: a previous tube is reused only while at least this many of
     its steps are left. verify_samples: verifier samples per step for the tube check.
     max_track_range (m): tracks farther than this from the ego are not designed against (and are
-    reported as out of range)."""
+    reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
+    previous tube to start from (the first update uses the design settings' rounds): such an
+    update already searches its directions against the previous tube before its one solve, so
+    the alternation of MATH.md section 7 goes on across updates at one solve each (measured on
+    the head-on encounter, loaded machine: 23 ms per plan with 0 rounds, 37 ms with 1)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
@@ -61,6 +65,7 @@ class AvoiderSettings:
     min_previous_steps: int = 4
     verify_samples: int = 2
     max_track_range: float = 50.0
+    warm_refine_iterations: int = 0
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range"):
@@ -69,6 +74,8 @@ class AvoiderSettings:
             raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
         if int(self.min_previous_steps) < 1 or int(self.verify_samples) < 1:
             raise InvalidInput("min_previous_steps and verify_samples: expected integers >= 1")
+        if int(self.warm_refine_iterations) < 0:
+            raise InvalidInput(f"warm_refine_iterations: expected an integer >= 0, got {self.warm_refine_iterations}")
 
 
 @dataclass(frozen=True)
@@ -174,13 +181,17 @@ class RecedingHorizonAvoider:
                         ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
         intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
         try:
+            warm = self._warm_tube(start)
+            rounds = None if warm is None else s.warm_refine_iterations
             design = self.designer.design(ego_initial, intruders, self._warm_directions(start, active),
-                                          self._warm_design(), deadline=s.deadline)
+                                          warm, deadline=s.deadline, refine_iterations=rounds)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(now, start, f"design failed: {exc}", dropped)
         self._last_design = (start, tuple(active), design)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
-        check = self.check(design.controls, ego_initial, intruders, ego_tube)
+        hints = {float(g.phase): (ks, design.directions[f])
+                 for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
+        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints)
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(now, start, "designed tube failed the finite/bound check", dropped)
         sep = check.separation
@@ -196,8 +207,9 @@ class RecedingHorizonAvoider:
                     dropped, design, ego_tube, tuple(intruders))
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
-              ego_tube: ReachTube | None = None) -> TubeCheck:
-        """The independent check of a tube before it goes out."""
+              ego_tube: ReachTube | None = None, hints: dict | None = None) -> TubeCheck:
+        """The independent check of a tube before it goes out (hints: starting directions for the
+        verifier's search, e.g. the program's; they cannot make a margin larger than it is)."""
         finite = bool(np.all(np.isfinite(tube.centers)) and np.all(np.isfinite(tube.alpha)))
         if not finite:
             return TubeCheck(False, float("inf"), None)
@@ -206,7 +218,8 @@ class RecedingHorizonAvoider:
         if not intruders:
             return TubeCheck(True, containment, None)
         ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, self.settings.design.nodes)
-        sep = verify_separation(ego_tube, intruders, self.settings.design.separation, self.settings.verify_samples)
+        sep = verify_separation(ego_tube, intruders, self.settings.design.separation, self.settings.verify_samples,
+                                hints=hints)
         return TubeCheck(True, containment, sep)
 
     # -- pieces ----------------------------------------------------------------------------
@@ -249,8 +262,16 @@ class RecedingHorizonAvoider:
             return None
         return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1)
 
-    def _warm_design(self) -> Design | None:
-        return None if self._last_design is None else self._last_design[2]
+    def _warm_tube(self, start: float) -> ControlTube | None:
+        """The previous design's tube shifted to `start`, its last set repeated at the end."""
+        if self._last_design is None:
+            return None
+        then, _, design = self._last_design
+        tube = design.controls
+        k = self._elapsed_steps(start, then)
+        if k >= tube.steps:
+            return None
+        return tube.shifted(k, tube.set(tube.steps - 1))
 
     def _previous_or_fallback(self, now: float, start: float, why: str, dropped: dict) -> Plan:
         """The newest tube that passed its check, shifted to `start`, while enough of it is left

@@ -1,10 +1,16 @@
 """Verification, independent of the optimiser (MATH.md section 8).
 
 `verify_separation` samples every step of [0, T] on a fine grid (the program only constrains the
-grid points t_k) and at each time searches the sphere for the best separating direction, starting
-from the centre-to-centre direction and the six axes. The margin it reports is the distance
-between the ego's and the intruder's position sets minus the separation: it uses no direction,
-multiplier or status from the solver.
+grid points t_k) and at each time searches the sphere for the best separating direction. The
+margin it reports is the distance between the ego's and the intruder's position sets minus the
+separation: it uses no multiplier or status from the solver.
+
+The search starts from the centre-to-centre direction (and, when given, hint directions such as
+the program's: a start is only a start, the answer is the search's). Where it finds the sets
+apart (a direction with positive gap) that maximum is the global one: the gap -rho(ell | E - I)
+is concave and positively homogeneous, so on the part of the sphere where it is positive it has
+no other local maximum. Only where the sets overlap is the landscape not concave; there the six
+axes are added as starts, so the depth of an overlap is not underestimated by a poor start.
 """
 
 from __future__ import annotations
@@ -41,9 +47,10 @@ class SeparationReport:
 
 def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation: float,
                       samples_per_step: int = 8, tolerance: float = 1e-6,
-                      horizon_steps: int | None = None) -> SeparationReport:
+                      horizon_steps: int | None = None, hints: dict | None = None) -> SeparationReport:
     """Worst margin of `ego` against every intruder over [0, horizon], `samples_per_step` times
-    per step (the step ends included)."""
+    per step (the step ends included). `hints`: {phase (s): (ks (T,), directions (T, J, 3))}
+    extra starting directions at times k dt + phase."""
     dt = ego.controls.dt
     steps = ego.controls.steps if horizon_steps is None else int(horizon_steps)
     rows = ego.model.C
@@ -51,13 +58,19 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     for phase in np.arange(samples_per_step) * dt / samples_per_step:
         ks = np.arange(0, steps + 1) if phase == 0 else np.arange(0, steps)
         ego_sets = ego.stacked_sets(phase, ks, rows)
+        hint = _hint(hints, phase, ks, len(intruders))
         cols_m, cols_d = [], []
-        for intr in intruders:
+        for j, intr in enumerate(intruders):
             isets = intr.stacked_sets(phase, ks)
             c, q, w = difference(ego_sets, isets)
             toward = unit_rows(isets[0] - ego_sets[0])
-            starts = np.concatenate([toward[None], axis_starts(len(ks), rows.shape[0])])
+            starts = toward[None] if hint is None else np.stack([toward, np.where(
+                np.isnan(hint[:, j]), toward, hint[:, j])])
             ell, f = maximise_margin(c, q, w, starts)
+            overlap = np.flatnonzero(f <= 0)
+            if overlap.size:
+                more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
+                ell[overlap], f[overlap] = maximise_margin(c[overlap], q[overlap], w[overlap], more)
             cols_m.append(f - separation)
             cols_d.append(ell)
         times.append(ks * dt + phase)
@@ -68,3 +81,18 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     times, margins, dirs = times[order], np.concatenate(margins)[order], np.concatenate(dirs)[order]
     i, j = np.unravel_index(np.argmin(margins), margins.shape)
     return SeparationReport(times, margins, dirs, float(margins[i, j]), float(times[i]), int(j), tolerance)
+
+
+def _hint(hints: dict | None, phase: float, ks: np.ndarray, count: int) -> np.ndarray | None:
+    """Hint directions (T, J, 3) for these times, NaN where there is none."""
+    if not hints:
+        return None
+    for ph, (hk, hd) in hints.items():
+        if abs(ph - phase) < 1e-9 and hd.shape[1] == count:
+            out = np.full((len(ks), count, hd.shape[2]), np.nan)
+            where = {int(k): r for r, k in enumerate(hk)}
+            for r, k in enumerate(ks):
+                if int(k) in where:
+                    out[r] = hd[where[int(k)]]
+            return out
+    return None
