@@ -173,6 +173,9 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
     _s("verify_samples", 2, "verifier samples per step in the independent tube check", low=1, high=64),
     _s("min_previous_steps", 4, "the previous tube is reused only while this many of its steps are left",
        low=1, high=400),
+    _s("warm_refine_iterations", 0, "direction refinements of an update that starts from the previous tube "
+       "(its directions are already searched against that tube, so the alternation goes on across updates)",
+       low=0, high=50),
     _s("track_model", "constant_velocity", "prediction model given to tracks", choices=PREDICTION_MODELS),
     _s("track_accel_sigma", 0.05, "constant_velocity tracks: acceleration bound (m/s^2)", low=0.0, high=100.0),
     _s("track_beta", 1.0, "quadrotor tracks: control set beta^2 Mbar", low=0.0, high=10.0),
@@ -462,6 +465,7 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
     settings = AvoiderSettings(design=design, confidence=confidence, track_timeout=float(values["track_timeout"]),
                                odom_timeout=float(values["odom_timeout"]), deadline=float(values["deadline"]),
                                min_previous_steps=int(values["min_previous_steps"]),
+                               warm_refine_iterations=int(values["warm_refine_iterations"]),
                                verify_samples=int(values["verify_samples"]),
                                max_track_range=float(values["max_track_range"]))
     if values["track_model"] not in PREDICTION_MODELS:
