@@ -253,7 +253,8 @@ def run(args) -> int:
         title += f"\nwithout the avoider the same encounter comes to {nominal.min_distance:.3f} m"
     flight_figure(record.times, record.ego, record.intruders, tubes=tubes,
                   separation=scenario.settings.separation, path=out_dir / "flight.png", title=title,
-                  intruder_ids=record.ids)
+                  intruder_ids=record.ids,
+                  nominal=None if nominal is None else (nominal.times, nominal.ego, nominal.distance))
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     print(format_summary(summary, out_dir))
     return EXIT_KEPT if summary["separation_kept"] else EXIT_LOST

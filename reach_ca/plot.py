@@ -403,7 +403,7 @@ def _tube_entries(tubes) -> list:
 
 def flight_figure(times, ego_positions, intruder_positions, tubes=None, separation: float = 1.0,
                   path="flight.png", title: str | None = None, max_tubes: int = 3,
-                  intruder_ids=None) -> Path:
+                  intruder_ids=None, nominal=None) -> Path:
     """The flown closed-loop encounter over the designed tubes, and the distance between vehicles.
 
     times (T,) s; ego_positions (T, 3) m; intruder_positions (J, T, 3) m (or (T, 3) for one);
@@ -412,7 +412,9 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     t0 + k dt). separation (m). intruder_ids: the track ids of the rows of intruder_positions
     (FlightLog.intruder_ids), used for labels and to colour each predicted tube like its flown
     path (tubes are matched by IntruderTube.track_id; without ids, by order). Panels: (x, y, t) with the tubes, a top view, and the distance
-    between the ego and each intruder over time with the separation line. Returns the path.
+    between the ego and each intruder over time with the separation line. nominal: optionally
+    the same encounter flown without the avoider, (times (T',), ego (T', 3), distance (J, T')),
+    drawn dashed in the top view and the distance panel for contrast. Returns the path.
     """
     t = np.asarray(times, dtype=float)
     ego = np.asarray(ego_positions, dtype=float)
@@ -496,10 +498,15 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     axt.set_aspect("equal", adjustable="datalim")
     axt.grid(True, lw=0.4, alpha=0.5)
     axt.set_title(f"Top view (dots: start; dotted: closest approach at t = {tmin:.2f} s)", fontsize=10)
-    axt.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
-
     for j in range(intr.shape[0]):
         axd.plot(t, dist[j], color=_intruder_color(j), lw=2.0, label=f"|ego - {ids[j]}|")
+    if nominal is not None:
+        nt, nego, ndist = (np.asarray(x, dtype=float) for x in nominal)
+        handles.append(axt.plot(nego[:, 0], nego[:, 1], color="0.45", lw=1.5, ls="--",
+                                label="ego without the avoider")[0])
+        for j in range(ndist.shape[0]):
+            axd.plot(nt, ndist[j], color=_intruder_color(j), lw=1.3, ls="--", alpha=0.8,
+                     label=f"|ego - {ids[j]}| without the avoider (min {ndist[j].min():.3f} m)")
     axd.axhline(separation, color="k", lw=1.2, label=f"separation {separation:g} m")
     axd.axhspan(0.0, separation, color=UNSAFE_COLOR, alpha=0.07, lw=0)
     col = SAFE_COLOR if dmin >= separation else UNSAFE_COLOR
@@ -508,6 +515,7 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
                  textcoords="offset points", fontsize=8, color=col,
                  bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
     axd.set_xlim(t[0], t[-1])
+    axt.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
     axd.set_ylim(0.0, max(dist.max(), separation) * 1.08)
     axd.set_xlabel("t [s]")
     axd.set_ylabel("distance between vehicles [m]")
