@@ -22,7 +22,6 @@ import json
 import math
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 
@@ -163,7 +162,7 @@ def _controls_table(report) -> list[str]:
 
 def format_design(report) -> str:
     """The human summary `reach-ca design` prints."""
-    d, s, tm = report.design, report.scenario, report.timings
+    d, tm = report.design, report.timings
     ids = [it.track_id for it in report.intruders]
     nl = report.nonlinear
     nl_line = ("nonlinear check    not run (--nonlinear-samples 0)" if nl is None else

@@ -164,7 +164,7 @@ def format_summary(summary: dict, out_dir: Path) -> str:
 
     lines = [
         f"reach-ca demo: {s['scenario']}  ({s['scenario_file']})",
-        f"  closed loop over DDS: sim (nonlinear quadrotor, /clock) -> avoider -> mpc -> sim",
+        "  closed loop over DDS: sim (nonlinear quadrotor, /clock) -> avoider -> mpc -> sim",
         f"  flight             {s['duration_s']:.1f} s simulated, {s['wall_time_s']:.1f} s wall (with start-up)",
         f"  closest approach   {s['closest_approach_m']:.3f} m at t = {s['closest_time_s']:.2f} s vs "
         f"{s['closest_intruder']}: separation {s['separation_m']:g} m {kept}",

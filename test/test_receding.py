@@ -1,7 +1,6 @@
 """The avoider's loop without ROS (reach_ca.core.receding): what it plans when inputs are
 missing, late or wrong, and when the solver fails (issue 4, items 2 and 3)."""
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

@@ -39,6 +39,13 @@ def _directions(directions, dim: int) -> tuple[np.ndarray, bool]:
     return arr, single
 
 
+def _split_norm(ls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(|l|, l / |l|) row-wise: rho is positively homogeneous, and evaluating it on unit
+    directions keeps l'Ml from overflowing for large but representable values."""
+    norm = np.linalg.norm(ls, axis=1)
+    return norm, ls / np.where(norm > 0, norm, 1.0)[:, None]
+
+
 @dataclass(frozen=True, eq=False)
 class Ellipsoid:
     """E(center, shape): center (n,), shape (n, n) symmetric PSD, in the units of the space."""
@@ -59,9 +66,7 @@ class Ellipsoid:
     def support(self, directions) -> np.ndarray | float:
         """rho(l | E) for l of shape (n,) (returns a float) or (k, n) (returns (k,))."""
         ls, single = _directions(directions, self.dim)
-        # rho is positively homogeneous: evaluate on unit directions so l'Ml cannot overflow.
-        norm = np.linalg.norm(ls, axis=1)
-        unit = ls / np.where(norm > 0, norm, 1.0)[:, None]
+        norm, unit = _split_norm(ls)
         quad = np.einsum("ki,ij,kj->k", unit, self.shape, unit)
         val = norm * (unit @ self.center + np.sqrt(np.maximum(quad, 0.0)))
         return float(val[0]) if single else val
@@ -145,8 +150,7 @@ class EllipsoidSum:
     def support(self, directions) -> np.ndarray | float:
         """rho(l | S) = l'c + sum_p w_p sqrt(l'Q_p l), for l (n,) or (k, n)."""
         ls, single = _directions(directions, self.dim)
-        norm = np.linalg.norm(ls, axis=1)
-        unit = ls / np.where(norm > 0, norm, 1.0)[:, None]
+        norm, unit = _split_norm(ls)
         quad = np.einsum("ki,pij,kj->kp", unit, self.shapes, unit)
         val = norm * (unit @ self.center + np.sqrt(np.maximum(quad, 0.0)) @ self.weights)
         return float(val[0]) if single else val

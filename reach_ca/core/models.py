@@ -8,7 +8,7 @@ constant-velocity model is the double integrator used to predict intruders: stat
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np

@@ -20,7 +20,7 @@ confidence ellipsoid E(mean, kappa^2 Sigma).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

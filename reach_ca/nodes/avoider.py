@@ -38,13 +38,10 @@ import time
 from collections import Counter
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
@@ -56,6 +53,7 @@ from reach_ca.core.errors import InvalidInput
 from reach_ca.core.intruder import confidence_scale, predict
 from reach_ca.core.receding import Plan, RecedingHorizonAvoider
 from reach_ca.core.tracks import Track
+from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
@@ -442,21 +440,7 @@ class AvoiderNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = AvoiderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidInput, ParameterException) as exc:
-        # A refused parameter or scenario at start: one clear line, not a traceback.
-        rclpy.logging.get_logger("avoider").fatal(f"cannot start: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(AvoiderNode, "avoider", args)
 
 
 if __name__ == "__main__":

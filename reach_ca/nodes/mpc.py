@@ -22,21 +22,18 @@ import math
 from collections import Counter
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from reach_ca.core.control_tube import ControlTube
-from reach_ca.core.errors import InvalidInput
 from reach_ca.core.mpc import ControlSetMPC, MPCCommand
 from reach_ca.nodes.avoider import BACKWARD_JUMP, DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
+from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
@@ -239,20 +236,7 @@ class MpcNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MpcNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidInput, ParameterException) as exc:
-        rclpy.logging.get_logger("mpc").fatal(f"cannot start: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(MpcNode, "mpc", args)
 
 
 if __name__ == "__main__":

@@ -30,12 +30,9 @@ from collections import Counter
 from dataclasses import replace
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -44,6 +41,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from reach_ca.core.errors import InvalidInput
 from reach_ca.core.quadrotor import hover_inputs, rotation_from_euler_zyx, rotation_to_quat
 from reach_ca.core.world import World
+from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
     ego_to_odometry,
     rotate_linear_block,
@@ -255,20 +253,7 @@ class SimNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (InvalidInput, ParameterException) as exc:
-        rclpy.logging.get_logger("sim").fatal(f"cannot start: {exc}")
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, "sim", args)
 
 
 if __name__ == "__main__":

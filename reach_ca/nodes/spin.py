@@ -1,0 +1,33 @@
+"""The one `main` every node shares, in the Jazzy form of ros2/demos (STYLE.md)."""
+
+from __future__ import annotations
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+
+from reach_ca.core.errors import InvalidInput
+
+__all__ = ["run_node"]
+
+
+def run_node(node_class, name: str, args=None) -> None:
+    """rclpy.init, spin `node_class()` until Ctrl-C or shutdown, always destroy and shut down.
+
+    A parameter or scenario refused at start ends the process with exit code 2 and one line
+    saying why, not a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidInput, ParameterException) as exc:
+        rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
