@@ -32,6 +32,8 @@ avoider:
     max_future: 0.1                 # s a stamp may be ahead of this node's clock
     max_sigma_pos: 5.0              # m, largest position sigma accepted
     max_sigma_vel: 5.0              # m/s, largest velocity sigma accepted
+    max_sigma_angle: 1.0            # rad, largest roll/pitch sigma accepted (ego)
+    max_sigma_rate: 10.0            # rad/s, largest roll/pitch-rate sigma accepted (ego)
     quat_tolerance: 0.01            # | |q| - 1 | beyond which a message is rejected
     # Time and fallbacks (changeable at run time)
     track_timeout: 1.0              # s: a track older than this is dropped

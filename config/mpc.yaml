@@ -18,6 +18,8 @@ mpc:
     max_future: 0.1
     max_sigma_pos: 5.0
     max_sigma_vel: 5.0
+    max_sigma_angle: 1.0
+    max_sigma_rate: 10.0
     quat_tolerance: 0.01
     # goal: [0.0, 0.0, 0.0]         # m, world; default: the scenario's ego.goal, else the origin
     rate: 20.0                      # Hz; each command is held 1/rate s

@@ -170,7 +170,10 @@ class RecedingHorizonAvoider:
             return self._fallback(now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
         start = self.ego.stamp
         dropped = self._drop_stale(now)
-        ego_initial = Ellipsoid(self.ego.state, self._kappa2 * self.ego.covariance)
+        try:
+            ego_initial = Ellipsoid(self.ego.state, self._kappa2 * self.ego.covariance)
+        except ReachCaError as exc:
+            return self._fallback(now, f"ego estimate unusable ({exc})", dropped)
         active = self._in_range(start, dropped)
         if not active:
             tube = self.designer.bound_tube()
@@ -179,8 +182,8 @@ class RecedingHorizonAvoider:
                 ("ERROR", "the control bound itself failed the tube check")
             return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
                         ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
-        intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
         try:
+            intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
             warm = self._warm_tube(start)
             rounds = None if warm is None else s.warm_refine_iterations
             design = self.designer.design(ego_initial, intruders, self._warm_directions(start, active),

@@ -128,7 +128,9 @@ class AvoiderNode(Node):
         self.core = RecedingHorizonAvoider(self.model, cfg.ubar, cfg.settings)
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
-        self._track_validator = OdometryValidator(**cfg.validator)
+        # A track's attitude is not used (its prediction starts from position and velocity), so a
+        # tracker that does not know it may say so with any variance there.
+        self._track_validator = OdometryValidator(**_without_attitude_bounds(cfg.validator))
 
         self._lock = threading.Lock()          # guards the pending inputs and the counters
         self._wake = threading.Event()
@@ -194,9 +196,11 @@ class AvoiderNode(Node):
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
         self.config = cfg
         self.core.settings = cfg.settings
-        for v in (self._ego_validator, self._track_validator):
-            for key in ("max_future", "max_sigma_pos", "max_sigma_vel", "quat_tolerance"):
-                setattr(v, key, cfg.validator[key])
+        for v, given in ((self._ego_validator, cfg.validator),
+                         (self._track_validator, _without_attitude_bounds(cfg.validator))):
+            for key, value in given.items():
+                if key != "world_frame":
+                    setattr(v, key, value)
         self.get_logger().info("parameters updated")
 
     # ------------------------------------------------------------------ time
@@ -379,11 +383,15 @@ class AvoiderNode(Node):
         }
         for tid, reason in sorted(plan.tracks_dropped.items()):
             values[f"dropped {tid}"] = reason
+        for it in plan.intruder_tubes:
+            # the track's age now: the tube start's age plus how much older the track was than it
+            values[f"track {it.track_id} age s"] = (now - plan.start) + it.offset
         for topic in ("odom", "intruders"):
             values[f"rejected {topic}"] = sum(rejected[topic].values())
             for reason, n in sorted(rejected[topic].items()):
                 values[f"rejected {topic} {reason}"] = n
-        values["last odometry age s"] = (now - ego_stamp) if ego_stamp is not None else ""
+        # read the clock here: ego_stamp may be newer than the `now` the plan started with
+        values["last odometry age s"] = (self.now() - ego_stamp) if ego_stamp is not None else ""
         values["odometry accepted"] = stats.get("odometry_accepted", 0)
         values["odometry superseded"] = stats.get("odometry_superseded", 0)
         values["tracks accepted"] = stats.get("tracks_accepted", 0)
@@ -437,6 +445,10 @@ class AvoiderNode(Node):
         if self._planner.is_alive() and threading.current_thread() is not self._planner:
             self._planner.join(timeout=10.0)
         return super().destroy_node()
+
+
+def _without_attitude_bounds(validator: dict) -> dict:
+    return {**validator, "max_sigma_angle": None, "max_sigma_rate": None}
 
 
 def main(args=None):

@@ -258,8 +258,9 @@ class OdometryValidator:
     ahead of `now` (clock skew between machines). max_sigma_pos (m), max_sigma_vel (m/s): the
     largest standard deviation accepted on any axis of the position / linear-velocity blocks.
     quat_tolerance: how far |q| may be from 1 before the message is rejected (within it, q is
-    normalised). Optional max_sigma_angle (rad) and max_sigma_rate (rad/s) bound the roll/pitch/yaw
-    and body-rate blocks the same way (None: unbounded; a pure intruder tracker may not know them).
+    normalised). Optional max_sigma_angle (rad) and max_sigma_rate (rad/s) bound the roll/pitch
+    and roll/pitch-rate variances the same way (None: unbounded; a pure intruder tracker may not
+    know them; yaw is not bounded: the hover model holds it at zero).
 
     `counts[reason]` counts rejections per reason (every ODOMETRY_REASONS key present), `accepted`
     the messages that passed. A rejection never changes the stored stamps.
@@ -353,8 +354,10 @@ class OdometryValidator:
                                                   "expected the estimate's uncertainty")
         _check_block(p_cov, slice(0, 3), "pose.covariance position", self.max_sigma_pos, "m")
         _check_block(t_cov, slice(0, 3), "twist.covariance linear", self.max_sigma_vel, "m/s")
-        _check_block(p_cov, slice(3, 6), "pose.covariance rotation", self.max_sigma_angle, "rad")
-        _check_block(t_cov, slice(3, 6), "twist.covariance angular", self.max_sigma_rate, "rad/s")
+        # Roll, pitch and their rates only: the hover model uses them; yaw (and its rate) is held
+        # at zero by the model, and a large yaw variance is how ROS says "yaw unknown".
+        _check_block(p_cov, slice(3, 5), "pose.covariance roll/pitch", self.max_sigma_angle, "rad")
+        _check_block(t_cov, slice(3, 5), "twist.covariance roll/pitch rate", self.max_sigma_rate, "rad/s")
         rot = quat_to_rotation(q)
         with np.errstate(all="ignore"):
             v_world = rot @ fields["twist.linear"]

@@ -158,6 +158,10 @@ VALIDATION = (
        low=0.0, high=10.0),
     _s("max_sigma_pos", 5.0, "largest position standard deviation accepted in an odometry (m)", low=1e-9, high=1e6),
     _s("max_sigma_vel", 5.0, "largest velocity standard deviation accepted in an odometry (m/s)", low=1e-9, high=1e6),
+    _s("max_sigma_angle", 1.0, "largest roll/pitch standard deviation accepted in an odometry (rad)",
+       low=1e-9, high=1e3),
+    _s("max_sigma_rate", 10.0, "largest body-rate standard deviation accepted in an odometry (rad/s)",
+       low=1e-9, high=1e3),
     _s("quat_tolerance", 0.01, "|q| may differ from 1 by this much (then q is normalised); beyond, the message "
        "is rejected", low=0.0, high=0.5),
 )
@@ -406,7 +410,8 @@ def validator_kwargs(values: dict) -> dict:
     """OdometryValidator keyword arguments from the VALIDATION parameters (and world_frame)."""
     return dict(world_frame=values["world_frame"], max_future=float(values["max_future"]),
                 max_sigma_pos=float(values["max_sigma_pos"]), max_sigma_vel=float(values["max_sigma_vel"]),
-                quat_tolerance=float(values["quat_tolerance"]))
+                quat_tolerance=float(values["quat_tolerance"]),
+                max_sigma_angle=float(values["max_sigma_angle"]), max_sigma_rate=float(values["max_sigma_rate"]))
 
 
 def _check_frames(values: dict) -> None:
