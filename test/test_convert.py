@@ -314,15 +314,20 @@ def test_rejection_reason_counted_and_state_unchanged(reason, mutate):
 
 
 def test_angle_and_rate_bounds_when_configured():
+    """Roll/pitch and their rates are bounded when configured; yaw is not (the hover model holds
+    it at zero, and a large yaw variance is how ROS says "yaw unknown")."""
     msg = good_odometry()
-    _set_cov("pose", lambda c: c + np.diag([0, 0, 0, 0, 0, 25.0]))(msg)
+    _set_cov("pose", lambda c: c + np.diag([0, 0, 0, 25.0, 0, 0]))(msg)
     validator().check(msg, now=NOW)  # unbounded by default (a tracker may not know its attitude)
-    with pytest.raises(Rejected, match="rotation") as exc:
+    with pytest.raises(Rejected, match="roll/pitch") as exc:
         validator(max_sigma_angle=1.0).check(msg, now=NOW)
     assert exc.value.reason == "covariance_too_large"
     msg = good_odometry()
+    _set_cov("pose", lambda c: c + np.diag([0, 0, 0, 0, 0, 1e6]))(msg)
+    validator(max_sigma_angle=1.0).check(msg, now=NOW)
+    msg = good_odometry()
     _set_cov("twist", lambda c: c + np.diag([0, 0, 0, 100.0, 0, 0]))(msg)
-    with pytest.raises(Rejected, match="angular"):
+    with pytest.raises(Rejected, match="rate"):
         validator(max_sigma_rate=2.0).check(msg, now=NOW)
 
 
