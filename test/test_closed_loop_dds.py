@@ -15,7 +15,7 @@ pytest.importorskip("rclpy")
 
 from reach_ca.core.scenario import load_scenario  # noqa: E402
 from reach_ca.nodes.convert import joint_trajectory_to_tube  # noqa: E402
-from reach_ca.nodes.harness import fly_processes, spin_until  # noqa: E402
+from reach_ca.nodes.harness import TOLERANT_AVOIDER, fly_processes, spin_until  # noqa: E402
 
 SEPARATION = 1.0
 
@@ -23,7 +23,7 @@ SEPARATION = 1.0
 def _fly(scenario_path, ros_domain, tmp_path, avoid):
     path = scenario_path("head_on")
     record = fly_processes(path, avoid=avoid, domain_id=ros_domain, log_dir=tmp_path / "logs",
-                           startup_timeout=60.0)
+                           startup_timeout=60.0, avoider_params=TOLERANT_AVOIDER)
     duration = load_scenario(path).simulation.duration
     # The whole flight was recorded (truth at 20 Hz from t = 0 to the scenario's duration).
     assert record.times[0] == pytest.approx(0.0, abs=1e-9)

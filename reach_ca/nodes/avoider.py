@@ -13,8 +13,9 @@ Topics (relative names, so a namespace per vehicle works):
   pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
 
-Threading: the design takes ~0.1 s of CPU. It runs in one planner thread owned by this node, so
-the executor keeps taking messages while a design is running: every intruder message is ingested
+Threading: a design takes tens of milliseconds of CPU (more on a loaded machine). It runs in one
+planner thread owned by this node, so the executor keeps taking messages while a design is
+running: every intruder message is ingested
 (none waits in a queue behind a design), and an ego estimate that arrives during a design replaces
 the one waiting (the stale work is dropped and counted, never queued). The planner always starts
 from the newest ego estimate and the newest message of every track. Because the planner is not an

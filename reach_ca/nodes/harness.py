@@ -375,6 +375,13 @@ class FlightRecord:
         return float(self.times[np.unravel_index(np.argmin(d), d.shape)[1]]) if d.size else math.nan
 
 
+# Avoider parameters for flights on a shared, loaded test machine: there the sim's /clock reaches
+# the nodes late and designs overrun 0.2 s, so a stamp "ahead" of a lagging clock or a missed
+# deadline would test the machine's load, not the behaviour. The deadline and clock-skew paths have
+# tests of their own (test_receding.py, test_faults_dds.py) that set what they need.
+TOLERANT_AVOIDER = {"deadline": 1.0, "max_future": 0.5}
+
+
 def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir, real_time_factor: float = 1.0,
                   duration: float | None = None, startup_timeout: float = 60.0, flight_timeout: float | None = None,
                   avoider_params: dict | None = None, mpc_params: dict | None = None,
@@ -466,7 +473,9 @@ class InProcessLoop:
         try:
             common = {"scenario": str(scenario), "use_sim_time": True}
             self.sim = self._add(SimNode, common, {"use_timer": False, "publish_clock": False}, sim_params)
-            self.avoider = self._add(AvoiderNode, common, {}, avoider_params) if avoid and start_avoider else None
+            # In process the clock is the loop's own (no /clock lag): only the deadline is relaxed.
+            self.avoider = (self._add(AvoiderNode, common, {"deadline": TOLERANT_AVOIDER["deadline"]}, avoider_params)
+                            if avoid and start_avoider else None)
             self.mpc = self._add(MpcNode, common, {"use_timer": False, "command_on_tube": False,
                                                    "require_tube": bool(avoid)}, mpc_params)
             self.executor = SingleThreadedExecutor(context=self.context)
