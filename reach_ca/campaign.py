@@ -53,8 +53,9 @@ base scenario (--base, default config/scenarios/head_on.yaml).
 
 Campaign settings (chosen for speed, and stated in summary.json): estimates at --rate 4 Hz and a
 plan on every estimate (one plan per tube step of 0.25 s), refine_iterations 1, verify_samples 2
-(the avoider's own tube check: 2 samples per step), physics step 0.025 s (RK4 with 2 substeps on
-the nonlinear model), and a design deadline of 1 s of wall time instead of the node's 0.2 s so
+(the avoider's own tube check: 2 samples per step), physics step 0.05 s (RK4 with 2 substeps on
+the nonlinear model; against 0.025 s the minimum distances agree to 0.1 mm and it is 14 percent
+faster), the avoider's default warm_refine_iterations (0), and a design deadline of 1 s of wall time instead of the node's 0.2 s so
 that results do not depend on the machine's load (the plan times are recorded, and the share of
 plans over 0.2 s is reported). The nominal ego path does not depend on where the intruders are (without
 the avoider nothing reads them), so the nominal flight is flown once with as many far-away stand-ins
@@ -137,7 +138,7 @@ class CampaignSettings:
     refine_iterations: int = 1
     verify_samples: int = 2
     deadline: float = 1.0
-    physics_dt: float = 0.025
+    physics_dt: float = 0.05
     cpa_min: float = 3.5
     cpa_max: float = 5.0
     tail: float = 4.0               # nominal flight: s after the latest possible closest time
@@ -710,6 +711,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                           "rate": _rate(len(safe_viol), len(safe)),
                           "nominal_violations": sum(int(r["nominal_violation"]) for r in safe)},
         "other_not_all_ok": {"encounters": len(other),
+                             "unsafe_after_closest_approach": sum(int(r["unsafe_plans"]) > 0 for r in other),
                              "lost_separation": sum(int(r["mitigated_violation"]) for r in other),
                              "with_fallback": sum(int(r["fallbacks"]) > 0 for r in other),
                              "with_previous_tube": sum(int(r["previous_tubes"]) > 0 for r in other)},
@@ -777,7 +779,7 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     fig, ax = plt.subplots(2, 2, figsize=(12, 9))
     groups = (("reported safe (all plans OK)", lambda r: int(r["all_plans_safe"]), "tab:green", "o"),
               ("declared unsafe in advance", lambda r: int(r["declared_unsafe_in_advance"]), "tab:red", "x"),
-              ("other (WARN / fallback)", lambda r: not int(r["all_plans_safe"]) and
+              ("other (WARN/ERROR, none unsafe in advance)", lambda r: not int(r["all_plans_safe"]) and
                not int(r["declared_unsafe_in_advance"]), "tab:orange", "^"))
     a = ax[0, 0]
     for name, sel, color, marker in groups:
@@ -1019,7 +1021,8 @@ def format_summary(s: dict) -> str:
         f"lost separation",
         f"reported safe       {rs['encounters']} encounters (every plan OK); {rs['violations']} lost separation; "
         f"exact one-sided 95% upper bound {rs['rate']['upper95_one_sided']:.2e}",
-        f"other (WARN/ERROR without a negative margin) {s['other_not_all_ok']['encounters']}; "
+        f"other               {s['other_not_all_ok']['encounters']} (a WARN/ERROR plan, but no unsafe one before the "
+        f"closest approach); "
         f"{s['other_not_all_ok']['lost_separation']} lost separation",
         f"timing              {t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers "
         f"(per worker {t['seconds_per_encounter_worker_mean']:.2f} s); 3000 encounters ~ "
