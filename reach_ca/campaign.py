@@ -10,7 +10,7 @@ Every encounter is flown twice on the core's own closed loop (reach_ca.core.clos
 nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS) with the same
 seed: once without the avoider (nominal: the same MPC inside the plain bound Ubar) and once with
 it (mitigated). Results go to DIR (default out/campaign): encounters.csv (one row per encounter),
-summary.json and summary.png. docs/campaign.md says how to read them.
+summary.json and summary.png. README.md, "The encounter campaign", says how to read them.
 
 The encounter distribution (every draw independent unless said; encounter i uses the generator
 numpy.random.default_rng([seed, i]), so a run is reproducible whatever the number of workers):
@@ -669,7 +669,7 @@ def _realised(rows: list[dict]) -> dict:
 
 def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
               args: dict | None = None) -> dict:
-    """The summary.json content (see docs/campaign.md)."""
+    """The summary.json content (see README.md, "The encounter campaign")."""
     ok = [r for r in rows if not r.get("error")]
     errors = [r for r in rows if r.get("error")]
     n = len(ok)
@@ -744,7 +744,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
         "distribution": {"ranges": RANGES, "kinds": dict(zip(KINDS, KIND_PROBS)),
                          "intruder_count": dict(zip(("1", "2", "3"), COUNT_PROBS)),
                          "cpa_time": [settings.cpa_min, settings.cpa_max],
-                         "doc": "reach_ca/campaign.py module docstring; docs/campaign.md"},
+                         "doc": "reach_ca/campaign.py module docstring; README.md, The encounter campaign"},
     }
     if args:
         summary["command"] = args
