@@ -210,8 +210,10 @@ def test_markers_outline_both_tubes(inprocess_loop, scenario_path):
     probe.create_subscription(MarkerArray, "/avoider/tubes", got.append, 10)
     loop.spin_until(lambda: loop.avoider.count_subscribers("/avoider/tubes") > 0, "the marker subscription")
     loop.step()
-    loop.spin_until(lambda: got, "markers")
-    markers = got[-1].markers
+    # A watchdog plan before the first odometry may publish a DELETEALL alone first: wait for the
+    # markers of a designed tube.
+    loop.spin_until(lambda: any(len(m.markers) > 1 for m in got), "markers of a designed tube")
+    markers = [m for m in got if len(m.markers) > 1][-1].markers
     assert markers[0].action == Marker.DELETEALL
     steps = loop.avoider.config.settings.design.steps
     ns = {m.ns for m in markers[1:]}

@@ -264,6 +264,24 @@ def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, 
     return centers
 
 
+_LAG_SHAPES: dict = {}
+
+
+def _lag_shapes(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """C Phi(tau) B Mbar B' Phi(tau)' C' at every node of every lag, (steps, nodes, p, p): fixed by
+    the geometry, Mbar and the rows, so computed once and kept (geometries are cached too)."""
+    key = (id(geom), shape.tobytes(), rows.tobytes(), rows.shape)
+    entry = _LAG_SHAPES.get(key)
+    if entry is None:
+        if len(_LAG_SHAPES) > 256:
+            _LAG_SHAPES.clear()
+        fac = np.einsum("pn,dgnm,mr->dgpr", rows, geom.node_gain, _psd_sqrt(shape))
+        shapes = np.einsum("dgpr,dgqr->dgpq", fac, fac)
+        shapes.setflags(write=False)
+        entry = _LAG_SHAPES[key] = (geom, shapes)   # holding the geometry keeps its id from reuse
+    return entry[1]
+
+
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
     """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets)."""
     ks = np.asarray(ks, dtype=int)
@@ -272,8 +290,7 @@ def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, row
     lmb = _psd_sqrt(controls.shape)
     cphi = np.einsum("pn,tnr->tpr", c_rows, geom.phi[ks])
     init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)[:, None]
-    fac = np.einsum("pn,dgnm,mr->dgpr", c_rows, geom.node_gain, lmb)
-    lag_shapes = np.einsum("dgpr,dgqr->dgpq", fac, fac)               # (steps, nodes, p, p)
+    lag_shapes = _lag_shapes(geom, controls.shape, c_rows)              # (steps, nodes, p, p)
     lag = ks[:, None] - 1 - np.arange(steps)[None, :]
     done = lag >= 0
     shapes = lag_shapes[np.clip(lag, 0, steps - 1)]                    # (T, steps, nodes, p, p)
