@@ -1,10 +1,10 @@
 """Monte Carlo encounter campaign: random encounters, each flown nominal and mitigated (no ROS).
 
-    reach-ca campaign [--encounters N] [--seed S] [--workers W] [--out DIR] [--time-limit SEC]
+    reach-ca campaign [--encounters N] [--seed S] [--first I] [--workers W] [--out DIR] [--time-limit SEC]
                       [--rate HZ] [--refine-iterations R] [--verify-samples S] [--deadline SEC]
                       [--cpa-min SEC] [--cpa-max SEC] [--base SCENARIO] [--quiet]
     reach-ca campaign --seed S --replay I           (fly encounter I again, print every plan)
-    reach-ca campaign --from-csv FILE --out DIR     (summary and plot from an existing CSV)
+    reach-ca campaign --from-csv FILE [FILE ...] --out DIR   (summary and plot from CSVs, merged)
 
 Every encounter is flown twice on the core's own closed loop (reach_ca.core.closed_loop.fly: the
 nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS) with the same
@@ -757,7 +757,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         w.writeheader()
-        for r in sorted(rows, key=lambda r: int(r["index"])):
+        for r in sorted(rows, key=lambda r: (int(r["seed"]), int(r["index"]))):
             w.writerow({k: _fmt(r.get(k, "")) for k in CSV_COLUMNS})
 
 
@@ -889,14 +889,16 @@ def _hms(s: float) -> str:
 
 
 def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSettings,
-             progress: bool = True, args: dict | None = None, time_limit: float = 0.0) -> tuple[list[dict], dict]:
+             progress: bool = True, args: dict | None = None, time_limit: float = 0.0,
+             first: int = 0) -> tuple[list[dict], dict]:
     """Run `n` encounters and write encounters.csv, summary.json, summary.png into `out`.
     time_limit (s of wall time, 0: none): stop starting encounters once it is spent and keep the
-    encounters 0..k-1 that finished (a prefix, so the early stop does not favour quick ones)."""
+    encounters first..k-1 that finished (a prefix, so the early stop does not favour quick ones).
+    first: the index of the first encounter (to extend an earlier run of the same seed)."""
     out.mkdir(parents=True, exist_ok=True)
     base = _base_dict(settings.base)
     sep = float(base[0]["separation"])
-    specs = [sample_encounter(seed, i, sep, settings) for i in range(n)]
+    specs = [sample_encounter(seed, i, sep, settings) for i in range(first, first + n)]
     bar = _Progress(n) if progress else None
     rows = []
     t0 = time.perf_counter()
@@ -941,10 +943,11 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
     wall = time.perf_counter() - t0
     if stopped:
         done = {int(r["index"]) for r in rows}
-        k = next(i for i in range(n + 1) if i not in done)
+        k = next(i for i in range(first, first + n + 1) if i not in done)
         rows = [r for r in rows if int(r["index"]) < k]
     summary = summarise(rows, settings, workers, wall, args)
     summary["requested"] = n
+    summary["first"] = first
     summary["stopped_by_time_limit"] = stopped
     write_csv(rows, out / "encounters.csv")
     partial.unlink(missing_ok=True)
@@ -959,24 +962,35 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
     return rows, summary
 
 
-def resummarise(csv_path: Path, out: Path, settings: CampaignSettings, workers: int) -> dict:
-    """summary.json and summary.png from an encounters CSV. The wall time is estimated as the
-    encounters' summed cost over `workers` (timing.wall_estimated is then true)."""
+def resummarise(csv_path, out: Path, settings: CampaignSettings, workers: int) -> dict:
+    """summary.json and summary.png (and the merged encounters.csv) from one or more encounters
+    CSVs (a path or a list of paths; the same (seed, index) twice is an error). The wall time is
+    estimated as the encounters' summed cost over `workers` (timing.wall_estimated is then true)."""
     from .core.errors import InvalidInput
-    try:
-        with open(csv_path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as exc:
-        raise InvalidInput(f"--from-csv {csv_path}: cannot read it ({exc.strerror or exc})") from exc
-    missing = set(CSV_COLUMNS) - set(rows[0]) if rows else set()
-    if not rows or missing:
-        raise InvalidInput(f"--from-csv {csv_path}: expected a campaign CSV (missing columns {sorted(missing)[:5]})")
+    paths = [Path(csv_path)] if isinstance(csv_path, (str, Path)) else [Path(p) for p in csv_path]
+    rows = []
+    for path in paths:
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                part = list(csv.DictReader(fh))
+        except OSError as exc:
+            raise InvalidInput(f"--from-csv {path}: cannot read it ({exc.strerror or exc})") from exc
+        missing = set(CSV_COLUMNS) - set(part[0]) if part else set()
+        if not part or missing:
+            raise InvalidInput(f"--from-csv {path}: expected a campaign CSV (missing columns {sorted(missing)[:5]})")
+        rows += part
+    keys = [(r["seed"], r["index"]) for r in rows]
+    if len(set(keys)) != len(keys):
+        raise InvalidInput("--from-csv: the same encounter (seed, index) appears more than once")
+    csv_path = ";".join(str(p) for p in paths)
     for r in rows:
         r["n_intruders"] = int(r["n_intruders"])
     wall = sum(float(r["wall_time_s"]) for r in rows) / max(workers, 1)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(rows, settings, workers, wall, {"from_csv": str(csv_path)})
     summary["timing"]["wall_estimated"] = True
+    if len(paths) > 1:
+        write_csv(rows, out / "encounters.csv")
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
     plot_summary(rows, summary, out / "summary.png")
@@ -1086,6 +1100,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--encounters", type=_positive_int, default=100, metavar="N",
                         help="number of encounters (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    parser.add_argument("--first", type=int, default=0, metavar="I",
+                        help="index of the first encounter (default 0; e.g. to extend an earlier run of the "
+                             "same seed, whose CSVs --from-csv then merges)")
     parser.add_argument("--workers", type=_positive_int, default=2, metavar="W",
                         help="worker processes (default 2; 1 runs in this process)")
     parser.add_argument("--out", default="out/campaign", metavar="DIR", help="output directory (default out/campaign)")
@@ -1106,7 +1123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float, default=0.0, metavar="SEC",
                         help="stop starting encounters after SEC s of wall time and report the finished "
                              "prefix 0..k-1 (default 0: no limit)")
-    parser.add_argument("--from-csv", default=None, metavar="FILE",
+    parser.add_argument("--from-csv", default=None, nargs="+", metavar="FILE",
                         help="fly nothing: rebuild summary.json and summary.png in --out from an encounters "
                              "CSV (e.g. the encounters.partial.csv of an interrupted run)")
     parser.add_argument("--replay", type=int, default=None, metavar="I",
@@ -1128,7 +1145,7 @@ def run(args) -> int:
         return replay(args.seed, args.replay, settings)
     out = Path(args.out)
     if args.from_csv:
-        summary = resummarise(Path(args.from_csv), out, settings, args.workers)
+        summary = resummarise(args.from_csv, out, settings, args.workers)
         print(format_summary(summary))
         print(f"wrote {out / 'summary.json'}, {out / 'summary.png'}")
         return 1 if summary["reported_safe"]["violations"] else 0
@@ -1138,7 +1155,8 @@ def run(args) -> int:
         raise InvalidInput(f"--out {out}: cannot create it ({exc.strerror or exc})") from exc
     cmd = {k: v for k, v in vars(args).items() if k != "run"}
     rows, summary = campaign(args.encounters, args.seed, args.workers, out, settings,
-                             progress=not args.quiet, args=cmd, time_limit=max(0.0, args.time_limit))
+                             progress=not args.quiet, args=cmd, time_limit=max(0.0, args.time_limit),
+                             first=args.first)
     print(format_summary(summary))
     print(f"wrote {out / 'encounters.csv'}, {out / 'summary.json'}, {out / 'summary.png'}")
     if summary["errors"]:

@@ -197,6 +197,16 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     again = cm.resummarise(tmp_path / "encounters.csv", tmp_path / "again", s, 1)
     for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance"):
         assert again[key] == js[key]
+    # An extension of the same seed (--first) merges with it into the same prefix.
+    rows2, _ = cm.campaign(1, 11, 1, tmp_path / "ext", s, progress=False, first=4)
+    assert [r["index"] for r in rows2] == [4]
+    merged = cm.resummarise([tmp_path / "encounters.csv", tmp_path / "ext" / "encounters.csv"],
+                            tmp_path / "merged", s, 1)
+    assert merged["flown"] == 5
+    with open(tmp_path / "merged" / "encounters.csv") as fh:
+        assert [int(r["index"]) for r in csv.DictReader(fh)] == [0, 1, 2, 3, 4]
+    with pytest.raises(Exception, match="more than once"):
+        cm.resummarise([tmp_path / "encounters.csv"] * 2, tmp_path / "dup", s, 1)
 
 
 def test_replay_prints_every_plan():
