@@ -189,7 +189,7 @@ def main() -> None:
             print(f"\n2. sustained {args.rate:g} Hz odometry + tracks for {args.sustain:g} s: {sent} odometry sent, "
                   f"{len(window)} tubes received")
             print(f"   tubes published          {rate:.2f} per s (input {args.rate:g} per s)")
-            print(f"   latency by thirds        " + ",  ".join(f"median {np.median(t) * 1e3:.0f} ms" for t in thirds)
+            print("   latency by thirds        " + ",  ".join(f"median {np.median(t) * 1e3:.0f} ms" for t in thirds)
                   + f"   (p95 overall {np.percentile(lat2, 95) * 1e3:.0f} ms)")
             print(f"   stale estimates dropped  {superseded} in all (superseded while a design ran; counted by the "
                   f"avoider, both phases)")
