@@ -114,6 +114,43 @@ def test_soc_and_lmi_match_an_independent_formulation(seed):
         np.testing.assert_allclose(sol.z, ref_z, atol=2e-4)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_assembled_soc_equals_the_cvxpy_statement(seed):
+    """The SOC form assembled as Clarabel's matrices (the default) solves the same program as its
+    CVXPY statement: same optimum and worst shortfall, feasible or not, on the same object re-solved
+    with new numbers (the assembly writes the parametric entries in place)."""
+    lifts = random_lifts(seed)
+    fast = ControlSetProgram(lifts, M, J, "soc")
+    stated = ControlSetProgram(lifts, M, J, "soc", backend="cvxpy")
+    assert fast.backend == "clarabel" and stated.backend == "cvxpy"
+    feasible, infeasible = random_numbers(seed + 30, lifts), infeasible_instance(seed)[1]
+    for numbers in (feasible, infeasible, feasible):
+        one, two = fast.solve(*numbers), stated.solve(*numbers)
+        assert one.objective == pytest.approx(two.objective, rel=1e-7, abs=1e-9)
+        assert one.shortfall == pytest.approx(two.shortfall, rel=1e-6, abs=1e-8)
+        np.testing.assert_allclose(one.a, two.a, atol=1e-3)
+
+
+def test_backend_choices_are_checked():
+    lifts = random_lifts(0)
+    with pytest.raises(reach_ca.InvalidInput, match="backend 'clarabel' assembles the SOC form only"):
+        ControlSetProgram(lifts, M, J, "lmi", backend="clarabel")
+    with pytest.raises(reach_ca.InvalidInput, match="backend: expected one of"):
+        ControlSetProgram(lifts, M, J, "soc", backend="osqp")
+    ells, spread, b, mu, smooth = random_numbers(1, lifts)
+    with pytest.raises(reach_ca.InvalidInput, match="mu"):
+        ControlSetProgram(lifts, M, J).solve(ells, spread, b, -mu, smooth)
+
+
+def test_time_limit_fails_the_solve_and_is_lifted_again():
+    lifts = random_lifts(2)
+    numbers = random_numbers(12, lifts)
+    prog = ControlSetProgram(lifts, M, J)
+    with pytest.raises(reach_ca.SolverFailure, match="MaxTime"):
+        prog.solve(*numbers, time_limit=1e-9)
+    assert prog.solve(*numbers).status == "Solved"
+
+
 def test_spread_above_the_diagonal_is_ignored():
     """spread[f, r, j, i] for i > r (a step that has not started at row r) must not matter."""
     lifts = random_lifts(3)
@@ -160,7 +197,7 @@ def test_infeasible_rows_are_met_up_to_the_reported_slack():
         sols[form] = sol = prog.solve(*numbers)
         assert sol.shortfall >= t_star - 1e-7
         assert sol.slack.max() == pytest.approx(sol.shortfall, rel=1e-6, abs=1e-8)
-        assert prog.a.value.min() >= -1e-6
+        assert sol.raw_a.min() >= -1e-6
         # the rows really hold with these slacks
         lhs = np.array([[r.value for r in per_j] for per_j in rows(lifts, numbers[0], numbers[1],
                                                                     sol.z, sol.a)])
@@ -191,7 +228,7 @@ def test_lmi_without_a_nonnegative_would_be_wrong():
     prog = ControlSetProgram(lifts, M, J, "lmi")
     sol = prog.solve(*numbers)
     assert sol.shortfall >= t_right - 1e-7
-    assert prog.a.value.min() >= -1e-6
+    assert sol.raw_a.min() >= -1e-6
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ import numpy as np
 
 from .checks import as_positive
 from .control_tube import ControlTube
-from .directions import difference, maximise_margin, unit_rows
+from .directions import concat_batches, difference, maximise_margin, unit_rows
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
@@ -327,13 +327,14 @@ class ControlSetDesigner:
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
         """For the tube `controls`, the direction of largest margin at every row (section 7),
         searched from `ells` (never worse than them)."""
-        new = np.empty_like(ells)
+        batches = []
         for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
             ego = grid_sums(g, ego_initial, controls, self.C, ks)
-            for j, intr in enumerate(intr_sets[f]):
-                c, q, w = difference(ego, intr)
-                new[f, :, j], _ = maximise_margin(c, q, w, ells[None, f, :, j])
-        return new
+            batches += [difference(ego, intr) for intr in intr_sets[f]]
+        # One batched search for every (phase, intruder, row), ordered that way.
+        starts = ells.transpose(0, 2, 1, 3).reshape(1, -1, ells.shape[-1])
+        best, _ = maximise_margin(*concat_batches(batches), starts)
+        return best.reshape(ells.shape[0], ells.shape[2], ells.shape[1], -1).transpose(0, 2, 1, 3)
 
 
 def support_along(intruder: IntruderTube, ells: np.ndarray, phase: float, ks) -> np.ndarray:

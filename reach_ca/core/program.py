@@ -23,6 +23,15 @@ separation multiplier the optimum has t = 0 whenever the hard program is feasibl
 not, the first thing the optimum buys is the smallest worst shortfall (the largest worst margin).
 The caller never trusts t alone: the independent verifier decides safe or unsafe.
 
+Two implementations, one program. The SOC form, the one the avoider re-solves on every update,
+is assembled here once as Clarabel's matrices (`_SocClarabel`): the sparsity pattern is fixed, and
+an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at precomputed
+positions and hands them to the same Clarabel solver object (its data update keeps the symbolic
+factorisation). The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP) and can state
+the SOC form too, which the tests use to check the assembly. Measured on the head-on update
+(bench/bench_update.py): the assembled SOC solve takes the solver's time plus about 0.3 ms, where
+CVXPY's parameter update and unpacking added about 4 ms to every solve.
+
 In normalised coordinates ||W (q_{k+1} - q_k)||_F with W = diag(Mbar)^-1/2 is ||z_{k+1} - z_k||_F
 exactly when Mbar is diagonal (the usual case); for a general Mbar we use the normalised form,
 which weighs every direction of the input space by the bound it has.
@@ -33,26 +42,31 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import clarabel
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 from .errors import InvalidInput, SolverFailure
 
-__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS"]
+__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
+BACKENDS = ("auto", "clarabel", "cvxpy")   # auto: assembled Clarabel for soc, CVXPY for lmi
 _TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+_CLARABEL_TRUSTED = ("Solved", "AlmostSolved")
 
 
 @dataclass(frozen=True)
 class ProgramSolution:
-    """One solve. z (N, m) normalised centres, a (N,) in [0, 1], slack (F, N, J) >= 0 (m), worst
-    shortfall (m), objective value, solver status, solve_time (s, wall clock including cvxpy's
-    parameter update)."""
+    """One solve. z (N, m) normalised centres, a (N,) in [0, 1] (raw_a: as the solver returned
+    it, before clipping to [0, 1]), slack (F, N, J) >= 0 (m), worst shortfall (m), objective
+    value, solver status, solve_time (s, wall clock including pushing the numbers)."""
 
     z: np.ndarray
     a: np.ndarray
+    raw_a: np.ndarray
     slack: np.ndarray
     shortfall: float
     objective: float
@@ -61,21 +75,225 @@ class ProgramSolution:
 
 
 class ControlSetProgram:
-    """The DPP program for `intruders` intruders and one constraint row set per entry of `lifts`.
+    """The program for `intruders` intruders and one constraint row set per entry of `lifts`.
 
     lifts: per constraint phase, the (N p, N m) matrix mapping the normalised centres z (row-major)
     to the position offsets of the ego's mean at that phase's N constraint times (p = 3).
+    containment: 'soc' | 'lmi'. backend: 'auto' (assembled Clarabel for soc, CVXPY for lmi),
+    'clarabel' (soc only) or 'cvxpy' (either form). Built once; `solve` pushes new numbers.
     """
 
     def __init__(self, lifts: list[np.ndarray], m: int, intruders: int, containment: str = "soc",
-                 penalty: float = 1e3):
+                 penalty: float = 1e3, backend: str = "auto"):
         if containment not in CONTAINMENT_FORMS:
             raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {containment!r}")
+        if backend not in BACKENDS:
+            raise InvalidInput(f"backend: expected one of {BACKENDS}, got {backend!r}")
+        if backend == "clarabel" and containment != "soc":
+            raise InvalidInput("backend 'clarabel' assembles the SOC form only; the LMI form needs backend 'cvxpy'")
         steps = lifts[0].shape[1] // m
         if steps < 1 or intruders < 1:
             raise InvalidInput(f"ControlSetProgram: expected steps, intruders >= 1, got {steps}, {intruders}")
-        p = lifts[0].shape[0] // steps
         self.steps, self.m, self.intruders, self.containment = steps, int(m), int(intruders), containment
+        self.phases = len(lifts)
+        self.backend = "clarabel" if backend == "auto" and containment == "soc" else \
+            ("cvxpy" if backend == "auto" else backend)
+        impl = _SocClarabel if self.backend == "clarabel" else _CvxpyProgram
+        self._impl = impl(lifts, int(m), int(intruders), containment, float(penalty))
+
+    def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
+              smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
+              time_limit: float | None = None) -> ProgramSolution:
+        """Push new numbers and solve.
+
+        ells (F, N, J, 3) unit directions per phase, row and intruder; spread (F, N, J, N) with
+        spread[f, r, j, i] the coefficient of a_i in that row (only i <= r is read); b (F, N, J)
+        right-hand sides (m); mu (N,) >= 0; smooth >= 0. `warm` = (z, a) seeds the solver where it
+        supports warm starts (Clarabel, an interior-point method, does not: the assembled backend
+        ignores it); `time_limit` (s) bounds the solver's own time (past it the solve fails with
+        SolverFailure). The returned slack is (F, N, J).
+        """
+        want = (self.phases, self.steps, self.intruders)
+        ells, spread, b = (np.asarray(x, dtype=float) for x in (ells, spread, b))
+        mu = np.asarray(mu, dtype=float)
+        if ells.shape != want + (3,) or spread.shape != want + (self.steps,) or b.shape != want:
+            raise InvalidInput(f"ControlSetProgram.solve: expected ells {want + (3,)}, spread {want + (self.steps,)}, "
+                               f"b {want}; got {ells.shape}, {spread.shape}, {b.shape}")
+        if mu.shape != (self.steps,) or np.any(mu < 0) or not (np.isfinite(smooth) and smooth >= 0):
+            raise InvalidInput(f"ControlSetProgram.solve: expected mu ({self.steps},) >= 0 and smooth >= 0, "
+                               f"got mu {mu.shape}, smooth {smooth}")
+        for name, arr in (("ells", ells), ("spread", spread), ("b", b), ("mu", mu)):
+            if not np.all(np.isfinite(arr)):
+                raise InvalidInput(f"ControlSetProgram: parameter {name} has non-finite entries")
+        start = time.perf_counter()
+        z, raw_a, slack, shortfall, objective, status = self._impl.solve(ells, spread, b, mu, float(smooth), warm,
+                                                                         time_limit)
+        return ProgramSolution(
+            z=z,
+            a=np.clip(raw_a, 0.0, 1.0),
+            raw_a=raw_a,
+            slack=np.maximum(slack, 0.0).reshape(want),
+            shortfall=max(shortfall, 0.0),
+            objective=objective,
+            status=status,
+            solve_time=time.perf_counter() - start,
+        )
+
+
+class _SocClarabel:
+    """The SOC form as Clarabel's  min q'x  s.t.  A x + s = b,  s in K  (see the module docstring).
+
+    x = [z (N m, row-major), a (N), s (F N J, row f N + r, column j), t, y (F N 3), r], with r the
+    epigraph of ||z_{k+1} - z_k||_F. Rows, in Clarabel's cone order: y_f - Lift_f z = 0 (zero
+    cone); the separation rows, s <= t, s >= 0, t >= 0, a >= 0, a <= 1, r >= 0 (nonnegative cone);
+    (1 - a_k, z_k) per step and (r, z_{k+1} - z_k, k = 0..N-2) (second-order cones).
+    """
+
+    def __init__(self, lifts, m, intruders, containment, penalty):
+        steps, phases = lifts[0].shape[1] // m, len(lifts)
+        p = lifts[0].shape[0] // steps
+        self.steps, self.m, self.intruders, self.phases = steps, m, intruders, phases
+        rows_sep = phases * steps * intruders
+        iz = np.arange(steps * m).reshape(steps, m)
+        ia = steps * m + np.arange(steps)
+        islack = ia[-1] + 1 + np.arange(rows_sep)                  # index of s[(f N + r), j] = f N J + r J + j
+        it = islack[-1] + 1
+        iy = it + 1 + np.arange(phases * steps * p).reshape(phases, steps, p)
+        ir = iy.size + it + 1
+        self.nx = ir + 1
+        self._iz, self._ia, self._islack, self._it = iz, ia, islack, it
+        rows, cols, vals = [], [], []
+        row = 0
+
+        def put(r, c, v):
+            rows.append(np.broadcast_to(r, np.shape(c)).ravel())
+            cols.append(np.asarray(c).ravel())
+            vals.append(np.broadcast_to(v, np.shape(c)).astype(float).ravel())
+
+        # zero cone: y_f - Lift_f z = 0
+        for f, lift in enumerate(lifts):
+            r_idx, c_idx = np.nonzero(lift)
+            put(row + r_idx, iz.ravel()[c_idx], -lift[r_idx, c_idx])
+            put(row + np.arange(steps * p), iy[f].ravel(), 1.0)
+            row += steps * p
+        zero_rows = row
+        # separation rows (f, r, j): ell'y_fr + sum_{i<=r} c_ri a_i - s <= b; the ell and c entries
+        # are placeholders (tagged below) overwritten on every solve.
+        tri_r, tri_i = np.tril_indices(steps)
+        self._tri = (tri_r, tri_i)
+        sep = row + np.arange(rows_sep).reshape(phases, steps, intruders)
+        self._sep_rows = sep.ravel()
+        tag_rows, tag_cols = [], []
+        for f in range(phases):
+            for j in range(intruders):
+                tag_rows.append(np.repeat(sep[f, :, j], p))
+                tag_cols.append(iy[f].ravel())
+        for f in range(phases):
+            for j in range(intruders):
+                tag_rows.append(sep[f, tri_r, j])
+                tag_cols.append(ia[tri_i])
+        tag_rows, tag_cols = np.concatenate(tag_rows), np.concatenate(tag_cols)
+        put(sep.ravel(), islack, -1.0)
+        row += rows_sep
+        put(row + np.arange(rows_sep), islack, 1.0)                  # s - t <= 0
+        put(row + np.arange(rows_sep), np.full(rows_sep, it), -1.0)
+        row += rows_sep
+        put(row + np.arange(rows_sep), islack, -1.0)                 # -s <= 0
+        row += rows_sep
+        put(row, [it], -1.0)                                          # -t <= 0
+        row += 1
+        put(row + np.arange(steps), ia, -1.0)                         # -a <= 0
+        row += steps
+        put(row + np.arange(steps), ia, 1.0)                          # a <= 1
+        ones_rows = row + np.arange(steps)
+        row += steps
+        put(row, [ir], -1.0)                                          # -r <= 0
+        row += 1
+        nonneg_rows = row - zero_rows
+        # (1 - a_k, z_k) in SOC(m + 1)
+        soc_one = []
+        for k in range(steps):
+            put(row, [ia[k]], 1.0)
+            soc_one.append(row)
+            put(row + 1 + np.arange(m), iz[k], -1.0)
+            row += m + 1
+        # (r, z_{k+1} - z_k) in SOC(1 + (N - 1) m)
+        smooth_dim = 1 + (steps - 1) * m if steps > 1 else 0
+        if smooth_dim:
+            put(row, [ir], -1.0)
+            diff_rows = row + 1 + np.arange((steps - 1) * m)
+            put(diff_rows, iz[1:].ravel(), -1.0)
+            put(diff_rows, iz[:-1].ravel(), 1.0)
+            row += smooth_dim
+        n_rows = row
+        # Number every entry (1..nnz) to find where each lands in the CSC data: the parametric
+        # ones (ell, c) are written there on every solve, the rest are fixed.
+        all_rows = np.concatenate(rows + [tag_rows])
+        all_cols = np.concatenate(cols + [tag_cols])
+        values = np.concatenate(vals + [np.zeros(len(tag_rows))])
+        order = sp.csc_matrix((np.arange(1.0, len(all_rows) + 1), (all_rows, all_cols)), shape=(n_rows, self.nx))
+        if order.nnz != len(all_rows):
+            raise AssertionError("control-set program assembly: two entries share a position")
+        entry = order.data.astype(int) - 1
+        self.A = order.copy()
+        self.A.data = values[entry]                                   # explicit zeros kept: a fixed pattern
+        where = np.empty(len(all_rows), dtype=int)
+        where[entry] = np.arange(len(all_rows))
+        n_ell = phases * intruders * steps * p
+        self._pos_ell = where[len(values) - len(tag_rows):][:n_ell]
+        self._pos_c = where[len(values) - len(tag_rows):][n_ell:]
+        self.b = np.zeros(n_rows)
+        self.b[ones_rows] = 1.0
+        self.b[soc_one] = 1.0
+        self.q = np.zeros(self.nx)
+        self.q[islack] = penalty * 1e-3 / rows_sep
+        self.q[it] = penalty
+        self._ir = ir
+        self.cones = [clarabel.ZeroConeT(zero_rows), clarabel.NonnegativeConeT(nonneg_rows)]
+        self.cones += [clarabel.SecondOrderConeT(m + 1) for _ in range(steps)]
+        if smooth_dim:
+            self.cones.append(clarabel.SecondOrderConeT(smooth_dim))
+        self.P = sp.csc_matrix((self.nx, self.nx))
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.presolve_enable = False      # data updates need the problem as given
+        self.settings.input_sparse_dropzeros = False
+        self._time_limit = float("inf")
+        self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
+
+    def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
+        tri_r, tri_i = self._tri
+        self.A.data[self._pos_ell] = ells.transpose(0, 2, 1, 3).ravel()          # (f, j, r, p)
+        self.A.data[self._pos_c] = spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel()  # (f, j, tri)
+        self.b[self._sep_rows] = b.ravel()
+        self.q[self._ia] = -mu / self.steps
+        self.q[self._ir] = smooth
+        limit = float("inf") if time_limit is None else float(time_limit)
+        update = {"q": self.q, "A": self.A.data, "b": self.b}
+        if limit != self._time_limit:
+            self.settings.time_limit = limit
+            self._time_limit = limit
+            update["settings"] = self.settings
+        self.solver.update(**update)
+        result = self.solver.solve()
+        status = str(result.status)
+        if status not in _CLARABEL_TRUSTED:
+            raise SolverFailure(f"Clarabel returned status {status!r} (expected Solved)")
+        x = np.asarray(result.x)
+        z = x[self._iz.ravel()].reshape(self.steps, self.m)
+        raw_a = x[self._ia]
+        slack = x[self._islack]
+        return z, raw_a, slack, float(x[self._it]), -float(result.obj_val), status
+
+
+class _CvxpyProgram:
+    """The program stated in CVXPY with Parameters (DPP): canonicalised once, re-solved with new
+    parameter values. Either containment form."""
+
+    def __init__(self, lifts, m, intruders, containment, penalty):
+        steps = lifts[0].shape[1] // m
+        p = lifts[0].shape[0] // steps
+        self.steps, self.m, self.intruders, self.containment = steps, m, intruders, containment
         self.phases = len(lifts)
         tri_k, tri_i = np.tril_indices(steps)
         self._tri = (tri_k, tri_i)
@@ -141,51 +359,25 @@ class ControlSetProgram:
             cons.append(0.5 * (block + block.T) >> 0)
         return cons
 
-    def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
-              smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
-              time_limit: float | None = None) -> ProgramSolution:
-        """Push new numbers and solve.
-
-        ells (F, N, J, 3) unit directions per phase, row and intruder; spread (F, N, J, N) with
-        spread[f, r, j, i] the coefficient of a_i in that row (only i <= r is read); b (F, N, J)
-        right-hand sides (m); mu (N,) >= 0; smooth >= 0. `warm` = (z, a) seeds the solver where it
-        supports warm starts; `time_limit` (s) bounds the solver's own time (past it the solve
-        fails with SolverFailure). The returned slack is (F, N, J).
-        """
-        want = (self.phases, self.steps, self.intruders)
-        if ells.shape[:3] != want or spread.shape != want + (self.steps,) or b.shape != want:
-            raise InvalidInput(f"ControlSetProgram.solve: expected ells {want + (3,)}, spread {want + (self.steps,)}, "
-                               f"b {want}; got {ells.shape}, {spread.shape}, {b.shape}")
-        for name, arr in (("ells", ells), ("spread", spread), ("b", b), ("mu", mu)):
-            if not np.all(np.isfinite(arr)):
-                raise InvalidInput(f"ControlSetProgram: parameter {name} has non-finite entries")
+    def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
         tri_k, tri_i = self._tri
         for f in range(self.phases):
             for j in range(self.intruders):
                 self.ell[f][j].value = ells[f, :, j]
                 self.c[f][j].value = spread[f, tri_k, j, tri_i]
             self.b[f].value = b[f]
-        self.mu.value = np.asarray(mu, dtype=float)
-        self.smooth.value = float(smooth)
+        self.mu.value = mu
+        self.smooth.value = smooth
         if warm is not None:
             self.z.value = np.asarray(warm[0], dtype=float)
             self.a.value = np.clip(np.asarray(warm[1], dtype=float), 0, 1)
-        start = time.perf_counter()
         try:
             opts = {} if time_limit is None else {"time_limit": float(time_limit)}
             self.problem.solve(solver=SOLVER, warm_start=warm is not None, **opts)
         except cp.error.SolverError as exc:
             raise SolverFailure(f"{SOLVER} failed: {exc}") from exc
-        elapsed = time.perf_counter() - start
         status = self.problem.status
         if status not in _TRUSTED or self.z.value is None:
             raise SolverFailure(f"{SOLVER} returned status {status!r} (expected optimal)")
-        return ProgramSolution(
-            z=np.array(self.z.value),
-            a=np.clip(np.asarray(self.a.value), 0.0, 1.0),
-            slack=np.maximum(np.asarray(self.s.value), 0.0).reshape(want),
-            shortfall=max(float(self.t.value), 0.0),
-            objective=float(self.problem.value),
-            status=status,
-            solve_time=elapsed,
-        )
+        return (np.array(self.z.value), np.array(self.a.value, dtype=float), np.asarray(self.s.value).ravel(),
+                float(self.t.value), float(self.problem.value), status)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .directions import axis_starts, difference, maximise_margin, unit_rows
+from .directions import axis_starts, concat_batches, difference, maximise_margin, unit_rows
 from .intruder import IntruderTube
 from .reach import ReachTube
 
@@ -54,28 +54,33 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     dt = ego.controls.dt
     steps = ego.controls.steps if horizon_steps is None else int(horizon_steps)
     rows = ego.model.C
-    times, margins, dirs = [], [], []
+    count = len(intruders)
+    # Every (sample time, intruder) pair is one problem of a single batched search, ordered
+    # (phase, intruder, time).
+    times, batches, toward, hinted = [], [], [], []
     for phase in np.arange(samples_per_step) * dt / samples_per_step:
         ks = np.arange(0, steps + 1) if phase == 0 else np.arange(0, steps)
         ego_sets = ego.stacked_sets(phase, ks, rows)
-        hint = _hint(hints, phase, ks, len(intruders))
-        cols_m, cols_d = [], []
+        hint = _hint(hints, phase, ks, count)
         for j, intr in enumerate(intruders):
             isets = intr.stacked_sets(phase, ks)
-            c, q, w = difference(ego_sets, isets)
-            toward = unit_rows(isets[0] - ego_sets[0])
-            starts = toward[None] if hint is None else np.stack([toward, np.where(
-                np.isnan(hint[:, j]), toward, hint[:, j])])
-            ell, f = maximise_margin(c, q, w, starts)
-            overlap = np.flatnonzero(f <= 0)
-            if overlap.size:
-                more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
-                ell[overlap], f[overlap] = maximise_margin(c[overlap], q[overlap], w[overlap], more)
-            cols_m.append(f - separation)
-            cols_d.append(ell)
+            batches.append(difference(ego_sets, isets))
+            toward.append(unit_rows(isets[0] - ego_sets[0]))
+            hinted.append(toward[-1] if hint is None else np.where(np.isnan(hint[:, j]), toward[-1], hint[:, j]))
         times.append(ks * dt + phase)
-        margins.append(np.stack(cols_m, axis=1))
-        dirs.append(np.stack(cols_d, axis=1))
+    c, q, w = concat_batches(batches)
+    starts = np.stack([np.concatenate(toward), np.concatenate(hinted)])
+    ell, f = maximise_margin(c, q, w, starts if hints else starts[:1])
+    overlap = np.flatnonzero(f <= 0)
+    if overlap.size:
+        more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
+        ell[overlap], f[overlap] = maximise_margin(c[overlap], q[overlap], w[overlap], more)
+    margins, dirs, at = [], [], 0
+    for ts in times:
+        size = len(ts) * count
+        margins.append(f[at:at + size].reshape(count, len(ts)).T - separation)
+        dirs.append(ell[at:at + size].reshape(count, len(ts), -1).transpose(1, 0, 2))
+        at += size
     times = np.concatenate(times)
     order = np.argsort(times, kind="stable")
     times, margins, dirs = times[order], np.concatenate(margins)[order], np.concatenate(dirs)[order]
