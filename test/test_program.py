@@ -151,6 +151,37 @@ def test_time_limit_fails_the_solve_and_is_lifted_again():
     assert prog.solve(*numbers).status == "Solved"
 
 
+def test_a_failed_fast_solve_is_retried_with_iterative_refinement_and_says_so():
+    """The assembled backend solves without iterative refinement; a solve that ends badly is
+    retried once with it, and the status reports the retry (never a silent second answer)."""
+    lifts = random_lifts(1)
+    numbers = random_numbers(11, lifts)
+    prog = ControlSetProgram(lifts, M, J)
+    expected = prog.solve(*numbers)
+    real = prog._impl.solver
+
+    class FirstSolveFails:
+        calls, refine = 0, []
+
+        def update(self, **kw):
+            if "settings" in kw:
+                self.refine.append(kw["settings"].iterative_refinement_enable)
+            real.update(**kw)
+
+        def solve(self):
+            self.calls += 1
+            result = real.solve()
+            if self.calls == 1:
+                return dataclasses.make_dataclass("R", ["status"])("InsufficientProgress")
+            return result
+
+    prog._impl.solver = stub = FirstSolveFails()
+    sol = prog.solve(*numbers)
+    assert stub.refine == [False, True]
+    assert sol.status == "Solved (retried with iterative refinement after InsufficientProgress)"
+    assert sol.objective == pytest.approx(expected.objective, rel=1e-8)
+
+
 def test_spread_above_the_diagonal_is_ignored():
     """spread[f, r, j, i] for i > r (a step that has not started at row r) must not matter."""
     lifts = random_lifts(3)

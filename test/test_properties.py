@@ -172,7 +172,9 @@ def test_refinement_never_lowers_the_objective_and_the_plan_is_verified(dy, dz, 
     d = designer.design(scenario.ego_initial, [intr])
     hist = np.array(d.history)
     assert np.all(np.diff(hist) >= -1e-6 * np.maximum(1.0, np.abs(hist[:-1])))
-    assert d.objective >= d.objective_fixed - 1e-9
+    # Clarabel stops at a relative gap of 1e-8, and the designer takes a refined solution unless it
+    # is lower by more than 1e-7 relative (below that the drop is solver noise): the same bound here.
+    assert d.objective >= d.objective_fixed - 1e-7 * max(1.0, abs(d.objective_fixed))
     if mode == "fixed":
         assert len(hist) == 1
     ego = ReachTube(scenario.model, scenario.ego_initial, d.controls, settings.nodes)

@@ -290,6 +290,22 @@ def test_set_at_support_equals_support(name, t):
     np.testing.assert_allclose(pos.center, model.C @ tube.center(t), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("t", [0.0, 0.37, 1.0, HORIZON])
+def test_proportional_input_terms_are_merged_exactly(t):
+    """Under an isotropic bound every input term of a constant-velocity model's position set is a
+    multiple of I, so the stacked set has two terms (initial set, one merged input term) and
+    the same support as the unmerged affine formula."""
+    model = constant_velocity_model(3)
+    rng = np.random.default_rng(5)
+    initial = Ellipsoid(rng.normal(size=6), correlated(rng, np.r_[[0.1] * 3, [0.02] * 3]))
+    controls = ControlTube(DT, rng.normal(size=(STEPS, 3)), rng.uniform(0, 1, STEPS), 0.04 * np.eye(3))
+    tube = ReachTube(model, initial, controls)
+    pos = tube.set_at(t, rows=model.C)
+    assert pos.shapes.shape[0] == 2
+    ells = unit(rng, 50, 3)
+    np.testing.assert_allclose(pos.support(ells), tube.support(ells @ model.C, t), rtol=1e-10, atol=1e-12)
+
+
 @pytest.mark.parametrize("name", ["hover", "constant_velocity"])
 @pytest.mark.parametrize("t", [0.37, 1.3, HORIZON])
 def test_tight_external_ellipsoid_touches_along_l_and_holds_the_trajectories(name, t):

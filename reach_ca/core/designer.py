@@ -213,7 +213,8 @@ class ControlSetDesigner:
     # -- one update ----------------------------------------------------------------------
     def design(self, ego_initial: Ellipsoid, intruders: list,
                directions: np.ndarray | None = None, warm: ControlTube | None = None,
-               deadline: float | None = None, refine_iterations: int | None = None) -> Design:
+               deadline: float | None = None, refine_iterations: int | None = None,
+               refine_when_short: bool = False) -> Design:
         """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
         start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
         previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
@@ -223,7 +224,10 @@ class ControlSetDesigner:
         `deadline` (s of wall time for the whole call, not counting the one-time build of the
         program for a new number of intruders): the first solve gets what is left of it as its
         time limit (SolverFailure past it); refinement stops early rather than overrun it.
-        `refine_iterations` overrides the settings' for this call."""
+        `refine_iterations` overrides the settings' for this call. `refine_when_short`: when the
+        first solve cannot meet every row with the directions given (directions carried over from
+        an earlier update go stale when the geometry jumps, e.g. a re-associated track), refine
+        at least one round even if `refine_iterations` is 0."""
         self.program(len(intruders))
         started = time.perf_counter()
 
@@ -265,6 +269,8 @@ class ControlSetDesigner:
         history, solve_time, solves = [sol.objective], sol.solve_time, 1
         objective_fixed = sol.objective
         rounds = s.refine_iterations if refine_iterations is None else int(refine_iterations)
+        if refine_when_short and sol.shortfall > 1e-6:
+            rounds = max(rounds, 1)
         if s.directions == "refine" and rounds > 0:
             intr_sets = intr_sets or self._intruder_sets(intruders)
             for _ in range(rounds):

@@ -74,6 +74,14 @@ def axis_starts(batch: int, dim: int) -> np.ndarray:
     return np.concatenate([eye, -eye])[:, None, :].repeat(batch, axis=1)
 
 
+def _value(c, qt, w, ell):
+    """f = -rho(ell | D) alone, batched over rows (qt as in _value_grad)."""
+    b, d, _, p = qt.shape
+    ql = (ell[:, None, :] @ qt.reshape(b, d, d * p)).reshape(b, d, p)
+    s = np.sqrt(np.maximum((ell[:, None, :] @ ql)[:, 0], 0.0))
+    return -(np.einsum("bi,bi->b", c, ell) + np.einsum("bp,bp->b", w, s))
+
+
 def _value_grad(c, qt, w, ell):
     """f = -rho(ell | D), its gradient and Hessian in R^d, batched over rows.
 
@@ -106,22 +114,28 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     margin (B,)).
     """
     s_count, b_count, dim = starts.shape
-    c = np.tile(centers, (s_count, 1))
-    q = np.tile(np.asarray(shapes, dtype=float).transpose(0, 2, 3, 1), (s_count, 1, 1, 1))   # (S B, d, d, P)
-    w = np.tile(weights, (s_count, 1))
-    ell = unit_rows(starts.reshape(-1, dim))
-    f, g, h = _value_grad(c, q, w, ell)
-    scale = np.linalg.norm(c, axis=1) + np.sum(w * np.sqrt(np.maximum(np.einsum("biip->bp", q), 0)), axis=1)
+    c, w = np.asarray(centers, dtype=float), np.asarray(weights, dtype=float)
+    qt = np.ascontiguousarray(np.moveaxis(np.asarray(shapes, dtype=float), 1, -1))   # (B, d, d, P)
+    scale = np.linalg.norm(c, axis=1) + np.sum(w * np.sqrt(np.maximum(np.einsum("biip->bp", qt), 0)), axis=1)
     scale = np.maximum(scale, 1e-12)
+    first = unit_rows(starts.reshape(-1, dim)).reshape(s_count, b_count, dim)
+    # Rows of the search: (start, problem) pairs, all starts where no start is apart yet.
+    if s_count > 1:
+        f0 = np.stack([_value(c, qt, w, first[k]) for k in range(s_count)])
+        lead = np.argmax(f0, axis=0)
+        apart = f0[lead, np.arange(b_count)] > 0
+        keep = (np.arange(s_count)[:, None] == lead[None, :]) | ~apart[None, :]
+        which, prob = np.nonzero(keep)
+    else:
+        which, prob = np.zeros(b_count, dtype=int), np.arange(b_count)
+    ell = first[which, prob]
+    single = s_count == 1
+    if not single:
+        c, qt, w, scale = c[prob], qt[prob], w[prob], scale[prob]
+    f, g, h = _value_grad(c, qt, w, ell)
     step = 0.5 / scale
     eye = np.eye(dim)
     idx = np.arange(len(ell))                                        # rows still moving
-    if s_count > 1:
-        fs = f.reshape(s_count, b_count)
-        lead = np.argmax(fs, axis=0)
-        apart = fs[lead, np.arange(b_count)] > 0
-        keep = (np.arange(s_count)[:, None] == lead[None, :]) | ~apart[None, :]
-        idx = idx[keep.reshape(-1)]
     for _ in range(iterations):
         if idx.size == 0:
             break
@@ -143,12 +157,12 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
         v = np.where(np.all(np.isfinite(v), axis=1)[:, None], v, step[idx, None] * rg)
         predicted = np.sum(v * rg, axis=1)                          # first-order gain of the step
         trial = unit_rows(e + v)
-        ft, gt, ht = _value_grad(c[idx], q[idx], w[idx], trial)
+        ft, gt, ht = _value_grad(c[idx], qt[idx], w[idx], trial)
         ok = ft > fi
         if not np.all(ok):
             miss = np.flatnonzero(~ok)
             alt = unit_rows(e[miss] + step[idx[miss], None] * rg[miss])
-            fa, ga, ha = _value_grad(c[idx[miss]], q[idx[miss]], w[idx[miss]], alt)
+            fa, ga, ha = _value_grad(c[idx[miss]], qt[idx[miss]], w[idx[miss]], alt)
             better = fa > fi[miss]
             take = miss[better]
             trial[take], ft[take], gt[take], ht[take] = alt[better], fa[better], ga[better], ha[better]
@@ -163,7 +177,12 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
         done[~ok] = (predicted[~ok] <= tiny[~ok]) | (step[idx[~ok]] * np.linalg.norm(rg[~ok], axis=1) < 1e-9)
         done[ok] = gain <= 1e-3 * tiny[ok]
         idx = idx[~done]
-    f = f.reshape(s_count, b_count)
-    best = np.argmax(f, axis=0)
-    ell = ell.reshape(s_count, b_count, dim)[best, np.arange(b_count)]
-    return ell, f[best, np.arange(b_count)]
+    if single:
+        return ell, f
+    # Per problem, the best of its rows (a start left out was below the lead, which only rose).
+    best_f = np.full(b_count, -np.inf)
+    np.maximum.at(best_f, prob, f)
+    pick = np.flatnonzero(f == best_f[prob])
+    out = np.empty((b_count, dim))
+    out[prob[pick]] = ell[pick]
+    return out, best_f

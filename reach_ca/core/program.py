@@ -258,32 +258,43 @@ class _SocClarabel:
         self.settings.verbose = False
         self.settings.presolve_enable = False      # data updates need the problem as given
         self.settings.input_sparse_dropzeros = False
-        self._time_limit = float("inf")
+        # Iterative refinement of the KKT solves is off for speed (measured on the head-on
+        # update: 4.4 ms with it, 2.7 ms without, same iterations, optimum equal to 3e-10) and on
+        # again for one retry when a solve ends in anything but Solved / AlmostSolved.
+        self.settings.iterative_refinement_enable = False
         self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
 
     def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
+        started = time.perf_counter()
         tri_r, tri_i = self._tri
-        self.A.data[self._pos_ell] = ells.transpose(0, 2, 1, 3).ravel()          # (f, j, r, p)
+        self.A.data[self._pos_ell] = ells.transpose(0, 2, 1, 3).ravel()                   # (f, j, r, p)
         self.A.data[self._pos_c] = spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel()  # (f, j, tri)
         self.b[self._sep_rows] = b.ravel()
         self.q[self._ia] = -mu / self.steps
         self.q[self._ir] = smooth
-        limit = float("inf") if time_limit is None else float(time_limit)
-        update = {"q": self.q, "A": self.A.data, "b": self.b}
-        if limit != self._time_limit:
-            self.settings.time_limit = limit
-            self._time_limit = limit
-            update["settings"] = self.settings
-        self.solver.update(**update)
+        self.solver.update(q=self.q, A=self.A.data, b=self.b, settings=self._with(time_limit, refine=False))
         result = self.solver.solve()
         status = str(result.status)
         if status not in _CLARABEL_TRUSTED:
-            raise SolverFailure(f"Clarabel returned status {status!r} (expected Solved)")
+            left = None if time_limit is None else time_limit - (time.perf_counter() - started)
+            if left is not None and left <= 0:
+                raise SolverFailure(f"Clarabel returned status {status!r} (expected Solved) and no time is left "
+                                    "for a retry")
+            self.solver.update(settings=self._with(left, refine=True))
+            result = self.solver.solve()
+            retried = str(result.status)
+            if retried not in _CLARABEL_TRUSTED:
+                raise SolverFailure(f"Clarabel returned status {status!r}, and {retried!r} when retried with "
+                                    "iterative refinement (expected Solved)")
+            status = f"{retried} (retried with iterative refinement after {status})"
         x = np.asarray(result.x)
         z = x[self._iz.ravel()].reshape(self.steps, self.m)
-        raw_a = x[self._ia]
-        slack = x[self._islack]
-        return z, raw_a, slack, float(x[self._it]), -float(result.obj_val), status
+        return z, x[self._ia], x[self._islack], float(x[self._it]), -float(result.obj_val), status
+
+    def _with(self, time_limit, refine: bool):
+        self.settings.time_limit = float("inf") if time_limit is None else float(time_limit)
+        self.settings.iterative_refinement_enable = refine
+        return self.settings
 
 
 class _CvxpyProgram:

@@ -264,48 +264,82 @@ def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, 
     return centers
 
 
-_LAG_SHAPES: dict = {}
+_TERMS: dict = {}
 
 
-def _lag_shapes(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """C Phi(tau) B Mbar B' Phi(tau)' C' at every node of every lag, (steps, nodes, p, p): fixed by
-    the geometry, Mbar and the rows, so computed once and kept (geometries are cached too)."""
+@dataclass(frozen=True, eq=False)
+class _Terms:
+    """The input terms of a phase grid's sets, merged where their shapes are proportional.
+
+    Term d (lag terms: step lag x node, row-major, then the nodes of the step in progress) has
+    the shape C Phi(tau_d) B Mbar B' Phi(tau_d)' C' = k_d U_c(d) with U_c a unit-norm shape, so
+    sum_d w_d sqrt(l' Q_d l) = sum_c (sum_{d in c} w_d sqrt(k_d)) sqrt(l' U_c l) exactly. A
+    constant-velocity intruder under an isotropic bound has one class for all its terms; a general
+    model has as many classes as terms. shapes (C, p, p): the U_c; merge (D, C): sqrt(k_d) at
+    (d, c(d)), so class weights are term weights @ merge."""
+
+    shapes: np.ndarray
+    merge: np.ndarray
+
+
+def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
+    """The merged input terms for this geometry, Mbar and rows: fixed, so computed once and kept
+    (geometries are cached too)."""
     key = (id(geom), shape.tobytes(), rows.tobytes(), rows.shape)
-    entry = _LAG_SHAPES.get(key)
+    entry = _TERMS.get(key)
     if entry is None:
-        if len(_LAG_SHAPES) > 256:
-            _LAG_SHAPES.clear()
-        fac = np.einsum("pn,dgnm,mr->dgpr", rows, geom.node_gain, _psd_sqrt(shape))
-        shapes = np.einsum("dgpr,dgqr->dgpq", fac, fac)
-        shapes.setflags(write=False)
-        entry = _LAG_SHAPES[key] = (geom, shapes)   # holding the geometry keeps its id from reuse
+        if len(_TERMS) > 256:
+            _TERMS.clear()
+        fac = _psd_sqrt(shape)
+        lag = np.einsum("pn,dgnm,mr->dgpr", rows, geom.node_gain, fac).reshape(-1, rows.shape[0], fac.shape[1])
+        part = np.einsum("pn,gnm,mr->gpr", rows, geom.partial_node_gain, fac)
+        factors = np.concatenate([lag, part])
+        each = np.einsum("dpr,dqr->dpq", factors, factors)                 # (D, p, p)
+        scale = np.linalg.norm(each.reshape(len(each), -1), axis=1)
+        unit = each / np.where(scale > 0, scale, 1.0)[:, None, None]
+        reps, label = [], np.zeros(len(each), dtype=int)
+        for d, u in enumerate(unit):
+            if scale[d] == 0:
+                continue                                  # a zero term (merge weight 0) joins class 0
+            for c, r in enumerate(reps):
+                if np.max(np.abs(u - r)) <= 1e-12:
+                    label[d] = c
+                    break
+            else:
+                label[d] = len(reps)
+                reps.append(u)
+        reps = reps or [np.zeros(each.shape[1:])]
+        merge = np.zeros((len(each), len(reps)))
+        merge[np.arange(len(each)), label] = np.sqrt(scale)
+        terms = _Terms(np.stack(reps), merge)
+        terms.shapes.setflags(write=False)
+        terms.merge.setflags(write=False)
+        entry = _TERMS[key] = (geom, terms)   # holding the geometry keeps its id from reuse
     return entry[1]
 
 
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
-    """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets)."""
+    """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets):
+    the initial set's image, then the input terms with proportional shapes merged (`_Terms`)."""
     ks = np.asarray(ks, dtype=int)
     n, steps = geom.model.n, geom.steps
     c_rows = np.eye(n) if rows is None else np.asarray(rows, dtype=float)
-    lmb = _psd_sqrt(controls.shape)
     cphi = np.einsum("pn,tnr->tpr", c_rows, geom.phi[ks])
     init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)[:, None]
-    lag_shapes = _lag_shapes(geom, controls.shape, c_rows)              # (steps, nodes, p, p)
-    lag = ks[:, None] - 1 - np.arange(steps)[None, :]
-    done = lag >= 0
-    shapes = lag_shapes[np.clip(lag, 0, steps - 1)]                    # (T, steps, nodes, p, p)
-    weights = (done * controls.a[None, :])[:, :, None] * geom.node_weight[None, None, :]
-    dim = c_rows.shape[0]
-    parts_q = [init, shapes.reshape(len(ks), -1, dim, dim)]
-    parts_w = [np.ones((len(ks), 1)), weights.reshape(len(ks), -1)]
+    terms = _terms(geom, controls.shape, c_rows)
+    # Term (lag d, node g) at time k is step i = k - 1 - d, once that step has ended.
+    step = ks[:, None] - 1 - np.arange(steps)[None, :]                  # (T, lag d)
+    a_lag = np.where(step >= 0, controls.a[np.clip(step, 0, steps - 1)], 0.0)
+    w_lag = (a_lag[:, :, None] * geom.node_weight[None, None, :]).reshape(len(ks), -1)
     if geom.phase > 0:
-        cur = ks < steps
-        idx = np.clip(ks, 0, steps - 1)
-        pf = np.einsum("pn,gnm,mr->gpr", c_rows, geom.partial_node_gain, lmb)
-        parts_q.append(np.broadcast_to(np.einsum("gpr,gqr->gpq", pf, pf), (len(ks),) + (pf.shape[0], dim, dim)))
-        parts_w.append((cur * controls.a[idx])[:, None] * geom.partial_weight[None, :])
+        cur = ks < steps                                                # step k + 1 is in progress
+        w_part = (cur * controls.a[np.clip(ks, 0, steps - 1)])[:, None] * geom.partial_weight[None, :]
+    else:
+        w_part = np.zeros((len(ks), geom.partial_weight.shape[0]))
+    weights = np.concatenate([w_lag, w_part], axis=1) @ terms.merge       # (T, C)
+    shapes = np.concatenate([init, np.broadcast_to(terms.shapes, (len(ks),) + terms.shapes.shape)], axis=1)
     centers = grid_centers(geom, initial, controls, c_rows, ks)
-    return centers, np.concatenate(parts_q, axis=1), np.concatenate(parts_w, axis=1)
+    return centers, shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
 
 
 def _psd_sqrt(m: np.ndarray) -> np.ndarray:

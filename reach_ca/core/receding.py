@@ -7,8 +7,11 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
 2. with an ego estimate older than `odom_timeout`, plans the declared fallback (ERROR);
 3. drops tracks older than `track_timeout`, saying which and why;
 4. predicts each remaining track to the ego's time (tubes grow with the track's age);
-5. designs the sets for the horizon starting at the ego's stamp, warm-started from the previous
-   plan's directions shifted by the elapsed steps, within `deadline`;
+5. designs the sets for the horizon starting at the ego's stamp, within `deadline`, from the
+   separating directions the previous plan's tube check found for that tube at the program's row
+   times, shifted by the elapsed steps: the check's search is the direction step of MATH.md
+   section 7's alternation, so each update is one solve and one search (when the check does not
+   sample every row time, the designer searches against the previous tube itself);
 6. when the solver fails or overruns, flies the previous tube shifted by the elapsed steps while
    enough of it is left (WARN), then the fallback (ERROR);
 7. checks every tube before it is returned, independently of the solver: finite, inside Ubar, and
@@ -138,7 +141,7 @@ class RecedingHorizonAvoider:
         self.ego: EgoEstimate | None = None
         self.tracks: dict[str, Track] = {}
         self.last: Plan | None = None
-        self._last_design: tuple | None = None      # (start, track ids, Design)
+        self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
 
     # -- inputs ----------------------------------------------------------------------------
@@ -184,17 +187,21 @@ class RecedingHorizonAvoider:
                         ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
         try:
             intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
-            warm = self._warm_tube(start)
-            rounds = None if warm is None else s.warm_refine_iterations
-            design = self.designer.design(ego_initial, intruders, self._warm_directions(start, active),
-                                          warm, deadline=s.deadline, refine_iterations=rounds)
+            directions, searched = self._warm_directions(start, active)
+            # Directions the check searched for the previous tube need no second search against
+            # it; should they fail to meet the rows now (the geometry jumped), one round of
+            # refinement searches against the new tube.
+            warm = None if searched else self._warm_tube(start)
+            rounds = None if directions is None else s.warm_refine_iterations
+            design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
+                                          refine_iterations=rounds, refine_when_short=searched)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(now, start, f"design failed: {exc}", dropped)
-        self._last_design = (start, tuple(active), design)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
         check = self.check(design.controls, ego_initial, intruders, ego_tube, hints)
+        self._last_design = (start, tuple(active), design, self._row_directions(check))
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(now, start, "designed tube failed the finite/bound check", dropped)
         sep = check.separation
@@ -252,24 +259,45 @@ class RecedingHorizonAvoider:
     def _elapsed_steps(self, start: float, then: float) -> int:
         return max(0, int(np.floor((start - then) / self.settings.design.dt + 1e-9)))
 
-    def _warm_directions(self, start: float, active: list[str]) -> np.ndarray | None:
-        """The previous design's directions shifted by the elapsed steps (same tracks only)."""
+    def _warm_directions(self, start: float, active: list[str]) -> tuple[np.ndarray | None, bool]:
+        """Directions (F, N, J, 3) for this design from the previous one (same tracks only),
+        shifted by the elapsed steps, and whether they are the ones the check searched for the
+        previous tube. Those are used when the previous design met every row; after one that
+        could not (an encounter with no safe tube), the previous program's directions are
+        returned, and the designer searches against the previous tube with this update's sets
+        before its solve, as a shortfall would otherwise cost a second search and solve on every
+        update."""
         if self._last_design is None:
-            return None
-        then, ids, design = self._last_design
+            return None, False
+        then, ids, design, checked = self._last_design
         if list(ids) != list(active):
-            return None
+            return None, False
         k = self._elapsed_steps(start, then)
-        d = design.directions
+        if not design.feasible:
+            checked = None
+        d = design.directions if checked is None else checked
         if k >= d.shape[1]:
+            return None, False
+        return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1), checked is not None
+
+    def _row_directions(self, check: TubeCheck) -> np.ndarray | None:
+        """The check's separating directions at the program's row times, (F, N, J, 3), or None
+        when the check did not sample every row time (verify_samples not a multiple of the rows
+        per step) or did not run."""
+        sep = check.separation
+        if sep is None or not np.all(np.isfinite(sep.directions)):
             return None
-        return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1)
+        rows = self.designer.row_times()
+        at = np.clip(np.searchsorted(sep.times, rows.ravel() - 1e-9), 0, len(sep.times) - 1)
+        if np.any(np.abs(sep.times[at] - rows.ravel()) > 1e-9):
+            return None
+        return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
 
     def _warm_tube(self, start: float) -> ControlTube | None:
         """The previous design's tube shifted to `start`, its last set repeated at the end."""
         if self._last_design is None:
             return None
-        then, _, design = self._last_design
+        then, _, design, _ = self._last_design
         tube = design.controls
         k = self._elapsed_steps(start, then)
         if k >= tube.steps:
