@@ -55,10 +55,10 @@ class AvoiderSettings:
     its steps are left. verify_samples: verifier samples per step for the tube check.
     max_track_range (m): tracks farther than this from the ego are not designed against (and are
     reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
-    previous tube to start from (the first update uses the design settings' rounds): such an
-    update already searches its directions against the previous tube before its one solve, so
-    the alternation of MATH.md section 7 goes on across updates at one solve each (measured on
-    the head-on encounter, loaded machine: 23 ms per plan with 0 rounds, 37 ms with 1)."""
+    previous design to start from (the first update uses the design settings' rounds): such an
+    update starts from the directions its tube check found for the previous tube (step 5 of the
+    module docstring), so the alternation of MATH.md section 7 goes on across updates at one
+    solve and one search each; a solve that then falls short of its rows gets one round anyway."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
