@@ -16,7 +16,9 @@ in normalised control coordinates w = L^-1 (u - cbar), L L' = Mbar, as ours is: 
 units Clarabel fails on it (MATH.md section 6); the script shows that once, and what SCS returns
 there, outside the timing.
 
-Also timed, interleaved: ours (fixed) with numpy's/scipy's OpenBLAS held to one thread.
+Also timed, interleaved: ours (fixed) with the program re-solved through CVXPY (its DPP
+Parameters) instead of assembled for Clarabel, and ours (fixed) with numpy's/scipy's OpenBLAS
+held to one thread.
 
 Correctness (asserted, exit 1 on failure): on every update the baseline's optimum equals ours
 (objective to 1e-4 relative), the baseline's a stays in [0, 1], refine never ends below fixed and
@@ -176,9 +178,11 @@ def main() -> None:
     t0 = time.perf_counter()
     ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
             for mode in ("fixed", "refine")}
+    ours["cvxpy"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
+                                                                                backend="cvxpy"))
     for d in ours.values():
         d.program(1)
-    print(f"designers built once (both programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
+    print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
 
     def make_update():
         ego = bl.perturbed_ego(sc.ego_initial, rng)
@@ -186,11 +190,11 @@ def main() -> None:
         return ego, intr
 
     blas_default = bl.default_blas_threads()
-    times = {"ours fixed": [], "ours refine": [], "baseline": []}
+    times = {"ours fixed": [], "ours refine": [], "ours cvxpy": [], "baseline": []}
     if bl.set_blas_threads(blas_default):
         times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
-    ours_solve, gains, worst_rel, worst_a = [], [], 0.0, 0.0
+    ours_solve, cvxpy_solve, gains, worst_rel, worst_a = [], [], [], 0.0, 0.0
     statuses = Counter()
     refine_solves = []
     variants = list(times)
@@ -213,6 +217,8 @@ def main() -> None:
             if rep >= args.warmup:
                 times[name].append(dt_s)
         fixed, refine = res["ours fixed"], res["ours refine"]
+        if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
+            raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
         if "ours fixed 1T" in res and abs(res["ours fixed 1T"].objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
         obj_b, a_b, tb = res["baseline"]
@@ -231,6 +237,7 @@ def main() -> None:
             for k in parts:
                 parts[k].append(tb[k])
             ours_solve.append(fixed.solve_time)
+            cvxpy_solve.append(res["ours cvxpy"].solve_time)
             gains.append(refine.refinement_gain)
             refine_solves.append(refine.solutions)
 
@@ -244,11 +251,14 @@ def main() -> None:
     print()
     print("wall time of one update (interleaved, shuffled order per update):")
     for name in variants:
-        label = name.replace("1T", f"(1 BLAS thread, not {blas_default})")
+        label = name.replace("1T", f"(1 BLAS thread, not {blas_default})").replace(
+            "ours cvxpy", "ours fixed, through CVXPY")
         print(f"  {label:<34} {bl.fmt(times[name])}")
     print("  baseline parts: " + ", ".join(f"{k} {bl.stats_ms(v)[0]:.2f}" for k, v in parts.items())
           + " ms (medians; 'solve' = cvxpy canonicalisation + Clarabel, 'clarabel' = solver's own time)")
-    print(f"  ours fixed, program solve (cvxpy parameter update + Clarabel): median {bl.stats_ms(ours_solve)[0]:.2f} ms")
+    print(f"  ours fixed, program solve (numbers written into the assembled matrices + Clarabel): median "
+          f"{bl.stats_ms(ours_solve)[0]:.2f} ms; through CVXPY (parameter update + Clarabel + unpacking): "
+          f"{bl.stats_ms(cvxpy_solve)[0]:.2f} ms")
     print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
           "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}

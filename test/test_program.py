@@ -137,6 +137,8 @@ def test_backend_choices_are_checked():
         ControlSetProgram(lifts, M, J, "lmi", backend="clarabel")
     with pytest.raises(reach_ca.InvalidInput, match="backend: expected one of"):
         ControlSetProgram(lifts, M, J, "soc", backend="osqp")
+    with pytest.raises(reach_ca.InvalidInput, match="containment 'lmi' needs 'cvxpy' or 'auto'"):
+        reach_ca.DesignSettings(containment="lmi", backend="clarabel")
     ells, spread, b, mu, smooth = random_numbers(1, lifts)
     with pytest.raises(reach_ca.InvalidInput, match="mu"):
         ControlSetProgram(lifts, M, J).solve(ells, spread, b, -mu, smooth)

@@ -30,7 +30,7 @@ from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
-from .program import CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
+from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
 from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sums
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
@@ -49,7 +49,8 @@ class DesignSettings:
     (rows per step: 1 = the paper's grid points only; 0 = automatic, rows at most
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
-    of shortfall)."""
+    of shortfall), backend (the program's implementation, program.BACKENDS: 'auto' assembles the
+    SOC form for Clarabel and states the LMI form in CVXPY)."""
 
     dt: float = 0.25
     steps: int = 20
@@ -65,6 +66,7 @@ class DesignSettings:
     nodes: int = DEFAULT_NODES
     max_intruders: int = 8
     penalty: float = 1e3
+    backend: str = "auto"
 
     def __post_init__(self):
         as_positive(self.dt, "dt")
@@ -83,6 +85,10 @@ class DesignSettings:
             raise InvalidInput(f"refine_iterations: expected an integer >= 0, got {self.refine_iterations}")
         if self.containment not in CONTAINMENT_FORMS:
             raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {self.containment!r}")
+        if self.backend not in BACKENDS:
+            raise InvalidInput(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "clarabel" and self.containment != "soc":
+            raise InvalidInput("backend 'clarabel' assembles the SOC form only; containment 'lmi' needs 'cvxpy' or 'auto'")
         if self.directions not in DIRECTION_MODES:
             raise InvalidInput(f"directions: expected one of {DIRECTION_MODES}, got {self.directions!r}")
         mu = np.ones(self.steps) if len(self.mu) == 0 else np.asarray(self.mu, dtype=float)
@@ -184,7 +190,8 @@ class ControlSetDesigner:
         number of tracks costs one build, every other update only new parameter values."""
         if intruders not in self._programs:
             s = self.settings
-            self._programs[intruders] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty)
+            self._programs[intruders] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty,
+                                                         s.backend)
         return self._programs[intruders]
 
     # -- tubes ---------------------------------------------------------------------------

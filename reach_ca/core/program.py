@@ -29,8 +29,9 @@ an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at 
 positions and hands them to the same Clarabel solver object (its data update keeps the symbolic
 factorisation). The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP) and can state
 the SOC form too, which the tests use to check the assembly. Measured on the head-on update
-(bench/bench_update.py): the assembled SOC solve takes the solver's time plus about 0.3 ms, where
-CVXPY's parameter update and unpacking added about 4 ms to every solve.
+(bench/bench_update.py, one run): the assembled solve takes 4.0 ms, the same program through
+CVXPY 8.3 ms (its parameter update and unpacking, and Clarabel's iterative refinement, which the
+assembled backend turns on only to retry a solve that did not end Solved).
 
 In normalised coordinates ||W (q_{k+1} - q_k)||_F with W = diag(Mbar)^-1/2 is ||z_{k+1} - z_k||_F
 exactly when Mbar is diagonal (the usual case); for a general Mbar we use the normalised form,
