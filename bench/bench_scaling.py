@@ -117,7 +117,7 @@ def main() -> None:
         print(f"{n:>4} {d.settings.dt:>7.4f} {j:>3} {rows:>5} {m:>10.2f} {p90:>8.2f} {builds[cfg]:>8.2f} "
               f"{bl.stats_ms(solves[cfg])[0]:>9.2f} {des.shortfall:>12.2e} {des.objective:>10.4f}")
     print(f"(rows = separation rows = constraint phases x N x J; 'solve ms' = median of Design.solve_time, the "
-          f"program's cvxpy parameter update + Clarabel, inside the update time; shortfall > 0: no design meets "
+          f"program's assembled numbers + Clarabel, inside the update time; shortfall > 0: no design meets "
           f"every row, the exact-penalty slack is active; {args.rounds} rounds, interleaved)")
 
     print()

@@ -42,7 +42,7 @@ avoider:
     max_track_range: 50.0           # m: farther tracks are not designed against
     verify_samples: 2               # verifier samples per step in the tube check
     min_previous_steps: 4           # a previous tube is reused while this many steps are left
-    warm_refine_iterations: 0       # refinements when starting from the previous tube (alternation across updates)
+    warm_refine_iterations: 0       # refinements when starting from the previous design (alternation across updates)
     track_model: constant_velocity  # constant_velocity | quadrotor
     track_accel_sigma: 0.05         # m/s^2, constant_velocity tracks
     track_beta: 1.0                 # quadrotor tracks: control set beta^2 Mbar

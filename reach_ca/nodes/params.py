@@ -174,11 +174,13 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        low=1e-3, high=60.0),
     _s("max_track_range", 50.0, "tracks farther than this from the ego are not designed against (m)",
        low=1e-3, high=1e6),
-    _s("verify_samples", 2, "verifier samples per step in the independent tube check", low=1, high=64),
+    _s("verify_samples", 2, "verifier samples per step in the independent tube check (a multiple of the "
+       "program's rows per step lets the next update start from the check's directions)", low=1, high=64),
     _s("min_previous_steps", 4, "the previous tube is reused only while this many of its steps are left",
        low=1, high=400),
-    _s("warm_refine_iterations", 0, "direction refinements of an update that starts from the previous tube "
-       "(its directions are already searched against that tube, so the alternation goes on across updates)",
+    _s("warm_refine_iterations", 0, "direction refinements of an update that starts from the previous design "
+       "(it starts from the directions the previous tube's check found, so the alternation goes on across "
+       "updates; a solve short of its rows gets one round anyway)",
        low=0, high=50),
     _s("track_model", "constant_velocity", "prediction model given to tracks", choices=PREDICTION_MODELS),
     _s("track_accel_sigma", 0.05, "constant_velocity tracks: acceleration bound (m/s^2)", low=0.0, high=100.0),
