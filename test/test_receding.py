@@ -148,3 +148,47 @@ def test_settings_are_validated(scenario):
         avoider_for(scenario, track_timeout=-1.0)
     with pytest.raises(ValueError, match="confidence"):
         avoider_for(scenario, confidence=1.5)
+
+
+def _fly_three_updates(avoider, scenario):
+    plans = []
+    for t in (0.0, 0.1, 0.2):
+        avoider.update_ego(ego_at(scenario, t))
+        avoider.update_track(track_at(scenario, t))
+        plans.append(avoider.plan(t))
+    return plans
+
+
+def test_an_online_update_is_one_solve_from_the_checks_directions(avoider, scenario):
+    """After a design that met its rows, the next update starts from the directions the tube
+    check found for that tube (no search before the solve) and solves once; it is still checked."""
+    first, second, third = _fly_three_updates(avoider, scenario)
+    assert first.design.solutions > 1                        # the first update alternates
+    for plan in (second, third):
+        assert plan.design.solutions == 1 and plan.design.refine_time == 0.0
+        assert plan.level == "OK" and plan.verified_margin >= 0
+    # the directions it solved with are the previous check's at the row times (no elapsed step)
+    rows = avoider.designer.row_times()
+    at = np.searchsorted(second.check.separation.times, rows.ravel() - 1e-9)
+    carried = second.check.separation.directions[at].reshape(rows.shape + (1, 3))
+    np.testing.assert_allclose(third.design.directions, carried, atol=1e-12)
+
+
+def test_a_jump_in_the_geometry_gets_a_refinement_round(avoider, scenario):
+    """The same track re-associated 1 m to the side: the carried directions no longer meet the
+    rows, so the update searches against its own tube and solves again, and the plan is safe."""
+    _fly_three_updates(avoider, scenario)
+    avoider.update_ego(ego_at(scenario, 0.3))
+    avoider.update_track(track_at(scenario, 0.3, position=[1.0, 1.0, 0.0]))
+    plan = avoider.plan(0.3)
+    assert plan.design.history[0] < 0                        # the first solve fell short (penalty active)
+    assert plan.design.solutions == 2 and plan.design.feasible
+    assert plan.level == "OK" and plan.verified_margin >= 0
+
+
+def test_fixed_directions_are_not_replaced_by_the_checks(scenario):
+    """directions 'fixed' (the paper's) keeps the program's own directions across updates."""
+    from dataclasses import replace
+    avoider = avoider_for(scenario, deadline=10.0, design=replace(scenario.settings, directions="fixed"))
+    first, second, _ = _fly_three_updates(avoider, scenario)
+    np.testing.assert_allclose(second.design.directions, first.design.directions, atol=1e-12)

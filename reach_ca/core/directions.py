@@ -183,6 +183,6 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     best_f = np.full(b_count, -np.inf)
     np.maximum.at(best_f, prob, f)
     pick = np.flatnonzero(f == best_f[prob])
-    out = np.empty((b_count, dim))
+    out = np.full((b_count, dim), np.nan)                           # NaN only where every f was
     out[prob[pick]] = ell[pick]
     return out, best_f

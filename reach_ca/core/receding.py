@@ -7,11 +7,12 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
 2. with an ego estimate older than `odom_timeout`, plans the declared fallback (ERROR);
 3. drops tracks older than `track_timeout`, saying which and why;
 4. predicts each remaining track to the ego's time (tubes grow with the track's age);
-5. designs the sets for the horizon starting at the ego's stamp, within `deadline`, from the
-   separating directions the previous plan's tube check found for that tube at the program's row
-   times, shifted by the elapsed steps: the check's search is the direction step of MATH.md
-   section 7's alternation, so each update is one solve and one search (when the check does not
-   sample every row time, the designer searches against the previous tube itself);
+5. designs the sets for the horizon starting at the ego's stamp, within `deadline`. With
+   directions 'refine' it starts from the separating directions the previous plan's tube check
+   found for that tube at the program's row times, shifted by the elapsed steps: the check's
+   search is the direction step of MATH.md section 7's alternation, so each update is one solve
+   and one search. After a design that could not meet its rows, or when the check does not sample
+   every row time, the designer searches against the previous tube first instead;
 6. when the solver fails or overruns, flies the previous tube shifted by the elapsed steps while
    enough of it is left (WARN), then the fallback (ERROR);
 7. checks every tube before it is returned, independently of the solver: finite, inside Ubar, and
@@ -273,7 +274,7 @@ class RecedingHorizonAvoider:
         if list(ids) != list(active):
             return None, False
         k = self._elapsed_steps(start, then)
-        if not design.feasible:
+        if not design.feasible or self.settings.design.directions != "refine":
             checked = None
         d = design.directions if checked is None else checked
         if k >= d.shape[1]:
