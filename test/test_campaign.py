@@ -1,4 +1,4 @@
-"""The Monte Carlo campaign (reach_ca/campaign.py): sampler, geometry, statistics, end to end."""
+"""The Monte Carlo campaign (reach_ca/campaign/): sampler, geometry, statistics, end to end."""
 
 import csv
 import json
@@ -44,7 +44,7 @@ def test_sampler_respects_the_documented_distribution(seed, index):
         else:
             assert R["vertical_climb"][0] <= abs(it.climb) <= R["vertical_climb"][1]
         # Start-range rule, here against the straight ego path (no path given).
-        path = cm._EgoPath.straight(spec.ego_speed, s.cpa_max + 1.0)
+        path = cm.sampling._EgoPath.straight(spec.ego_speed, s.cpa_max + 1.0)
         assert path.start_distance(it) >= R["start_range_separations"]
 
 
@@ -104,14 +104,14 @@ def test_nominal_shortcut_equals_a_nominal_flight_of_the_final_scenario():
     """The campaign flies the nominal ego once (intruders placed afterwards); that must be the
     same as fly(avoid=False) on the final scenario, which is what 'flown nominal' means."""
     s = cm.CampaignSettings()
-    base = cm._base_dict("")
+    base = cm.sampling._base_dict("")
     spec = cm.sample_encounter(0, 1)
     duration = 4.0
     assert spec.ego_speed == cm.sample_encounter(0, 1, ego_path=(np.arange(3) * 2.0, np.zeros((3, 3)))).ego_speed
     fs = FlightSettings(duration=duration, physics_dt=s.physics_dt, rate=s.rate, seed=spec.flight_seed, avoid=False)
-    probe = fly(cm.scenario_for(spec, cm._placeholders(len(spec.intruders)), *base, duration, s), fs)
+    probe = fly(cm.scenario_for(spec, cm.sampling._placeholders(len(spec.intruders)), *base, duration, s), fs)
     placed = cm.place_intruders(spec, probe.times, probe.ego)
-    intr = cm._nominal_intruders(placed, probe.times, s.physics_dt)
+    intr = cm.flight._nominal_intruders(placed, probe.times, s.physics_dt)
     real = fly(cm.scenario_for(spec, placed, *base, duration, s), fs)
     assert np.array_equal(real.ego, probe.ego)
     assert np.allclose(real.intruders, intr, atol=1e-12)

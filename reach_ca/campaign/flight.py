@@ -1,0 +1,215 @@
+"""One encounter flown twice on the core's closed loop, nominal and mitigated, and measured:
+closest approach over the piecewise-linear path, plans classified, one CSV row."""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import replace
+
+import numpy as np
+
+from .sampling import (
+    EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, place_intruders, sample_encounter,
+    scenario_for
+)
+from .settings import CampaignSettings
+
+
+def segment_min_distance(rel: np.ndarray) -> tuple[float, int]:
+    """Minimum of |r(t)| over the piecewise-linear path through rel (T, 3) and the index of the
+    sample that starts the segment where it is reached."""
+    a, b = rel[:-1], rel[1:]
+    d = b - a
+    dd = np.einsum("ij,ij->i", d, d)
+    s = np.clip(-np.einsum("ij,ij->i", a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    s = np.where(dd > 0, s, 0.0)
+    dist = np.linalg.norm(a + s[:, None] * d, axis=1)
+    if dist.size == 0:
+        return float(np.linalg.norm(rel[0])), 0
+    k = int(np.argmin(dist))
+    return float(dist[k]), k
+
+
+def _min_over(times: np.ndarray, ego: np.ndarray, intr: np.ndarray) -> tuple[float, float, int]:
+    """(min distance, its time, intruder index) over J intruders; intr (J, T, 3)."""
+    best = (math.inf, 0.0, 0)
+    for j in range(intr.shape[0]):
+        d, k = segment_min_distance(intr[j] - ego)
+        if d < best[0]:
+            best = (d, float(times[k]), j)
+    return best
+
+
+class _Clear(Exception):
+    """Raised by the flight's step hook to end a mitigated flight once the encounter is over."""
+
+
+class _Recorder:
+    """Step hook of the mitigated flight: records the true positions (as fly() does, before each
+    step) and ends the flight once every intruder is clear and opening for `clear_time`."""
+
+    def __init__(self, separation: float, not_before: float, settings: CampaignSettings):
+        self.sep, self.not_before, self.s = separation, not_before, settings
+        self.times, self.ego, self.intr = [], [], []
+        self.clear_since = None
+        self.last = None
+
+    def __call__(self, world, t):
+        e = world.ego_position
+        p = np.array([it.position for it in world.intruders])
+        self.times.append(t)
+        self.ego.append(e)
+        self.intr.append(p)
+        d = np.linalg.norm(p - e, axis=1)
+        opening = self.last is not None and bool(np.all(d > self.last))
+        self.last = d
+        clear = t >= self.not_before and opening and bool(np.all(d > self.sep + self.s.clear_margin))
+        if not clear:
+            self.clear_since = None
+        elif self.clear_since is None:
+            self.clear_since = t
+        elif t - self.clear_since >= self.s.clear_time:
+            raise _Clear()
+
+    def arrays(self):
+        return np.array(self.times), np.array(self.ego), np.array(self.intr).transpose(1, 0, 2)
+
+
+def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float) -> np.ndarray:
+    """The intruders' positions at `times`, stepped exactly as World.step steps them."""
+    from ..core.world import IntruderState
+    out = []
+    for it in intruders:
+        st = IntruderState(it["id"], np.asarray(it["position"], float), np.asarray(it["velocity"], float))
+        pos = []
+        for i in range(len(times)):
+            pos.append(st.position.copy())
+            st.step(i * dt, dt)
+        out.append(pos)
+    return np.array(out)
+
+
+def run_encounter(spec: EncounterSpec, settings: CampaignSettings = CampaignSettings(),
+                  base: tuple | None = None, keep_logs: bool = False) -> dict:
+    """Fly one encounter nominal and mitigated; the CSV row (a dict, CSV_COLUMNS), plus 'logs'
+    when keep_logs."""
+    t_wall = time.perf_counter()
+    row = _spec_row(spec)
+    try:
+        row.update(_fly_encounter(spec, settings, base, keep_logs))
+        row["error"] = ""
+    except Exception as exc:  # noqa: BLE001 - a crash is a finding, reported in the row
+        row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
+        row["traceback"] = traceback.format_exc()
+    row["wall_time_s"] = time.perf_counter() - t_wall
+    return row
+
+
+def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
+    from ..core.closed_loop import FlightSettings, avoider_for, fly
+
+    base_data, base_dir = base if base is not None else _base_dict(settings.base)
+    sep = float(base_data["separation"])
+    duration = settings.cpa_max + settings.tail
+    dt = settings.physics_dt
+
+    # Nominal: the ego's path does not depend on the intruders (nothing reads them without the
+    # avoider), so fly it once and place the intruders against it.
+    t0 = time.perf_counter()
+    probe = scenario_for(spec, _placeholders(len(spec.intruders)), base_data, base_dir, duration, settings)
+    fs = FlightSettings(duration=duration, physics_dt=dt, rate=settings.rate, plan_every=settings.plan_every,
+                        seed=spec.flight_seed, avoid=False)
+    nominal = fly(probe, fs)
+    # The intruders, drawn with the start-range rule against the path the ego really flies (the
+    # ego, the count and the noise are the same draws as in `spec`).
+    spec = sample_encounter(spec.seed, spec.index, sep, settings, (nominal.times, nominal.ego))
+    intruders = place_intruders(spec, nominal.times, nominal.ego)
+    nom_intr = _nominal_intruders(intruders, nominal.times, dt)
+    nom_min, nom_t, nom_j = _min_over(nominal.times, nominal.ego, nom_intr)
+    t_nominal = time.perf_counter() - t0
+
+    # Mitigated.
+    t0 = time.perf_counter()
+    scenario = scenario_for(spec, intruders, base_data, base_dir, duration + settings.extra, settings)
+    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
+    plans = []
+    inner = avoider.plan
+
+    def plan(now):
+        p = inner(now)
+        plans.append({"t": now, "level": p.level, "source": p.source, "margin": p.verified_margin,
+                      "solve": p.design.solve_time if p.design else 0.0, "update": p.update_time,
+                      "message": p.message})
+        return p
+
+    avoider.plan = plan
+    last_cpa = max(it.cpa_time for it in spec.intruders)
+    rec = _Recorder(sep, last_cpa, settings)
+    fs = replace(fs, avoid=True, duration=duration + settings.extra)
+    ended_early = False
+    try:
+        mitigated = fly(scenario, fs, avoider=avoider, on_step=rec)
+        times, ego, intr = mitigated.times, mitigated.ego, mitigated.intruders
+    except _Clear:
+        ended_early = True
+        times, ego, intr = rec.arrays()
+    mit_min, mit_t, mit_j = _min_over(times, ego, intr)
+    t_mitigated = time.perf_counter() - t0
+
+    ids = [it["id"] for it in intruders]
+    unsafe = [p for p in plans if p["level"] == "ERROR" and p["margin"] is not None and p["margin"] < -1e-6]
+    in_advance = [p for p in unsafe if p["t"] < mit_t]
+    margins = [p["margin"] for p in plans if p["margin"] is not None]
+    solves = np.array([p["solve"] for p in plans if p["source"] == "designed"] or [0.0])
+    updates = np.array([p["update"] for p in plans] or [0.0])
+    levels = [p["level"] for p in plans]
+    out = _spec_row(spec)
+    out.update({
+        "relative_speeds": ";".join(f"{it['relative_speed']:.4f}" for it in intruders),
+        "start_distances": ";".join(f"{it['start_distance']:.4f}" for it in intruders),
+        "nominal_min_distance": nom_min, "nominal_closest_time": nom_t, "nominal_closest_intruder": ids[nom_j],
+        "nominal_violation": int(nom_min < sep),
+        "mitigated_min_distance": mit_min, "mitigated_closest_time": mit_t, "mitigated_closest_intruder": ids[mit_j],
+        "mitigated_violation": int(mit_min < sep), "mitigated_margin": mit_min - sep,
+        "separation": sep, "flight_time": float(times[-1]), "ended_early": int(ended_early),
+        "plans": len(plans), "plans_ok": levels.count("OK"), "plans_warn": levels.count("WARN"),
+        "plans_error": levels.count("ERROR"), "unsafe_plans": len(unsafe),
+        "declared_unsafe_in_advance": int(bool(in_advance)),
+        "first_unsafe_time": in_advance[0]["t"] if in_advance else "",
+        "first_unsafe_margin": in_advance[0]["margin"] if in_advance else "",
+        "worst_verified_margin": min(margins) if margins else "",
+        "fallbacks": sum(p["source"] == "fallback" for p in plans),
+        "previous_tubes": sum(p["source"] == "previous" for p in plans),
+        "all_plans_safe": int(bool(plans) and all(lv == "OK" for lv in levels)),
+        "solve_time_mean": float(solves.mean()), "solve_time_max": float(solves.max()),
+        "plan_time_mean": float(updates.mean()), "plan_time_max": float(updates.max()),
+        "plans_over_0_2s": int(np.count_nonzero(updates > 0.2)),
+        "nominal_time_s": t_nominal, "mitigated_time_s": t_mitigated,
+        "first_unsafe_message": in_advance[0]["message"] if in_advance else "",
+        "worst_message": _worst_message(plans),
+    })
+    if keep_logs:
+        out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "mitigated": (times, ego, intr),
+                       "plans": plans, "intruders": intruders, "scenario": scenario}
+    return out
+
+
+def _worst_message(plans: list) -> str:
+    bad = [p for p in plans if p["level"] != "OK"]
+    if not bad:
+        return ""
+    worst = min(bad, key=lambda p: p["margin"] if p["margin"] is not None else -math.inf)
+    return f"t={worst['t']:.2f} {worst['level']} {worst['source']}: {worst['message']}"
+
+
+def _spec_row(spec: EncounterSpec) -> dict:
+    row = {"index": spec.index, "seed": spec.seed, "flight_seed": spec.flight_seed,
+           "n_intruders": len(spec.intruders), "ego_speed": spec.ego_speed,
+           "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise}
+    for j in range(MAX_INTRUDERS):
+        it = spec.intruders[j] if j < len(spec.intruders) else None
+        for name in ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle"):
+            row[f"{name}_{j + 1}"] = "" if it is None else getattr(it, name)
+    return row

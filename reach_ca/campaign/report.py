@@ -1,0 +1,161 @@
+"""What a campaign writes and prints: encounters.csv, summary.json (JSON-safe), summary.png and
+the text summary."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .sampling import MAX_INTRUDERS
+from .statistics import _rate
+
+
+CSV_COLUMNS = (
+    ["index", "seed", "flight_seed", "n_intruders", "ego_speed", "position_noise", "velocity_noise"]
+    + [f"{n}_{j}" for j in range(1, MAX_INTRUDERS + 1)
+       for n in ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle")]
+    + ["relative_speeds", "start_distances", "nominal_min_distance", "nominal_closest_time", "nominal_closest_intruder",
+       "nominal_violation", "mitigated_min_distance", "mitigated_closest_time", "mitigated_closest_intruder",
+       "mitigated_violation", "mitigated_margin", "separation", "flight_time", "ended_early", "plans",
+       "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance",
+       "first_unsafe_time", "first_unsafe_margin", "worst_verified_margin", "fallbacks", "previous_tubes",
+       "all_plans_safe", "solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max",
+       "plans_over_0_2s", "nominal_time_s", "mitigated_time_s", "wall_time_s", "first_unsafe_message",
+       "worst_message", "error"]
+)
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: (int(r["seed"]), int(r["index"]))):
+            w.writerow({k: _fmt(r.get(k, "")) for k in CSV_COLUMNS})
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else ""
+    return v
+
+
+def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
+    """Four panels: nominal vs mitigated min distance; mitigated margins; violation rates with
+    exact 95 percent intervals; plan wall times."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if not r.get("error")]
+    sep = float(ok[0]["separation"]) if ok else 1.0
+    fig, ax = plt.subplots(2, 2, figsize=(12, 9))
+    groups = (("reported safe (all plans OK)", lambda r: int(r["all_plans_safe"]), "tab:green", "o"),
+              ("declared unsafe in advance", lambda r: int(r["declared_unsafe_in_advance"]), "tab:red", "x"),
+              ("other (WARN/ERROR, none unsafe in advance)", lambda r: not int(r["all_plans_safe"]) and
+               not int(r["declared_unsafe_in_advance"]), "tab:orange", "^"))
+    a = ax[0, 0]
+    for name, sel, color, marker in groups:
+        pts = [(float(r["nominal_min_distance"]), float(r["mitigated_min_distance"])) for r in ok if sel(r)]
+        if pts:
+            x, y = zip(*pts)
+            a.scatter(x, y, s=10, c=color, marker=marker, alpha=0.7, label=f"{name} ({len(pts)})")
+    a.axvline(sep, color="k", ls="--", lw=1)
+    a.axhline(sep, color="k", ls="--", lw=1)
+    a.set_xlabel("nominal min distance [m]")
+    a.set_ylabel("mitigated min distance [m]")
+    a.set_title(f"min distance per encounter (separation {sep:g} m dashed)")
+    a.legend(fontsize=8)
+
+    a = ax[0, 1]
+    margins = np.array([float(r["mitigated_margin"]) for r in ok])
+    if margins.size:
+        a.hist(margins, bins=40, color="tab:blue", alpha=0.8)
+    a.axvline(0.0, color="k", ls="--", lw=1)
+    a.set_xlabel("mitigated margin = min distance - separation [m]")
+    a.set_ylabel("encounters")
+    a.set_title("mitigated margins (< 0: lost separation)")
+
+    a = ax[1, 0]
+    bars = [("nominal", summary["nominal_violations"]), ("mitigated\n(all)", summary["mitigated_violations"]),
+            ("mitigated\nreported safe", summary["reported_safe"]["rate"])]
+    adv = summary["declared_unsafe_in_advance"]
+    bars.append(("mitigated\ndeclared unsafe", _rate(adv["lost_separation"], adv["encounters"])))
+    xs = np.arange(len(bars))
+    vals = [b["rate"] or 0.0 for _, b in bars]
+    lo = [v - b["ci95"][0] for v, (_, b) in zip(vals, bars)]
+    hi = [b["ci95"][1] - v for v, (_, b) in zip(vals, bars)]
+    a.bar(xs, vals, yerr=[lo, hi], capsize=6, color=["tab:gray", "tab:blue", "tab:green", "tab:red"])
+    for x, (_, b) in zip(xs, bars):
+        a.text(x, (b["rate"] or 0.0) + 0.02, f"{b['count']}/{b['of']}", ha="center", fontsize=9)
+    a.set_xticks(xs, [name for name, _ in bars])
+    a.set_ylim(0, 1.05)
+    a.set_ylabel("violation rate (exact 95% CI)")
+    rr = summary["risk_ratio"]["katz"]
+    rr_txt = "n/a" if rr["low"] is None else (
+        f"{rr['ratio'] if rr['ratio'] is not None else float('nan'):.3g} [{rr['low']:.2g}, {rr['high']:.2g}]")
+    a.set_title(f"separation violations; risk ratio (Katz) {rr_txt}")
+
+    a = ax[1, 1]
+    pt = np.array([float(r["plan_time_mean"]) for r in ok])
+    if pt.size:
+        a.hist(pt * 1e3, bins=40, color="tab:purple", alpha=0.8)
+    a.set_xlabel("mean plan wall time per encounter [ms] (design + tube check)")
+    a.set_ylabel("encounters")
+    t = summary["timing"]
+    a.set_title(f"{t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers")
+    fig.suptitle(f"reach-ca campaign: {summary['flown']} encounters, nominal vs mitigated", fontsize=13)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer, int)):
+        return int(v)
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
+def format_summary(s: dict) -> str:
+    """The lines `reach-ca campaign` prints at the end."""
+    def pct(r):
+        return "n/a" if r["rate"] is None else (f"{r['count']}/{r['of']} = {100 * r['rate']:.1f}% "
+                                                f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]%")
+    rr = s["risk_ratio"]["katz"]
+    bs = s["risk_ratio"]["bootstrap"]
+    rs = s["reported_safe"]
+    adv = s["declared_unsafe_in_advance"]
+    t = s["timing"]
+    rr_txt = "n/a" if rr["low"] is None else (
+        f"{'n/a' if rr['ratio'] is None else format(rr['ratio'], '.4f')}, 95% CI [{rr['low']:.4f}, "
+        f"{rr['high']:.4f}] ({rr['method']})")
+    bs_txt = "n/a" if bs["low"] is None else f"[{bs['low']:.4f}, {bs['high']:.4f}] ({bs['method']})"
+    lines = [
+        f"encounters          {s['flown']} flown ({s['errors']} raised)",
+        f"nominal violations  {pct(s['nominal_violations'])}  (exact 95% CI)",
+        f"mitigated violations {pct(s['mitigated_violations'])}",
+        f"risk ratio          {rr_txt}",
+        f"  bootstrap CI      {bs_txt}",
+        f"declared unsafe     {adv['encounters']} encounters in advance; {adv['lost_separation']} of them "
+        f"lost separation",
+        f"reported safe       {rs['encounters']} encounters (every plan OK); {rs['violations']} lost separation; "
+        f"exact one-sided 95% upper bound {rs['rate']['upper95_one_sided']:.2e}",
+        f"other               {s['other_not_all_ok']['encounters']} (a WARN/ERROR plan, but no unsafe one before the "
+        f"closest approach); "
+        f"{s['other_not_all_ok']['lost_separation']} lost separation",
+        f"timing              {t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers "
+        f"(per worker {t['seconds_per_encounter_worker_mean']:.2f} s); 3000 encounters ~ "
+        f"{t['projection_3000_wall_h']:.2f} h",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,249 @@
+"""The encounter distribution: draws an EncounterSpec per (seed, index) and turns it into a
+scenario against the ego's nominal path (the package docstring states the distribution)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .settings import CampaignSettings
+
+
+KINDS = ("head_on", "crossing", "overtaking", "vertical")
+
+
+KIND_PROBS = (0.25, 0.40, 0.15, 0.20)
+
+
+COUNT_PROBS = (0.5, 0.3, 0.2)          # J = 1, 2, 3
+
+
+MAX_INTRUDERS = len(COUNT_PROBS)
+
+
+#: The documented ranges (the package docstring); the tests check the sampler against them.
+RANGES = {
+    "ego_speed": (0.1, 0.3),
+    "speed": (0.1, 0.6),
+    "head_on_course": (165.0, 180.0),      # |chi|, deg
+    "crossing_course": (15.0, 165.0),
+    "overtaking_course": (0.0, 15.0),
+    "vertical_course": (-180.0, 180.0),    # chi itself
+    "vertical_climb": (15.0, 45.0),        # |gamma|, deg
+    "overtaking_speed_difference": 0.15,   # m/s, minimum |v_i - v_e|
+    "miss_fraction": (0.0, 1.5),           # r / separation
+    "miss_angle": (0.0, 360.0),
+    "position_noise": (0.005, 0.03),
+    "velocity_noise": (0.002, 0.01),
+    "start_range_separations": 1.5,
+}
+
+
+MAX_REDRAWS = 200
+
+
+@dataclass(frozen=True)
+class IntruderSpec:
+    """One intruder's draw: kind (KINDS), course (deg, chi: its course minus the ego's, in
+    (-180, 180]), climb (deg, gamma), speed (m/s), cpa_time (s), miss (m), miss_angle (deg, psi)."""
+
+    kind: str
+    course: float
+    climb: float
+    speed: float
+    cpa_time: float
+    miss: float
+    miss_angle: float
+
+
+@dataclass(frozen=True)
+class EncounterSpec:
+    """One encounter's draw. flight_seed seeds both flights' estimate noise."""
+
+    index: int
+    seed: int
+    flight_seed: int
+    ego_speed: float
+    position_noise: float
+    velocity_noise: float
+    intruders: tuple
+
+
+def _wrap(deg: float) -> float:
+    """An angle in (-180, 180]."""
+    d = (deg + 180.0) % 360.0 - 180.0
+    return 180.0 if d == -180.0 else d
+
+
+def _draw_intruder(rng: np.random.Generator, ego_speed: float, separation: float,
+                   settings: CampaignSettings, path: "_EgoPath") -> IntruderSpec:
+    """One intruder: its class, then its parameters, redrawn within the class until it starts
+    at least start_range_separations from the ego on `path` (at most MAX_REDRAWS times; then the
+    class is drawn again)."""
+    while True:
+        kind = KINDS[int(rng.choice(len(KINDS), p=KIND_PROBS))]
+        for _ in range(MAX_REDRAWS):
+            spec = _draw_in_class(rng, kind, ego_speed, separation, settings)
+            if path.start_distance(spec) >= RANGES["start_range_separations"] * separation:
+                return spec
+
+
+def _draw_in_class(rng: np.random.Generator, kind: str, ego_speed: float, separation: float,
+                   settings: CampaignSettings) -> IntruderSpec:
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    climb = 0.0
+    speed = float(rng.uniform(*RANGES["speed"]))
+    if kind == "head_on":
+        course = side * rng.uniform(*RANGES["head_on_course"])
+    elif kind == "crossing":
+        course = side * rng.uniform(*RANGES["crossing_course"])
+    elif kind == "overtaking":
+        course = side * rng.uniform(*RANGES["overtaking_course"])
+        while abs(speed - ego_speed) < RANGES["overtaking_speed_difference"]:
+            speed = float(rng.uniform(*RANGES["speed"]))
+    else:
+        course = rng.uniform(*RANGES["vertical_course"])
+        climb = side * rng.uniform(*RANGES["vertical_climb"])
+    return IntruderSpec(kind, _wrap(float(course)), float(climb), speed,
+                        float(rng.uniform(settings.cpa_min, settings.cpa_max)),
+                        float(rng.uniform(*RANGES["miss_fraction"]) * separation),
+                        float(rng.uniform(*RANGES["miss_angle"])))
+
+
+class _EgoPath:
+    """The ego's nominal path, times (T,) s and positions (T, 3) m, with its velocity."""
+
+    def __init__(self, times: np.ndarray, ego: np.ndarray):
+        self.times, self.ego = np.asarray(times, float), np.asarray(ego, float)
+        self.vel = np.gradient(self.ego, self.times, axis=0)
+
+    @classmethod
+    def straight(cls, speed: float, until: float, dt: float = 0.025) -> "_EgoPath":
+        times = np.arange(int(np.ceil(until / dt)) + 1) * dt
+        return cls(times, np.outer(times, [speed, 0.0, 0.0]))
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        p = np.array([np.interp(t, self.times, self.ego[:, i]) for i in range(3)])
+        v = np.array([np.interp(t, self.times, self.vel[:, i]) for i in range(3)])
+        return p, v
+
+    def start(self, spec: IntruderSpec) -> tuple[np.ndarray, np.ndarray, float]:
+        """Initial position and velocity of the intruder and its relative speed at cpa_time."""
+        p_e, v_e = self.at(spec.cpa_time)
+        v_i = _intruder_velocity(spec, v_e)
+        return p_e + _miss_vector(spec, v_i - v_e) - v_i * spec.cpa_time, v_i, float(np.linalg.norm(v_i - v_e))
+
+    def start_distance(self, spec: IntruderSpec) -> float:
+        return float(np.linalg.norm(self.start(spec)[0] - self.ego[0]))
+
+
+def sample_encounter(seed: int, index: int, separation: float = 1.0,
+                     settings: CampaignSettings = CampaignSettings(),
+                     ego_path: tuple | None = None) -> EncounterSpec:
+    """Draw encounter `index` of the campaign with `seed` (the package docstring). The ego's speed,
+    the number of intruders and the noise are drawn first and do not depend on `ego_path`
+    ((times, positions) of the ego's nominal flight; None: a straight path at the drawn speed),
+    against which the start-range rule is applied to the intruders drawn next."""
+    rng = np.random.default_rng([int(seed), int(index)])
+    ego_speed = float(rng.uniform(*RANGES["ego_speed"]))
+    j = 1 + int(rng.choice(MAX_INTRUDERS, p=COUNT_PROBS))
+    pos = float(rng.uniform(*RANGES["position_noise"]))
+    vel = float(rng.uniform(*RANGES["velocity_noise"]))
+    path = _EgoPath.straight(ego_speed, settings.cpa_max + 1.0) if ego_path is None else _EgoPath(*ego_path)
+    intruders = [_draw_intruder(rng, ego_speed, separation, settings, path) for _ in range(j)]
+    flight_seed = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+    return EncounterSpec(int(index), int(seed), flight_seed, ego_speed, pos, vel, tuple(intruders))
+
+
+def _intruder_velocity(spec: IntruderSpec, ego_velocity: np.ndarray) -> np.ndarray:
+    heading = math.atan2(ego_velocity[1], ego_velocity[0])
+    course = heading + math.radians(spec.course)
+    g = math.radians(spec.climb)
+    return spec.speed * np.array([math.cos(g) * math.cos(course), math.cos(g) * math.sin(course), math.sin(g)])
+
+
+def _miss_vector(spec: IntruderSpec, v_rel: np.ndarray) -> np.ndarray:
+    """r (cos psi n1 + sin psi n2), n1 horizontal and to the right of v_rel, n2 = v_rel x n1
+    normalised (above for a level v_rel)."""
+    u = v_rel / max(np.linalg.norm(v_rel), 1e-12)
+    n1 = np.cross(u, [0.0, 0.0, 1.0])
+    if np.linalg.norm(n1) < 1e-6:  # a vertical relative velocity: any horizontal axis
+        n1 = np.array([0.0, -1.0, 0.0])
+    n1 /= np.linalg.norm(n1)
+    n2 = np.cross(n1, u)
+    n2 /= np.linalg.norm(n2)
+    psi = math.radians(spec.miss_angle)
+    return spec.miss * (math.cos(psi) * n1 + math.sin(psi) * n2)
+
+
+def place_intruders(spec: EncounterSpec, times: np.ndarray, ego: np.ndarray) -> list[dict]:
+    """Initial position and velocity of every intruder against the ego's nominal path (times (T,),
+    ego (T, 3)): at cpa_time the intruder is at the ego's position plus the miss vector, the miss
+    vector perpendicular to the relative velocity at that time."""
+    path = _EgoPath(times, ego)
+    out = []
+    for k, it in enumerate(spec.intruders):
+        p0, v_i, rel = path.start(it)
+        out.append({"id": f"{it.kind}_{k + 1}", "position": p0.tolist(), "velocity": v_i.tolist(),
+                    "relative_speed": rel, "start_distance": float(np.linalg.norm(p0 - ego[0]))})
+    return out
+
+
+def _placeholders(count: int) -> list[dict]:
+    """Stand-ins far away, as many as the encounter has intruders: the closed loop draws every
+    track's noise from the flight's generator, so the same count keeps the ego's noise identical."""
+    return [{"id": f"placeholder_{k + 1}", "position": [1.0e3 + 10.0 * k, 1.0e3, 0.0],
+             "velocity": [0.0, 0.0, 0.0]} for k in range(count)]
+
+
+def _default_base() -> Path:
+    root = Path(__file__).resolve().parents[2]                        # reach_ca/campaign/ -> the checkout
+    candidates = [root / "config" / "scenarios" / "head_on.yaml",
+                  Path(sys.prefix) / "share" / "reach_ca" / "config" / "scenarios" / "head_on.yaml"]
+    for c in candidates:
+        if c.exists():
+            return c
+    return candidates[0]
+
+
+def _base_dict(path: str) -> tuple[dict, Path]:
+    import yaml
+    from ..core.errors import InvalidInput
+    p = Path(path) if path else _default_base()
+    try:
+        with open(p, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except OSError as exc:
+        raise InvalidInput(f"base scenario {p}: cannot read it ({exc.strerror or exc})") from exc
+    if not isinstance(data, dict):
+        raise InvalidInput(f"base scenario {p}: expected a mapping")
+    return data, p.parent
+
+
+def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_dir: Path,
+                 duration: float, settings: CampaignSettings):
+    """The Scenario of an encounter: the base scenario with the drawn ego, noise and intruders."""
+    from ..core.scenario import scenario_from_dict
+    d = dict(base)
+    sig_ego = dict(base.get("ego", {}).get("sigma", {}))
+    sig_ego.update(position=spec.position_noise, velocity=spec.velocity_noise)
+    sig_ego.setdefault("attitude", 1.0e-4)
+    sig_ego.setdefault("rate", 2.0e-5)
+    d["name"] = f"campaign_{spec.seed}_{spec.index}"
+    d["description"] = ""
+    d["ego"] = {"position": [0.0, 0.0, 0.0], "velocity": [spec.ego_speed, 0.0, 0.0], "sigma": sig_ego,
+                "goal": [10.0 * spec.ego_speed, 0.0, 0.0]}
+    d["intruders"] = [{"id": it["id"], "position": list(it["position"]), "velocity": list(it["velocity"]),
+                       "sigma": {"position": spec.position_noise, "velocity": spec.velocity_noise},
+                       "model": "constant_velocity", "accel_sigma": 0.01} for it in intruders]
+    design = dict(base.get("design", {}) or {})
+    design["refine_iterations"] = int(settings.refine_iterations)
+    d["design"] = design
+    d["simulation"] = {"duration": float(duration), "rate": float(settings.rate),
+                       "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise,
+                       "seed": spec.flight_seed}
+    return scenario_from_dict(d, base_dir, source=d["name"])

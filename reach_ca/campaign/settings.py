@@ -1,0 +1,25 @@
+"""How each campaign encounter is flown: CampaignSettings (the defaults and why: the package
+docstring, "Campaign settings")."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    """How each encounter is flown (the package docstring says why these defaults)."""
+
+    rate: float = 4.0
+    plan_every: int = 1
+    refine_iterations: int = 1
+    verify_samples: int = 2
+    deadline: float = 1.0
+    physics_dt: float = 0.05
+    cpa_min: float = 3.5
+    cpa_max: float = 5.0
+    tail: float = 4.0               # nominal flight: s after the latest possible closest time
+    extra: float = 4.0              # mitigated flight: at most this much longer than the nominal
+    clear_margin: float = 1.0       # m beyond the separation for the early end of a flight
+    clear_time: float = 1.0         # s the clear condition must hold
+    base: str = ""                  # base scenario path ('' = the default)

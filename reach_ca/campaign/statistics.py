@@ -1,0 +1,193 @@
+"""The campaign's statistics: exact (Clopper-Pearson) intervals, the risk ratio with the Katz
+interval and a paired bootstrap, and the summary of a set of encounter rows."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import numpy as np
+
+from .sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, RANGES
+from .settings import CampaignSettings
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided exact (Clopper-Pearson) interval of a binomial proportion k / n."""
+    from scipy.stats import beta
+    if n <= 0:
+        return (0.0, 1.0)
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
+    """One-sided exact upper bound of a binomial proportion: P(X <= k | p_u) = 1 - confidence.
+    For k = 0 it is 1 - (1 - confidence)^(1/n) (about 3/n at 95 percent)."""
+    from scipy.stats import beta
+    if n <= 0:
+        return 1.0
+    if k >= n:
+        return 1.0
+    return float(beta.ppf(confidence, k + 1, n - k))
+
+
+def risk_ratio_katz(a: int, n1: int, b: int, n0: int, confidence: float = 0.95) -> dict:
+    """Risk ratio (a / n1) / (b / n0) with the Katz log interval exp(ln RR +- z SE),
+    SE = sqrt(1/a - 1/n1 + 1/b - 1/n0). With a zero count, 0.5 is added to every cell of the
+    2x2 table (a -> a + 0.5, n1 -> n1 + 1, likewise b, n0: Haldane-Anscombe) for the interval;
+    the point estimate is reported raw too. None fields when there is nothing to compare."""
+    from scipy.stats import norm
+    out = {"ratio": None, "low": None, "high": None, "corrected": False,
+           "method": "Katz log interval"}
+    if n1 <= 0 or n0 <= 0 or b == 0 and a == 0:
+        return out
+    out["ratio"] = (a / n1) / (b / n0) if b > 0 else None
+    corrected = a == 0 or b == 0
+    aa, nn1, bb, nn0 = (a + 0.5, n1 + 1.0, b + 0.5, n0 + 1.0) if corrected else (a, n1, b, n0)
+    rr = (aa / nn1) / (bb / nn0)
+    se = math.sqrt(1 / aa - 1 / nn1 + 1 / bb - 1 / nn0)
+    z = float(norm.ppf(0.5 + confidence / 2))
+    out.update(low=rr * math.exp(-z * se), high=rr * math.exp(z * se), corrected=corrected,
+               corrected_ratio=rr if corrected else None)
+    if corrected:
+        out["method"] = "Katz log interval, 0.5 added to each cell (Haldane-Anscombe)"
+    return out
+
+
+def paired_bootstrap_ratio(mitigated: np.ndarray, nominal: np.ndarray, resamples: int = 2000,
+                           seed: int = 0, confidence: float = 0.95) -> dict:
+    """Percentile bootstrap of the risk ratio, resampling encounters (each with both of its
+    flights, so the pairing is kept). Resamples without a nominal violation are dropped."""
+    m, nm = np.asarray(mitigated, float), np.asarray(nominal, float)
+    n = m.size
+    out = {"low": None, "high": None, "resamples": int(resamples), "method": "paired percentile bootstrap"}
+    if n == 0 or nm.sum() == 0:
+        return out
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(resamples, n))
+    num, den = m[idx].sum(axis=1), nm[idx].sum(axis=1)
+    ok = den > 0
+    r = num[ok] / den[ok]
+    a = (1 - confidence) / 2
+    out.update(low=float(np.quantile(r, a)), high=float(np.quantile(r, 1 - a)), used=int(ok.sum()))
+    if m.sum() == 0:
+        out["note"] = "no mitigated violation: every resample gives 0, the interval is degenerate"
+    return out
+
+
+def _count(rows, key, where=None) -> tuple[int, int]:
+    sel = [r for r in rows if where is None or where(r)]
+    return sum(int(r[key]) for r in sel), len(sel)
+
+
+def _rate(k: int, n: int) -> dict:
+    lo, hi = clopper_pearson(k, n)
+    return {"count": k, "of": n, "rate": (k / n) if n else None, "ci95": [lo, hi],
+            "upper95_one_sided": clopper_pearson_upper(k, n)}
+
+
+def _realised(rows: list[dict]) -> dict:
+    """What the draws actually were (after the start-range rule): class shares, quantiles of the
+    relative speed and of the crossing angle."""
+    kinds, rel, cross = [], [], []
+    for r in rows:
+        speeds = [float(x) for x in str(r.get("relative_speeds", "")).split(";") if x]
+        for j in range(1, int(r["n_intruders"]) + 1):
+            kinds.append(r[f"kind_{j}"])
+            if j <= len(speeds):
+                rel.append(speeds[j - 1])
+            if r[f"kind_{j}"] == "crossing":
+                cross.append(abs(float(r[f"course_{j}"])))
+    q = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+    share = {k: (kinds.count(k) / len(kinds)) if kinds else None for k in KINDS}
+    return {"intruders": len(kinds), "class_share": share,
+            "quantiles": list(q),
+            "relative_speed_quantiles": np.quantile(rel, q).tolist() if rel else None,
+            "crossing_angle_quantiles": np.quantile(cross, q).tolist() if cross else None}
+
+
+def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
+              args: dict | None = None) -> dict:
+    """The summary.json content (see README.md, "The encounter campaign")."""
+    ok = [r for r in rows if not r.get("error")]
+    errors = [r for r in rows if r.get("error")]
+    n = len(ok)
+    nom, _ = _count(ok, "nominal_violation")
+    mit, _ = _count(ok, "mitigated_violation")
+    adv = [r for r in ok if int(r["declared_unsafe_in_advance"])]
+    safe = [r for r in ok if int(r["all_plans_safe"])]
+    other = [r for r in ok if not int(r["all_plans_safe"]) and not int(r["declared_unsafe_in_advance"])]
+    nom_flags = np.array([int(r["nominal_violation"]) for r in ok])
+    mit_flags = np.array([int(r["mitigated_violation"]) for r in ok])
+    per_enc = np.array([float(r["wall_time_s"]) for r in rows]) if rows else np.zeros(1)
+    throughput = wall / max(len(rows), 1)
+    plan_times = [float(r["plan_time_mean"]) for r in ok]
+    by_kind = {}
+    for kind in KINDS:
+        sel = [r for r in ok if kind in {r.get(f"kind_{j}") for j in range(1, MAX_INTRUDERS + 1)}]
+        by_kind[kind] = {"encounters": len(sel), "nominal_violations": _count(sel, "nominal_violation")[0],
+                         "mitigated_violations": _count(sel, "mitigated_violation")[0],
+                         "declared_unsafe_in_advance": _count(sel, "declared_unsafe_in_advance")[0]}
+    by_j = {}
+    for j in range(1, MAX_INTRUDERS + 1):
+        sel = [r for r in ok if int(r["n_intruders"]) == j]
+        by_j[str(j)] = {"encounters": len(sel), "nominal_violations": _count(sel, "nominal_violation")[0],
+                        "mitigated_violations": _count(sel, "mitigated_violation")[0],
+                        "declared_unsafe_in_advance": _count(sel, "declared_unsafe_in_advance")[0],
+                        "all_plans_safe": _count(sel, "all_plans_safe")[0]}
+    safe_viol = [r for r in safe if int(r["mitigated_violation"])]
+    summary = {
+        "encounters": len(rows), "flown": n, "errors": len(errors),
+        "error_examples": [{"index": r["index"], "error": r["error"]} for r in errors[:5]],
+        "nominal_violations": _rate(nom, n),
+        "mitigated_violations": _rate(mit, n),
+        "risk_ratio": {"katz": risk_ratio_katz(mit, n, nom, n),
+                       "bootstrap": paired_bootstrap_ratio(mit_flags, nom_flags)},
+        "declared_unsafe_in_advance": {"encounters": len(adv),
+                                       "lost_separation": sum(int(r["mitigated_violation"]) for r in adv),
+                                       "nominal_violations": sum(int(r["nominal_violation"]) for r in adv)},
+        "reported_safe": {"encounters": len(safe), "violations": len(safe_viol),
+                          "rate": _rate(len(safe_viol), len(safe)),
+                          "nominal_violations": sum(int(r["nominal_violation"]) for r in safe)},
+        "other_not_all_ok": {"encounters": len(other),
+                             "unsafe_after_closest_approach": sum(int(r["unsafe_plans"]) > 0 for r in other),
+                             "lost_separation": sum(int(r["mitigated_violation"]) for r in other),
+                             "with_fallback": sum(int(r["fallbacks"]) > 0 for r in other),
+                             "with_previous_tube": sum(int(r["previous_tubes"]) > 0 for r in other)},
+        "mitigated_violation_details": [
+            {k: r[k] for k in ("index", "seed", "flight_seed", "n_intruders", "mitigated_min_distance",
+                               "mitigated_closest_time", "mitigated_closest_intruder", "nominal_min_distance",
+                               "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
+                               "first_unsafe_message", "worst_message")}
+            for r in ok if int(r["mitigated_violation"])][:50],
+        "by_kind": by_kind, "by_intruder_count": by_j,
+        "realised": _realised(ok),
+        "targets": {
+            "reported_safe_encounters_ge_3000": len(safe) >= 3000,
+            "zero_violations_when_reported_safe": len(safe_viol) == 0,
+            "upper95_le_1e-3": clopper_pearson_upper(len(safe_viol), len(safe)) <= 1e-3,
+            "nominal_violations_ge_half": n > 0 and nom >= 0.5 * n,
+        },
+        "timing": {
+            "wall_s": wall, "workers": workers,
+            "seconds_per_encounter_wall": throughput,
+            "seconds_per_encounter_worker_mean": float(per_enc.mean()),
+            "seconds_per_encounter_worker_p95": float(np.quantile(per_enc, 0.95)),
+            "projection_3000_wall_s": 3000 * throughput,
+            "projection_3000_wall_h": 3000 * throughput / 3600,
+            "plan_time_mean_s": float(np.mean(plan_times)) if plan_times else None,
+            "plans_over_0_2s": sum(int(r["plans_over_0_2s"]) for r in ok),
+            "plans": sum(int(r["plans"]) for r in ok),
+        },
+        "settings": asdict(settings),
+        "distribution": {"ranges": RANGES, "kinds": dict(zip(KINDS, KIND_PROBS)),
+                         "intruder_count": dict(zip(("1", "2", "3"), COUNT_PROBS)),
+                         "cpa_time": [settings.cpa_min, settings.cpa_max],
+                         "doc": "reach_ca/campaign/__init__.py docstring; README.md, The encounter campaign"},
+    }
+    if args:
+        summary["command"] = args
+    return summary
