@@ -192,3 +192,29 @@ def test_fixed_directions_are_not_replaced_by_the_checks(scenario):
     avoider = avoider_for(scenario, deadline=10.0, design=replace(scenario.settings, directions="fixed"))
     first, second, _ = _fly_three_updates(avoider, scenario)
     np.testing.assert_allclose(second.design.directions, first.design.directions, atol=1e-12)
+
+
+def test_a_first_design_head_on_at_zero_offset_escapes_across(scenario):
+    """Centres closing head on along the nominal directions: the alternation from them stalls far
+    short of the rows, so the designer starts again from the perpendicular directions and finds
+    the safe design that exists (the first plan of a new track, within the node's 0.2 s deadline)."""
+    from reach_ca.core.ellipsoid import Ellipsoid
+    from reach_ca.core.intruder import predict
+    avoider = avoider_for(scenario, deadline=10.0)
+    ego, track = ego_at(scenario, 0.3), track_at(scenario, 0.3, position=[1.0, 0.5, 0.0])
+    initial = Ellipsoid(ego.state, avoider._kappa2 * ego.covariance)
+    intruders = [predict(track, 0.3, 0.25, 20, avoider.prediction)]
+    nominal_only = avoider.designer.design(initial, intruders, avoider.designer.nominal_directions(initial, intruders))
+    assert nominal_only.shortfall > 1.0                    # the paper's directions alone: hopeless
+    avoider.update_ego(ego)
+    avoider.update_track(track)
+    plan = avoider.plan(0.3)
+    assert plan.design.starts > 1 and plan.design.feasible
+    assert plan.level == "OK" and plan.verified_margin >= 0
+    assert plan.design.objective >= nominal_only.objective
+
+
+def test_a_first_design_that_meets_its_rows_tries_no_other_start(avoider, scenario):
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    assert avoider.plan(0.0).design.starts == 1

@@ -121,8 +121,11 @@ class Design:
     distance minus separation along them (m; the program's view, not the verifier's).
     shortfall: the largest slack (m), 0 when the program found a design meeting every row.
     binding: (time s, intruder index) of the smallest planned margin. objective_fixed: the
-    optimum with the first directions; objective: after refinement; history: every solve's
-    objective in order. solve_time: solver wall time (s); refine_time: direction searches (s).
+    optimum with the first directions; objective: after refinement; history: the objective of
+    every solve along the alternation kept, in order. solve_time: solver wall time of all solves
+    (s); refine_time: direction searches (s); solutions: the number of solves. starts: the
+    direction starts alternated from (1: the given or nominal ones; more when a design from the
+    nominal ones fell short and the perpendicular starts were tried, see `design`).
     """
 
     controls: ControlTube
@@ -136,6 +139,7 @@ class Design:
     solve_time: float
     refine_time: float
     solutions: int
+    starts: int = 1
 
     @property
     def refinement_gain(self) -> float:
@@ -234,7 +238,16 @@ class ControlSetDesigner:
         `refine_iterations` overrides the settings' for this call. `refine_when_short`: when the
         first solve cannot meet every row with the directions given (directions carried over from
         an earlier update go stale when the geometry jumps, e.g. a re-associated track), refine
-        at least one round even if `refine_iterations` is 0."""
+        at least one round even if `refine_iterations` is 0.
+
+        With directions 'refine', no directions and no warm tube given (a first design), and an
+        alternation from the nominal directions that still falls short of its rows, the
+        alternation is run again from the directions perpendicular to the nominal ones (sideways
+        both ways, then up and down across them), within the deadline, until one meets every
+        row; the design with the best objective is kept. Where the centres close head on the
+        nominal directions point along the closing line, and the alternation from them can stall
+        far from a design that exists (measured: head-on at zero offset, -1.78 m against +5.1 mm
+        verified)."""
         self.program(len(intruders))
         started = time.perf_counter()
 
@@ -273,37 +286,68 @@ class ControlSetDesigner:
                 refine_time += time.perf_counter() - t0
 
         sol, margins = self._solve(ego_initial, intruders, ells, warm_za, left())
-        history, solve_time, solves = [sol.objective], sol.solve_time, 1
+        run = _Run(sol, ells, margins, [sol.objective])
+        totals = {"solve": sol.solve_time, "refine": refine_time, "solves": 1}
         objective_fixed = sol.objective
         rounds = s.refine_iterations if refine_iterations is None else int(refine_iterations)
         if refine_when_short and sol.shortfall > 1e-6:
             rounds = max(rounds, 1)
+        starts = 1
         if s.directions == "refine" and rounds > 0:
             intr_sets = intr_sets or self._intruder_sets(intruders)
-            for _ in range(rounds):
-                budget = left()
-                if budget is not None and budget < 2 * sol.solve_time:
-                    break
-                t0 = time.perf_counter()
-                new_ells = self._best_directions(ego_initial, intr_sets, self.controls_from(sol.z, sol.a), ells)
-                refine_time += time.perf_counter() - t0
-                try:
-                    new, new_margins = self._solve(ego_initial, intruders, new_ells, (sol.z, sol.a), left())
-                except SolverFailure:
-                    break  # keep the solution we have; refinement is an improvement, not a need
-                solves += 1
-                solve_time += new.solve_time
-                history.append(new.objective)
-                gain = new.objective - sol.objective
-                # The old solution is feasible for the new directions, so a drop is solver noise.
-                if gain >= -1e-7 * max(1.0, abs(sol.objective)):
-                    sol, ells, margins = new, new_ells, new_margins
-                if gain <= s.refine_tol * max(1.0, abs(sol.objective)):
-                    break
+            self._alternate(run, ego_initial, intruders, intr_sets, rounds, left, totals)
+            # From the paper's directions the alternation can stall short of the rows where the
+            # centres close head on along them; the escape is across: start again from the
+            # directions perpendicular to them (both sides, both vertical senses).
+            if directions is None and warm is None and run.sol.shortfall > 1e-6:
+                for other in _across(ells):
+                    budget = left()
+                    if budget is not None and budget < 2 * (rounds + 1) * sol.solve_time:
+                        break
+                    try:
+                        first, first_margins = self._solve(ego_initial, intruders, other, None, left())
+                    except SolverFailure:
+                        break
+                    starts += 1
+                    totals["solve"] += first.solve_time
+                    totals["solves"] += 1
+                    alt = _Run(first, other, first_margins, [first.objective])
+                    self._alternate(alt, ego_initial, intruders, intr_sets, rounds, left, totals)
+                    if alt.sol.objective > run.sol.objective + 1e-7 * max(1.0, abs(run.sol.objective)):
+                        run = alt
+                    if run.sol.shortfall <= 1e-6:
+                        break
+        sol, ells, margins = run.sol, run.ells, run.margins
         f, r, j = np.unravel_index(np.argmin(margins), margins.shape)
         binding = (float(self.row_times()[f, r]), int(j))
         return Design(self.controls_from(sol.z, sol.a), ells, margins, sol.shortfall, binding, objective_fixed,
-                      sol.objective, tuple(history), solve_time, refine_time, solves)
+                      sol.objective, tuple(run.history), totals["solve"], totals["refine"], totals["solves"], starts)
+
+    def _alternate(self, run: "_Run", ego_initial, intruders, intr_sets, rounds: int, left, totals: dict) -> None:
+        """Up to `rounds` of MATH.md section 7 from `run`: directions of largest margin for its
+        tube, then a solve with them; stops at the refine tolerance, a solver failure or the
+        deadline. Updates `run` (kept only where the objective did not drop) and `totals`."""
+        s = self.settings
+        for _ in range(rounds):
+            budget = left()
+            if budget is not None and budget < 2 * run.sol.solve_time:
+                break
+            t0 = time.perf_counter()
+            new_ells = self._best_directions(ego_initial, intr_sets, self.controls_from(run.sol.z, run.sol.a), run.ells)
+            totals["refine"] += time.perf_counter() - t0
+            try:
+                new, new_margins = self._solve(ego_initial, intruders, new_ells, (run.sol.z, run.sol.a), left())
+            except SolverFailure:
+                break  # keep the solution we have; refinement is an improvement, not a need
+            totals["solves"] += 1
+            totals["solve"] += new.solve_time
+            run.history.append(new.objective)
+            gain = new.objective - run.sol.objective
+            # The old solution is feasible for the new directions, so a drop is solver noise.
+            if gain >= -1e-7 * max(1.0, abs(run.sol.objective)):
+                run.sol, run.ells, run.margins = new, new_ells, new_margins
+            if gain <= s.refine_tol * max(1.0, abs(run.sol.objective)):
+                break
 
     # -- pieces ----------------------------------------------------------------------------
     def _normalised(self, controls: ControlTube) -> tuple[np.ndarray, np.ndarray]:
@@ -348,6 +392,26 @@ class ControlSetDesigner:
         starts = ells.transpose(0, 2, 1, 3).reshape(1, -1, ells.shape[-1])
         best, _ = maximise_margin(*concat_batches(batches), starts)
         return best.reshape(ells.shape[0], ells.shape[2], ells.shape[1], -1).transpose(0, 2, 1, 3)
+
+
+@dataclass(eq=False)
+class _Run:
+    """One alternation: its current solution, directions (F, N, J, 3), planned margins and the
+    objective of every solve along it."""
+
+    sol: ProgramSolution
+    ells: np.ndarray
+    margins: np.ndarray
+    history: list
+
+
+def _across(ells: np.ndarray) -> list[np.ndarray]:
+    """Directions perpendicular to `ells` (..., 3): +-h with h = unit(e_z x ell) (sideways), and
+    +-v with v = unit(ell x h) (up or down across ell)."""
+    up = np.array([0.0, 0.0, 1.0])
+    h = unit_rows(np.cross(up, ells))
+    v = unit_rows(np.cross(ells, h))
+    return [h, -h, v, -v]
 
 
 def support_along(intruder: IntruderTube, ells: np.ndarray, phase: float, ks) -> np.ndarray:
