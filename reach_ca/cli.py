@@ -177,7 +177,8 @@ def format_design(report) -> str:
         f"binding            t = {d.binding[0]:.2f} s vs {ids[d.binding[1]]}   (smallest planned margin)",
         nl_line,
         f"refinement         objective {d.objective_fixed:.4f} (directions from the nominal paths) -> "
-        f"{d.objective:.4f} (refined), gain {d.refinement_gain:+.4f}, {d.solutions} solves",
+        f"{d.objective:.4f} (refined), gain {d.refinement_gain:+.4f}, {d.solutions} solves"
+        + (f" from {d.starts} direction starts (the nominal ones fell short)" if d.starts > 1 else ""),
         f"timings            solve {tm['solve']:.3f} s, refine {tm['refine']:.3f} s, verify {tm['verify']:.3f} s, "
         f"nonlinear {tm['nonlinear']:.3f} s, total {tm['total']:.3f} s",
     ] + table + [""] + _controls_table(report)

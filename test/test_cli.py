@@ -32,7 +32,8 @@ DESIGN_KEYS = {
     "worst_intruder": str, "margin_before_m": float, "separation_m": float,
     "planned_shortfall_m": float, "binding": dict, "dt_s": float, "steps": int, "alpha": list,
     "q": list, "q_units": list, "objective_fixed_directions": float, "objective": float,
-    "refinement_gain": float, "solves": int, "nonlinear_max_excursion_m": float, "timings_s": dict,
+    "refinement_gain": float, "solves": int, "direction_starts": int, "nonlinear_max_excursion_m": float,
+    "timings_s": dict,
 }
 
 

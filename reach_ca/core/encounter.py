@@ -80,6 +80,7 @@ class DesignReport:
             "objective": d.objective,
             "refinement_gain": d.refinement_gain,
             "solves": d.solutions,
+            "direction_starts": d.starts,
             "nonlinear_max_excursion_m": None if self.nonlinear is None else self.nonlinear.max_excursion,
             "timings_s": dict(self.timings),
         }
