@@ -218,3 +218,15 @@ def test_a_first_design_that_meets_its_rows_tries_no_other_start(avoider, scenar
     avoider.update_ego(ego_at(scenario, 0.0))
     avoider.update_track(track_at(scenario, 0.0))
     assert avoider.plan(0.0).design.starts == 1
+
+
+def test_a_new_track_head_on_at_zero_offset_also_escapes_across(avoider, scenario):
+    """The same restarts when the track set changes while a previous tube exists (the design
+    then starts from the nominal directions searched against that tube)."""
+    _fly_three_updates(avoider, scenario)
+    ego = ego_at(scenario, 1.5)                          # intruder_1 is stale by then (track_timeout 1 s)
+    avoider.update_ego(ego)
+    avoider.update_track(track_at(scenario, 1.5, "intruder_2", position=ego.state[:3] + [1.94, 0.0, 0.0]))
+    plan = avoider.plan(1.5)
+    assert plan.tracks_used == ("intruder_2",) and "intruder_1" in plan.tracks_dropped
+    assert plan.design.starts > 1 and plan.level == "OK" and plan.verified_margin >= 0

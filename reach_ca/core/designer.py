@@ -240,9 +240,9 @@ class ControlSetDesigner:
         an earlier update go stale when the geometry jumps, e.g. a re-associated track), refine
         at least one round even if `refine_iterations` is 0.
 
-        With directions 'refine', no directions and no warm tube given (a first design), and an
-        alternation from the nominal directions that still falls short of its rows, the
-        alternation is run again from the directions perpendicular to the nominal ones (sideways
+        With directions 'refine' and no directions given (a first design, or the first with a
+        new set of tracks), an alternation from the nominal directions that still falls short of
+        its rows is run again from the directions perpendicular to the nominal ones (sideways
         both ways, then up and down across them), within the deadline, until one meets every
         row; the design with the best objective is kept. Where the centres close head on the
         nominal directions point along the closing line, and the alternation from them can stall
@@ -268,8 +268,9 @@ class ControlSetDesigner:
         if warm is not None and (warm.steps != s.steps or warm.m != self.model.m):
             raise InvalidInput(f"design: warm tube must have {s.steps} steps of {self.model.m} inputs")
         want = (len(s.phases), s.steps, len(intruders), 3)
+        nominal = None
         if directions is None:
-            ells = self.nominal_directions(ego_initial, intruders)
+            ells = nominal = self.nominal_directions(ego_initial, intruders)
         elif np.shape(directions) != want:
             raise InvalidInput(f"design: expected directions of shape {want}, got {np.shape(directions)}")
         else:
@@ -299,8 +300,8 @@ class ControlSetDesigner:
             # From the paper's directions the alternation can stall short of the rows where the
             # centres close head on along them; the escape is across: start again from the
             # directions perpendicular to them (both sides, both vertical senses).
-            if directions is None and warm is None and run.sol.shortfall > 1e-6:
-                for other in _across(ells):
+            if nominal is not None and run.sol.shortfall > 1e-6:
+                for other in _across(nominal):
                     budget = left()
                     if budget is not None and budget < 2 * (rounds + 1) * sol.solve_time:
                         break
