@@ -297,32 +297,40 @@ class ControlSetDesigner:
         if s.directions == "refine" and rounds > 0:
             intr_sets = intr_sets or self._intruder_sets(intruders)
             self._alternate(run, ego_initial, intruders, intr_sets, rounds, left, totals)
-            # From the paper's directions the alternation can stall short of the rows where the
-            # centres close head on along them; the escape is across: start again from the
-            # directions perpendicular to them (both sides, both vertical senses).
             if nominal is not None and run.sol.shortfall > 1e-6:
-                for other in _across(nominal):
-                    budget = left()
-                    if budget is not None and budget < 2 * (rounds + 1) * sol.solve_time:
-                        break
-                    try:
-                        first, first_margins = self._solve(ego_initial, intruders, other, None, left())
-                    except SolverFailure:
-                        break
-                    starts += 1
-                    totals["solve"] += first.solve_time
-                    totals["solves"] += 1
-                    alt = _Run(first, other, first_margins, [first.objective])
-                    self._alternate(alt, ego_initial, intruders, intr_sets, rounds, left, totals)
-                    if alt.sol.objective > run.sol.objective + 1e-7 * max(1.0, abs(run.sol.objective)):
-                        run = alt
-                    if run.sol.shortfall <= 1e-6:
-                        break
+                run, starts = self._restart_across(run, nominal, ego_initial, intruders, intr_sets, rounds, left,
+                                                   totals)
         sol, ells, margins = run.sol, run.ells, run.margins
         f, r, j = np.unravel_index(np.argmin(margins), margins.shape)
         binding = (float(self.row_times()[f, r]), int(j))
         return Design(self.controls_from(sol.z, sol.a), ells, margins, sol.shortfall, binding, objective_fixed,
                       sol.objective, tuple(run.history), totals["solve"], totals["refine"], totals["solves"], starts)
+
+    def _restart_across(self, run: "_Run", nominal, ego_initial, intruders, intr_sets, rounds: int, left,
+                        totals: dict) -> tuple["_Run", int]:
+        """From the paper's directions the alternation can stall short of the rows where the
+        centres close head on along them; the escape is across. Alternate again from each
+        direction set perpendicular to `nominal` while the deadline allows, until one meets every
+        row; returns the run with the best objective and the number of starts used."""
+        starts, first_time = 1, run.sol.solve_time
+        for other in _across(nominal):
+            budget = left()
+            if budget is not None and budget < 2 * (rounds + 1) * first_time:
+                break
+            try:
+                first, first_margins = self._solve(ego_initial, intruders, other, None, left())
+            except SolverFailure:
+                break
+            starts += 1
+            totals["solve"] += first.solve_time
+            totals["solves"] += 1
+            alt = _Run(first, other, first_margins, [first.objective])
+            self._alternate(alt, ego_initial, intruders, intr_sets, rounds, left, totals)
+            if alt.sol.objective > run.sol.objective + 1e-7 * max(1.0, abs(run.sol.objective)):
+                run = alt
+            if run.sol.shortfall <= 1e-6:
+                break
+        return run, starts
 
     def _alternate(self, run: "_Run", ego_initial, intruders, intr_sets, rounds: int, left, totals: dict) -> None:
         """Up to `rounds` of MATH.md section 7 from `run`: directions of largest margin for its
