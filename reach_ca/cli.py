@@ -25,6 +25,7 @@ import textwrap
 
 import numpy as np
 
+from .argtypes import count, positive_int
 from .core.errors import InvalidInput, SolverFailure
 
 __all__ = ["main", "build_parser", "PLUGINS", "EXIT_SAFE", "EXIT_UNSAFE", "EXIT_INVALID", "EXIT_FAILURE",
@@ -263,28 +264,11 @@ def _cmd_plot(args) -> int:
     return EXIT_SAFE
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _positive(text: str) -> int:
-    value = _count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
 def _common(p: argparse.ArgumentParser, nonlinear_default: int) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file (see config/scenarios/)")
-    p.add_argument("--nonlinear-samples", type=_count, default=nonlinear_default, metavar="N",
+    p.add_argument("--nonlinear-samples", type=count, default=nonlinear_default, metavar="N",
                    help=f"nonlinear flights checked against the designed tube (0: skip; default {nonlinear_default})")
-    p.add_argument("--samples-per-step", type=_positive, default=8, metavar="S",
+    p.add_argument("--samples-per-step", type=positive_int, default=8, metavar="S",
                    help="verifier samples per step of dt (default 8)")
 
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
+from ..argtypes import positive_float, positive_int
 from .report import format_summary
 from .runner import campaign, replay, resummarise
 from .settings import CampaignSettings
@@ -14,49 +14,29 @@ from .settings import CampaignSettings
 HELP = "Monte Carlo encounters, nominal vs mitigated, on the closed loop without ROS (make campaign)"
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {v}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The `reach-ca campaign` options."""
     d = CampaignSettings()
-    parser.add_argument("--encounters", type=_positive_int, default=100, metavar="N",
+    parser.add_argument("--encounters", type=positive_int, default=100, metavar="N",
                         help="number of encounters (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     parser.add_argument("--first", type=int, default=0, metavar="I",
                         help="index of the first encounter (default 0; e.g. to extend an earlier run of the "
                              "same seed, whose CSVs --from-csv then merges)")
-    parser.add_argument("--workers", type=_positive_int, default=2, metavar="W",
+    parser.add_argument("--workers", type=positive_int, default=2, metavar="W",
                         help="worker processes (default 2; 1 runs in this process)")
     parser.add_argument("--out", default="out/campaign", metavar="DIR", help="output directory (default out/campaign)")
-    parser.add_argument("--rate", type=_positive_float, default=d.rate, metavar="HZ",
+    parser.add_argument("--rate", type=positive_float, default=d.rate, metavar="HZ",
                         help=f"estimate and plan rate (default {d.rate:g} Hz: one plan per tube step)")
     parser.add_argument("--refine-iterations", type=int, default=d.refine_iterations, metavar="R",
                         help=f"direction refinements per design (default {d.refine_iterations})")
-    parser.add_argument("--verify-samples", type=_positive_int, default=d.verify_samples, metavar="S",
+    parser.add_argument("--verify-samples", type=positive_int, default=d.verify_samples, metavar="S",
                         help=f"tube-check samples per step (default {d.verify_samples})")
-    parser.add_argument("--deadline", type=_positive_float, default=d.deadline, metavar="SEC",
+    parser.add_argument("--deadline", type=positive_float, default=d.deadline, metavar="SEC",
                         help=f"design wall-time budget (default {d.deadline:g} s)")
-    parser.add_argument("--cpa-min", type=_positive_float, default=d.cpa_min, metavar="SEC",
+    parser.add_argument("--cpa-min", type=positive_float, default=d.cpa_min, metavar="SEC",
                         help=f"earliest nominal closest time (default {d.cpa_min:g} s)")
-    parser.add_argument("--cpa-max", type=_positive_float, default=d.cpa_max, metavar="SEC",
+    parser.add_argument("--cpa-max", type=positive_float, default=d.cpa_max, metavar="SEC",
                         help=f"latest nominal closest time (default {d.cpa_max:g} s)")
     parser.add_argument("--base", default="", metavar="SCENARIO",
                         help="base scenario for everything not drawn (default config/scenarios/head_on.yaml)")
