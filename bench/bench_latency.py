@@ -72,27 +72,19 @@ def main() -> None:
         avoider_params[name] = yaml.safe_load(value)
     print(f"environment: {bl.environment()}")
 
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from trajectory_msgs.msg import JointTrajectory
 
     from reach_ca.nodes.avoider import INTRUDERS_QOS, ODOM_QOS, TUBE_QOS
     from reach_ca.nodes.convert import stamp_to_seconds
-    from reach_ca.nodes.harness import NodeProcesses, reserved_domain, spin_until
+    from reach_ca.nodes.harness import NodeProcesses, probe_node, reserved_domain, spin_until
 
     with reserved_domain() as domain, tempfile.TemporaryDirectory() as logs, NodeProcesses(domain, logs) as procs:
         procs.start("avoider", avoider_params)
         print(f"avoider parameters: {avoider_params or 'defaults (config/avoider.yaml)'}")
-        ctx = Context()
-        rclpy.init(args=[], context=ctx, domain_id=domain)   # not this script's argv
-        try:
-            node = Node("latency_bench", context=ctx)
-            ex = SingleThreadedExecutor(context=ctx)
-            ex.add_node(node)
+        with probe_node(domain, lambda ctx: Node("latency_bench", context=ctx)) as (node, ex):
             odom_pub = node.create_publisher(Odometry, "odom", ODOM_QOS)
             track_pub = node.create_publisher(Odometry, "intruders", INTRUDERS_QOS)
             tubes: list[tuple[float, float, JointTrajectory]] = []    # (arrival, stamp, msg)
@@ -211,10 +203,6 @@ def main() -> None:
                      "odometry sent (the rest: previous tube shifted, or the fallback)")
             bl.check(accepted_tracks == tracks_sent, f"every track message was accepted ({accepted_tracks} of "
                      f"{tracks_sent}): none lost behind a design")
-            ex.shutdown(timeout_sec=1.0)
-            node.destroy_node()
-        finally:
-            ctx.try_shutdown()
         codes = procs.stop()
         bl.check(codes.get("avoider") == 0, f"the avoider exited cleanly on SIGINT (code {codes.get('avoider')})")
 

@@ -70,28 +70,16 @@ def test_a_bad_parameter_at_start_is_refused_with_its_reason(node_processes):
 
 def test_a_bad_parameter_at_run_time_is_refused_and_the_process_keeps_running(node_processes, ros_domain,
                                                                               scenario_path):
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from reach_ca.nodes.harness import set_remote_parameters
+    from reach_ca.nodes.harness import probe_node, set_remote_parameters
 
     node_processes.start("avoider", {"scenario": scenario_path("head_on")})
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
-    try:
-        node = Node("param_client", context=ctx)
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(node)
+    with probe_node(ros_domain, lambda ctx: Node("param_client", context=ctx)) as (node, ex):
         (r,) = set_remote_parameters(node, ex, "/avoider", {"deadline": 0.0}, timeout=60.0)
         assert not r.successful and "deadline" in r.reason
         (r,) = set_remote_parameters(node, ex, "/avoider", {"deadline": 0.3})
         assert r.successful, r.reason
         node_processes.check_alive()
         spin_until(ex, lambda: "avoider" in node.get_node_names(), 30.0, "the avoider in the graph")
-        ex.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-    finally:
-        ctx.try_shutdown()
     assert node_processes.stop()["avoider"] == 0

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import signal
 import time
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +32,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-import rclpy  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -45,6 +42,7 @@ from reach_ca.nodes.harness import (  # noqa: E402
     TOLERANT_AVOIDER,
     NodeProcesses,
     Recorder,
+    probe_node,
     reserved_domain,
     set_remote_parameters,
     spin_until,
@@ -180,7 +178,8 @@ class Flight:
         self.mpc_params = {"scenario": str(HEAD_ON), "use_sim_time": True, "require_tube": True,
                            **(mpc_params or {})}
         self.procs = NodeProcesses(domain, log_dir)
-        self.ctx = self.executor = self.rec = self.relay = None
+        self.executor = self.rec = self.relay = None
+        self._probe = ExitStack()                        # the Recorder, its executor and context
         self.killed: set[str] = set()
         self.marks: dict[str, float] = {}                # name -> scenario time
         self.wall_marks: dict[str, float] = {}           # name -> monotonic wall time
@@ -205,13 +204,10 @@ class Flight:
                                  "real_time_factor": 1.0, "start_time": START}, extra_args=remap_sim)
         self.procs.start("avoider", self.avoider_params)
         self.procs.start("mpc", self.mpc_params, extra_args=["-r", "odom:=raw/odom"] if relay else [])
-        self.ctx = Context()
-        rclpy.init(args=[], context=self.ctx, domain_id=self.domain)
-        self.rec = Recorder(context=self.ctx, max_messages=50000)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.rec)
+        self.rec, self.executor = self._probe.enter_context(
+            probe_node(self.domain, lambda ctx: Recorder(context=ctx, max_messages=50000)))
         if relay:
-            self.relay = Relay(self.policy, context=self.ctx)
+            self.relay = Relay(self.policy, context=self.rec.context)
             self.executor.add_node(self.relay)
         rec = self.rec
         raw = "raw/odom" if relay else "odom"
@@ -234,16 +230,12 @@ class Flight:
         self.wall_marks["unpaused"] = time.monotonic()
 
     def close(self) -> None:
-        for node in (self.relay, self.rec):
-            if node is not None:
-                try:
-                    node.destroy_node()
-                except Exception:  # noqa: BLE001 - keep tearing down
-                    pass
-        if self.executor is not None:
-            self.executor.shutdown(timeout_sec=1.0)
-        if self.ctx is not None:
-            self.ctx.try_shutdown()
+        if self.relay is not None:
+            try:
+                self.relay.destroy_node()
+            except Exception:  # noqa: BLE001 - keep tearing down
+                pass
+        self._probe.close()
         self.exit_codes = self.procs.stop()
         self.logs = {name: self.procs.log_tail(name, 400) for name in self.procs.procs}
 
@@ -400,12 +392,7 @@ def test_odometry_age_in_diagnostics_is_never_negative(node_processes, ros_domai
     from reach_ca.nodes.convert import ego_to_odometry, seconds_to_stamp, track_to_odometry
 
     node_processes.start("avoider", {"scenario": str(HEAD_ON), "use_sim_time": True, **TOLERANT_AVOIDER})
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
-    try:
-        node = Node("age_probe", context=ctx)
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(node)
+    with probe_node(ros_domain, lambda ctx: Node("age_probe", context=ctx)) as (node, ex):
         clock_pub = node.create_publisher(Clock, "/clock", 10)
         odom_pub = node.create_publisher(Odometry, "odom", RELIABLE)
         track_pub = node.create_publisher(Odometry, "intruders", RELIABLE)
@@ -443,10 +430,6 @@ def test_odometry_age_in_diagnostics_is_never_negative(node_processes, ros_domai
             pause(0.3)
             t += 1.0
         ages = [float(d["last odometry age s"]) for d in diags if d.get("last odometry age s", "") != ""]
-        ex.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-    finally:
-        ctx.try_shutdown()
     print("odometry ages in the diagnostics:", ages)
     assert ages and min(ages) >= -1e-6, sorted(ages)[:5]
 

@@ -230,6 +230,27 @@ def spin_until(executor, predicate, timeout: float, what: str = "condition", pol
         executor.spin_once(timeout_sec=poll)
 
 
+@contextmanager
+def probe_node(domain_id: int, make=None):
+    """(node, executor): a node on a fresh rclpy context for `domain_id` (not the caller's argv),
+    spun by its own SingleThreadedExecutor, and all three torn down on the way out, also on
+    failure. `make(context) -> Node` builds the node (default: a plain Node named 'probe')."""
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain_id)
+    node = executor = None
+    try:
+        node = make(ctx) if make is not None else Node("probe", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        yield node, executor
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        ctx.try_shutdown()
+
+
 def set_remote_parameters(node: Node, executor, target: str, values: dict, timeout: float = 20.0) -> list:
     """Set parameters of node `target` through its parameter service (what `ros2 param set` does).
     Returns the SetParametersResult list."""
@@ -401,48 +422,38 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
             procs.start("avoider", {"scenario": scenario, "use_sim_time": True, **(avoider_params or {})})
         procs.start("mpc", {"scenario": scenario, "use_sim_time": True, "require_tube": bool(avoid),
                             **(mpc_params or {})})
-        ctx = Context()
-        rclpy.init(args=[], context=ctx, domain_id=domain_id)   # not the caller's argv
-        rec = executor = None
         try:
-            rec = Recorder(context=ctx)
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(rec)
+            with probe_node(domain_id, lambda ctx: Recorder(context=ctx)) as (rec, executor):
+                def ready() -> bool:
+                    ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
+                          and rec.count_subscribers("cmd") >= 2)
+                    if avoid:
+                        ok = (ok and rec.shape is not None and rec.count_subscribers("odom") >= 3
+                              and rec.count_subscribers("intruders") >= 2
+                              and rec.count_subscribers("control_set") >= 2)
+                    return ok
 
-            def ready() -> bool:
-                ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
-                      and rec.count_subscribers("cmd") >= 2)
-                if avoid:
-                    ok = ok and rec.shape is not None and rec.count_subscribers("odom") >= 3 \
-                        and rec.count_subscribers("intruders") >= 2 and rec.count_subscribers("control_set") >= 2
-                return ok
-
-            spin_until(executor, ready, startup_timeout, "every node to come up", check=procs.check_alive)
-            # A moment for the nodes to match each other's endpoints too (we only see the graph).
-            settle = time.monotonic() + 1.0
-            spin_until(executor, lambda: time.monotonic() > settle, 5.0, "settling")
-            results = set_remote_parameters(rec, executor, "/sim", {"paused": False})
-            if not results or not results[0].successful:
-                raise RuntimeError(f"could not unpause the sim: {results}")
-            end = start_time + duration
-            timeout = flight_timeout if flight_timeout is not None else 3.0 * duration / real_time_factor + 30.0
-            spin_until(executor, lambda: rec.latest_truth_time >= end - 1e-9, timeout,
-                       f"the flight to reach t = {duration:g} s", check=procs.check_alive)
-            # Collect what is still in flight (the last tube and diagnostics).
-            settle = time.monotonic() + 0.3
-            spin_until(executor, lambda: time.monotonic() > settle, 5.0, "the last messages")
-            times, ego, intr, ids = rec.flight()
-            keep = times <= end + 1e-9
-            tubes = [(stamp_to_seconds(m.header.stamp), m) for _, m in rec.tubes]
-            record = FlightRecord(str(scenario), avoid, times[keep] - start_time, ego[keep], intr[:, keep], ids,
-                                  tubes, rec.shape, rec.avoider_diagnostics(), dict(rec.odom), dict(rec.intruders),
-                                  time.monotonic() - t_wall, start_time)
+                spin_until(executor, ready, startup_timeout, "every node to come up", check=procs.check_alive)
+                # A moment for the nodes to match each other's endpoints too (we only see the graph).
+                settle = time.monotonic() + 1.0
+                spin_until(executor, lambda: time.monotonic() > settle, 5.0, "settling")
+                results = set_remote_parameters(rec, executor, "/sim", {"paused": False})
+                if not results or not results[0].successful:
+                    raise RuntimeError(f"could not unpause the sim: {results}")
+                end = start_time + duration
+                timeout = flight_timeout if flight_timeout is not None else 3.0 * duration / real_time_factor + 30.0
+                spin_until(executor, lambda: rec.latest_truth_time >= end - 1e-9, timeout,
+                           f"the flight to reach t = {duration:g} s", check=procs.check_alive)
+                # Collect what is still in flight (the last tube and diagnostics).
+                settle = time.monotonic() + 0.3
+                spin_until(executor, lambda: time.monotonic() > settle, 5.0, "the last messages")
+                times, ego, intr, ids = rec.flight()
+                keep = times <= end + 1e-9
+                tubes = [(stamp_to_seconds(m.header.stamp), m) for _, m in rec.tubes]
+                record = FlightRecord(str(scenario), avoid, times[keep] - start_time, ego[keep], intr[:, keep], ids,
+                                      tubes, rec.shape, rec.avoider_diagnostics(), dict(rec.odom), dict(rec.intruders),
+                                      time.monotonic() - t_wall, start_time)
         finally:
-            if rec is not None:
-                rec.destroy_node()
-            if executor is not None:
-                executor.shutdown(timeout_sec=1.0)
-            ctx.try_shutdown()
             codes = procs.stop()
     record.exit_codes = codes
     record.logs = {name: procs.log_tail(name, 200) for name in procs.procs}
