@@ -16,22 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .ellipsoid import EllipsoidSum
-
-__all__ = ["stack_sums", "concat_batches", "difference", "maximise_margin", "unit_rows", "axis_starts"]
-
-
-def stack_sums(sums: list[EllipsoidSum]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pad a list of sums to arrays: centers (B, d), shapes (B, P, d, d), weights (B, P)."""
-    d = sums[0].dim
-    p = max(s.shapes.shape[0] for s in sums)
-    centers = np.stack([s.center for s in sums])
-    shapes = np.zeros((len(sums), p, d, d))
-    weights = np.zeros((len(sums), p))
-    for b, s in enumerate(sums):
-        shapes[b, : s.shapes.shape[0]] = s.shapes
-        weights[b, : s.weights.shape[0]] = s.weights
-    return centers, shapes, weights
+__all__ = ["concat_batches", "difference", "maximise_margin", "unit_rows", "axis_starts"]
 
 
 def concat_batches(batches: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,11 +59,16 @@ def axis_starts(batch: int, dim: int) -> np.ndarray:
     return np.concatenate([eye, -eye])[:, None, :].repeat(batch, axis=1)
 
 
-def _value(c, qt, w, ell):
-    """f = -rho(ell | D) alone, batched over rows (qt as in _value_grad)."""
+def _spread_terms(qt, ell):
+    """(Q_p ell (B, d, P), sqrt(ell' Q_p ell) (B, P)) for qt (B, d, d, P), Q_p symmetric."""
     b, d, _, p = qt.shape
     ql = (ell[:, None, :] @ qt.reshape(b, d, d * p)).reshape(b, d, p)
-    s = np.sqrt(np.maximum((ell[:, None, :] @ ql)[:, 0], 0.0))
+    return ql, np.sqrt(np.maximum((ell[:, None, :] @ ql)[:, 0], 0.0))
+
+
+def _value(c, qt, w, ell):
+    """f = -rho(ell | D) alone, batched over rows (qt as in _value_grad)."""
+    _, s = _spread_terms(qt, ell)
     return -(np.einsum("bi,bi->b", c, ell) + np.einsum("bp,bp->b", w, s))
 
 
@@ -88,8 +78,7 @@ def _value_grad(c, qt, w, ell):
     qt (B, d, d, P): the shapes with the term axis last, so every product below is one long
     vector operation per row rather than P tiny 3x3 ones (measured: 2.3x faster for P = 338)."""
     b, d, _, p = qt.shape
-    ql = (ell[:, None, :] @ qt.reshape(b, d, d * p)).reshape(b, d, p)   # Q_p ell (Q_p symmetric)
-    s = np.sqrt(np.maximum((ell[:, None, :] @ ql)[:, 0], 0.0))           # (B, P)
+    ql, s = _spread_terms(qt, ell)
     rho = np.einsum("bi,bi->b", c, ell) + np.einsum("bp,bp->b", w, s)
     pos = s > 1e-300
     inv = np.divide(w, s, out=np.zeros_like(s), where=pos)
