@@ -12,7 +12,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.bootstrap-stamp
 BENCHES := $(sort $(wildcard bench/*.py))
-SCENARIO ?= config/scenarios/head_on.yaml
+SCENARIO ?= config/scenarios/realistic_head_on.yaml
 
 # Keep DDS discovery on this machine unless the caller chose otherwise (tests always local).
 ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST

@@ -8,6 +8,7 @@ avoider:
     scenario: ''                    # scenario YAML; '' = the explicit parameters below
     world_frame: map                # odometry header.frame_id (world, ENU)
     body_frame: base_link           # ego odometry child_frame_id; frame of control_set
+    vehicle_file: ''                # vehicle YAML (input level, drag, inner loop); '' = vehicle.* at the torque level
     vehicle:
       mass: 0.5                     # kg
       inertia: [0.0023, 0.0023, 0.004]   # kg m^2, body frame (diagonal, or 9 numbers row-major)
@@ -39,7 +40,7 @@ avoider:
     track_timeout: 1.0              # s: a track older than this is dropped
     odom_timeout: 0.5               # s: no ego odometry for this long -> fallback (ERROR)
     deadline: 0.2                   # s of wall time per design; beyond -> previous tube (WARN)
-    max_track_range: 50.0           # m: farther tracks are not designed against
+    max_track_range: 150.0           # m: farther tracks are not designed against
     verify_samples: 2               # verifier samples per step in the tube check
     min_previous_steps: 4           # a previous tube is reused while this many steps are left
     warm_refine_iterations: 0       # refinements when starting from the previous design (alternation across updates)
@@ -49,3 +50,6 @@ avoider:
     plan_period: 0.25               # s: watchdog plan when no odometry came (read-only)
     markers: true                   # publish ~/tubes when subscribed
     marker_samples: 48              # points per outline
+    model_error_tolerance: 0.5      # m: the start-up model error up to this is added to the separation; beyond, exit 2
+    model_error_speeds: [0.0]       # m/s along the heading, where the start-up measurement flies
+    trim_resolution: 1.0            # m/s: the attitude level's trim follows the speed in these steps

@@ -7,6 +7,7 @@ mpc:
     scenario: ''
     world_frame: map
     body_frame: base_link           # ego odometry child_frame_id; frame_id of cmd
+    vehicle_file: ''                # vehicle YAML (input level, drag, inner loop); '' = vehicle.* at the torque level
     vehicle:
       mass: 0.5
       inertia: [0.0023, 0.0023, 0.004]
@@ -33,3 +34,4 @@ mpc:
     odom_timeout: 0.5               # s: no odometry for this long -> hover
     use_timer: true
     command_on_tube: true           # command at once when a new tube arrives
+    cruise_speed: 0.0               # m/s toward the goal; 0 = regulate straight to it

@@ -44,7 +44,8 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
 )
 
-INPUT_UNITS = {"dF": "N", "tau_x": "N m", "tau_y": "N m", "tau_z": "N m"}
+INPUT_UNITS = {"dF": "N", "tau_x": "N m", "tau_y": "N m", "tau_z": "N m", "dT": "N", "phi_c": "rad",
+               "theta_c": "rad", "ax_c": "m/s^2", "ay_c": "m/s^2", "az_c": "m/s^2"}
 
 
 # --------------------------------------------------------------------------- running a design
@@ -103,9 +104,21 @@ def _status_line(report) -> str:
     horizon = s.dt * s.steps
     if report.status == "safe":
         return (f"status             SAFE: the designed ego tube stays >= {s.separation:g} m from every "
-                f"intruder tube over [0, {horizon:g}] s")
+                f"intruder tube over [0, {horizon:g}] s, and its margin covers the model error")
+    if report.status == "model_error":
+        return f"status             MODEL ERROR (not safe): {report.status_reason}"
     return (f"status             UNSAFE: the best design found comes closer than {s.separation:g} m to an "
             f"intruder tube within [0, {horizon:g}] s")
+
+
+def _model_line(report) -> str:
+    sc = report.scenario
+    me = report.model_error
+    if me is None:
+        return "model error        not measured"
+    inflated = (f"; the design kept {report.design_separation:g} m (separation + model error)"
+                if report.design_separation is not None and report.design_separation > sc.settings.separation else "")
+    return f"model error        {me.describe()}, input level {sc.level}{inflated}"
 
 
 def format_verification(report) -> str:
@@ -148,7 +161,7 @@ def _controls_table(report) -> list[str]:
     cols = [f"{n} [{u}]" if u else n for n, u in zip(names, units)]
     lines = [
         "Designed control sets U_k = E(q_k, alpha_k Mbar), U_k held on [t_k-1, t_k); "
-        "q_k = nominal control, dF measured from hover thrust m g",
+        "q_k = nominal control" + (", thrust measured from hover thrust m g" if names[0] in ("dF", "dT") else ""),
         "  " + f"{'k':>3}  {'t [s]':>11}  {'alpha_k':>8}  " + "  ".join(f"{c:>13}" for c in cols),
     ]
     for k in range(ctl.steps):
@@ -168,12 +181,13 @@ def format_design(report) -> str:
     nl = report.nonlinear
     nl_line = ("nonlinear check    not run (--nonlinear-samples 0)" if nl is None else
                f"nonlinear check    max excursion outside the linear tube {nl.max_excursion * 1e3:.2f} mm "
-               f"({nl.positions.shape[0]} flights of the full model, Eq. 8)")
+               f"({nl.positions.shape[0]} flights of the nonlinear vehicle in the designed sets)")
     lines = format_verification(report).split("\n")
     head, table = lines[:3], lines[3:]
     short = ("0 m (every constraint row met)" if d.shortfall <= 0 else
              f"{d.shortfall:.3f} m (the largest slack: the program could not meet every row)")
     lines = head + [
+        _model_line(report),
         f"planned shortfall  {short}",
         f"binding            t = {d.binding[0]:.2f} s vs {ids[d.binding[1]]}   (smallest planned margin)",
         nl_line,
@@ -205,6 +219,8 @@ def verification_dict(report) -> dict:
         "margin_before_m": b.worst_margin,
         "intruders": per,
         "nonlinear_max_excursion_m": None if report.nonlinear is None else report.nonlinear.max_excursion,
+        "status_reason": report.status_reason,
+        "model_error_m": None if report.model_error is None else report.model_error.value,
     }
 
 

@@ -59,16 +59,20 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     published tubes around the closest approach, rebuilt from what was on the wire: the tube as the mpc decodes it,
     the ego's initial set from the odometry it was designed from (same stamp), the intruders'
     tubes predicted from their tracks of that stamp, as the avoider does."""
+    from reach_ca.core.closed_loop import avoider_for
     from reach_ca.core.ellipsoid import Ellipsoid
-    from reach_ca.core.intruder import confidence_scale, predict
+    from reach_ca.core.intruder import predict
+    from reach_ca.core.levels import rotate_track
     from reach_ca.core.reach import ReachTube
-    from reach_ca.nodes.convert import OdometryValidator, joint_trajectory_to_tube, odometry_to_ego, odometry_to_track
+    from reach_ca.nodes.convert import (LEVEL_JOINTS, OdometryValidator, joint_trajectory_to_tube, odometry_to_ego,
+                                        odometry_to_track)
 
     if record.shape is None or not record.tubes:
         return []
     known = {t.track_id: t for t in scenario.tracks}
-    model, s = scenario.model, scenario.settings
-    kappa2 = confidence_scale(scenario.confidence, model.n) ** 2
+    s = scenario.settings
+    # The avoider's own mapping of an estimate into its level's state and frame (no design).
+    frames = avoider_for(scenario, measure_model=False)
     hover = scenario.vehicle.hover_thrust
     usable = []
     for start, msg in record.tubes:
@@ -89,19 +93,20 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     out = []
     for i in picks:
         start, msg, ns = usable[i]
-        _, tube = joint_trajectory_to_tube(msg, record.shape, hover)
+        _, tube = joint_trajectory_to_tube(msg, record.shape, hover, joints=LEVEL_JOINTS[scenario.level])
 
         def check(odom):
             v = OdometryValidator(odom.header.frame_id, 1e9, 1e6, 1e6, 0.5)
             return v.check(odom, start)
 
         ego = odometry_to_ego(check(record.odom[ns]))
-        ego_tube = ReachTube(model, Ellipsoid(ego.state, kappa2 * ego.covariance), tube, s.nodes)
+        x, cov, psi = frames.operating_point(ego)
+        ego_tube = ReachTube(frames.model, Ellipsoid(x, frames._kappa2 * cov), tube, s.nodes)
         intruders = []
         for tid, odom in sorted(record.tracks[ns].items()):
             t = known.get(tid)
             track = odometry_to_track(check(odom), *(() if t is None else (t.model, t.accel_sigma, t.beta)))
-            intruders.append(predict(track, start, s.dt, s.steps, scenario.prediction_settings()))
+            intruders.append(predict(rotate_track(track, psi), start, s.dt, s.steps, frames.prediction))
         out.append((start - record.start_time, ego_tube, intruders))
     return out
 
@@ -133,6 +138,9 @@ def summarise(record, scenario, nominal=None) -> dict:
         "closest_time_s": float(record.times[k]),
         "closest_intruder": record.ids[j],
         "separation_kept": bool(d[j, k] >= sep),
+        "input_level": scenario.level,
+        "goal_distance_end_m": float(np.linalg.norm(record.ego[-1] - scenario.goal)) if len(record.ego) else None,
+        "model_error_m": _float_or_none(last.get("model error m")),
         "tubes_published": len(record.tubes),
         "odometry_accepted": int(float(last.get("odometry accepted", 0) or 0)),
         "odometry_superseded": int(float(last.get("odometry superseded", 0) or 0)),
@@ -152,6 +160,13 @@ def summarise(record, scenario, nominal=None) -> dict:
     return out
 
 
+def _float_or_none(value):
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
 def format_summary(summary: dict, out_dir: Path) -> str:
     s = summary
     kept = "KEPT" if s["separation_kept"] else "LOST"
@@ -164,7 +179,8 @@ def format_summary(summary: dict, out_dir: Path) -> str:
 
     lines = [
         f"reach-ca demo: {s['scenario']}  ({s['scenario_file']})",
-        "  closed loop over DDS: sim (nonlinear quadrotor, /clock) -> avoider -> mpc -> sim",
+        f"  closed loop over DDS: sim (nonlinear quadrotor and its flight controller, /clock) -> avoider -> mpc "
+        f"-> sim, {s['input_level']} level",
         f"  flight             {s['duration_s']:.1f} s simulated, {s['wall_time_s']:.1f} s wall (with start-up)",
         f"  closest approach   {s['closest_approach_m']:.3f} m at t = {s['closest_time_s']:.2f} s vs "
         f"{s['closest_intruder']}: separation {s['separation_m']:g} m {kept}",
@@ -173,6 +189,10 @@ def format_summary(summary: dict, out_dir: Path) -> str:
         n = s["nominal"]
         lines.append(f"  without avoider    {n['closest_approach_m']:.3f} m at t = {n['closest_time_s']:.2f} s "
                      f"({'kept' if n['separation_kept'] else 'lost'}; {n['how']})")
+    if s.get("goal_distance_end_m") is not None:
+        lines.append(f"  goal               {s['goal_distance_end_m']:.2f} m from the goal at the end of the flight")
+    if s.get("model_error_m") is not None:
+        lines.append(f"  model error        {s['model_error_m']:.3f} m (measured at start-up, added to the separation)")
     lines += [
         f"  tubes published    {s['tubes_published']} ({rate:.1f} per s; odometry accepted "
         f"{s['odometry_accepted']}, superseded while a design ran {s['odometry_superseded']})",
@@ -181,7 +201,7 @@ def format_summary(summary: dict, out_dir: Path) -> str:
     ]
     vm = s["verified_margin_m"]
     if vm["min"] is not None:
-        lines.append(f"  verified margin    min {vm['min'] * 1e3:+.1f} mm over the plans (independent verifier)")
+        lines.append(f"  verified margin    min {vm['min']:+.3f} m over the plans (independent verifier)")
     levels = ", ".join(f"{k} {v}" for k, v in sorted(s["levels"].items(), key=lambda kv: ["OK", "WARN", "ERROR",
                                                                                           "STALE"].index(kv[0])))
     lines.append(f"  levels seen        {levels or 'none'}")

@@ -15,13 +15,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .control_tube import ControlTube
+from .encounter import model_error_of
+from .levels import heading_rotation, level_model, level_state
 from .mpc import ControlSetMPC, MPCSettings
-from .quadrotor import hover_inputs
 from .receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 from .scenario import Scenario
+from .validity import ModelError, inflated
 from .world import World
 
-__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for"]
+__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for", "level_controller", "mpc_state"]
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,8 @@ class FlightSettings:
 class FlightLog:
     """times (T,) s; ego (T, 3) and intruders (J, T, 3) true positions (m); distance (J, T) m.
     plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
-    the hover-model inputs flown; tubes: (start, ControlTube, Plan) per published plan."""
+    the inputs flown at the vehicle's input level; tubes: (start, ControlTube, Plan) per published
+    plan. model_error: what the avoider measured and added to its separation (None: not measured)."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -57,6 +60,7 @@ class FlightLog:
     commands: np.ndarray
     tubes: list
     intruder_ids: tuple
+    model_error: ModelError | None = None
 
     @property
     def min_distance(self) -> float:
@@ -71,9 +75,32 @@ class FlightLog:
         return sum(1 for p in self.plans if p[3] is not None and p[3] < -1e-6)
 
 
-def avoider_for(scenario: Scenario, **overrides) -> RecedingHorizonAvoider:
-    settings = replace(AvoiderSettings(design=scenario.settings, confidence=scenario.confidence), **overrides)
-    return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrides) -> RecedingHorizonAvoider:
+    """The scenario's avoider. With `measure_model` (default: every level but the paper's
+    torque reproduction) the model error is measured first and the separation inflated by it;
+    ModelInvalid when it is beyond the scenario's tolerance."""
+    design = scenario.settings
+    if measure_model if measure_model is not None else scenario.level != "torque":
+        design = inflated(design, model_error_of(scenario), scenario.validity)
+    settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
+    if scenario.level == "torque" and scenario.yaw == 0.0:
+        return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+    return RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
+                                              settings, scenario.trim_velocity)
+
+
+def level_controller(scenario: Scenario, settings: MPCSettings = MPCSettings()) -> ControlSetMPC:
+    """The downstream MPC on the level's model at hover (see core.mpc)."""
+    return ControlSetMPC(level_model(scenario.vehicle), scenario.control_bound, scenario.settings.dt, settings)
+
+
+def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
+    """The MPC's state (n,) and the goal (3,), both in the heading frame at the estimate's yaw
+    (the world for the acceleration level)."""
+    model = level_model(scenario.vehicle)
+    x, _ = level_state(scenario.vehicle, model, estimate.state, estimate.covariance, estimate.yaw)
+    yaw = 0.0 if scenario.level == "acceleration" else estimate.yaw
+    return x, heading_rotation(yaw).T @ scenario.goal
 
 
 def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
@@ -95,7 +122,10 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     period = max(1, int(round(1.0 / (rate * dt))))
     step_len = max(1, int(round(scenario.settings.dt / dt)))
     delay = int(round(settings.track_delay / dt))
-    mpc = ControlSetMPC(scenario.model, scenario.control_bound, scenario.settings.dt, settings.mpc)
+    mpc_settings = settings.mpc
+    if mpc_settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
+        mpc_settings = replace(mpc_settings, cruise_speed=scenario.cruise_speed)
+    mpc = level_controller(scenario, mpc_settings)
     if settings.avoid:
         avoider = avoider or avoider_for(scenario)
     bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
@@ -135,15 +165,19 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
             to_boundary = step_len - (i - start_tick) % step_len if tube is not None else to_measure
             hold = min(to_measure, to_boundary)
             next_mpc = i + hold
-            u = mpc.command(estimate.state, scenario.goal, tube, start_tick * dt, t, hold * dt).u
+            x_mpc, goal = mpc_state(scenario, estimate)
+            u = mpc.command(x_mpc, goal, tube, start_tick * dt, t, hold * dt).u
         times.append(t)
         ego.append(world.ego_position)
         intr.append([it.position.copy() for it in world.intruders])
         cmds.append(u.copy())
-        thrust, torque = hover_inputs(u, scenario.vehicle)
-        world.step(dt, thrust, torque)
+        world.step(dt, u)
     times = np.array(times)
     ego = np.array(ego)
     intr = np.array(intr).transpose(1, 0, 2)
     dist = np.linalg.norm(intr - ego[None], axis=2)
-    return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders))
+    model_error = None
+    if settings.avoid and scenario.level != "torque":
+        model_error = model_error_of(scenario)
+    return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders),
+                     model_error)

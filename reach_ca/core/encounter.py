@@ -1,4 +1,10 @@
-"""A whole offline design of one scenario: predict, design, verify (what `reach-ca design` runs)."""
+"""A whole offline design of one scenario: predict, design, verify (what `reach-ca design` runs).
+
+Validity is part of the verdict (core.validity): the model error under the full bound is measured
+first; beyond the scenario's tolerance nothing is called safe; within it the separation of the
+design is inflated by it; and the designed tube's own nonlinear excursion must be covered by its
+verified margin.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +15,14 @@ import numpy as np
 
 from .designer import ControlSetDesigner, Design
 from .intruder import IntruderTube, predict
+from .levels import input_units
 from .nonlinear_check import NonlinearCheck, check_nonlinear
 from .reach import ReachTube
 from .scenario import Scenario
+from .validity import ModelError, measure_model_error
 from .verify import SeparationReport, verify_separation
+
+STATUSES = ("safe", "unsafe", "model_error")
 
 __all__ = ["DesignReport", "design", "predict_intruders"]
 
@@ -21,10 +31,15 @@ __all__ = ["DesignReport", "design", "predict_intruders"]
 class DesignReport:
     """Everything one design produced.
 
-    status: 'safe' when the independent verifier finds the designed tubes at least `separation`
-    apart over all of [0, T], else 'unsafe' (whatever the solver said). verified_margin: the
-    verifier's worst margin (m). margin_before: the same with Ubar held (the encounter undesigned).
-    q (N, m) nominal controls (dF N, tau_x N m, tau_y N m), alpha (N,). timings (s).
+    status (STATUSES): 'safe' when the independent verifier finds the designed tubes at least
+    `separation` apart over all of [0, T] *and* that margin covers the designed tube's measured
+    model error (its nonlinear excursion) *and* the model error under the full bound is within
+    the scenario's tolerance; 'model_error' when the linear tubes are clear but the model does
+    not hold well enough to say so; else 'unsafe' (whatever the solver said). verified_margin:
+    the verifier's worst margin (m) against the plain separation. margin_before: the same with
+    Ubar held (the encounter undesigned). model_error: the full-bound measurement; the design
+    used separation + model_error.value when it was within tolerance (design_separation).
+    q (N, m) nominal controls in the level's units, alpha (N,). timings (s).
     """
 
     scenario: Scenario
@@ -36,10 +51,32 @@ class DesignReport:
     after: SeparationReport
     nonlinear: NonlinearCheck | None
     timings: dict
+    model_error: ModelError | None = None
+    design_separation: float | None = None
 
     @property
     def status(self) -> str:
-        return "safe" if self.after.safe else "unsafe"
+        if not self.after.safe:
+            return "unsafe"
+        if self.model_error is not None and not self.model_error.within_tolerance:
+            return "model_error"
+        excursion = 0.0 if self.nonlinear is None else self.nonlinear.max_excursion
+        return "safe" if self.after.worst_margin >= excursion else "model_error"
+
+    @property
+    def status_reason(self) -> str:
+        """One line: why the status is what it is."""
+        sep = self.scenario.settings.separation
+        if self.status == "unsafe":
+            return f"the best design comes closer than {sep:g} m to an intruder tube"
+        exc = 0.0 if self.nonlinear is None else self.nonlinear.max_excursion
+        if self.model_error is not None and not self.model_error.within_tolerance:
+            return f"{self.model_error.describe()}: the linear model does not hold for this bound"
+        if self.status == "model_error":
+            return (f"the verified margin {self.after.worst_margin:+.3f} m does not cover the model error "
+                    f"{exc:.3f} m of the designed tube (nonlinear flights outside the linear tube)")
+        return (f"the designed tube keeps >= {sep:g} m with margin {self.after.worst_margin:+.3f} m, covering "
+                f"the model error {exc:.3f} m")
 
     @property
     def verified_margin(self) -> float:
@@ -75,7 +112,13 @@ class DesignReport:
             "steps": s.settings.steps,
             "alpha": d.controls.alpha.tolist(),
             "q": d.controls.centers.tolist(),
-            "q_units": ["N (dF from hover)", "N m", "N m"],
+            "q_units": list(input_units(s.level)),
+            "input_level": s.level,
+            "input_names": list(s.model.input_names),
+            "status_reason": self.status_reason,
+            "model_error_m": None if self.model_error is None else self.model_error.value,
+            "model_error_tolerance_m": s.validity.tolerance,
+            "design_separation_m": self.design_separation,
             "objective_fixed_directions": d.objective_fixed,
             "objective": d.objective,
             "refinement_gain": d.refinement_gain,
@@ -87,17 +130,47 @@ class DesignReport:
 
 
 def predict_intruders(scenario: Scenario, start: float = 0.0) -> list[IntruderTube]:
+    """The intruders' tubes in the scenario's design frame."""
     ps = scenario.prediction_settings()
     s = scenario.settings
-    return [predict(t, start, s.dt, s.steps, ps) for t in scenario.tracks]
+    return [predict(t, start, s.dt, s.steps, ps) for t in scenario.design_tracks]
 
 
-def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: int = 8) -> DesignReport:
-    """Design the control sets of `scenario` and verify them (see DesignReport)."""
+_MODEL_ERRORS: dict = {}
+
+
+def model_error_of(scenario: Scenario) -> ModelError:
+    """The scenario's model error under its full bound (core.validity), at its validity speeds
+    and the ego's own; measured once per vehicle, bound, horizon and validity settings (a
+    campaign re-uses it for every encounter of one configuration)."""
+    from dataclasses import replace
+
+    s, v = scenario.settings, scenario.validity
+    speed = float(np.linalg.norm(scenario.trim_velocity))
+    v = replace(v, speeds=tuple(sorted(set(v.speeds) | {round(speed, 6)})))
+    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v)
+    if key not in _MODEL_ERRORS:
+        _MODEL_ERRORS[key] = measure_model_error(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
+                                                 s.dt, s.steps, v, s.nodes)
+    return _MODEL_ERRORS[key]
+
+
+def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: int = 8,
+           validity: bool = True) -> DesignReport:
+    """Design the control sets of `scenario` and verify them (see DesignReport). validity False
+    skips the full-bound model-error measurement (the designed tube's nonlinear check still
+    counts when nonlinear_samples > 0)."""
+    from dataclasses import replace
+
     t0 = time.perf_counter()
+    error = model_error_of(scenario) if validity else None
+    settings = scenario.settings
+    if error is not None and error.within_tolerance and scenario.validity.inflate and error.value > 0:
+        settings = replace(settings, separation=settings.separation + error.value)
+    t_model = time.perf_counter()
     intruders = predict_intruders(scenario)
     t_pred = time.perf_counter()
-    designer = ControlSetDesigner(scenario.model, scenario.control_bound, scenario.settings)
+    designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
     t_build = time.perf_counter()
     result = designer.design(scenario.ego_initial, intruders)
     t_design = time.perf_counter()
@@ -110,7 +183,8 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
     nl = check_nonlinear(scenario.vehicle, ego, nonlinear_samples) if nonlinear_samples > 0 else None
     t_nl = time.perf_counter()
     timings = {
-        "predict": t_pred - t0,
+        "model_error": t_model - t0,
+        "predict": t_pred - t_model,
         "build": t_build - t_pred,
         "design": t_design - t_build,
         "solve": result.solve_time,
@@ -119,4 +193,5 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
         "nonlinear": t_nl - t_verify,
         "total": t_nl - t0,
     }
-    return DesignReport(scenario, result, ego, bound, tuple(intruders), before, after, nl, timings)
+    return DesignReport(scenario, result, ego, bound, tuple(intruders), before, after, nl, timings, error,
+                        settings.separation)

@@ -8,7 +8,7 @@ constant-velocity model is the double integrator used to predict intruders: stat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -20,6 +20,9 @@ from .errors import InvalidInput
 __all__ = [
     "LinearModel",
     "Vehicle",
+    "InnerLoop",
+    "FlightController",
+    "INPUT_LEVELS",
     "quadrotor_hover_model",
     "constant_velocity_model",
     "discretise",
@@ -104,14 +107,132 @@ def discretise(model: LinearModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return model.transition(dt), model.input_gain(dt)
 
 
+INPUT_LEVELS = ("torque", "attitude", "acceleration")
+
+
+def _pair(value, name: str, positive: bool = True) -> tuple:
+    """A per-axis (roll, pitch) pair from one number or two."""
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.shape == (1,):
+        arr = np.repeat(arr, 2)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
+        raise InvalidInput(f"{name}: expected one number or two (roll, pitch) > 0, got {value!r}")
+    return tuple(float(x) for x in arr)
+
+
+def _triple(value, name: str, allow_zero: bool = False) -> tuple:
+    """A per-axis (x, y, z) triple from one number or three."""
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.shape == (1,):
+        arr = np.repeat(arr, 3)
+    low_ok = np.all(arr >= 0) if allow_zero else np.all(arr > 0)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or not low_ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InvalidInput(f"{name}: expected one number or three (x, y, z) {bound}, got {value!r}")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """How the flight controller's attitude loop responds, as the attitude and acceleration
+    levels' linear models see it (docs/math.md section 10).
+
+    order: 1 (phi' = (k phi_c - phi) / tau) or 2 (phi'' = omega_n^2 (k phi_c - phi) -
+    2 zeta omega_n phi'). tau (s), gain k (-), omega_n (rad/s), zeta (-): (roll, pitch) pairs.
+    accel_tau (s): (x, y, z) time constants of the acceleration level's a' = (a_c - a) / tau_a.
+    The defaults are those of the simulated vehicle's flight controller (`FlightController`
+    defaults: attitude P 4.5 1/s, rate P 20 1/s, so omega_n = sqrt(90), zeta = 20 / (2 omega_n)
+    exactly, and a first-order fit of its step response); a real vehicle's identified values go
+    in its vehicle file.
+    """
+
+    order: int = 1
+    tau: tuple = (0.23, 0.23)
+    gain: tuple = (1.0, 1.0)
+    omega_n: tuple = (9.487, 9.487)
+    zeta: tuple = (1.054, 1.054)
+    accel_tau: tuple = (0.22, 0.22, 0.05)
+
+    def __post_init__(self):
+        if self.order not in (1, 2):
+            raise InvalidInput(f"inner_loop.order: expected 1 or 2, got {self.order!r}")
+        for name in ("tau", "gain", "omega_n", "zeta"):
+            object.__setattr__(self, name, _pair(getattr(self, name), f"inner_loop.{name}"))
+        object.__setattr__(self, "accel_tau", _triple(self.accel_tau, "inner_loop.accel_tau"))
+
+    @classmethod
+    def from_dict(cls, data: dict | None) -> "InnerLoop":
+        data = dict(data or {})
+        unknown = set(data) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise InvalidInput(f"vehicle.inner_loop: unknown keys {sorted(unknown)} "
+                               f"(expected some of {sorted(cls.__dataclass_fields__)})")
+        if "order" in data:
+            data["order"] = int(data["order"])
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class FlightController:
+    """The simulated flight controller and the vehicle's real limits (the sim's, not the model's).
+
+    Cascaded attitude control at the physics rate, as PX4 and Betaflight do it: attitude P
+    (attitude_p (3,) 1/s on roll, pitch, yaw) gives body-rate setpoints, rate P (rate_p (3,) 1/s)
+    gives torques J rate_p (rate_sp - omega) + omega x J omega, saturated at max_torque (3,) N m.
+    Thrust in [min_thrust, max_thrust] N with a first-order motor lag thrust_tau (s). max_tilt
+    (rad): the tilt the acceleration level's attitude mapping and the attitude bound may ask for.
+    """
+
+    attitude_p: tuple = (4.5, 4.5, 2.0)
+    rate_p: tuple = (20.0, 20.0, 10.0)
+    max_torque: tuple = (0.15, 0.15, 0.03)
+    max_thrust: float = 12.0
+    min_thrust: float = 0.5
+    thrust_tau: float = 0.03
+    max_tilt: float = 0.6109
+
+    def __post_init__(self):
+        for name in ("attitude_p", "rate_p", "max_torque"):
+            object.__setattr__(self, name, _triple(getattr(self, name), f"flight_controller.{name}"))
+        for name in ("max_thrust", "min_thrust", "max_tilt"):
+            object.__setattr__(self, name, as_positive(getattr(self, name), f"flight_controller.{name}"))
+        object.__setattr__(self, "thrust_tau", as_positive(self.thrust_tau, "flight_controller.thrust_tau", True))
+        if self.min_thrust >= self.max_thrust:
+            raise InvalidInput(f"flight_controller: min_thrust {self.min_thrust} N must be below max_thrust "
+                               f"{self.max_thrust} N")
+        if self.max_tilt >= np.pi / 2:
+            raise InvalidInput(f"flight_controller.max_tilt: expected an angle below pi/2 rad, got {self.max_tilt}")
+
+    @classmethod
+    def from_dict(cls, data: dict | None) -> "FlightController":
+        data = dict(data or {})
+        unknown = set(data) - set(cls.__dataclass_fields__) - {"max_tilt_deg"}
+        if unknown:
+            raise InvalidInput(f"vehicle.flight_controller: unknown keys {sorted(unknown)} "
+                               f"(expected some of {sorted(cls.__dataclass_fields__)} or max_tilt_deg)")
+        if "max_tilt_deg" in data:
+            data["max_tilt"] = np.radians(float(data.pop("max_tilt_deg")))
+        return cls(**data)
+
+
 @dataclass(frozen=True, eq=False)
 class Vehicle:
-    """Rigid-body quadrotor parameters: mass (kg), inertia (3, 3) (kg m^2, body frame), g (m/s^2)."""
+    """A quadrotor as data: rigid body (mass kg, inertia (3, 3) kg m^2 body frame, g m/s^2), the
+    input level the avoider designs for (INPUT_LEVELS), linear drag (3,) 1/s (world axes x, y, z:
+    v' = ... - D (v - wind)), the attitude response the linear models use (InnerLoop) and the
+    simulated flight controller with the vehicle's real limits (FlightController).
+
+    Compared by identity (eq=False): models and designers built on one Vehicle are cached on it.
+    """
 
     mass: float
     inertia: np.ndarray
     g: float = 9.81
     name: str = "quadrotor"
+    input_level: str = "torque"
+    drag: tuple = (0.0, 0.0, 0.0)
+    inner_loop: InnerLoop = field(default_factory=InnerLoop)
+    controller: FlightController = field(default_factory=FlightController)
 
     def __post_init__(self):
         object.__setattr__(self, "mass", as_positive(self.mass, "vehicle mass"))
@@ -121,15 +242,25 @@ class Vehicle:
             raise InvalidInput("vehicle inertia: expected a positive definite matrix")
         j.setflags(write=False)
         object.__setattr__(self, "inertia", j)
+        if self.input_level not in INPUT_LEVELS:
+            raise InvalidInput(f"vehicle input_level: expected one of {INPUT_LEVELS}, got {self.input_level!r}")
+        object.__setattr__(self, "drag", _triple(self.drag, "vehicle drag (1/s)", allow_zero=True))
 
     @property
     def hover_thrust(self) -> float:
-        """m g (N): the thrust that holds hover; the hover model's dF is measured from it."""
+        """m g (N): the thrust that holds hover; dF and dT are measured from it."""
         return self.mass * self.g
 
     @classmethod
     def from_dict(cls, data: dict) -> "Vehicle":
-        """From the config/vehicle.yaml mapping: mass, inertia (3 numbers = diagonal, or 3x3), g."""
+        """From a vehicle file mapping: mass, inertia (3 numbers = diagonal, or 3x3), optional g,
+        name, input_level, drag, inner_loop {...}, flight_controller {...} (docs/scenarios.md)."""
+        if not isinstance(data, dict):
+            raise InvalidInput(f"vehicle: expected a mapping, got {type(data).__name__}")
+        known = {"name", "mass", "inertia", "g", "input_level", "drag", "inner_loop", "flight_controller"}
+        unknown = set(data) - known
+        if unknown:
+            raise InvalidInput(f"vehicle: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
         try:
             inertia = np.asarray(data["inertia"], dtype=float)
             mass = data["mass"]
@@ -137,7 +268,10 @@ class Vehicle:
             raise InvalidInput(f"vehicle: missing key {exc.args[0]!r} (expected mass, inertia, optional g)") from exc
         if inertia.shape == (3,):
             inertia = np.diag(inertia)
-        return cls(mass=mass, inertia=inertia, g=data.get("g", 9.81), name=str(data.get("name", "quadrotor")))
+        return cls(mass=mass, inertia=inertia, g=data.get("g", 9.81), name=str(data.get("name", "quadrotor")),
+                   input_level=str(data.get("input_level", "torque")), drag=data.get("drag", 0.0),
+                   inner_loop=InnerLoop.from_dict(data.get("inner_loop")),
+                   controller=FlightController.from_dict(data.get("flight_controller")))
 
     def hover_model(self) -> LinearModel:
         return quadrotor_hover_model(self.mass, self.inertia, self.g)

@@ -1,6 +1,7 @@
 """The downstream controller (the paper's step 2): fly toward a goal with every input inside U_k.
 
-A linear MPC on the hover model, built once as a DPP program (cvxpy, Clarabel) and re-solved with
+A linear MPC on the input level's model (at hover: its tracking, not its safety, depends on
+that model, since every input it may fly lies inside the published sets), built once as a DPP program (cvxpy, Clarabel) and re-solved with
 new numbers: x_{i+1} = Phi x_i + Gamma u_i over `horizon` steps of the tube's dt, each u_i in the
 set U_{k0+i} of the published tube (the exact ellipsoid, in normalised coordinates a second-order
 cone), minimising position error to the goal, speed and input effort. Only u_0 is flown; it is
@@ -20,6 +21,7 @@ from scipy.linalg import solve_discrete_are
 from .checks import as_positive
 from .control_tube import ControlTube
 from .ellipsoid import Ellipsoid
+from .levels import bias_index
 from .models import LinearModel, discretise
 from .program import SOLVER
 
@@ -32,7 +34,10 @@ class MPCSettings:
     (1/m^2), velocity (s^2/m^2), tilt (1/rad^2), body rate (s^2/rad^2) and normalised input
     (dimensionless). The terminal cost is the infinite-horizon LQR cost-to-go of the same
     weights (discrete Riccati equation), which makes the short horizon behave like the long one
-    wherever the sets do not bind."""
+    wherever the sets do not bind. cruise_speed (m/s): 0 regulates straight to the goal (the
+    paper's setting); above 0 the MPC tracks a reference that flies toward the goal at that
+    speed (slowing down within 1 s of it), as a waypoint follower does, instead of a pure
+    position error whose size would set the speed."""
 
     horizon: int = 8
     position_weight: float = 1.0
@@ -40,6 +45,10 @@ class MPCSettings:
     tilt_weight: float = 10.0
     rate_weight: float = 1.0
     effort_weight: float = 1.0
+    cruise_speed: float = 0.0
+
+    def __post_init__(self):
+        as_positive(self.cruise_speed, "cruise_speed (m/s)", allow_zero=True)
 
 
 @dataclass(frozen=True)
@@ -60,13 +69,14 @@ class ControlSetMPC:
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, dt: float, settings: MPCSettings = MPCSettings()):
         as_positive(dt, "dt")
+        self._bias = bias_index(model)
+        model = _without_bias(model)
         self.model, self.ubar, self.dt, self.settings = model, ubar, float(dt), settings
         phi, gamma = discretise(model, dt)
         n, m, h = model.n, model.m, int(settings.horizon)
         self.L = np.linalg.cholesky(ubar.shape)
         linv = np.linalg.inv(self.L)
         self.x0 = cp.Parameter(n, name="x0")
-        self.goal = cp.Parameter(3, name="goal")
         self.zc = cp.Parameter((h, m), name="set_centres")          # normalised centres of U_{k0+i}
         self.a = cp.Parameter(h, nonneg=True, name="set_scales")
         self.zc_next = cp.Parameter(m, name="next_centre")
@@ -81,9 +91,9 @@ class ControlSetMPC:
         gl = gamma @ self.L
         p_term = solve_discrete_are(phi, gl, np.diag(q_diag), settings.effort_weight * np.eye(m))
         p_half = np.linalg.cholesky(0.5 * (p_term + p_term.T) + 1e-12 * np.eye(n)).T
-        # Error from the goal state (goal position, everything else zero).
-        target = cp.hstack([self.goal, np.zeros(n - 3)])
-        err = x[1:] - np.ones((h, 1)) @ cp.reshape(target, (1, n), order="C")
+        # Error from the reference: positions and velocities of states 0..5, everything else zero.
+        self.reference = cp.Parameter((h, n), name="reference")
+        err = x[1:] - self.reference
         cost = (cp.sum_squares(err @ np.diag(np.sqrt(q_diag))) + settings.effort_weight * cp.sum_squares(self.w)
                 + cp.sum_squares(p_half @ err[h - 1]))
         self.problem = cp.Problem(cp.Minimize(cost), cons)
@@ -91,13 +101,36 @@ class ControlSetMPC:
         self._linv = linv
 
     def _state_weights(self, model: LinearModel) -> np.ndarray:
+        """By state name: positions, velocities, tilts (phi, theta; the acceleration level's
+        horizontal a as the tilt g tan(angle) it needs, so tilt_weight / g^2, and az alike) and
+        rates (body or Euler)."""
         s = self.settings
-        w = np.zeros(model.n)
+        g2 = 9.81**2
+        by_name = {"vx": s.velocity_weight, "vy": s.velocity_weight, "vz": s.velocity_weight,
+                   "phi": s.tilt_weight, "theta": s.tilt_weight, "p": s.rate_weight, "q": s.rate_weight,
+                   "phi_rate": s.rate_weight, "theta_rate": s.rate_weight,
+                   "ax": s.tilt_weight / g2, "ay": s.tilt_weight / g2, "az": s.tilt_weight / g2}
+        w = np.array([by_name.get(name, 0.0) for name in model.state_names])
         w[list(model.position)] = s.position_weight
-        w[3:6] = s.velocity_weight
-        w[6:8] = s.tilt_weight
-        w[8:] = s.rate_weight
         return w
+
+    def _reference(self, x0: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """(h, n): the goal held (cruise_speed 0), or positions and velocities flying toward it at
+        the cruise speed, arriving at the goal and stopping there; every other state zero."""
+        h, v = self.settings.horizon, self.settings.cruise_speed
+        ref = np.zeros((h, self.model.n))
+        if v <= 0:
+            ref[:, 0:3] = goal
+            return ref
+        to_goal = goal - x0[0:3]
+        dist = float(np.linalg.norm(to_goal))
+        speed = min(v, dist / 1.0)
+        unit = to_goal / dist if dist > 1e-9 else np.zeros(3)
+        t = self.dt * np.arange(1, h + 1)
+        along = np.minimum(speed * t, dist)
+        ref[:, 0:3] = x0[0:3] + along[:, None] * unit
+        ref[:, 3:6] = np.where((along < dist)[:, None], speed * unit, 0.0)
+        return ref
 
     def _normalised(self, tube: ControlTube, k: int) -> tuple[np.ndarray, float]:
         k = int(np.clip(k, 0, tube.steps - 1))
@@ -113,13 +146,17 @@ class ControlSetMPC:
         k_end = tube.index_at(now + hold - start - 1e-9)
         h = self.settings.horizon
         zc, a = zip(*(self._normalised(tube, k0 + i) for i in range(h)))
-        self.x0.value = np.asarray(x0, dtype=float)
-        self.goal.value = np.asarray(goal, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
+        if self._bias is not None and x0.shape == (self.model.n + 1,):
+            x0 = np.delete(x0, self._bias)
+        self.x0.value = x0
+        self.reference.value = self._reference(x0, np.asarray(goal, dtype=float))
         self.zc.value, self.a.value = np.array(zc), np.array(a)
         nz, na = self._normalised(tube, k_end)
         self.zc_next.value, self.a_next.value = nz, na
         try:
-            self.problem.solve(solver=SOLVER)
+            # The SciPy canonicaliser takes every shape of this problem (the C++ one not all of them).
+            self.problem.solve(solver=SOLVER, canon_backend=cp.SCIPY_CANON_BACKEND)
             ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.w.value is not None
         except cp.error.SolverError:
             ok = False
@@ -133,3 +170,14 @@ class ControlSetMPC:
         w0 = np.asarray(self.w.value)[0]
         u0 = self.ubar.center + self.L @ w0
         return MPCCommand(u0, k0, "tracking", f"tracking the goal inside U_{k0}", float(t or 0.0))
+
+
+def _without_bias(model: LinearModel) -> LinearModel:
+    """The model without its constant state `one` (the attitude level's trim offset, zero at
+    hover): an uncontrollable mode on the unit circle that the Riccati equation cannot take."""
+    i = bias_index(model)
+    if i is None:
+        return model
+    keep = [j for j in range(model.n) if j != i]
+    return LinearModel(model.A[np.ix_(keep, keep)], model.B[keep], tuple(model.state_names[j] for j in keep),
+                       model.input_names, model.position, model.name)

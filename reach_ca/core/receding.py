@@ -20,13 +20,23 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
    with its worst margin, the intruder and time that bind.
 
 The fallback is hover-hold: nominal hover inputs (dF = 0, zero torque) with the smallest set
-(alpha = 0), i.e. the downstream controller is told to fly exactly hover thrust, level.
+(alpha = 0), i.e. the downstream controller is told to fly exactly hover thrust, level. At the
+attitude level that is hover thrust and a level attitude (drag brakes the vehicle), at the
+acceleration level zero acceleration (the same).
+
+Input levels (core.levels). Built with `for_vehicle`, the avoider maps every ego estimate into
+the state of the vehicle's input level in its design frame (the heading frame at the estimate's
+yaw, or the world for the acceleration level), rotates the tracks into that frame, and designs
+with the level's model and bound; the attitude level's are linearised about the trim of the
+current speed along the heading rounded to `trim_resolution` (one designer per trim point, the
+16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's yaw, so their
+tubes can be drawn in the world.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,7 +46,8 @@ from .designer import ControlSetDesigner, Design, DesignSettings
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, ReachCaError
 from .intruder import IntruderTube, PredictionSettings, confidence_scale, predict
-from .models import LinearModel
+from .levels import bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track
+from .models import LinearModel, Vehicle
 from .reach import ReachTube
 from .tracks import EgoEstimate, Track
 from .verify import SeparationReport, verify_separation
@@ -68,11 +79,12 @@ class AvoiderSettings:
     deadline: float = 0.2
     min_previous_steps: int = 4
     verify_samples: int = 2
-    max_track_range: float = 50.0
+    max_track_range: float = 150.0
     warm_refine_iterations: int = 0
+    trim_resolution: float = 1.0
 
     def __post_init__(self):
-        for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range"):
+        for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
             as_positive(getattr(self, name), name)
         if not 0 < self.confidence < 1:
             raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
@@ -121,6 +133,7 @@ class Plan:
     ego_tube: ReachTube | None = None
     intruder_tubes: tuple = ()
     update_time: float = 0.0
+    yaw: float = 0.0
 
     @property
     def verified_margin(self) -> float | None:
@@ -130,20 +143,66 @@ class Plan:
 
 
 class RecedingHorizonAvoider:
-    """See the module docstring. `model` and `ubar` are the ego's hover model and bound."""
+    """See the module docstring. `model` and `ubar`: a fixed linear model whose state is the
+    estimate's hover coordinates (the torque level at yaw 0); `for_vehicle` follows a vehicle's
+    input level instead."""
 
-    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings):
-        self.model, self.ubar, self.settings = model, ubar, settings
-        self.designer = ControlSetDesigner(model, ubar, settings.design)
+    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings,
+                 vehicle: Vehicle | None = None, bound: tuple | None = None):
+        self.settings = settings
+        self.vehicle, self.bound = vehicle, bound
+        self._points: dict = {}
+        self._use(model, ubar)
         self.designer.program(1)  # the common case is built before the first odometry arrives
-        self.prediction = PredictionSettings(confidence=settings.confidence, hover_model=model,
-                                             control_bound=ubar, nodes=settings.design.nodes)
-        self._kappa2 = confidence_scale(settings.confidence, model.n) ** 2
+        torque = vehicle is None or vehicle.input_level == "torque"
+        self.prediction = PredictionSettings(confidence=settings.confidence, hover_model=model if torque else None,
+                                             control_bound=ubar if torque else None, nodes=settings.design.nodes)
         self.ego: EgoEstimate | None = None
         self.tracks: dict[str, Track] = {}
         self.last: Plan | None = None
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
+
+    @classmethod
+    def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
+                    trim_velocity=(0.0, 0.0, 0.0)) -> "RecedingHorizonAvoider":
+        """The avoider of `vehicle` at its input level, with the bound (center, semi_axes) in the
+        level's units (see core.levels.control_bound); built at `trim_velocity` (m/s, design frame)."""
+        tv = np.asarray(trim_velocity, dtype=float)
+        if vehicle.input_level == "attitude":
+            res = settings.trim_resolution
+            tv = np.array([np.round(tv[0] / res) * res + 0.0, 0.0, 0.0])
+        return cls(level_model(vehicle, tv), control_bound(vehicle, center, semi_axes, tv), settings, vehicle,
+                   (tuple(center), tuple(semi_axes)))
+
+    def _use(self, model: LinearModel, ubar: Ellipsoid) -> None:
+        """Make (model, ubar) the operating point of the next design (its designer cached)."""
+        key = model, tuple(np.round(ubar.center, 12))
+        if key not in self._points:
+            if len(self._points) >= 16:
+                self._points.pop(next(iter(self._points)))
+            self._points[key] = ControlSetDesigner(model, ubar, self.settings.design)
+        self.model, self.ubar, self.designer = model, ubar, self._points[key]
+        self._kappa2 = confidence_scale(self.settings.confidence, model.n - (bias_index(model) is not None)) ** 2
+
+    def operating_point(self, ego: EgoEstimate) -> tuple[np.ndarray, np.ndarray, float]:
+        """The ego's level state, covariance and the design frame's yaw; switches the operating
+        point to this estimate's trim (InvalidInput when the bound leaves the vehicle's envelope)."""
+        if self.vehicle is None:
+            return ego.state, ego.covariance, 0.0
+        psi = frame_yaw(self.vehicle, ego.yaw)
+        if self.vehicle.input_level == "attitude":
+            # The trim follows the speed along the heading only: lateral and vertical manoeuvres
+            # would otherwise move the operating point on every update of an avoidance, and the
+            # tilt they add is small next to the cruise tilt (the model error measures the rest).
+            res = self.settings.trim_resolution
+            forward = float(heading_rotation(psi)[:, 0] @ ego.state[3:6])
+            tv = np.array([np.round(forward / res) * res + 0.0, 0.0, 0.0])
+            model = level_model(self.vehicle, tv)
+            if model is not self.model:
+                self._use(model, control_bound(self.vehicle, *self.bound, tv))
+        x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
+        return x, cov, psi
 
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:
@@ -175,7 +234,8 @@ class RecedingHorizonAvoider:
         start = self.ego.stamp
         dropped = self._drop_stale(now)
         try:
-            ego_initial = Ellipsoid(self.ego.state, self._kappa2 * self.ego.covariance)
+            x, cov, psi = self.operating_point(self.ego)
+            ego_initial = Ellipsoid(x, self._kappa2 * cov)
         except ReachCaError as exc:
             return self._fallback(now, f"ego estimate unusable ({exc})", dropped)
         active = self._in_range(start, dropped)
@@ -185,9 +245,10 @@ class RecedingHorizonAvoider:
             level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
                 ("ERROR", "the control bound itself failed the tube check")
             return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
-                        ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
+                        ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi)
         try:
-            intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
+            intruders = [predict(rotate_track(self.tracks[i], psi), start, s.design.dt, s.design.steps,
+                                 self.prediction) for i in active]
             directions, searched = self._warm_directions(start, active)
             # Directions the check searched for the previous tube need no second search against
             # it; should they fail to meet the rows now (the geometry jumped), one round of
@@ -215,7 +276,7 @@ class RecedingHorizonAvoider:
                    f"against {worst} at t+{sep.worst_time:.2f} s (program binds at t+{design.binding[0]:.2f} s "
                    f"on {intruders[design.binding[1]].track_id})")
         return Plan(start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active),
-                    dropped, design, ego_tube, tuple(intruders))
+                    dropped, design, ego_tube, tuple(intruders), yaw=psi)
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
               ego_tube: ReachTube | None = None, hints: dict | None = None) -> TubeCheck:
@@ -324,14 +385,15 @@ class RecedingHorizonAvoider:
 
     def _fallback(self, now: float, why: str, dropped: dict | None = None) -> Plan:
         s = self.settings.design
-        tube = ControlTube(s.dt, np.tile(self.ubar.center, (s.steps, 1)), np.zeros(s.steps), self.ubar.shape)
+        hover = self.ubar.center if self.vehicle is None or self.vehicle.input_level == "torque" \
+            else np.zeros(self.model.m)
+        tube = ControlTube(s.dt, np.tile(hover, (s.steps, 1)), np.zeros(s.steps), self.ubar.shape)
         return Plan(now, tube, "fallback", "ERROR", f"{why}: hover-hold fallback (nominal hover, smallest set)",
                     None, (), dropped or {})
 
 
 def _with_time(plan: Plan, seconds: float) -> Plan:
-    return Plan(plan.start, plan.tube, plan.source, plan.level, plan.message, plan.check, plan.tracks_used,
-                plan.tracks_dropped, plan.design, plan.ego_tube, plan.intruder_tubes, seconds)
+    return replace(plan, update_time=seconds)
 
 
 def _dropped_note(msg: str, dropped: dict) -> str:

@@ -3,16 +3,22 @@
 Schema (units SI; vectors are lists; every key is documented in README.md "Scenario files"):
 
   name: str                      description: str (optional)
-  vehicle: {mass, inertia: [Jxx, Jyy, Jzz] or 3x3, g}     (or vehicle_file: path, relative to the scenario)
-  control_bound: {center: [dF, tau_x, tau_y], semi_axes: [...]}   Ubar = E(center, diag(semi_axes^2))
-  ego: {position, velocity, sigma: {position, velocity, attitude, rate}, goal}
+  input_level: torque | attitude | acceleration (optional: overrides the vehicle's)
+  vehicle: {mass, inertia: [Jxx, Jyy, Jzz] or 3x3, g, input_level, drag, inner_loop, flight_controller}
+                                 (or vehicle_file: path, relative to the scenario)
+  control_bound: {center: [...], semi_axes: [...]}   Ubar = E(center, diag(semi_axes^2)) in the
+                                 level's units (torque: dF N, tau_x, tau_y N m; attitude: dT N,
+                                 phi_c, theta_c rad, centre an offset from the trim; acceleration:
+                                 m/s^2 world)
+  ego: {position, velocity, heading_deg, sigma: {position, velocity, attitude, rate}, goal, cruise_speed}
   intruders: [{id, position, velocity, sigma: {position, velocity}, model, accel_sigma, beta}]
   separation: m                  dt: s                horizon: s (a multiple of dt)
   confidence: probability mass of every initial set (kappa^2 = chi2 quantile in the set's dimension)
   weights: {mu: {start, end} (linear over the steps) or a list of N numbers, smoothness}
   design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes, buffer (m),
            constraint_phases, penalty}
-  simulation: {duration, rate, position_noise, velocity_noise, seed}   (sim node and closed loop)
+  simulation: {duration, rate, position_noise, velocity_noise, seed, wind}   (sim node and closed loop)
+  validity: {tolerance, speeds, samples, wind, inflate, sigmas}   the model-error guard (core.validity)
 
 Sigmas are one-standard-deviation values of a diagonal covariance; the initial set is the
 confidence ellipsoid E(mean, kappa^2 Sigma).
@@ -31,8 +37,10 @@ from .designer import DesignSettings
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput
 from .intruder import PredictionSettings, confidence_scale
+from .levels import bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track
 from .models import LinearModel, Vehicle
-from .tracks import PREDICTION_MODELS, Track
+from .tracks import PREDICTION_MODELS, EgoEstimate, Track
+from .validity import Validity
 
 __all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dict"]
 
@@ -40,18 +48,29 @@ __all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dic
 @dataclass(frozen=True)
 class SimulationSettings:
     """duration (s) of a closed-loop flight; rate (Hz) of odometry and tracks; position_noise (m)
-    and velocity_noise (m/s): standard deviations of the published estimates; seed."""
+    and velocity_noise (m/s): standard deviations of the published estimates; seed; wind (3,)
+    m/s, world frame, a steady wind the simulated vehicle's drag acts against."""
 
     duration: float = 12.0
     rate: float = 10.0
     position_noise: float = 0.01
     velocity_noise: float = 0.005
     seed: int = 0
+    wind: tuple = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A parsed scenario: everything `design` and the closed loop need, as core values."""
+    """A parsed scenario: everything `design` and the closed loop need, as core values.
+
+    ego: the ego's estimate at t = 0 in hover coordinates, world frame, with its yaw. The design
+    happens in the level's frame (heading frame H for torque and attitude, world for
+    acceleration, see core.levels): `ego_initial` (the level's state, in H), `model` and
+    `control_bound` are at the trim of the ego's initial velocity, and `design_tracks` are the
+    tracks rotated into H. bound_center, bound_semi_axes: the control_bound as written (level
+    units). validity: the model-error guard. cruise_speed (m/s): the speed the downstream MPC
+    flies toward the goal (0: straight regulation to the goal, the paper's setting).
+    """
 
     name: str
     description: str
@@ -65,14 +84,44 @@ class Scenario:
     confidence: float
     simulation: SimulationSettings
     source: str = ""
+    ego: EgoEstimate | None = None
+    bound_center: tuple = (0.0, 0.0, 0.0)
+    bound_semi_axes: tuple = ()
+    validity: Validity = Validity()
+    cruise_speed: float = 0.0
+
+    @property
+    def level(self) -> str:
+        return self.vehicle.input_level
+
+    @property
+    def yaw(self) -> float:
+        """Yaw (rad) of the design frame: the ego's heading, 0 for the acceleration level."""
+        return frame_yaw(self.vehicle, 0.0 if self.ego is None else self.ego.yaw)
 
     @property
     def model(self) -> LinearModel:
-        return self.vehicle.hover_model()
+        return level_model(self.vehicle, self.trim_velocity)
+
+    @property
+    def trim_velocity(self) -> np.ndarray:
+        """The ego's initial velocity in the design frame (m/s): the attitude level's trim."""
+        v = np.zeros(3) if self.ego is None else self.ego.state[3:6]
+        return heading_rotation(self.yaw).T @ v
+
+    @property
+    def design_tracks(self) -> tuple:
+        """The tracks in the design frame."""
+        return tuple(rotate_track(t, self.yaw) for t in self.tracks)
+
+    @property
+    def design_goal(self) -> np.ndarray:
+        return heading_rotation(self.yaw).T @ self.goal
 
     def prediction_settings(self) -> PredictionSettings:
-        return PredictionSettings(confidence=self.confidence, hover_model=self.model,
-                                  control_bound=self.control_bound, nodes=self.settings.nodes)
+        torque = self.level == "torque"
+        return PredictionSettings(confidence=self.confidence, hover_model=self.model if torque else None,
+                                  control_bound=self.control_bound if torque else None, nodes=self.settings.nodes)
 
 
 def _get(data: dict, key: str, where: str, default=None, required: bool = True):
@@ -116,7 +165,7 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     if not isinstance(data, dict):
         raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
     known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
-             "dt", "horizon", "confidence", "weights", "design", "simulation"}
+             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level"}
     unknown = set(data) - known
     if unknown:
         raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
@@ -126,14 +175,15 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
         vehicle = Vehicle.from_dict(_read_yaml(path))
     else:
         vehicle = Vehicle.from_dict(_get(data, "vehicle", "scenario"))
+    if "input_level" in data:
+        from dataclasses import replace
+
+        vehicle = replace(vehicle, input_level=str(data["input_level"]))
     cb = _get(data, "control_bound", "scenario")
     if not isinstance(cb, dict):
         raise InvalidInput(f"control_bound: expected a mapping with center and semi_axes, got {cb!r}")
-    center = as_vector(_get(cb, "center", "control_bound"), "control_bound.center", 3)
+    center = as_vector(cb.get("center", [0.0, 0.0, 0.0]), "control_bound.center", 3)
     semi = as_vector(_get(cb, "semi_axes", "control_bound"), "control_bound.semi_axes", 3)
-    if np.any(semi <= 0):
-        raise InvalidInput(f"control_bound.semi_axes: expected three numbers > 0, got {semi.tolist()}")
-    ubar = Ellipsoid(center, np.diag(semi**2))
 
     dt = as_positive(_get(data, "dt", "scenario"), "dt")
     horizon = as_positive(_get(data, "horizon", "scenario"), "horizon")
@@ -147,11 +197,18 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     ego = _get(data, "ego", "scenario")
     sig = _sigma(ego, "ego", ("position", "velocity", "attitude", "rate"))
     ego_sigma = np.array([sig["position"]] * 3 + [sig["velocity"]] * 3 + [sig["attitude"]] * 2 + [sig["rate"]] * 2)
-    x0 = np.concatenate([as_vector(_get(ego, "position", "ego"), "ego.position", 3),
-                         as_vector(_get(ego, "velocity", "ego"), "ego.velocity", 3), np.zeros(4)])
-    kappa = confidence_scale(confidence, 10)
-    ego_initial = Ellipsoid(x0, np.diag((kappa * ego_sigma) ** 2))
-    goal = as_vector(ego.get("goal", x0[:3]), "ego.goal", 3)
+    yaw = np.radians(_number(ego, "heading_deg", "ego", 0.0))
+    velocity = as_vector(_get(ego, "velocity", "ego"), "ego.velocity", 3)
+    x10 = np.concatenate([as_vector(_get(ego, "position", "ego"), "ego.position", 3), velocity,
+                          _trim_attitude(vehicle, heading_rotation(yaw).T @ velocity), np.zeros(2)])
+    estimate = EgoEstimate(0.0, x10, np.diag(ego_sigma**2), float(yaw))
+    trim_velocity = heading_rotation(frame_yaw(vehicle, yaw)).T @ velocity
+    model = level_model(vehicle, trim_velocity)
+    ubar = control_bound(vehicle, center, semi, trim_velocity)
+    x0, cov0 = level_state(vehicle, model, x10, np.diag(ego_sigma**2), float(yaw))
+    kappa = confidence_scale(confidence, model.n - (bias_index(model) is not None))
+    ego_initial = Ellipsoid(x0, kappa**2 * cov0)
+    goal = as_vector(ego.get("goal", x10[:3]), "ego.goal", 3)
 
     tracks = []
     for i, it in enumerate(_get(data, "intruders", "scenario")):
@@ -183,12 +240,30 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
         penalty=_number(design, "penalty", "design", defaults.penalty),
         max_intruders=max(defaults.max_intruders, len(tracks)),
     )
-    sim = _section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__))
+    sim = dict(_section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__)))
+    wind = tuple(as_vector(sim.pop("wind", [0.0, 0.0, 0.0]), "simulation.wind", 3))
     sim_defaults = SimulationSettings()
     simulation = SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
-                                       for k in sim})
+                                       for k in sim}, wind=wind)
+    val = dict(_section(data, "validity", tuple(Validity.__dataclass_fields__)))
+    # By default the flights start from what the odometry of the closed loop carries.
+    val.setdefault("sigmas", (simulation.position_noise, simulation.velocity_noise, ego_sigma[6], ego_sigma[8]))
+    validity = Validity.from_dict(val)
     return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
-                    ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source)
+                    ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source,
+                    estimate, tuple(center), tuple(semi), validity,
+                    as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True))
+
+
+def _trim_attitude(vehicle: Vehicle, velocity_h) -> np.ndarray:
+    """Roll and pitch (rad) of steady flight at `velocity_h` (m/s, the vehicle's heading frame):
+    the ego starts in trim."""
+    if vehicle.input_level == "torque":
+        return np.zeros(2)
+    from .levels import trim
+
+    tr = trim(vehicle, velocity_h)
+    return np.array([tr.phi, tr.theta])
 
 
 def _read_yaml(path: Path) -> dict:

@@ -70,7 +70,10 @@ class Track:
 
 @dataclass(frozen=True, eq=False)
 class EgoEstimate:
-    """The ego's estimate in the hover model's state: x (10,) = (p, v, phi, theta, p_rate, q_rate).
+    """The ego's estimate in hover coordinates: x (10,) = (p, v, phi, theta, p_rate, q_rate),
+    position and velocity in the world frame, phi and theta the ZYX roll and pitch (rad), body
+    rates (rad/s); yaw psi (rad, ZYX). Each input level maps it to its own state
+    (core.levels.level_state).
 
     stamp: time of validity (s). covariance: (10, 10) PSD over the same states (SI units).
     """
@@ -78,6 +81,7 @@ class EgoEstimate:
     stamp: float
     state: np.ndarray
     covariance: np.ndarray
+    yaw: float = 0.0
 
     def __post_init__(self):
         stamp = float(self.stamp)
@@ -90,3 +94,7 @@ class EgoEstimate:
         object.__setattr__(self, "stamp", stamp)
         object.__setattr__(self, "state", x)
         object.__setattr__(self, "covariance", cov)
+        yaw = float(self.yaw)
+        if not np.isfinite(yaw):
+            raise InvalidInput(f"EgoEstimate yaw: expected a finite angle in rad, got {self.yaw!r}")
+        object.__setattr__(self, "yaw", yaw)

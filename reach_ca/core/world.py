@@ -1,7 +1,9 @@
 """The simulated world: the nonlinear ego quadrotor and the intruders, with honest estimates.
 
 Used by the `sim` node and by the closed loop without ROS. Pure state plus `step`; randomness
-comes from the caller's numpy Generator, so a seeded run repeats exactly.
+comes from the caller's numpy Generator, so a seeded run repeats exactly. The ego is the
+`airframe`: commands at the vehicle's input level go through its flight controller at the physics
+rate, against drag and the scenario's wind; the yaw is held where it started.
 """
 
 from __future__ import annotations
@@ -10,8 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import airframe
 from .models import Vehicle
-from .quadrotor import QuadrotorState, euler_zyx_from_rotation, integrate, to_hover_coordinates
+from .quadrotor import QuadrotorState, euler_zyx_from_rotation, to_hover_coordinates
 from .scenario import Scenario
 from .tracks import EgoEstimate, Track
 
@@ -55,12 +58,15 @@ class EstimateNoise:
 
 
 class World:
-    """Time `t` (s), the ego's nonlinear state (18,) and the intruders."""
+    """Time `t` (s), the ego's airframe state (19,) (rigid body and actual thrust), the yaw its
+    flight controller holds (rad), the wind (3,) m/s and the intruders."""
 
     def __init__(self, scenario: Scenario, noise: EstimateNoise | None = None):
         self.vehicle: Vehicle = scenario.vehicle
-        x0 = scenario.ego_initial.center
-        self.ego = QuadrotorState.hover(x0[0:3], x0[3:6]).as_vector()
+        x0 = scenario.ego.state
+        self.yaw_hold = float(scenario.ego.yaw)
+        self.wind = np.asarray(scenario.simulation.wind, dtype=float)
+        self.ego = airframe.initial_state(self.vehicle, x0[0:3], x0[3:6], self.yaw_hold, self.wind)
         sim = scenario.simulation
         self.noise = noise or EstimateNoise(sim.position_noise, sim.velocity_noise,
                                             float(scenario.ego_sigma[6]), float(scenario.ego_sigma[8]))
@@ -68,9 +74,9 @@ class World:
                                         t.accel_sigma, t.beta) for t in scenario.tracks]
         self.t = 0.0
 
-    def step(self, dt: float, thrust: float, torque: np.ndarray) -> None:
-        """Advance dt (s) with the ego's thrust (N) and body torque (3,) (N m) held."""
-        self.ego = integrate(self.ego, thrust, torque, dt, self.vehicle, substeps=2)
+    def step(self, dt: float, command) -> None:
+        """Advance dt (s) with the ego's command (3,) at its input level held (core.airframe)."""
+        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=2)
         for it in self.intruders:
             it.step(self.t, dt)
         self.t += dt
@@ -80,10 +86,10 @@ class World:
         return self.ego[0:3].copy()
 
     def ego_state(self) -> QuadrotorState:
-        return QuadrotorState.from_vector(self.ego)
+        return QuadrotorState.from_vector(self.ego[:airframe.STATE_DIM])
 
     def ego_hover(self) -> np.ndarray:
-        return to_hover_coordinates(self.ego)
+        return to_hover_coordinates(self.ego[:airframe.STATE_DIM])
 
     def yaw(self) -> float:
         return float(euler_zyx_from_rotation(self.ego[6:15].reshape(3, 3))[2])
@@ -95,7 +101,7 @@ class World:
     def ego_estimate(self, rng: np.random.Generator) -> EgoEstimate:
         """A noisy estimate of the ego's hover coordinates with its true covariance."""
         sig = self.noise.hover_sigmas()
-        return EgoEstimate(self.t, self.ego_hover() + rng.normal(size=10) * sig, np.diag(sig**2))
+        return EgoEstimate(self.t, self.ego_hover() + rng.normal(size=10) * sig, np.diag(sig**2), self.yaw())
 
     def tracks(self, rng: np.random.Generator) -> list[Track]:
         n = self.noise

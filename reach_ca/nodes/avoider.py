@@ -13,6 +13,12 @@ Topics (relative names, so a namespace per vehicle works):
   pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
 
+Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
+(core.levels); control_set's joint_names name that level's inputs (convert.LEVEL_JOINTS). At
+start-up the node measures the model error of its vehicle, level, bound and horizon
+(core.validity): within `model_error_tolerance` it is added to the separation (shown on
+/diagnostics); beyond it the node refuses to start (exit 2) with the number.
+
 Threading: a design takes tens of milliseconds of CPU (more on a loaded machine). It runs in one
 planner thread owned by this node, so the executor keeps taking messages while a design is
 running: every intruder message is ingested
@@ -37,6 +43,7 @@ import math
 import threading
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -52,12 +59,15 @@ from visualization_msgs.msg import MarkerArray
 from reach_ca.core.ellipsoid import Ellipsoid, EllipsoidSum
 from reach_ca.core.errors import InvalidInput
 from reach_ca.core.intruder import confidence_scale, predict
+from reach_ca.core.levels import heading_rotation, level_state
 from reach_ca.core.receding import Plan, RecedingHorizonAvoider
 from reach_ca.core.tracks import Track
+from reach_ca.core.validity import inflated, measure_model_error
 from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
+    LEVEL_JOINTS,
     diagnostic_status,
     odometry_to_ego,
     odometry_to_track,
@@ -123,10 +133,15 @@ class AvoiderNode(Node):
         values, scenario = declare_with_scenario(self, AVOIDER)
         self.config: AvoiderConfig = avoider_config(values, scenario)
         cfg = self.config
-        self.model = cfg.vehicle.hover_model()
         self.hover_thrust = cfg.vehicle.hover_thrust
+        self.level = cfg.vehicle.input_level
+        self.joints = LEVEL_JOINTS[self.level]
+        self.model_error = self._measure_model_error()
+        settings = replace(cfg.settings, design=inflated(cfg.settings.design, self.model_error, cfg.validity))
+        self.config = cfg = replace(cfg, settings=settings)
         # Builds the grid geometry and the one-intruder program before any message is taken.
-        self.core = RecedingHorizonAvoider(self.model, cfg.ubar, cfg.settings)
+        self.core = RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity)
+        self.model = self.core.model
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
         # A track's attitude is not used (its prediction starts from position and velocity), so a
@@ -170,6 +185,21 @@ class AvoiderNode(Node):
             f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
             f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}")
 
+    def _measure_model_error(self):
+        """The model error of this configuration (core.validity); ModelInvalid beyond tolerance."""
+        cfg = self.config
+        s = cfg.settings.design
+        t0 = time.perf_counter()
+        error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes)
+        log = self.get_logger()
+        if not error.within_tolerance:
+            log.fatal(f"refusing to start: {error.describe()}")
+            error.require()
+        log.info(f"{error.describe()}, measured in {time.perf_counter() - t0:.2f} s"
+                 + (f"; separation {s.separation:g} m -> {s.separation + error.value:g} m" if error.value > 0
+                    and cfg.validity.inflate else ""))
+        return error
+
     def _warm_up(self) -> None:
         """One throw-away design and tube check on made-up inputs, before any message is taken.
 
@@ -178,8 +208,9 @@ class AvoiderNode(Node):
         deadline of 0.2 s: without this the first real update would overrun and fall back."""
         t0 = time.perf_counter()
         s = self.config.settings
-        kappa2 = confidence_scale(s.confidence, self.model.n) ** 2
-        ego = Ellipsoid(np.zeros(self.model.n), kappa2 * np.diag([1e-4] * 3 + [1e-5] * 3 + [1e-8] * 4))
+        kappa2 = confidence_scale(s.confidence, 6) ** 2
+        x, c = level_state(self.config.vehicle, self.model, np.zeros(10), np.diag([1e-4] * 3 + [1e-5] * 3 + [1e-8] * 4))
+        ego = Ellipsoid(x, kappa2 * c)
         cov = np.diag([1e-4] * 3 + [1e-5] * 3)
         track = Track("warm_up", 0.0, [5.0, 0.0, 0.0], [-0.2, 0.0, 0.0], cov, self.config.track_model,
                       self.config.track_accel_sigma, self.config.track_beta)
@@ -195,6 +226,8 @@ class AvoiderNode(Node):
     # ------------------------------------------------------------------ parameters
     def _apply(self, cfg: AvoiderConfig) -> None:
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
+        # The start-up model error stays in the separation (the design parameters are read-only).
+        cfg = replace(cfg, settings=replace(cfg.settings, design=self.core.settings.design))
         self.config = cfg
         self.core.settings = cfg.settings
         for v, given in ((self._ego_validator, cfg.validator),
@@ -323,7 +356,8 @@ class AvoiderNode(Node):
                 _finite_or_raise("tube centers", tube.centers)
                 _finite_or_raise("tube alpha", tube.alpha)
                 _finite_or_raise("tube start", [plan.start])
-                msg = tube_to_joint_trajectory(tube, plan.start, self.hover_thrust, self.config.body_frame)
+                frame = self.config.world_frame if self.level == "acceleration" else self.config.body_frame
+                msg = tube_to_joint_trajectory(tube, plan.start, self.hover_thrust, frame, self.joints)
                 for p in msg.points:
                     _finite_or_raise("control_set point", list(p.positions) + list(p.effort))
             except InvalidInput as exc:
@@ -376,6 +410,9 @@ class AvoiderNode(Node):
             "update time ms": 1e3 * plan.update_time,
             "verified margin m": margin if margin is not None and math.isfinite(margin) else "",
             "separation m": cfg.settings.design.separation,
+            "input level": self.level,
+            "model error m": self.model_error.value,
+            "model error tolerance m": self.model_error.tolerance,
             "tube inside bound": (check.inside_bound if check is not None else ""),
             "tube containment": (check.containment if check is not None and math.isfinite(check.containment) else ""),
             "tracks used": len(plan.tracks_used),
@@ -428,13 +465,16 @@ class AvoiderNode(Node):
         if plan.ego_tube is not None:
             steps = plan.ego_tube.controls.steps
             ks = np.arange(steps + 1)
-            sets = [("ego", plan.ego_tube.stacked_sets(0.0, ks, self.model.C), _EGO_COLOR)]
+            sets = [("ego", plan.ego_tube.stacked_sets(0.0, ks, plan.ego_tube.model.C), _EGO_COLOR)]
             for it in plan.intruder_tubes:
                 sets.append((f"intruder/{it.track_id}", it.stacked_sets(0.0, ks), _INTRUDER_COLOR))
+            # The tubes are in the design frame; the markers in the world.
+            rot = heading_rotation(plan.yaw)
             for ns, (c, q, w), rgb in sets:
                 for k in ks:
-                    xy = EllipsoidSum(c[k], q[k], w[k]).project(np.eye(3)[:2]).outline_2d(samples)
-                    pts = np.column_stack([xy, np.full(len(xy), c[k][2])])
+                    world = EllipsoidSum(rot @ c[k], rot @ q[k] @ rot.T, w[k])
+                    xy = world.project(np.eye(3)[:2]).outline_2d(samples)
+                    pts = np.column_stack([xy, np.full(len(xy), world.center[2])])
                     fade = 1.0 - 0.7 * k / max(steps, 1)
                     outlines.append((ns, int(k), pts, (*rgb, fade)))
         return outline_markers(outlines, self.config.world_frame, plan.start)

@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, WrenchStamped
+from geometry_msgs.msg import AccelStamped, Point, WrenchStamped
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
@@ -46,6 +47,7 @@ __all__ = [
     "ego_to_odometry", "track_to_odometry", "rotate_linear_block",
     "tube_to_joint_trajectory", "shape_to_multiarray", "multiarray_to_shape", "joint_trajectory_to_tube",
     "wrench_to_hover_inputs", "hover_inputs_to_wrench", "diagnostic_status", "outline_markers",
+    "LEVEL_JOINTS", "COMMAND_TYPES", "ATTITUDE_JOINTS", "command_to_msg", "msg_to_command",
 ]
 
 ODOMETRY_REASONS = (
@@ -402,8 +404,8 @@ def odometry_to_ego(valid: ValidOdometry) -> EgoEstimate:
 
     p (m) and v (m/s) in the world frame; phi, theta the ZYX roll and pitch of the quaternion
     (rad); p_rate, q_rate = twist.angular.x, .y (rad/s, body). The hover model holds yaw at zero
-    (MATH.md section 1): phi, theta are world-axis tilts only when yaw ~ 0; `valid.euler_zyx[2]`
-    gives the yaw for the caller to check.
+    (docs/math.md section 1); the estimate carries the yaw, and each input level maps it into its
+    design frame (core.levels.level_state): phi, theta are heading-frame tilts.
 
     Covariance (10, 10): from the pose covariance, the position block, the roll/pitch block and
     their cross terms; from the twist covariance rotated to the world (T S T', T = blockdiag(R, I)),
@@ -418,7 +420,7 @@ def odometry_to_ego(valid: ValidOdometry) -> EgoEstimate:
     twist_idx, twist_src = [3, 4, 5, 8, 9], [0, 1, 2, 3, 4]
     cov[np.ix_(pose_idx, pose_idx)] = valid.pose_covariance[np.ix_(pose_src, pose_src)]
     cov[np.ix_(twist_idx, twist_idx)] = valid.twist_covariance_world[np.ix_(twist_src, twist_src)]
-    return EgoEstimate(valid.stamp, x, cov)
+    return EgoEstimate(valid.stamp, x, cov, float(valid.euler_zyx[2]))
 
 
 def odometry_to_track(valid: ValidOdometry, model: str = "constant_velocity", accel_sigma: float = 0.05,
@@ -547,22 +549,24 @@ def _checked_shape(value, m: int) -> np.ndarray:
 
 
 def tube_to_joint_trajectory(tube: ControlTube, start_stamp: float, hover_thrust: float,
-                             frame_id: str) -> JointTrajectory:
-    """The `control_set` message: header.stamp = start of step 0, joint_names = TUBE_JOINTS.
+                             frame_id: str, joints: tuple = TUBE_JOINTS) -> JointTrajectory:
+    """The `control_set` message: header.stamp = start of step 0, joint_names = `joints` (the
+    input level's, LEVEL_JOINTS; TUBE_JOINTS for the torque level).
 
-    Point k (0-based): time_from_start = k dt; positions = q_k with thrust absolute
-    (dF + hover_thrust, N; torques N m); effort = half-widths of the axis-aligned box that holds
-    U_k, sqrt(alpha_k diag Mbar); velocities and accelerations empty. With Mbar
+    Point k (0-based): time_from_start = k dt; positions = q_k with thrust absolute when the
+    first joint is "thrust" (dF or dT + hover_thrust, N; then torques N m or roll/pitch rad;
+    the acceleration level's three m/s^2 as they are); effort = half-widths of the axis-aligned
+    box that holds U_k, sqrt(alpha_k diag Mbar); velocities and accelerations empty. With Mbar
     (shape_to_multiarray) the effort gives alpha_k exactly. hover_thrust = m g (N).
     """
-    if tube.m != len(TUBE_JOINTS):
-        raise InvalidInput(f"tube_to_joint_trajectory: expected a tube over {TUBE_JOINTS}, got m = {tube.m}")
+    if tube.m != len(joints):
+        raise InvalidInput(f"tube_to_joint_trajectory: expected a tube over {joints}, got m = {tube.m}")
     hover = as_positive(hover_thrust, "hover_thrust (N)")
     msg = JointTrajectory()
     msg.header.stamp = seconds_to_stamp(start_stamp)
     msg.header.frame_id = frame_id
-    msg.joint_names = list(TUBE_JOINTS)
-    offset = np.array([hover, 0.0, 0.0])
+    msg.joint_names = list(joints)
+    offset = np.array([hover if joints[0] == "thrust" else 0.0, 0.0, 0.0])
     widths = tube.half_widths()
     for k in range(tube.steps):
         point = JointTrajectoryPoint()
@@ -592,23 +596,25 @@ def _tube_times(points, dt: float | None) -> float:
 
 
 def joint_trajectory_to_tube(msg: JointTrajectory, shape, hover_thrust: float,
-                             dt: float | None = None) -> tuple[float, ControlTube]:
-    """The `control_set` message back to (start_stamp (s), ControlTube in hover-model units).
+                             dt: float | None = None, joints: tuple = TUBE_JOINTS) -> tuple[float, ControlTube]:
+    """The `control_set` message back to (start_stamp (s), ControlTube in the level's units).
 
-    shape: the `control_set/shape` Float64MultiArray or Mbar as a (3, 3) array. q_k = positions
-    minus (hover_thrust, 0, 0); alpha_k = effort_i^2 / Mbar_ii, which must agree over i.
-    dt (s): only needed for a one-point tube; otherwise read from time_from_start.
+    shape: the `control_set/shape` Float64MultiArray or Mbar as a (3, 3) array. joints: the
+    level's joint names (LEVEL_JOINTS), which the message must carry exactly. q_k = positions
+    minus (hover_thrust, 0, 0) when the first joint is "thrust"; alpha_k = effort_i^2 / Mbar_ii,
+    which must agree over i. dt (s): only needed for a one-point tube; otherwise read from
+    time_from_start.
     """
     mbar = multiarray_to_shape(shape) if isinstance(shape, Float64MultiArray) else _checked_shape(shape, 3)
     hover = as_positive(hover_thrust, "hover_thrust (N)")
-    if list(msg.joint_names) != list(TUBE_JOINTS):
-        raise Rejected("joint_names", f"joint_names are {list(msg.joint_names)}; expected {list(TUBE_JOINTS)}")
+    if list(msg.joint_names) != list(joints):
+        raise Rejected("joint_names", f"joint_names are {list(msg.joint_names)}; expected {list(joints)}")
     if not msg.points:
         raise Rejected("trajectory_empty", "no points; expected one point per step of the tube")
     for k, p in enumerate(msg.points):
         if len(p.positions) != 3 or len(p.effort) != 3:
             raise Rejected("point_size", f"point {k} has {len(p.positions)} positions and {len(p.effort)} efforts; "
-                                         "expected 3 of each (thrust, torque_x, torque_y)")
+                                         f"expected 3 of each ({', '.join(joints)})")
     q = np.array([p.positions for p in msg.points], dtype=float)
     e = np.array([p.effort for p in msg.points], dtype=float)
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(e))):
@@ -629,7 +635,8 @@ def joint_trajectory_to_tube(msg: JointTrajectory, shape, hover_thrust: float,
         k = int(np.argmax(alpha))
         raise Rejected("alpha_range", f"point {k}: alpha_k = {alpha[k]:.9g}; expected alpha_k in [0, 1] "
                                       "(U_k inside the physical bound)")
-    q[:, 0] -= hover
+    if joints[0] == "thrust":
+        q[:, 0] -= hover
     return stamp_to_seconds(msg.header.stamp), ControlTube(step, q, np.clip(alpha, 0.0, 1.0), mbar)
 
 
@@ -659,6 +666,66 @@ def hover_inputs_to_wrench(u3, hover_thrust: float, stamp: float, frame_id: str)
     msg.wrench.force.z = float(u[0] + hover)
     msg.wrench.torque.x, msg.wrench.torque.y = float(u[1]), float(u[2])
     return msg
+
+
+# ----------------------------------------------------------------- commands at every input level
+
+ATTITUDE_JOINTS = ("thrust", "roll", "pitch", "yaw")
+# The `control_set` joint names of each input level (core.levels): thrust absolute (N), torques
+# (N m), roll and pitch setpoints (rad, heading-relative ZYX), world-frame accelerations (m/s^2).
+LEVEL_JOINTS = {
+    "torque": TUBE_JOINTS,
+    "attitude": ("thrust", "roll", "pitch"),
+    "acceleration": ("accel_x", "accel_y", "accel_z"),
+}
+# The `cmd` message of each input level.
+COMMAND_TYPES = {"torque": WrenchStamped, "attitude": JointState, "acceleration": AccelStamped}
+
+
+def command_to_msg(level: str, u3, hover_thrust: float, stamp: float, frame_id: str, yaw: float = 0.0):
+    """The `cmd` message for the level's inputs u3 (3,) (core units: thrust from hover).
+
+    torque: WrenchStamped (hover_inputs_to_wrench), frame_id the body. attitude: JointState with
+    name ATTITUDE_JOINTS and position (thrust N absolute, roll, pitch, yaw rad; ZYX, yaw the one
+    the flight controller holds), frame_id the body. acceleration: AccelStamped with accel.linear
+    the world-frame setpoint (m/s^2), frame_id the world.
+    """
+    if level == "torque":
+        return hover_inputs_to_wrench(u3, hover_thrust, stamp, frame_id)
+    u = as_vector(u3, f"{level} inputs", 3)
+    hover = as_positive(hover_thrust, "hover_thrust (N)")
+    if level == "attitude":
+        msg = JointState(name=list(ATTITUDE_JOINTS), position=[float(u[0] + hover), float(u[1]), float(u[2]),
+                                                                   float(yaw)])
+    elif level == "acceleration":
+        msg = AccelStamped()
+        msg.accel.linear.x, msg.accel.linear.y, msg.accel.linear.z = (float(v) for v in u)
+    else:
+        raise InvalidInput(f"command_to_msg: expected a level in {tuple(LEVEL_JOINTS)}, got {level!r}")
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def msg_to_command(level: str, msg, hover_thrust: float) -> tuple[np.ndarray, float | None]:
+    """A `cmd` message back to (u (3,) in core units, the commanded yaw rad or None); Rejected
+    with what was wrong (wrong joint names, sizes, non-finite numbers)."""
+    if level == "torque":
+        return wrench_to_hover_inputs(msg, hover_thrust), None
+    hover = as_positive(hover_thrust, "hover_thrust (N)")
+    if level == "attitude":
+        if list(msg.name) != list(ATTITUDE_JOINTS) or len(msg.position) != len(ATTITUDE_JOINTS):
+            raise Rejected("joint_names", f"cmd names {list(msg.name)} with {len(msg.position)} positions; expected "
+                                          f"{list(ATTITUDE_JOINTS)} with one position each")
+        vals = np.array(msg.position, dtype=float)
+        if not np.all(np.isfinite(vals)):
+            raise Rejected("non_finite", f"cmd positions {vals.tolist()}; expected finite numbers")
+        return np.array([vals[0] - hover, vals[1], vals[2]]), float(vals[3])
+    a = msg.accel.linear
+    u = np.array([a.x, a.y, a.z], dtype=float)
+    if not np.all(np.isfinite(u)):
+        raise Rejected("non_finite", f"cmd accel.linear {u.tolist()}; expected finite numbers")
+    return u, None
 
 
 # ---------------------------------------------------------------------------- diagnostics, rviz

@@ -7,7 +7,10 @@ tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest
   sub  odom               nav_msgs/Odometry                 ego estimate
   sub  control_set        trajectory_msgs/JointTrajectory   the tube (decoded with Mbar)
   sub  control_set/shape  std_msgs/Float64MultiArray        Mbar (latched)
-  pub  cmd                geometry_msgs/WrenchStamped       force.z thrust (N), torque x, y (N m), body
+  pub  cmd                at the vehicle's input level (convert.COMMAND_TYPES): torque: geometry_msgs/
+                          WrenchStamped (force.z thrust N, torque x, y N m, body); attitude:
+                          sensor_msgs/JointState (thrust N, roll, pitch, yaw rad); acceleration:
+                          geometry_msgs/AccelStamped (accel.linear m/s^2, world frame)
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   what it flies and why (1 Hz and on change)
 
 Without a usable tube (none yet, no Mbar yet, or the newest has run out) it holds hover
@@ -23,7 +26,6 @@ from collections import Counter
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -31,14 +33,17 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from reach_ca.core.control_tube import ControlTube
+from reach_ca.core.levels import frame_yaw, heading_rotation, level_model, level_state
 from reach_ca.core.mpc import ControlSetMPC, MPCCommand
 from reach_ca.nodes.avoider import BACKWARD_JUMP, DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
 from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
     OdometryValidator,
     Rejected,
+    COMMAND_TYPES,
+    LEVEL_JOINTS,
+    command_to_msg,
     diagnostic_status,
-    hover_inputs_to_wrench,
     joint_trajectory_to_tube,
     multiarray_to_shape,
     odometry_to_ego,
@@ -63,7 +68,9 @@ class MpcNode(Node):
         values, scenario = declare_with_scenario(self, MPC)
         self.config: MpcConfig = mpc_config(values, scenario)
         cfg = self.config
-        self.model = cfg.vehicle.hover_model()
+        self.level = cfg.vehicle.input_level
+        self.joints = LEVEL_JOINTS[self.level]
+        self.model = level_model(cfg.vehicle)
         self.hover_thrust = cfg.vehicle.hover_thrust
         self.controller = ControlSetMPC(self.model, cfg.ubar, cfg.dt, cfg.settings)
         self._validator = OdometryValidator(**cfg.validator)
@@ -85,7 +92,7 @@ class MpcNode(Node):
         self.create_subscription(JointTrajectory, "control_set", self._on_tube, TUBE_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         # Created last: a `cmd` publisher in the graph means this node is ready to command.
-        self._cmd_pub = self.create_publisher(WrenchStamped, "cmd", CMD_QOS)
+        self._cmd_pub = self.create_publisher(COMMAND_TYPES[self.level], "cmd", CMD_QOS)
         self._timer = self.create_timer(cfg.period, self._on_timer) if cfg.use_timer else None
         self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
         install_validation(self, MPC, lambda v: mpc_config(v, scenario), self._apply)
@@ -142,7 +149,7 @@ class MpcNode(Node):
             self._undecoded = msg       # decoded as soon as Mbar arrives
             return
         try:
-            start, tube = joint_trajectory_to_tube(msg, self.shape, self.hover_thrust)
+            start, tube = joint_trajectory_to_tube(msg, self.shape, self.hover_thrust, joints=self.joints)
         except Exception as exc:  # noqa: BLE001
             self._count("control_set", exc)
             return
@@ -173,7 +180,7 @@ class MpcNode(Node):
                              f"no valid ego odometry ({age}, odom_timeout {cfg.odom_timeout} s): holding hover")
         elif not cfg.require_tube:
             bound = ControlTube.constant(cfg.ubar, self.controller.dt, cfg.steps)
-            cmd = self._solve(est.state, bound, now, now)
+            cmd = self._solve(est, bound, now, now)
             cmd = MPCCommand(cmd.u, cmd.set_index, "bound" if cmd.status == "tracking" else cmd.status,
                              "require_tube is false: flying inside the plain bound Ubar (no avoidance)",
                              cmd.solve_time)
@@ -185,10 +192,12 @@ class MpcNode(Node):
             cmd = MPCCommand(np.zeros(3), None, "hover",
                              f"the newest tube ended {now - self.tube_start - self.tube.horizon:.2f} s ago: holding hover")
         else:
-            cmd = self._solve(est.state, self.tube, self.tube_start, now)
+            cmd = self._solve(est, self.tube, self.tube_start, now)
         if not np.all(np.isfinite(cmd.u)):
             cmd = MPCCommand(np.zeros(3), None, "hover", "the MPC returned non-finite numbers: holding hover")
-        self._cmd_pub.publish(hover_inputs_to_wrench(cmd.u, self.hover_thrust, now, cfg.body_frame))
+        frame = cfg.world_frame if self.level == "acceleration" else cfg.body_frame
+        yaw = 0.0 if est is None else est.yaw
+        self._cmd_pub.publish(command_to_msg(self.level, cmd.u, self.hover_thrust, now, frame, yaw))
         self.last_command, self.last_cmd_stamp = cmd, now
         self.stats["commands"] += 1
         if cmd.status != self.status and cmd.status in ("tracking", "bound"):
@@ -201,9 +210,13 @@ class MpcNode(Node):
         self._diagnostics(cmd, now)
         return cmd
 
-    def _solve(self, x0, tube: ControlTube, start: float, now: float) -> MPCCommand:
+    def _solve(self, est, tube: ControlTube, start: float, now: float) -> MPCCommand:
+        """The command from the estimate `est`, in the level's frame (heading frame at its yaw)."""
         try:
-            return self.controller.command(x0, self.config.goal, tube, start, now, self.config.period)
+            vehicle = self.config.vehicle
+            x0, _ = level_state(vehicle, self.model, est.state, est.covariance, est.yaw)
+            goal = heading_rotation(frame_yaw(vehicle, est.yaw)).T @ self.config.goal
+            return self.controller.command(x0, goal, tube, start, now, self.config.period)
         except Exception as exc:  # noqa: BLE001 - the centre of U_k is always inside U_k
             k = tube.index_at(now - start)
             self.stats["mpc_faults"] += 1

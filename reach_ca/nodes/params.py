@@ -123,13 +123,17 @@ COMMON = (
 
 # The controlled vehicle and its physical control bound Ubar = E(center, diag(semi_axes^2)).
 PLANT = (
+    _s("vehicle_file", "", "vehicle YAML file (input level, drag, inner loop, flight controller; "
+       "docs/scenarios.md); '' = the vehicle.* parameters at the torque level. When set, its mass, "
+       "inertia and g replace vehicle.*", read_only=True),
     _s("vehicle.mass", 0.5, "ego mass (kg)", low=1e-6, read_only=True),
     _s("vehicle.inertia", [2.3e-3, 2.3e-3, 4.0e-3], "ego inertia (kg m^2, body frame): 3 numbers (the "
        "diagonal) or 9 (row-major)", low=0.0, read_only=True),
     _s("vehicle.g", 9.81, "gravity (m/s^2)", low=1e-6, read_only=True),
-    _s("control_bound.center", [0.0, 0.0, 0.0], "centre of Ubar over (dF [N, from hover thrust m g], tau_x [N m], "
-       "tau_y [N m])", read_only=True),
-    _s("control_bound.semi_axes", [0.1, 6.0e-5, 6.0e-5], "semi-axes of Ubar (N, N m, N m); Ubar = "
+    _s("control_bound.center", [0.0, 0.0, 0.0], "centre of Ubar in the input level's units: torque (dF [N, from "
+       "hover thrust m g], tau_x, tau_y [N m]); attitude (dT [N], roll, pitch [rad]) as an offset from the trim "
+       "of the current velocity; acceleration (ax, ay, az [m/s^2], world)", read_only=True),
+    _s("control_bound.semi_axes", [0.1, 6.0e-5, 6.0e-5], "semi-axes of Ubar in the same units; Ubar = "
        "E(center, diag(semi_axes^2))", low=0.0, read_only=True),
     _s("dt", 0.25, "step of the control-set tube (s)", low=1e-3, high=10.0, read_only=True),
 )
@@ -172,7 +176,7 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        low=1e-3, high=3600.0),
     _s("deadline", 0.2, "wall-time budget of one design (s); past it the previous tube, shifted, is flown",
        low=1e-3, high=60.0),
-    _s("max_track_range", 50.0, "tracks farther than this from the ego are not designed against (m)",
+    _s("max_track_range", 150.0, "tracks farther than this from the ego are not designed against (m)",
        low=1e-3, high=1e6),
     _s("verify_samples", 2, "verifier samples per step in the independent tube check (a multiple of the "
        "program's rows per step lets the next update start from the check's directions)", low=1, high=64),
@@ -189,10 +193,17 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        "timeouts are noticed and the fallback is published", low=1e-3, high=60.0, read_only=True),
     _s("markers", True, "publish ~/tubes (RViz outlines) when someone subscribes"),
     _s("marker_samples", 48, "points per outline in ~/tubes", low=8, high=1024),
+    _s("model_error_tolerance", 0.5, "largest model error (m) measured at start-up that may be added to the "
+       "separation; beyond it the avoider refuses to start (exit 2)", low=0.0, high=1e3, read_only=True),
+    _s("model_error_speeds", [0.0], "speeds (m/s) along the heading at which the start-up measurement flies "
+       "the nonlinear vehicle under the full bound", low=0.0, high=100.0, read_only=True),
+    _s("trim_resolution", 1.0, "the attitude level re-linearises about the speed along the heading rounded to "
+       "this step (m/s)", low=0.01, high=100.0, read_only=True),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
-SCENARIO_OWNED = ("vehicle.mass", "vehicle.inertia", "vehicle.g", "control_bound.center", "control_bound.semi_axes",
+SCENARIO_OWNED = ("vehicle_file", "vehicle.mass", "vehicle.inertia", "vehicle.g", "control_bound.center",
+                  "control_bound.semi_axes",
                   "dt", "steps", "separation", "buffer", "confidence", "containment", "directions",
                   "refine_iterations", "smoothness", "mu_start", "mu_end")
 
@@ -230,6 +241,8 @@ MPC = COMMON + PLANT + VALIDATION + (
     _s("use_timer", True, "command on a timer at `rate`; false: only when step() is called (in-process tests)",
        read_only=True),
     _s("command_on_tube", True, "also command at once when a new tube arrives (less latency)"),
+    _s("cruise_speed", 0.0, "speed (m/s) the MPC flies toward the goal; 0 = regulate straight to it; with "
+       "`scenario`, its ego.cruise_speed unless set", low=0.0, high=100.0, read_only=True),
 )
 
 
@@ -268,8 +281,9 @@ def scenario_values(sc: Scenario) -> dict:
     return {
         "vehicle.mass": float(sc.vehicle.mass), "vehicle.inertia": [float(v) for v in inertia],
         "vehicle.g": float(sc.vehicle.g),
-        "control_bound.center": [float(v) for v in sc.control_bound.center],
-        "control_bound.semi_axes": [float(v) for v in np.sqrt(np.diag(sc.control_bound.shape))],
+        "vehicle_file": "",
+        "control_bound.center": [float(v) for v in sc.bound_center],
+        "control_bound.semi_axes": [float(v) for v in sc.bound_semi_axes],
         "dt": float(s.dt), "steps": int(s.steps), "separation": float(s.separation), "buffer": float(s.buffer),
         "confidence": float(sc.confidence), "containment": s.containment, "directions": s.directions,
         "refine_iterations": int(s.refine_iterations), "smoothness": float(s.smoothness),
@@ -392,7 +406,14 @@ def _vector(values: dict, name: str, n: int) -> np.ndarray:
 
 
 def plant_from(values: dict) -> tuple[Vehicle, Ellipsoid]:
-    """(Vehicle, Ubar) from the PLANT parameters."""
+    """(Vehicle, Ubar at hover) from the PLANT parameters (vehicle_file when set)."""
+    if values.get("vehicle_file"):
+        from reach_ca.core.levels import control_bound
+        from reach_ca.core.scenario import _read_yaml
+
+        vehicle = Vehicle.from_dict(_read_yaml(Path(values["vehicle_file"])))
+        return vehicle, control_bound(vehicle, _vector(values, "control_bound.center", 3),
+                                      _vector(values, "control_bound.semi_axes", 3))
     j = np.asarray(values["vehicle.inertia"], dtype=float)
     if j.shape == (3,):
         j = np.diag(j)
@@ -443,6 +464,9 @@ class AvoiderConfig:
     source: str = "parameters"
     scenario: Scenario | None = field(default=None, repr=False)
     known_tracks: dict = field(default_factory=dict)
+    bound: tuple = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    validity: object = None
+    trim_velocity: tuple = (0.0, 0.0, 0.0)
 
     def track_class(self, track_id: str) -> tuple[str, float, float]:
         """(model, accel_sigma, beta) for a track: the scenario's for an intruder it names (so the
@@ -454,12 +478,22 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
     """AvoiderConfig from parameter values; with `scenario` the design comes from the file
     (max_intruders from the parameters). Raises InvalidInput with what was wrong."""
     _check_frames(values)
+    from reach_ca.core.validity import Validity
+
     if scenario is not None:
         vehicle, ubar = scenario.vehicle, scenario.control_bound
         design = replace(scenario.settings, max_intruders=int(values["max_intruders"]))
         confidence = scenario.confidence
+        bound = (scenario.bound_center, scenario.bound_semi_axes)
+        validity = replace(scenario.validity, tolerance=float(values["model_error_tolerance"])) \
+            if values["model_error_tolerance"] != 0.5 else scenario.validity
+        trim_velocity = tuple(scenario.trim_velocity)
     else:
         vehicle, ubar = plant_from(values)
+        bound = (tuple(_vector(values, "control_bound.center", 3)), tuple(_vector(values, "control_bound.semi_axes", 3)))
+        validity = Validity(tolerance=float(values["model_error_tolerance"]),
+                            speeds=tuple(float(v) for v in values["model_error_speeds"]))
+        trim_velocity = (0.0, 0.0, 0.0)
         steps = int(values["steps"])
         design = DesignSettings(
             dt=float(values["dt"]), steps=steps, separation=float(values["separation"]),
@@ -474,7 +508,8 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                                min_previous_steps=int(values["min_previous_steps"]),
                                warm_refine_iterations=int(values["warm_refine_iterations"]),
                                verify_samples=int(values["verify_samples"]),
-                               max_track_range=float(values["max_track_range"]))
+                               max_track_range=float(values["max_track_range"]),
+                               trim_resolution=float(values["trim_resolution"]))
     if values["track_model"] not in PREDICTION_MODELS:
         raise InvalidInput(f"track_model: expected one of {PREDICTION_MODELS}, got {values['track_model']!r}")
     if int(values["min_previous_steps"]) > design.steps:
@@ -489,7 +524,8 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                          float(values["track_beta"]), plan_period, bool(values["markers"]),
                          int(values["marker_samples"]), values["scenario"] or "parameters", scenario,
                          {} if scenario is None else {t.track_id: (t.model, t.accel_sigma, t.beta)
-                                                      for t in scenario.tracks})
+                                                      for t in scenario.tracks},
+                         bound, validity, trim_velocity)
 
 
 def _validator_check(values: dict) -> None:
@@ -562,9 +598,13 @@ def mpc_config(values: dict, scenario: Scenario | None = None) -> MpcConfig:
     else:
         (vehicle, ubar), dt, steps = plant_from(values), float(values["dt"]), 20
     goal = _vector(values, "goal", 3)
+    cruise = float(values["cruise_speed"])
+    if cruise == 0.0 and scenario is not None:
+        cruise = scenario.cruise_speed
     settings = MPCSettings(horizon=int(values["horizon"]), position_weight=float(values["position_weight"]),
                            velocity_weight=float(values["velocity_weight"]), tilt_weight=float(values["tilt_weight"]),
-                           rate_weight=float(values["rate_weight"]), effort_weight=float(values["effort_weight"]))
+                           rate_weight=float(values["rate_weight"]), effort_weight=float(values["effort_weight"]),
+                           cruise_speed=cruise)
     _validator_check(values)
     return MpcConfig(values["world_frame"], values["body_frame"], vehicle, ubar, float(dt), goal,
                      1.0 / float(values["rate"]), settings, bool(values["require_tube"]),

@@ -12,7 +12,9 @@ Topics:
   pub  truth/ego         nav_msgs/Odometry           the true ego state (zero covariance), truth_rate
   pub  truth/intruders   nav_msgs/Odometry           the true intruder states, truth_rate
   pub  /clock            rosgraph_msgs/Clock         the simulated time (publish_clock)
-  sub  cmd               geometry_msgs/WrenchStamped force.z = thrust (N), torque x, y (N m), body
+  sub  cmd               the vehicle's input level (convert.COMMAND_TYPES): WrenchStamped (torque),
+                         JointState thrust/roll/pitch/yaw (attitude), AccelStamped (acceleration),
+                         flown through the simulated flight controller (core.airframe)
 
 Time. Stamps are the simulated time of the state: start_time + t with publish_clock or
 use_sim_time (the receivers run on /clock), else the wall time of the first step + t, with the
@@ -30,7 +32,6 @@ from collections import Counter
 from dataclasses import replace
 
 import numpy as np
-from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -39,16 +40,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from reach_ca.core.errors import InvalidInput
-from reach_ca.core.quadrotor import hover_inputs, rotation_from_euler_zyx, rotation_to_quat
+from reach_ca.core.quadrotor import rotation_from_euler_zyx, rotation_to_quat
 from reach_ca.core.world import World
 from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
+    COMMAND_TYPES,
     ego_to_odometry,
+    msg_to_command,
     rotate_linear_block,
     seconds_to_stamp,
     stamp_to_seconds,
     track_to_odometry,
-    wrench_to_hover_inputs,
 )
 from reach_ca.nodes.params import SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario, sim_config
 
@@ -90,7 +92,7 @@ class SimNode(Node):
         self.rng = np.random.default_rng(cfg.seed)
         self.vehicle = self.scenario.vehicle
         self.hover_thrust = self.vehicle.hover_thrust
-        self.u = np.zeros(3)                  # hover-model inputs held (dF, tau_x, tau_y): hover
+        self.u = np.zeros(3)                  # the level's inputs held: hover (torque, attitude), zero accel
         self.steps = 0                        # physics steps taken
         self.last_cmd_stamp: float | None = None
         self.stats = Counter()
@@ -104,7 +106,8 @@ class SimNode(Node):
         self._truth_ego_pub = self.create_publisher(Odometry, "truth/ego", TRUTH_QOS)
         self._truth_intruders_pub = self.create_publisher(Odometry, "truth/intruders", TRUTH_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if cfg.publish_clock else None
-        self.create_subscription(WrenchStamped, "cmd", self._on_cmd, CMD_QOS)
+        self.level = self.vehicle.input_level
+        self.create_subscription(COMMAND_TYPES[self.level], "cmd", self._on_cmd, CMD_QOS)
 
         # The pacing timer runs on the steady clock: the sim is the time source, it must not wait
         # on its own /clock.
@@ -136,15 +139,17 @@ class SimNode(Node):
         return self._epoch
 
     # ------------------------------------------------------------------ commands
-    def _on_cmd(self, msg: WrenchStamped) -> None:
+    def _on_cmd(self, msg) -> None:
         try:
-            u = wrench_to_hover_inputs(msg, self.hover_thrust)
+            u, yaw = msg_to_command(self.level, msg, self.hover_thrust)
         except Exception as exc:  # noqa: BLE001 - a bad command must not stop the world
             reason = getattr(exc, "reason", type(exc).__name__)
             self.rejected[reason] += 1
             self.get_logger().warning(f"cmd rejected ({reason}): {exc}", throttle_duration_sec=2.0)
             return
         self.u = u
+        if yaw is not None:
+            self.world.yaw_hold = yaw
         self.last_cmd_stamp = stamp_to_seconds(msg.header.stamp)
         self.stats["cmds"] += 1
 
@@ -194,8 +199,7 @@ class SimNode(Node):
             self._publish_truth()
             published.append(self._publish_measurements())
         for _ in range(max(0, int(round(dt / cfg.physics_dt)))):
-            thrust, torque = hover_inputs(self.u, self.vehicle)
-            self.world.step(cfg.physics_dt, thrust, torque)
+            self.world.step(cfg.physics_dt, self.u)
             self.steps += 1
             self._publish_clock()
             if self.steps % cfg.truth_every == 0:

@@ -7,6 +7,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 from reach_ca.core.errors import InvalidInput
+from reach_ca.core.validity import ModelInvalid
 
 __all__ = ["run_node"]
 
@@ -14,8 +15,8 @@ __all__ = ["run_node"]
 def run_node(node_class, name: str, args=None) -> None:
     """rclpy.init, spin `node_class()` until Ctrl-C or shutdown, always destroy and shut down.
 
-    A parameter or scenario refused at start ends the process with exit code 2 and one line
-    saying why, not a traceback.
+    A parameter or scenario refused at start, or a model error beyond its tolerance, ends the
+    process with exit code 2 and one line saying why, not a traceback.
     """
     rclpy.init(args=args)
     node = None
@@ -24,7 +25,7 @@ def run_node(node_class, name: str, args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (InvalidInput, ParameterException) as exc:
+    except (InvalidInput, ParameterException, ModelInvalid) as exc:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
         raise SystemExit(2)
     finally:
