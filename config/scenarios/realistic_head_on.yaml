@@ -1,7 +1,7 @@
 name: realistic_head_on
 description: >
-  Two small quadrotors head-on at 5 m/s each (10 m/s closing), 80 m apart, their paths 1 m
-  apart laterally: without avoidance they pass inside the 5 m separation about 8 s from now. The
+  Two small quadrotors head-on at 5 m/s each (10 m/s closing), 70 m apart, their paths 1 m
+  apart laterally: without avoidance they pass inside the 5 m separation about 7 s from now. The
   ego flies attitude setpoints (roll, pitch, thrust) through its flight controller.
 vehicle_file: ../vehicles/small_quad.yaml
 # Attitude level: (dT [N] from hover thrust m g, phi_c [rad], theta_c [rad]). The centre is an
@@ -12,7 +12,7 @@ control_bound:
   center: [0.0, 0.0, 0.0]
   semi_axes: [3.0, 0.2094, 0.2094]
 ego:
-  position: [-40.0, 0.0, 20.0]
+  position: [-35.0, 0.0, 20.0]
   velocity: [5.0, 0.0, 0.0]
   heading_deg: 0.0
   # One-sigma errors of an onboard EKF with GNSS: 0.3 m, 0.1 m/s, 1 deg of attitude.
@@ -21,7 +21,7 @@ ego:
   cruise_speed: 5.0        # m/s the downstream MPC flies toward the goal
 intruders:
   - id: intruder_1
-    position: [40.0, 1.0, 20.0]
+    position: [35.0, 1.0, 20.0]
     velocity: [-5.0, 0.0, 0.0]
     # A cooperative track (ADS-B/FLARM-class broadcast or a good onboard tracker): 0.5 m, 0.2 m/s.
     sigma: {position: 0.5, velocity: 0.2}

@@ -19,8 +19,8 @@ inner_loop:
   order: 1                 # 1: phi' = (k phi_c - phi) / tau; 2: adds the attitude rates
   tau: [0.23, 0.23]        # s, roll and pitch
   gain: [1.0, 1.0]
-  omega_n: [9.487, 9.487]  # rad/s, second order: sqrt(attitude_p * rate_p)
-  zeta: [1.054, 1.054]     # rate_p / (2 omega_n)
+  omega_n: [9.486833, 9.486833]   # rad/s, second order: sqrt(attitude_p * rate_p)
+  zeta: [1.0540926, 1.0540926]    # rate_p / (2 omega_n)
   accel_tau: [0.23, 0.23, 0.03]   # s, the acceleration level's response per world axis
 # The simulated flight controller (cascaded attitude P / rate P at the physics rate) and the
 # vehicle's real limits.

@@ -149,8 +149,8 @@ class InnerLoop:
     order: int = 1
     tau: tuple = (0.23, 0.23)
     gain: tuple = (1.0, 1.0)
-    omega_n: tuple = (9.487, 9.487)
-    zeta: tuple = (1.054, 1.054)
+    omega_n: tuple = (9.486833, 9.486833)
+    zeta: tuple = (1.0540926, 1.0540926)
     accel_tau: tuple = (0.22, 0.22, 0.05)
 
     def __post_init__(self):
