@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .models import Vehicle
-from .quadrotor import STATE_DIM, _f, _orthonormalise, rotation_from_euler_zyx
+from .quadrotor import STATE_DIM, _orthonormalise, rotation_from_euler_zyx
 
 __all__ = ["AIRFRAME_DIM", "initial_state", "attitude_setpoint", "controller_inputs", "step", "thrust_acceleration"]
 
@@ -90,16 +90,39 @@ def controller_inputs(vehicle: Vehicle, state, command, yaw_hold=0.0) -> tuple[n
     err = 0.5 * _vee(np.swapaxes(r_sp, -1, -2) @ rot - np.swapaxes(rot, -1, -2) @ r_sp)
     rate_sp = -np.asarray(fc.attitude_p) * err
     j = vehicle.inertia
-    torque = (np.asarray(fc.rate_p) * (rate_sp - w)) @ j.T + np.cross(w, w @ j.T)
+    torque = (np.asarray(fc.rate_p) * (rate_sp - w)) @ j.T + _cross(w, w @ j.T)
     lim = np.asarray(fc.max_torque)
     return np.clip(thrust, fc.min_thrust, fc.max_thrust), np.clip(torque, -lim, lim)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, written out: np.cross's axis handling costs more than the
+    arithmetic for the one or few vehicles a step integrates."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def _derivative(x, thrust_cmd, torque, vehicle: Vehicle, jinv, wind, lag: float) -> np.ndarray:
-    body = _f(x[..., :STATE_DIM], x[..., STATE_DIM], torque, vehicle.mass, vehicle.g, vehicle.inertia, jinv)
-    body[..., 3:6] -= np.asarray(vehicle.drag) * (x[..., 3:6] - wind)
-    tdot = (thrust_cmd - x[..., STATE_DIM]) / lag if lag > 0 else np.zeros_like(thrust_cmd)
-    return np.concatenate([body, tdot[..., None]], -1)
+    """d/dt of the airframe state (..., 19): Eq. 8 with linear drag and the motor lag."""
+    out = np.empty(x.shape)
+    rot = x[..., 6:15].reshape(x.shape[:-1] + (3, 3))
+    w = x[..., 15:18]
+    out[..., 0:3] = x[..., 3:6]
+    out[..., 3:6] = (x[..., STATE_DIM] / vehicle.mass)[..., None] * rot[..., :, 2]
+    out[..., 5] -= vehicle.g
+    out[..., 3:6] -= np.asarray(vehicle.drag) * (x[..., 3:6] - wind)
+    # R' = R hat(w): column j of R hat(w) is R (e_j x w)... written as the three cross products.
+    rdot = np.empty(rot.shape)
+    rdot[..., :, 0] = w[..., 2:3] * rot[..., :, 1] - w[..., 1:2] * rot[..., :, 2]
+    rdot[..., :, 1] = w[..., 0:1] * rot[..., :, 2] - w[..., 2:3] * rot[..., :, 0]
+    rdot[..., :, 2] = w[..., 1:2] * rot[..., :, 0] - w[..., 0:1] * rot[..., :, 1]
+    out[..., 6:15] = rdot.reshape(x.shape[:-1] + (9,))
+    out[..., 15:18] = (torque - _cross(w, w @ vehicle.inertia.T)) @ jinv.T
+    out[..., STATE_DIM] = (thrust_cmd - x[..., STATE_DIM]) / lag if lag > 0 else 0.0
+    return out
 
 
 def step(vehicle: Vehicle, state, command, dt: float, yaw_hold=0.0, wind=(0.0, 0.0, 0.0),

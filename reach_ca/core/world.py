@@ -76,7 +76,9 @@ class World:
 
     def step(self, dt: float, command) -> None:
         """Advance dt (s) with the ego's command (3,) at its input level held (core.airframe)."""
-        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=2)
+        # One RK4 step per 10 ms is accurate for the inner loop; the torque level keeps its two.
+        sub = 2 if self.vehicle.input_level == "torque" else 1
+        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=sub)
         for it in self.intruders:
             it.step(self.t, dt)
         self.t += dt
