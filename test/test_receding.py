@@ -230,3 +230,72 @@ def test_a_new_track_head_on_at_zero_offset_also_escapes_across(avoider, scenari
     plan = avoider.plan(1.5)
     assert plan.tracks_used == ("intruder_2",) and "intruder_1" in plan.tracks_dropped
     assert plan.design.starts > 1 and plan.level == "OK" and plan.verified_margin >= 0
+
+
+def test_settings_swapped_during_a_plan_take_effect_at_the_next_plan(scenario, monkeypatch):
+    """The node swaps `settings` on its executor thread while the planner thread is inside
+    `plan` (docs/math.md section 9). Here a second thread swaps them while every design runs:
+    each plan must give its design (deadline) and its tube check (verify_samples) the snapshot
+    that was current when the plan started, stamp that snapshot into the Plan, and the swapped
+    values must be the ones the next plan uses."""
+    import threading
+    from dataclasses import replace
+
+    from reach_ca.core import receding
+
+    avoider = avoider_for(scenario, deadline=10.0)
+    first = avoider.settings
+    other = replace(first, deadline=9.0, verify_samples=4, track_timeout=2.0)
+    assert (first.deadline, first.verify_samples) != (other.deadline, other.verify_samples)
+    given: list[dict] = []                    # per plan: the values its pieces were handed
+    in_design, swapped = threading.Event(), threading.Event()
+    real_design, real_verify = avoider.designer.design, receding.verify_separation
+
+    def design(*args, deadline, **kwargs):
+        given[-1]["deadline"] = deadline
+        in_design.set()
+        assert swapped.wait(10.0), "the swapping thread did not answer"
+        swapped.clear()
+        return real_design(*args, deadline=deadline, **kwargs)
+
+    def verify(ego_tube, intruders, separation, samples, **kwargs):
+        given[-1]["verify_samples"] = samples
+        return real_verify(ego_tube, intruders, separation, samples, **kwargs)
+
+    monkeypatch.setattr(avoider.designer, "design", design)
+    monkeypatch.setattr(receding, "verify_separation", verify)
+    plans_to_run = 4
+    stop = threading.Event()
+
+    def swapper():
+        for _ in range(plans_to_run):
+            if not in_design.wait(10.0) or stop.is_set():
+                return
+            in_design.clear()
+            avoider.settings = other if avoider.settings is first else first   # what AvoiderNode._apply does
+            swapped.set()
+
+    thread = threading.Thread(target=swapper, daemon=True)
+    thread.start()
+    plans, current_at_start = [], []
+    try:
+        for i in range(plans_to_run):
+            t = i * scenario.settings.dt
+            avoider.update_ego(ego_at(scenario, t))
+            avoider.update_track(track_at(scenario, t))
+            current_at_start.append(avoider.settings)
+            given.append({})
+            plans.append(avoider.plan(t))
+    finally:
+        stop.set()
+        in_design.set()
+        thread.join(10.0)
+    for i, plan in enumerate(plans):
+        assert plan.source == "designed", plan.message
+        assert plan.settings is current_at_start[i], f"plan {i} is stamped with a snapshot it did not start with"
+        assert given[i] == {"deadline": plan.settings.deadline, "verify_samples": plan.settings.verify_samples}, \
+            f"plan {i} mixed settings: handed {given[i]}, started with deadline {plan.settings.deadline}, " \
+            f"verify_samples {plan.settings.verify_samples}"
+    # Every plan's design saw a swap, so the snapshots alternate: each change took effect at the next plan.
+    expected = [first if i % 2 == 0 else other for i in range(plans_to_run)]
+    assert all(p.settings is s for p, s in zip(plans, expected))

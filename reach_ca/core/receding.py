@@ -107,7 +107,8 @@ class Plan:
     the ControlTube to fly (None: nothing to publish). source: one of SOURCES. level: one of
     LEVELS, message: one line an operator can act on. check: the independent TubeCheck.
     tracks_used: ids designed against; tracks_dropped: id -> reason. design: the Design when
-    one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s)."""
+    one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s).
+    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9)."""
 
     start: float
     tube: ControlTube | None
@@ -121,6 +122,7 @@ class Plan:
     ego_tube: ReachTube | None = None
     intruder_tubes: tuple = ()
     update_time: float = 0.0
+    settings: AvoiderSettings | None = None
 
     @property
     def verified_margin(self) -> float | None:
@@ -155,56 +157,59 @@ class RecedingHorizonAvoider:
     # -- the loop ----------------------------------------------------------------------------
     def plan(self, now: float) -> Plan:
         """Plan at time `now` (s, the same clock as the stamps). Never raises for bad numbers in
-        a design: failures become WARN/ERROR plans (see the module docstring)."""
+        a design: failures become WARN/ERROR plans (see the module docstring).
+
+        `self.settings` is read once, here: the node swaps it from another thread, and one plan
+        must not mix the old and the new values, so a change takes effect at the next plan."""
         t0 = time.perf_counter()
-        plan = self._plan(now)
-        plan = _with_time(plan, time.perf_counter() - t0)
+        settings = self.settings
+        plan = self._plan(now, settings)
+        plan = _with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
             if plan.source in ("designed", "bound") and plan.check is not None and plan.check.safe:
                 self._last_good = plan
         return plan
 
-    def _plan(self, now: float) -> Plan:
-        s = self.settings
+    def _plan(self, now: float, s: AvoiderSettings) -> Plan:
         if self.ego is None:
             return Plan(now, None, "fallback", "ERROR", "no valid ego odometry yet: publishing nothing")
         age = now - self.ego.stamp
         if age > s.odom_timeout:
-            return self._fallback(now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
+            return self._fallback(s, now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
         start = self.ego.stamp
-        dropped = self._drop_stale(now)
+        dropped = self._drop_stale(s, now)
         try:
             ego_initial = Ellipsoid(self.ego.state, self._kappa2 * self.ego.covariance)
         except ReachCaError as exc:
-            return self._fallback(now, f"ego estimate unusable ({exc})", dropped)
-        active = self._in_range(start, dropped)
+            return self._fallback(s, now, f"ego estimate unusable ({exc})", dropped)
+        active = self._in_range(s, start, dropped)
         if not active:
             tube = self.designer.bound_tube()
-            check = self.check(tube, ego_initial, [])
+            check = self.check(tube, ego_initial, [], settings=s)
             level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
                 ("ERROR", "the control bound itself failed the tube check")
             return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
                         ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes))
         try:
             intruders = [predict(self.tracks[i], start, s.design.dt, s.design.steps, self.prediction) for i in active]
-            directions, searched = self._warm_directions(start, active)
+            directions, searched = self._warm_directions(s, start, active)
             # Directions the check searched for the previous tube need no second search against
             # it; should they fail to meet the rows now (the geometry jumped), one round of
             # refinement searches against the new tube.
-            warm = None if searched else self._warm_tube(start)
+            warm = None if searched else self._warm_tube(s, start)
             rounds = None if directions is None else s.warm_refine_iterations
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
                                           refine_iterations=rounds, refine_when_short=searched)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            return self._previous_or_fallback(now, start, f"design failed: {exc}", dropped)
+            return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
-        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints)
+        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s)
         self._last_design = (start, tuple(active), design, self._row_directions(check))
         if not (check.finite and check.inside_bound):
-            return self._previous_or_fallback(now, start, "designed tube failed the finite/bound check", dropped)
+            return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
         sep = check.separation
         worst = intruders[sep.worst_intruder].track_id
         if check.safe:
@@ -218,9 +223,12 @@ class RecedingHorizonAvoider:
                     dropped, design, ego_tube, tuple(intruders))
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
-              ego_tube: ReachTube | None = None, hints: dict | None = None) -> TubeCheck:
+              ego_tube: ReachTube | None = None, hints: dict | None = None,
+              settings: AvoiderSettings | None = None) -> TubeCheck:
         """The independent check of a tube before it goes out (hints: starting directions for the
-        verifier's search, e.g. the program's; they cannot make a margin larger than it is)."""
+        verifier's search, e.g. the program's; they cannot make a margin larger than it is).
+        settings: the plan's snapshot (default: the current `self.settings`)."""
+        s = self.settings if settings is None else settings
         finite = bool(np.all(np.isfinite(tube.centers)) and np.all(np.isfinite(tube.alpha)))
         if not finite:
             return TubeCheck(False, float("inf"), None)
@@ -228,23 +236,21 @@ class RecedingHorizonAvoider:
         containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a))
         if not intruders:
             return TubeCheck(True, containment, None)
-        ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, self.settings.design.nodes)
-        sep = verify_separation(ego_tube, intruders, self.settings.design.separation, self.settings.verify_samples,
-                                hints=hints)
+        ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+        sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints)
         return TubeCheck(True, containment, sep)
 
     # -- pieces ----------------------------------------------------------------------------
-    def _drop_stale(self, now: float) -> dict:
+    def _drop_stale(self, s: AvoiderSettings, now: float) -> dict:
         dropped = {}
         for tid, tr in list(self.tracks.items()):
-            if now - tr.stamp > self.settings.track_timeout:
-                dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {self.settings.track_timeout} s)"
+            if now - tr.stamp > s.track_timeout:
+                dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {s.track_timeout} s)"
                 del self.tracks[tid]
         return dropped
 
-    def _in_range(self, start: float, dropped: dict) -> list[str]:
+    def _in_range(self, s: AvoiderSettings, start: float, dropped: dict) -> list[str]:
         """Track ids to design against, nearest first, at most max_intruders; others are noted."""
-        s = self.settings
         dist = {tid: float(np.linalg.norm(tr.position - self.ego.state[:3])) for tid, tr in self.tracks.items()}
         order = sorted(dist, key=dist.get)
         active = []
@@ -257,10 +263,10 @@ class RecedingHorizonAvoider:
                 active.append(tid)
         return sorted(active)
 
-    def _elapsed_steps(self, start: float, then: float) -> int:
-        return max(0, int(np.floor((start - then) / self.settings.design.dt + 1e-9)))
+    def _elapsed_steps(self, s: AvoiderSettings, start: float, then: float) -> int:
+        return max(0, int(np.floor((start - then) / s.design.dt + 1e-9)))
 
-    def _warm_directions(self, start: float, active: list[str]) -> tuple[np.ndarray | None, bool]:
+    def _warm_directions(self, s: AvoiderSettings, start: float, active: list[str]) -> tuple[np.ndarray | None, bool]:
         """Directions (F, N, J, 3) for this design from the previous one (same tracks only),
         shifted by the elapsed steps, and whether they are the ones the check searched for the
         previous tube. Those are used when the previous design met every row; after one that
@@ -273,8 +279,8 @@ class RecedingHorizonAvoider:
         then, ids, design, checked = self._last_design
         if list(ids) != list(active):
             return None, False
-        k = self._elapsed_steps(start, then)
-        if not design.feasible or self.settings.design.directions != "refine":
+        k = self._elapsed_steps(s, start, then)
+        if not design.feasible or s.design.directions != "refine":
             checked = None
         d = design.directions if checked is None else checked
         if k >= d.shape[1]:
@@ -294,44 +300,44 @@ class RecedingHorizonAvoider:
             return None
         return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
 
-    def _warm_tube(self, start: float) -> ControlTube | None:
+    def _warm_tube(self, s: AvoiderSettings, start: float) -> ControlTube | None:
         """The previous design's tube shifted to `start`, its last set repeated at the end."""
         if self._last_design is None:
             return None
         then, _, design, _ = self._last_design
         tube = design.controls
-        k = self._elapsed_steps(start, then)
+        k = self._elapsed_steps(s, start, then)
         if k >= tube.steps:
             return None
         return tube.shifted(k, tube.set(tube.steps - 1))
 
-    def _previous_or_fallback(self, now: float, start: float, why: str, dropped: dict) -> Plan:
+    def _previous_or_fallback(self, s: AvoiderSettings, now: float, start: float, why: str, dropped: dict) -> Plan:
         """The newest tube that passed its check, shifted to `start`, while enough of it is left
         (WARN); else the fallback. Always shifted from that tube itself, never from a shifted
         copy, so the steps left are real steps of a checked design."""
         prev = self._last_good
         if prev is not None:
-            k = self._elapsed_steps(start, prev.start)
+            k = self._elapsed_steps(s, start, prev.start)
             left = prev.tube.steps - k
-            if left >= self.settings.min_previous_steps:
+            if left >= s.min_previous_steps:
                 fill = Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape))
                 tube = prev.tube.shifted(k, fill)
-                new_start = prev.start + k * self.settings.design.dt
+                new_start = prev.start + k * s.design.dt
                 msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
                 return Plan(new_start, tube, "previous", "WARN", _dropped_note(msg, dropped), prev.check,
                             prev.tracks_used, dropped)
-        return self._fallback(now, f"{why}; no usable previous tube", dropped)
+        return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
-    def _fallback(self, now: float, why: str, dropped: dict | None = None) -> Plan:
-        s = self.settings.design
-        tube = ControlTube(s.dt, np.tile(self.ubar.center, (s.steps, 1)), np.zeros(s.steps), self.ubar.shape)
+    def _fallback(self, s: AvoiderSettings, now: float, why: str, dropped: dict | None = None) -> Plan:
+        d = s.design
+        tube = ControlTube(d.dt, np.tile(self.ubar.center, (d.steps, 1)), np.zeros(d.steps), self.ubar.shape)
         return Plan(now, tube, "fallback", "ERROR", f"{why}: hover-hold fallback (nominal hover, smallest set)",
                     None, (), dropped or {})
 
 
-def _with_time(plan: Plan, seconds: float) -> Plan:
+def _with_time(plan: Plan, seconds: float, settings: AvoiderSettings) -> Plan:
     return Plan(plan.start, plan.tube, plan.source, plan.level, plan.message, plan.check, plan.tracks_used,
-                plan.tracks_dropped, plan.design, plan.ego_tube, plan.intruder_tubes, seconds)
+                plan.tracks_dropped, plan.design, plan.ego_tube, plan.intruder_tubes, seconds, settings)
 
 
 def _dropped_note(msg: str, dropped: dict) -> str:

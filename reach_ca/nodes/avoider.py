@@ -196,6 +196,9 @@ class AvoiderNode(Node):
     def _apply(self, cfg: AvoiderConfig) -> None:
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
         self.config = cfg
+        # One reference assignment of a frozen AvoiderSettings: the planner thread may be inside
+        # core.plan, which reads `settings` once at its start, so that plan finishes on the old
+        # snapshot and the change takes effect at the next plan (docs/math.md section 9).
         self.core.settings = cfg.settings
         for v, given in ((self._ego_validator, cfg.validator),
                          (self._track_validator, _without_attitude_bounds(cfg.validator))):
