@@ -1,4 +1,4 @@
-"""Designs of whole encounters (MATH.md sections 6-8): safety, refinement, the verifier, the
+"""Designs of whole encounters (docs/math.md sections 6-8): safety, refinement, the verifier, the
 nonlinear check.
 
 References: the minimum pairwise distance between densely sampled boundary points of the two
@@ -81,17 +81,21 @@ def test_head_on_is_meaningful_and_designed_safe(head_on):
     assert head_on.to_dict()["status"] == "safe"
 
 
-def _diverging_or_skip():
-    if not DIVERGING.exists():
-        pytest.skip(f"{DIVERGING.relative_to(ROOT)} not written yet (another engineer's file)")
-    return yaml.safe_load(DIVERGING.read_text())
+def _shipped(path: Path) -> Path:
+    """A scenario file the package ships (docs/scenarios.md lists them): missing is a failure."""
+    assert path.is_file(), f"{path.relative_to(ROOT)} is a shipped scenario and is missing"
+    return path
+
+
+def _diverging():
+    return yaml.safe_load(_shipped(DIVERGING).read_text())
 
 
 def test_diverging_is_safe_with_larger_sets_than_its_head_on_twin():
     """The paper's Fig. 3 claim, on equal terms: diverging.yaml against the same file with the
     intruder's velocity set back to head_on's (-0.2, 0, 0) m/s: vehicles moving apart need less
     restriction, so the designed sets are larger (sum of alpha)."""
-    data = _diverging_or_skip()
+    data = _diverging()
     twin = copy.deepcopy(data)
     twin["intruders"][0]["velocity"] = [-0.2, 0.0, 0.0]
     div = reach_ca.design(scenario_from_dict(data, SCENARIOS), nonlinear_samples=0, samples_per_step=4)
@@ -106,7 +110,7 @@ def test_diverging_and_head_on_files_compare_directly(head_on):
     """diverging.yaml says it differs from head_on.yaml only in the intruder's velocity, so the
     two designs compare directly (the paper's Figs. 2 and 3): hold the files to that, and to the
     claim that the diverging sets are larger."""
-    data = _diverging_or_skip()
+    data = _diverging()
     ours = yaml.safe_load(HEAD_ON.read_text())
     for d in (data, ours):
         for key in ("name", "description"):
@@ -230,10 +234,7 @@ def test_designs_with_other_intruders_verify_against_brute_force(variant):
     """Several intruders (each column of the report its own), and an intruder predicted with the
     hover model (a 10-state tube) instead of the double integrator."""
     if variant == "two_intruders":
-        path = SCENARIOS / "two_intruders.yaml"
-        if not path.exists():
-            pytest.skip(f"{path.relative_to(ROOT)} not written yet (another engineer's file)")
-        scenario = load_scenario(path)
+        scenario = load_scenario(_shipped(SCENARIOS / "two_intruders.yaml"))
     else:
         data = yaml.safe_load(HEAD_ON.read_text())
         data["intruders"][0].update(model="quadrotor", beta=0.05)

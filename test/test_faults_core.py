@@ -1,5 +1,6 @@
-"""Fault injection in the closed loop without ROS (issue 4, item 4), each with its expected
-behaviour written down. The DDS-level faults (a killed avoider process) are in the node tests.
+"""Fault injection in the closed loop without ROS (docs/faults.md, "Loss, bursts, delays"), each
+with its expected behaviour written down. The DDS-level faults (a killed avoider process) are in
+the node tests.
 
 All flights are the paper's head-on encounter: nominal closest approach 0.5 m, separation 1 m.
 """
@@ -72,9 +73,20 @@ def test_manoeuvring_intruder_never_loses_separation_silently(scenario):
             world.intruders[0].manoeuvre_start = 2.0
             world.intruders[0].manoeuvre_accel = np.array([0.0, 0.05, 0.0])
     log = flight(scenario, manoeuvre, seed=5)
-    if log.min_distance < SEPARATION:
-        warned = [t for t, level, _, margin, _ in log.plans if level == "ERROR" and t <= log.closest_time]
-        assert warned, "separation lost with no unsafe plan before the closest approach"
+    # The fault happened: by the end (8 s) the intruder has drifted 0.5 * 0.05 * 6^2 = 0.9 m sideways.
+    drift = abs(log.intruders[0, -1, 1] - log.intruders[0, 0, 1])
+    assert drift > 0.8, f"the intruder drifted only {drift:.3f} m: the manoeuvre did not run"
+    # Re-planning follows it: every tube from 2 s on is a new design against intruder_1, and once
+    # the turn has built up (from 3.5 s: 0.075 m/s sideways, track noise 0.005 m/s) the track each
+    # design predicts from carries the sideways velocity the constant-velocity model did not expect.
+    later = [p for p in published(log) if p.start >= 2.0]
+    assert later and all(p.source == "designed" and p.tracks_used == ("intruder_1",) for p in later), \
+        [(p.start, p.source, p.tracks_used) for p in later if p.source != "designed"]
+    turned = [p for p in later if p.start >= 3.5]
+    assert turned and all(p.intruder_tubes[0].tube.initial.center[4] > 0.04 for p in turned)
+    warned = [t for t, level, _, margin, _ in log.plans if level == "ERROR" and t <= log.closest_time]
+    assert log.min_distance >= SEPARATION or warned, \
+        f"separation lost ({log.min_distance:.3f} m) with no unsafe plan before the closest approach"
 
 
 def test_track_lost_and_back_under_a_new_id(scenario):

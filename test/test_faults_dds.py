@@ -298,6 +298,17 @@ def _last(diags: list[dict], key: str, default=0) -> int:
     return max(vals) if vals else default
 
 
+def _assert_replanned_through(diags: list[dict], when: float, flight: float) -> None:
+    """The flight covered the encounter and the avoider kept re-planning through it: the closest
+    approach (`when`, s of scenario time) lies inside the `flight` (s) with a margin, and new
+    designs went out both before and after it (so a kept separation is the avoider's doing, and
+    a verdict on the closest approach is not about a flight cut short)."""
+    assert 0.5 < when < flight - 0.5, f"closest approach at t = {when:.2f} s: not inside the {flight} s flight"
+    designed = [d["stamp"] - START for d in diags if d["values"].get("source") == "designed"]
+    assert any(s < when for s in designed) and any(s > when for s in designed), \
+        f"designs at {designed}: not on both sides of the closest approach at {when:.2f} s"
+
+
 def _log_dir(tmp_path_factory, name: str) -> Path:
     return tmp_path_factory.mktemp(name) / "logs"
 
@@ -488,9 +499,9 @@ def test_bursts_the_newest_estimate_wins_and_no_backlog_grows(bursty, record_pro
     for d in diags:
         if d["level"] == 2:
             assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]
-    if closest < SEPARATION:
-        unsafe = [d for d in diags if d["message"].startswith("UNSAFE") and d["stamp"] - START <= when]
-        assert unsafe, "separation lost with no UNSAFE plan before"
+    _assert_replanned_through(diags, when, BURST_FLIGHT)
+    unsafe = [d for d in diags if d["message"].startswith("UNSAFE") and d["stamp"] - START <= when]
+    assert closest >= SEPARATION or unsafe, f"separation lost ({closest:.3f} m) with no UNSAFE plan before"
     assert f.exit_codes == {"sim": 0, "avoider": 0, "mpc": 0}, f.logs
 
 
@@ -541,8 +552,9 @@ def test_late_tracks_are_predicted_forward_and_never_lose_separation_silently(la
             assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]
     for d in unsafe:
         assert d["level"] == 2 and float(d["values"]["verified margin m"]) < 0
-    if closest < SEPARATION:
-        assert [d for d in unsafe if d["stamp"] - START <= when], "separation lost with no UNSAFE plan before"
+    _assert_replanned_through(diags, when, LATE_TRACK_FLIGHT)
+    assert closest >= SEPARATION or [d for d in unsafe if d["stamp"] - START <= when], \
+        f"separation lost ({closest:.3f} m) with no UNSAFE plan before"
     assert f.exit_codes == {"sim": 0, "avoider": 0, "mpc": 0}, f.logs
 
 
