@@ -42,6 +42,7 @@ EXIT_SAFE, EXIT_UNSAFE, EXIT_INVALID, EXIT_FAILURE = 0, 1, 2, 3
 PLUGINS: tuple[tuple[str, str], ...] = (
     ("demo", "reach_ca.demo"),          # closed-loop demo of one scenario (make demo)
     ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
+    ("params", "reach_ca.paramdoc"),    # the node parameter tables of docs/ros.md
 )
 
 INPUT_UNITS = {"dF": "N", "tau_x": "N m", "tau_y": "N m", "tau_z": "N m"}

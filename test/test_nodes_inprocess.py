@@ -5,18 +5,17 @@ What is checked: the tube message round-trips (mpc decodes what the avoider desi
 the diverging encounter gets a larger ego tube than head-on at the first update; nothing is
 published on control_set before the first valid ego odometry; a bad parameter is refused with a
 reason and the node keeps working; diagnostics carry the promised values (including rejected
-messages and dropped tracks); the config/*.yaml files match the declared defaults.
+messages and dropped tracks). That config/*.yaml and docs/ros.md match the declared parameters is
+test/test_paramdoc.py's job.
 """
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 
-import yaml  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -28,8 +27,6 @@ from reach_ca.core.tracks import Track  # noqa: E402
 from reach_ca.nodes import params  # noqa: E402
 from reach_ca.nodes.convert import joint_trajectory_to_tube, stamp_to_seconds, track_to_odometry  # noqa: E402
 from reach_ca.nodes.harness import set_remote_parameters  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 class Probe(Node):
@@ -221,34 +218,6 @@ def test_markers_outline_both_tubes(inprocess_loop, scenario_path):
     assert len(markers) == 1 + 2 * (steps + 1)
     pts = np.array([[p.x, p.y, p.z] for m in markers[1:] for p in m.points])
     assert np.all(np.isfinite(pts))
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-@pytest.mark.parametrize("node,specs,optional", [
-    ("avoider", params.AVOIDER, set()),
-    ("sim", params.SIM, set()),
-    ("mpc", params.MPC, {"goal"}),
-])
-def test_config_files_match_declared_defaults(node, specs, optional):
-    data = yaml.safe_load((REPO / "config" / f"{node}.yaml").read_text())
-    values = _flatten(data[node]["ros__parameters"])
-    names = {s.name for s in specs}
-    assert set(values) <= names, f"unknown keys in config/{node}.yaml: {set(values) - names}"
-    assert names - set(values) <= optional, f"missing from config/{node}.yaml: {names - set(values) - optional}"
-    for spec in specs:
-        if spec.name in values:
-            v = values[spec.name]
-            assert type(v) is type(spec.default), f"{spec.name}: {v!r} is not typed like {spec.default!r}"
-            assert v == spec.default, f"{spec.name}: file {v!r} != code {spec.default!r}"
 
 
 def test_explicit_defaults_describe_the_head_on_vehicle(scenario_path):

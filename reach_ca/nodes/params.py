@@ -5,8 +5,10 @@ Every parameter is a `ParamSpec`: name, typed default (floats written as 1.0, so
 DOUBLE), a description with its unit, an optional numeric range (FloatingPointRange /
 IntegerRange, enforced by rclpy itself), optional string choices, and `read_only` where a change
 would need a rebuild of what the node built at start (the convex programs, the model, the
-timers). The defaults here are the ones in config/{avoider,sim,mpc}.yaml
-(test_nodes_inprocess.py checks that they agree).
+timers). These declarations are the one source of the parameters: the tables of docs/ros.md are
+generated from them (`reach-ca params --write docs/ros.md`, reach_ca/paramdoc.py) and
+config/{avoider,sim,mpc}.yaml repeat their defaults; test/test_paramdoc.py fails when either
+disagrees with the code.
 
 `scenario`: when set to a scenario file, the vehicle, the control bound and the design settings
 come from that file (`SCENARIO_OWNED`), so the CLI, the sim and the avoider agree on them; so do
@@ -16,10 +18,12 @@ parameters are then declared with the file's values as defaults; an explicit ove
 disagrees with the file is refused at start (ParameterConflict), rather than silently flying a
 vehicle the file does not describe.
 
-Validation: `Validator` is installed as the pre-set callback. It rebuilds the node's config from
-the current values with the proposed ones applied; a value the core's dataclasses refuse (they
-raise InvalidInput with what was wrong) is refused with that reason and nothing changes. After a
-successful set, the post-set callback hands the new config to the node.
+Validation: `install_validation` adds a pre-set callback and a post-set callback to the node.
+The pre-set callback checks string choices, array elements and finiteness, then rebuilds the
+node's config from the current values with the proposed ones applied; a value the config builder
+or the core's dataclasses refuse (they raise InvalidInput with what was wrong) is refused with
+that reason and nothing changes. After a successful set, the post-set callback hands the new
+config to the node (the avoider swaps its settings snapshot, which takes effect at the next plan).
 """
 
 from __future__ import annotations
@@ -158,10 +162,10 @@ VALIDATION = (
        low=0.0, high=10.0),
     _s("max_sigma_pos", 5.0, "largest position standard deviation accepted in an odometry (m)", low=1e-9, high=1e6),
     _s("max_sigma_vel", 5.0, "largest velocity standard deviation accepted in an odometry (m/s)", low=1e-9, high=1e6),
-    _s("max_sigma_angle", 1.0, "largest roll/pitch standard deviation accepted in an odometry (rad)",
-       low=1e-9, high=1e3),
-    _s("max_sigma_rate", 10.0, "largest body-rate standard deviation accepted in an odometry (rad/s)",
-       low=1e-9, high=1e3),
+    _s("max_sigma_angle", 1.0, "largest roll/pitch standard deviation accepted in an odometry (rad; ego only: "
+       "a track's attitude is not used)", low=1e-9, high=1e3),
+    _s("max_sigma_rate", 10.0, "largest body-rate standard deviation accepted in an odometry (rad/s; roll and "
+       "pitch rates, ego only)", low=1e-9, high=1e3),
     _s("quat_tolerance", 0.01, "|q| may differ from 1 by this much (then q is normalised); beyond, the message "
        "is rejected", low=0.0, high=0.5),
 )
@@ -174,8 +178,9 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        low=1e-3, high=60.0),
     _s("max_track_range", 50.0, "tracks farther than this from the ego are not designed against (m)",
        low=1e-3, high=1e6),
-    _s("verify_samples", 2, "verifier samples per step in the independent tube check (a multiple of the "
-       "program's rows per step lets the next update start from the check's directions)", low=1, high=64),
+    _s("verify_samples", 2, "verifier samples per step in the independent tube check; a multiple of the "
+       "program's rows per step (2 at dt = 0.25 s) lets the next update start from the check's directions, "
+       "otherwise it searches against the previous tube first (slower)", low=1, high=64),
     _s("min_previous_steps", 4, "the previous tube is reused only while this many of its steps are left",
        low=1, high=400),
     _s("warm_refine_iterations", 0, "direction refinements of an update that starts from the previous design "
