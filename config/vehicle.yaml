@@ -1,4 +1,4 @@
-# Default vehicle (MATH.md section 1): a small quadrotor as used in the planning papers the
+# Default vehicle (docs/math.md section 1): a small quadrotor as used in the planning papers the
 # method cites. Units: kg, kg m^2 (body frame, principal axes), m/s^2.
 name: small_quadrotor
 mass: 0.5

@@ -151,7 +151,7 @@ def test_clopper_pearson_against_scipy(k, n):
     assert cm.clopper_pearson_upper(k, n) == pytest.approx(up, rel=1e-9)
     if k == 0:
         assert cm.clopper_pearson_upper(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
-    assert cm.clopper_pearson_upper(0, 3000) < 1e-3  # the target is reachable at n = 3000
+    assert cm.clopper_pearson_upper(0, 3000) < 1e-3  # the 1e-3 target is reachable at n = 3000
 
 
 def test_paired_bootstrap_ratio():

@@ -248,7 +248,7 @@ def test_invalid_input_is_rejected(call, match):
         call()
 
 
-# EllipsoidSum shapes must be symmetric PSD (P, n, n) (MATH.md section 2), and no support
+# EllipsoidSum shapes must be symmetric PSD (P, n, n) (docs/math.md section 2), and no support
 # function may turn a non-finite direction into a NaN margin.
 SUM_AND_DIRECTION_CHECKS = [
     pytest.param(lambda: EllipsoidSum(np.zeros(2), -np.eye(2)[None], [1.0]), "positive semidefinite",

@@ -1,4 +1,4 @@
-"""Fault injection over real DDS (issue 4, item 4, and the target "under 30 percent message loss,
+"""Fault injection over real DDS (docs/faults.md, and the target "under 30 percent message loss,
 the avoider keeps publishing at the update rate it has inputs for, and its diagnostics say what
 it lacks"). The core-level versions of these faults (without ROS) are in test_faults_core.py.
 

@@ -1,4 +1,4 @@
-"""Fuzzing a running avoider over DDS (issue 4, items 1 and 6; target: "at least 10,000 fuzzed
+"""Fuzzing a running avoider over DDS (docs/faults.md, "Bad input"; target: "at least 10,000 fuzzed
 messages into a running avoider: zero crashes, zero non-finite outputs, every rejection counted
 with its reason").
 
@@ -281,7 +281,7 @@ def test_ten_thousand_fuzzed_messages_into_a_running_avoider(inprocess_loop, sce
     record_property("fuzz_rejected_odom", counted["odom"])
     record_property("fuzz_rejected_intruders", counted["intruders"])
 
-    assert total >= TARGET         # 10,200 by default: the issue's target is 10,000
+    assert total >= TARGET         # 10,200 by default: the target is 10,000
     assert not mismatches, f"{len(mismatches)} messages counted under another outcome than built for:\n" + \
         "\n".join(mismatches[:30])
     # Never raised, never published a non-finite number, and still working at the end.
@@ -314,7 +314,7 @@ ABSURD = [("pose", 1e6), ("pose", 1e100), ("pose", 1e300), ("pose", 1e307), ("po
 
 
 def test_absurd_attitude_and_rate_covariances_are_rejected_with_their_reason(inprocess_loop, scenario_path):
-    """Expected (issue 4, item 1: covariances 'absurdly large' are rejected with the reason): each
+    """Expected (docs/faults.md: covariances 'absurdly large' are rejected with the reason): each
     such ego odometry is counted as `covariance_too_large`, and the planner never faults."""
     loop = inprocess_loop(scenario_path("head_on"), timeout=WAIT)
     av = loop.avoider

@@ -92,7 +92,7 @@ def test_jacobian_at_hover_is_the_hover_model(vehicle):
     lin = quadrotor_hover_model(MASS, INERTIA, G)
     np.testing.assert_allclose(a_fd, lin.A, rtol=1e-6, atol=1e-6 * np.abs(lin.A).max())
     np.testing.assert_allclose(b_fd, lin.B, rtol=1e-6, atol=1e-6 * np.abs(lin.B).max())
-    # The MATH.md signs, spelled out: vx' = g theta, vy' = -g phi.
+    # The signs of docs/math.md section 1, spelled out: vx' = g theta, vy' = -g phi.
     assert a_fd[3, 7] == pytest.approx(G, rel=1e-6) and a_fd[4, 6] == pytest.approx(-G, rel=1e-6)
 
 

@@ -1,5 +1,5 @@
 """The avoider's loop without ROS (reach_ca.core.receding): what it plans when inputs are
-missing, late or wrong, and when the solver fails (issue 4, items 2 and 3)."""
+missing, late or wrong, and when the solver fails (docs/faults.md)."""
 
 from pathlib import Path
 

@@ -10,7 +10,7 @@ vehicle_file: ../vehicle.yaml
 # tau moves the vehicle by g tau T^4 / (24 J): with tau = 3e-6 N m, J = 2.3e-3 kg m^2 and T = 5 s
 # that is 0.33 m (and a thrust change of 0.01 N moves it 0.125 m vertically). On a collision
 # course the ego needs 1 m plus both sets' radii. The program then uses its slack (exact penalty,
-# MATH.md section 6) and reports the shortfall; the verifier reports the worst margin (about
+# docs/math.md section 6) and reports the shortfall; the verifier reports the worst margin (about
 # -1.1 m at t = 5 s); the design is never reported as safe. (With head_on's bound of 6e-5 N m
 # this same collision course is safe, +5 mm: the small bound is what makes it infeasible.)
 control_bound:

@@ -12,7 +12,7 @@ vehicle_file: ../vehicle.yaml
 # flies at 0.5 m/s for the reason given in crossing.yaml (a slower crosser is in conflict while
 # the ego's authority, growing as t^4, is still small). A crosser from -y (flying +y) is also safe
 # but then only the head-on intruder binds for most of the horizon. This is also the file where
-# the direction refinement (MATH.md section 7) matters: with the paper's fixed directions from the
+# the direction refinement (docs/math.md section 7) matters: with the paper's fixed directions from the
 # nominal paths (design.directions: fixed) the program cannot meet its fixed rows (17 mm of
 # slack) although the verifier, searching its own directions, finds the tubes 0.21 m clear: the
 # status is the verifier's (safe), and refined directions meet every row without slack.

@@ -1,4 +1,4 @@
-"""One design update: tubes in, control-set tube out (MATH.md sections 6 and 7).
+"""One design update: tubes in, control-set tube out (docs/math.md sections 6 and 7).
 
 `ControlSetDesigner` owns what does not change between updates (the ego model's grid geometry,
 the lift matrices, the convex programs, one per number of intruders) and on every call of
@@ -161,7 +161,7 @@ def as_intruder(tube, index: int = 0) -> IntruderTube:
 
 
 class ControlSetDesigner:
-    """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (MATH.md section 6)."""
+    """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (docs/math.md section 6)."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings):
         if ubar.dim != model.m:
@@ -231,7 +231,7 @@ class ControlSetDesigner:
         previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
         update's, shifted to this start); with directions 'refine' the first solve already uses
         the directions of largest margin for it, so in a receding horizon the alternation of
-        MATH.md section 7 goes on across updates and `refine_iterations` can be 0 online.
+        docs/math.md section 7 goes on across updates and `refine_iterations` can be 0 online.
         `deadline` (s of wall time for the whole call, not counting the one-time build of the
         program for a new number of intruders): the first solve gets what is left of it as its
         time limit (SolverFailure past it); refinement stops early rather than overrun it.
@@ -333,7 +333,7 @@ class ControlSetDesigner:
         return run, starts
 
     def _alternate(self, run: "_Run", ego_initial, intruders, intr_sets, rounds: int, left, totals: dict) -> None:
-        """Up to `rounds` of MATH.md section 7 from `run`: directions of largest margin for its
+        """Up to `rounds` of docs/math.md section 7 from `run`: directions of largest margin for its
         tube, then a solve with them; stops at the refine tolerance, a solver failure or the
         deadline. Updates `run` (kept only where the objective did not drop) and `totals`."""
         s = self.settings

@@ -1,4 +1,4 @@
-"""Intruder prediction (MATH.md section 5): a track becomes a reachable tube.
+"""Intruder prediction (docs/math.md section 5): a track becomes a reachable tube.
 
 The initial set is E(mean, kappa^2 Sigma) with kappa^2 the chi-square quantile of the configured
 confidence in the track's dimension (6: position and velocity). Two prediction models:

@@ -1,6 +1,6 @@
 """Linear models as values: x' = A x + B u, with names and which states are positions.
 
-The hover model is MATH.md section 1: states x = (px, py, pz, vx, vy, vz, phi, theta, p, q) in
+The hover model is docs/math.md section 1: states x = (px, py, pz, vx, vy, vz, phi, theta, p, q) in
 ENU (m, m/s, rad, rad/s), inputs u = (dF, tau_x, tau_y) (N, N m, N m) with dF = F - m g. The
 constant-velocity model is the double integrator used to predict intruders: states
 (px, py, pz, vx, vy, vz), inputs the accelerations (m/s^2).
@@ -144,7 +144,7 @@ class Vehicle:
 
 
 def quadrotor_hover_model(mass: float, inertia, g: float = 9.81) -> LinearModel:
-    """The paper's 10-state hover linearisation (yaw held at zero), MATH.md section 1.
+    """The paper's 10-state hover linearisation (yaw held at zero), docs/math.md section 1.
 
     vx' = g theta, vy' = -g phi (R e3 ~ (theta, -phi, 1) for small ZYX angles), vz' = dF/m,
     phi' = p, theta' = q, p' = tau_x/Jxx, q' = tau_y/Jyy. `inertia` is (3, 3) or its diagonal (3,).

@@ -1,4 +1,4 @@
-"""The nonlinear check of a designed tube (MATH.md section 8, paper Figs. 2-3).
+"""The nonlinear check of a designed tube (docs/math.md section 8, paper Figs. 2-3).
 
 Trajectories of the full 12-state quadrotor (Eq. 8) start on the boundary of the ego's initial
 set and fly controls on the boundary of the designed sets U_k; at every sample time we measure how

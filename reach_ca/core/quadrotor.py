@@ -1,6 +1,6 @@
 """The nonlinear 12-state quadrotor of the paper's Eq. 8, as pure functions over values.
 
-Frames (MATH.md section 1): world ENU, z up, gravity -g e3. Position xi (m) and velocity v (m/s)
+Frames (docs/math.md section 1): world ENU, z up, gravity -g e3. Position xi (m) and velocity v (m/s)
 in the world frame; R (3, 3) rotates body to world; body rates Omega = (p, q, r) (rad/s).
 Inputs: total thrust F (N) along body z, body torques tau = (tau_x, tau_y, tau_z) (N m).
 

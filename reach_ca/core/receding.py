@@ -1,4 +1,4 @@
-"""The avoider's loop without ROS: estimates in, a checked control-set tube out (MATH.md section 9).
+"""The avoider's loop without ROS: estimates in, a checked control-set tube out (docs/math.md section 9).
 
 `RecedingHorizonAvoider` is what the `avoider` node (and the campaign's closed loop) calls. It
 keeps the latest ego estimate and tracks, and on every `plan(now)`:
@@ -10,7 +10,7 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
 5. designs the sets for the horizon starting at the ego's stamp, within `deadline`. With
    directions 'refine' it starts from the separating directions the previous plan's tube check
    found for that tube at the program's row times, shifted by the elapsed steps: the check's
-   search is the direction step of MATH.md section 7's alternation, so each update is one solve
+   search is the direction step of docs/math.md section 7's alternation, so each update is one solve
    and one search. After a design that could not meet its rows, or when the check does not sample
    every row time, the designer searches against the previous tube first instead;
 6. when the solver fails or overruns, flies the previous tube shifted by the elapsed steps while
@@ -58,7 +58,7 @@ class AvoiderSettings:
     reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
     previous design to start from (the first update uses the design settings' rounds): such an
     update starts from the directions its tube check found for the previous tube (step 5 of the
-    module docstring), so the alternation of MATH.md section 7 goes on across updates at one
+    module docstring), so the alternation of docs/math.md section 7 goes on across updates at one
     solve and one search each; a solve that then falls short of its rows gets one round anyway."""
 
     design: DesignSettings = field(default_factory=DesignSettings)

@@ -25,7 +25,7 @@ class Track:
 
     track_id: a stable name. stamp: time of validity (s). position (3,) m, velocity (3,) m/s, world
     frame. covariance: (6, 6) over (position, velocity), SI units; must be positive semidefinite
-    and not zero (a track without uncertainty is a configuration error, MATH.md section 5).
+    and not zero (a track without uncertainty is a configuration error, docs/math.md section 5).
     model: one of PREDICTION_MODELS. accel_sigma: for constant_velocity, the acceleration bound
     E(0, accel_sigma^2 I) (m/s^2). beta: for quadrotor, the control set is beta^2 Mbar.
     """

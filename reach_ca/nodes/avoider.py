@@ -1,6 +1,6 @@
 """The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
 
-A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (MATH.md section 9). All the
+A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (docs/math.md section 9). All the
 numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube check
 live there; this node converts messages (reach_ca.nodes.convert), validates them at the boundary,
 and publishes what the core planned.
@@ -21,7 +21,7 @@ the one waiting (the stale work is dropped and counted, never queued). The plann
 from the newest ego estimate and the newest message of every track. Because the planner is not an
 executor callback, this node also does not block other nodes that share its executor.
 
-Behaviour on bad, late or missing input (issue 4, items 1-3):
+Behaviour on bad, late or missing input (docs/faults.md):
 - every message is validated (OdometryValidator); a rejection is counted by reason, logged
   (throttled), never raised out of a callback; the last good state is kept until it is stale;
 - before the first valid ego odometry no control_set is published (diagnostics say why);

@@ -402,7 +402,7 @@ def odometry_to_ego(valid: ValidOdometry) -> EgoEstimate:
 
     p (m) and v (m/s) in the world frame; phi, theta the ZYX roll and pitch of the quaternion
     (rad); p_rate, q_rate = twist.angular.x, .y (rad/s, body). The hover model holds yaw at zero
-    (MATH.md section 1): phi, theta are world-axis tilts only when yaw ~ 0; `valid.euler_zyx[2]`
+    (docs/math.md section 1): phi, theta are world-axis tilts only when yaw ~ 0; `valid.euler_zyx[2]`
     gives the yaw for the caller to check.
 
     Covariance (10, 10): from the pose covariance, the position block, the roll/pitch block and

@@ -1,4 +1,4 @@
-"""The one `main` every node shares, in the Jazzy form of ros2/demos (STYLE.md)."""
+"""The one `main` every node shares, in the Jazzy form of the ros2/demos examples."""
 
 from __future__ import annotations
 
