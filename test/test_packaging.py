@@ -179,8 +179,8 @@ def test_entry_point_module_is_in_the_install_tree(prefix, colcon_build, node):
     """Every node module in the source tree is installed (find_packages found its package)."""
     _, _, src = colcon_build
     module = f'reach_ca.nodes.{node}'
-    if not (src / 'reach_ca' / 'nodes' / f'{node}.py').is_file():
-        pytest.skip(f'{module} is not written yet')
+    # a shipped node's module missing from the source tree is a failure, not a reason to skip
+    assert (src / 'reach_ca' / 'nodes' / f'{node}.py').is_file(), f'{module} is missing from the source tree'
     site = sorted(prefix.glob('lib/python3*/site-packages'))
     assert site, f'no site-packages under {prefix / "lib"}'
     probe = ('import importlib.util\n'
