@@ -139,6 +139,56 @@ def test_bad_parameter_is_refused_with_reason_and_node_keeps_running(inprocess_l
     assert loop.avoider.last_plan.level == "OK"
 
 
+def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inprocess_loop, scenario_path):
+    """`deadline` and `verify_samples` are set (through the node's parameter callbacks, so
+    AvoiderNode._apply swaps the core's settings) while the planner thread is inside a design.
+    Expected: that plan finishes on the settings it started with, its design and its tube check
+    both saw them, and the next plan uses the new values (docs/math.md section 9)."""
+    from reach_ca.core import receding
+
+    loop = inprocess_loop(scenario_path("head_on"))
+    loop.step()
+    avoider = loop.avoider
+    old = avoider.core.settings
+    new_deadline = old.deadline + 4.0                     # the harness's deadline is its own
+    assert old.verify_samples == 2
+    given: list[dict] = []
+    real_design, real_verify = avoider.core.designer.design, receding.verify_separation
+
+    def design(*args, deadline, **kwargs):
+        given.append({"deadline": deadline})
+        if len(given) == 1:
+            results = avoider.set_parameters([Parameter("deadline", value=new_deadline), Parameter("verify_samples", value=4)])
+            assert all(r.successful for r in results), [r.reason for r in results]
+            assert avoider.core.settings is not old        # swapped while this design runs
+        return real_design(*args, deadline=deadline, **kwargs)
+
+    def verify(ego_tube, intruders, separation, samples, **kwargs):
+        given[-1]["verify_samples"] = samples
+        return real_verify(ego_tube, intruders, separation, samples, **kwargs)
+
+    avoider.core.designer.design = design
+    receding.verify_separation = verify
+    try:
+        for _ in range(10):                               # odometry comes every other command period
+            loop.step()
+            if len(given) == 1:
+                break
+        during = avoider.last_plan
+        for _ in range(10):
+            loop.step()
+            if avoider.last_plan is not during:
+                break
+        after = avoider.last_plan
+    finally:
+        avoider.core.designer.design = real_design
+        receding.verify_separation = real_verify
+    assert during.source == after.source == "designed", (during.message, after.message)
+    assert during.settings is old and given[0] == {"deadline": old.deadline, "verify_samples": 2}, given
+    assert (after.settings.deadline, after.settings.verify_samples) == (new_deadline, 4)
+    assert given[1] == {"deadline": new_deadline, "verify_samples": 4}, given
+
+
 def test_conflicting_parameter_and_scenario_refused_at_start(ros_domain, scenario_path):
     import rclpy
     from rclpy.context import Context
