@@ -1,6 +1,6 @@
 """The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
 
-A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (MATH.md section 9). All the
+A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (docs/math.md section 9). All the
 numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube check
 live there; this node converts messages (reach_ca.nodes.convert), validates them at the boundary,
 and publishes what the core planned.
@@ -27,7 +27,7 @@ the one waiting (the stale work is dropped and counted, never queued). The plann
 from the newest ego estimate and the newest message of every track. Because the planner is not an
 executor callback, this node also does not block other nodes that share its executor.
 
-Behaviour on bad, late or missing input (issue 4, items 1-3):
+Behaviour on bad, late or missing input (docs/faults.md):
 - every message is validated (OdometryValidator); a rejection is counted by reason, logged
   (throttled), never raised out of a callback; the last good state is kept until it is stale;
 - before the first valid ego odometry no control_set is published (diagnostics say why);
@@ -229,6 +229,9 @@ class AvoiderNode(Node):
         # The start-up model error stays in the separation (the design parameters are read-only).
         cfg = replace(cfg, settings=replace(cfg.settings, design=self.core.settings.design))
         self.config = cfg
+        # One reference assignment of a frozen AvoiderSettings: the planner thread may be inside
+        # core.plan, which reads `settings` once at its start, so that plan finishes on the old
+        # snapshot and the change takes effect at the next plan (docs/math.md section 9).
         self.core.settings = cfg.settings
         for v, given in ((self._ego_validator, cfg.validator),
                          (self._track_validator, _without_attitude_bounds(cfg.validator))):
