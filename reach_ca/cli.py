@@ -45,8 +45,7 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("params", "reach_ca.paramdoc"),    # the node parameter tables of docs/ros.md
 )
 
-INPUT_UNITS = {"dF": "N", "tau_x": "N m", "tau_y": "N m", "tau_z": "N m", "dT": "N", "phi_c": "rad",
-               "theta_c": "rad", "ax_c": "m/s^2", "ay_c": "m/s^2", "az_c": "m/s^2"}
+from .core.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402
 
 
 # --------------------------------------------------------------------------- running a design

@@ -24,6 +24,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the '3d' projection)
+
+from .core.levels import UNIT_OF_INPUT
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from .core.ellipsoid import EllipsoidSum
@@ -183,7 +185,7 @@ def plot_tubes(ax, report, which: str = "after", nonlinear: bool | None = None, 
         for p in nl.positions:
             _draw_path(ax, nl.times, p[:, :2], NONLINEAR_COLOR, lw=0.7, alpha=0.8)
         handles.append(Line2D([], [], color=NONLINEAR_COLOR, lw=0.7,
-                              label=f"nonlinear flights ({nl.positions.shape[0]}, Eq. 8)"))
+                              label=f"nonlinear flights ({nl.positions.shape[0]}, with the flight controller)"))
 
     if highlight_worst:
         handles += _draw_worst(ax, report, which, ego)
@@ -304,7 +306,7 @@ def plot_controls(ax, report):
     ax.step(edges, step(ctl.alpha), where="post", color="k", lw=2.2, zorder=4,
             label="alpha_k (U_k size / Ubar size)")
     names = report.scenario.model.input_names
-    units = ("N", "N m", "N m")
+    units = tuple(UNIT_OF_INPUT.get(n, "") for n in names)
     norm = (ctl.centers - ubar.center) / semi
     for i in range(ctl.m):
         unit = f" {units[i]}" if ctl.m == 3 else ""

@@ -3,7 +3,7 @@ measurement integrate. Nothing of the linear models is used here.
 
 State (..., 19) = the rigid body of `quadrotor` (18: xi, v, R row-major, Omega) plus the actual
 thrust T (N), which follows the commanded thrust with the motor lag `thrust_tau`. Forces: thrust
-along body z, gravity, and linear drag against the air, -m D (v - wind) (docs/math.md section 10).
+along body z, gravity, and linear drag against the air, -m D (v - wind) (docs/math.md section 11).
 Every function broadcasts over leading batch axes, so many vehicles fly in one call.
 
 Commands are at the vehicle's `input_level`:

@@ -3,7 +3,7 @@
 A flight stack takes setpoints at one of three levels (docs/levels.md maps each to PX4, MAVROS and
 Crazyswarm2); the method (support functions, the program, verification) is the same for any linear
 model, so a level is only data: a `LinearModel`, the frame it is written in, and how an estimate
-becomes its state. docs/math.md section 10 derives them.
+becomes its state. docs/math.md section 11 derives them.
 
 - ``torque``: the paper's hover model (docs/math.md section 1), unchanged. States
   (px, py, pz, vx, vy, vz, phi, theta, p, q), inputs (dF N from hover thrust, tau_x, tau_y N m).
@@ -37,7 +37,7 @@ from .models import HOVER_INPUTS, HOVER_STATES, LinearModel, Vehicle, quadrotor_
 
 __all__ = [
     "LEVELS", "Trim", "level_model", "trim", "control_bound", "heading_rotation", "level_state",
-    "input_units", "bias_index", "rotate_track", "tilt_of", "envelope_problem",
+    "input_units", "UNIT_OF_INPUT", "bias_index", "rotate_track", "tilt_of", "envelope_problem",
 ]
 
 LEVELS = ("torque", "attitude", "acceleration")
@@ -48,6 +48,11 @@ _UNITS = {
     "attitude": ("N (dT from hover thrust)", "rad", "rad"),
     "acceleration": ("m/s^2", "m/s^2", "m/s^2"),
 }
+
+
+# The unit of every input name of every level (tables, figures, JSON).
+UNIT_OF_INPUT = {"dF": "N", "tau_x": "N m", "tau_y": "N m", "dT": "N", "phi_c": "rad", "theta_c": "rad",
+                 "ax_c": "m/s^2", "ay_c": "m/s^2", "az_c": "m/s^2"}
 
 
 def input_units(level: str) -> tuple[str, ...]:

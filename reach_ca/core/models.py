@@ -135,7 +135,7 @@ def _triple(value, name: str, allow_zero: bool = False) -> tuple:
 @dataclass(frozen=True)
 class InnerLoop:
     """How the flight controller's attitude loop responds, as the attitude and acceleration
-    levels' linear models see it (docs/math.md section 10).
+    levels' linear models see it (docs/math.md section 11).
 
     order: 1 (phi' = (k phi_c - phi) / tau) or 2 (phi'' = omega_n^2 (k phi_c - phi) -
     2 zeta omega_n phi'). tau (s), gain k (-), omega_n (rad/s), zeta (-): (roll, pitch) pairs.

@@ -1,4 +1,4 @@
-"""Where the linear model holds: the model error, measured, never assumed (docs/math.md section 10).
+"""Where the linear model holds: the model error, measured, never assumed (docs/math.md section 11).
 
 The model error e of a configuration (vehicle, input level, bound Ubar, dt, horizon) is the largest
 distance by which the nonlinear vehicle (`airframe`, with its flight controller) leaves the linear
