@@ -15,6 +15,14 @@ from reach_ca.core.closed_loop import FlightSettings, fly
 R = cm.RANGES
 
 
+@pytest.fixture(autouse=True)
+def paper_base(monkeypatch):
+    """These tests check the paper's distribution (its base, config/scenarios/head_on.yaml);
+    test_campaign_realistic.py checks the realistic one, the default base."""
+    monkeypatch.setattr(cm.sampling, "DEFAULT_BASE", "head_on.yaml")
+    monkeypatch.setattr(cm.sampling, "_DISTRIBUTIONS", {})
+
+
 # ------------------------------------------------------------------------ the sampler
 
 @settings(max_examples=200, deadline=None)

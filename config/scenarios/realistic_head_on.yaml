@@ -41,3 +41,15 @@ simulation: {duration: 25.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.
 # The linear model must hold: measured under the full bound at hover, 5 and 8 m/s; up to 1 m it
 # is added to the separation.
 validity: {tolerance: 1.0, speeds: [0.0, 5.0, 8.0], samples: 16}
+# As a campaign's base (`reach-ca campaign`, the default base): the encounter distribution for
+# small drones at real speeds (docs/campaign.md). Every other key of this file stays as it is.
+campaign:
+  ego_speed: [3.0, 8.0]          # m/s
+  speed: [2.0, 10.0]             # m/s, each intruder along its 3-D course
+  cpa_time: [5.0, 8.0]           # s: the nominal closest time, at or beyond the first plan's horizon
+  vertical_climb: [10.0, 30.0]   # deg, |gamma| of the climbing and descending intruders
+  overtaking_speed_difference: 2.0   # m/s
+  position_noise: [0.05, 0.3]    # m, one sigma of the ego estimate and of the tracks
+  velocity_noise: [0.02, 0.15]   # m/s
+  accel_sigma: 0.3               # m/s^2, the prediction bound of every intruder
+  altitude: 20.0                 # m, where the ego starts

@@ -10,9 +10,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..core.nonlinear_check import MAX_PHYSICS_DT
 from .sampling import (
-    EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, place_intruders, sample_encounter,
-    scenario_for
+    EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
+    scenario_for, scenario_level
 )
 from .settings import CampaignSettings
 
@@ -112,8 +113,11 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
 
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
     sep = float(base_data["separation"])
-    duration = settings.cpa_max + settings.tail
+    duration = cpa_range(settings)[1] + settings.tail
     dt = settings.physics_dt
+    level = scenario_level(base_data, base_dir)
+    if level != "torque":
+        dt = min(dt, MAX_PHYSICS_DT)   # the flight controller's loop needs its rate
 
     # Nominal: the ego's path does not depend on the intruders (nothing reads them without the
     # avoider), so fly it once and place the intruders against it.

@@ -46,6 +46,89 @@ RANGES = {
 MAX_REDRAWS = 200
 
 
+#: The realistic distribution's ranges (a base scenario's `campaign:` section may change any of
+#: them): small drones at real speeds, tracks as a cooperative broadcast or a good onboard tracker
+#: gives them, climbs a multirotor flies.
+REALISTIC_RANGES = {
+    **RANGES,
+    "ego_speed": (3.0, 8.0),
+    "speed": (2.0, 10.0),
+    "vertical_climb": (10.0, 30.0),
+    "overtaking_speed_difference": 2.0,
+    "position_noise": (0.05, 0.3),
+    "velocity_noise": (0.02, 0.15),
+}
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """What the sampler draws from, besides the classes and their mix (the package docstring).
+
+    ranges: as RANGES. cpa: (min, max) s of the nominal closest time, or None for the campaign
+    settings' (--cpa-min, --cpa-max). accel_sigma (m/s^2): the intruders' prediction bound.
+    attitude_sigma (rad) and rate_sigma (rad/s): the ego estimate's, beside the drawn position and
+    velocity noise. goal_time (s): the ego's goal lies this far ahead at its speed. altitude (m)
+    of the ego's start. cruise: the MPC flies toward the goal at the drawn ego speed (else it
+    regulates to the goal, the paper's setting)."""
+
+    name: str
+    ranges: dict
+    cpa: tuple | None = None
+    accel_sigma: float = 0.01
+    attitude_sigma: float = 1.0e-4
+    rate_sigma: float = 2.0e-5
+    goal_time: float = 10.0
+    altitude: float = 0.0
+    cruise: bool = False
+
+
+PAPER = Distribution("paper", RANGES)
+
+
+def distribution_of(base: dict) -> Distribution:
+    """The paper's distribution for a base without a `campaign:` section, else the realistic one
+    with that section's values (keys: those of REALISTIC_RANGES as [low, high] or a number, and
+    cpa_time, accel_sigma, attitude_sigma, rate_sigma, goal_time, altitude)."""
+    from ..core.errors import InvalidInput
+
+    sec = base.get("campaign")
+    if not sec:
+        return PAPER
+    if not isinstance(sec, dict):
+        raise InvalidInput(f"base scenario campaign: expected a mapping, got {sec!r}")
+    ranges = dict(REALISTIC_RANGES)
+    fields = {"cpa_time": "cpa", "accel_sigma": "accel_sigma", "attitude_sigma": "attitude_sigma",
+              "rate_sigma": "rate_sigma", "goal_time": "goal_time", "altitude": "altitude"}
+    extra = {}
+    for key, value in sec.items():
+        if key in fields:
+            extra[fields[key]] = tuple(float(v) for v in value) if key == "cpa_time" else float(value)
+        elif key in ranges:
+            ranges[key] = tuple(float(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
+        else:
+            raise InvalidInput(f"base scenario campaign: unknown key {key!r} (expected some of "
+                               f"{sorted(set(ranges) | set(fields))})")
+    return Distribution("realistic", ranges, cruise=True, **{"cpa": (5.0, 8.0), "accel_sigma": 0.3,
+                                                              "attitude_sigma": 0.0175, "rate_sigma": 0.02,
+                                                              **extra})
+
+
+_DISTRIBUTIONS: dict = {}
+
+
+def distribution_for(settings: CampaignSettings) -> Distribution:
+    """The distribution of the campaign's base scenario (read once per base)."""
+    if settings.base not in _DISTRIBUTIONS:
+        _DISTRIBUTIONS[settings.base] = distribution_of(_base_dict(settings.base)[0])
+    return _DISTRIBUTIONS[settings.base]
+
+
+def cpa_range(settings: CampaignSettings) -> tuple:
+    """(min, max) s of the nominal closest time: the distribution's, or the settings'."""
+    d = distribution_for(settings)
+    return d.cpa if d.cpa is not None else (settings.cpa_min, settings.cpa_max)
+
+
 @dataclass(frozen=True)
 class IntruderSpec:
     """One intruder's draw: kind (KINDS), course (deg, chi: its course minus the ego's, in
@@ -80,38 +163,38 @@ def _wrap(deg: float) -> float:
 
 
 def _draw_intruder(rng: np.random.Generator, ego_speed: float, separation: float,
-                   settings: CampaignSettings, path: "_EgoPath") -> IntruderSpec:
+                   settings: CampaignSettings, path: "_EgoPath", ranges: dict = RANGES) -> IntruderSpec:
     """One intruder: its class, then its parameters, redrawn within the class until it starts
     at least start_range_separations from the ego on `path` (at most MAX_REDRAWS times; then the
     class is drawn again)."""
     while True:
         kind = KINDS[int(rng.choice(len(KINDS), p=KIND_PROBS))]
         for _ in range(MAX_REDRAWS):
-            spec = _draw_in_class(rng, kind, ego_speed, separation, settings)
-            if path.start_distance(spec) >= RANGES["start_range_separations"] * separation:
+            spec = _draw_in_class(rng, kind, ego_speed, separation, settings, ranges)
+            if path.start_distance(spec) >= ranges["start_range_separations"] * separation:
                 return spec
 
 
 def _draw_in_class(rng: np.random.Generator, kind: str, ego_speed: float, separation: float,
-                   settings: CampaignSettings) -> IntruderSpec:
+                   settings: CampaignSettings, ranges: dict = RANGES) -> IntruderSpec:
     side = 1.0 if rng.uniform() < 0.5 else -1.0
     climb = 0.0
-    speed = float(rng.uniform(*RANGES["speed"]))
+    speed = float(rng.uniform(*ranges["speed"]))
     if kind == "head_on":
-        course = side * rng.uniform(*RANGES["head_on_course"])
+        course = side * rng.uniform(*ranges["head_on_course"])
     elif kind == "crossing":
-        course = side * rng.uniform(*RANGES["crossing_course"])
+        course = side * rng.uniform(*ranges["crossing_course"])
     elif kind == "overtaking":
-        course = side * rng.uniform(*RANGES["overtaking_course"])
-        while abs(speed - ego_speed) < RANGES["overtaking_speed_difference"]:
-            speed = float(rng.uniform(*RANGES["speed"]))
+        course = side * rng.uniform(*ranges["overtaking_course"])
+        while abs(speed - ego_speed) < ranges["overtaking_speed_difference"]:
+            speed = float(rng.uniform(*ranges["speed"]))
     else:
-        course = rng.uniform(*RANGES["vertical_course"])
-        climb = side * rng.uniform(*RANGES["vertical_climb"])
+        course = rng.uniform(*ranges["vertical_course"])
+        climb = side * rng.uniform(*ranges["vertical_climb"])
     return IntruderSpec(kind, _wrap(float(course)), float(climb), speed,
-                        float(rng.uniform(settings.cpa_min, settings.cpa_max)),
-                        float(rng.uniform(*RANGES["miss_fraction"]) * separation),
-                        float(rng.uniform(*RANGES["miss_angle"])))
+                        float(rng.uniform(*cpa_range(settings))),
+                        float(rng.uniform(*ranges["miss_fraction"]) * separation),
+                        float(rng.uniform(*ranges["miss_angle"])))
 
 
 class _EgoPath:
@@ -148,13 +231,14 @@ def sample_encounter(seed: int, index: int, separation: float = 1.0,
     the number of intruders and the noise are drawn first and do not depend on `ego_path`
     ((times, positions) of the ego's nominal flight; None: a straight path at the drawn speed),
     against which the start-range rule is applied to the intruders drawn next."""
+    ranges = distribution_for(settings).ranges
     rng = np.random.default_rng([int(seed), int(index)])
-    ego_speed = float(rng.uniform(*RANGES["ego_speed"]))
+    ego_speed = float(rng.uniform(*ranges["ego_speed"]))
     j = 1 + int(rng.choice(MAX_INTRUDERS, p=COUNT_PROBS))
-    pos = float(rng.uniform(*RANGES["position_noise"]))
-    vel = float(rng.uniform(*RANGES["velocity_noise"]))
-    path = _EgoPath.straight(ego_speed, settings.cpa_max + 1.0) if ego_path is None else _EgoPath(*ego_path)
-    intruders = [_draw_intruder(rng, ego_speed, separation, settings, path) for _ in range(j)]
+    pos = float(rng.uniform(*ranges["position_noise"]))
+    vel = float(rng.uniform(*ranges["velocity_noise"]))
+    path = _EgoPath.straight(ego_speed, cpa_range(settings)[1] + 1.0) if ego_path is None else _EgoPath(*ego_path)
+    intruders = [_draw_intruder(rng, ego_speed, separation, settings, path, ranges) for _ in range(j)]
     flight_seed = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
     return EncounterSpec(int(index), int(seed), flight_seed, ego_speed, pos, vel, tuple(intruders))
 
@@ -200,10 +284,13 @@ def _placeholders(count: int) -> list[dict]:
              "velocity": [0.0, 0.0, 0.0]} for k in range(count)]
 
 
+DEFAULT_BASE = "realistic_head_on.yaml"
+
+
 def _default_base() -> Path:
     root = Path(__file__).resolve().parents[2]                        # reach_ca/campaign/ -> the checkout
-    candidates = [root / "config" / "scenarios" / "head_on.yaml",
-                  Path(sys.prefix) / "share" / "reach_ca" / "config" / "scenarios" / "head_on.yaml"]
+    candidates = [root / "config" / "scenarios" / DEFAULT_BASE,
+                  Path(sys.prefix) / "share" / "reach_ca" / "config" / "scenarios" / DEFAULT_BASE]
     for c in candidates:
         if c.exists():
             return c
@@ -224,22 +311,42 @@ def _base_dict(path: str) -> tuple[dict, Path]:
     return data, p.parent
 
 
+def scenario_level(base: dict, base_dir: Path) -> str:
+    """The input level of the base scenario's vehicle (its own key, else its vehicle file's)."""
+    import yaml
+
+    if "input_level" in base:
+        return str(base["input_level"])
+    vehicle = base.get("vehicle")
+    if vehicle is None and "vehicle_file" in base:
+        path = Path(base["vehicle_file"])
+        with open(path if path.is_absolute() else base_dir / path, encoding="utf-8") as fh:
+            vehicle = yaml.safe_load(fh)
+    return str((vehicle or {}).get("input_level", "torque"))
+
+
 def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_dir: Path,
                  duration: float, settings: CampaignSettings):
     """The Scenario of an encounter: the base scenario with the drawn ego, noise and intruders."""
     from ..core.scenario import scenario_from_dict
-    d = dict(base)
+    dist = distribution_of(base)
+    d = {k: v for k, v in base.items() if k != "campaign"}
     sig_ego = dict(base.get("ego", {}).get("sigma", {}))
     sig_ego.update(position=spec.position_noise, velocity=spec.velocity_noise)
-    sig_ego.setdefault("attitude", 1.0e-4)
-    sig_ego.setdefault("rate", 2.0e-5)
+    sig_ego.setdefault("attitude", dist.attitude_sigma)
+    sig_ego.setdefault("rate", dist.rate_sigma)
     d["name"] = f"campaign_{spec.seed}_{spec.index}"
     d["description"] = ""
-    d["ego"] = {"position": [0.0, 0.0, 0.0], "velocity": [spec.ego_speed, 0.0, 0.0], "sigma": sig_ego,
-                "goal": [10.0 * spec.ego_speed, 0.0, 0.0]}
-    d["intruders"] = [{"id": it["id"], "position": list(it["position"]), "velocity": list(it["velocity"]),
+    up = np.array([0.0, 0.0, dist.altitude])
+    d["ego"] = {"position": up.tolist(), "velocity": [spec.ego_speed, 0.0, 0.0], "sigma": sig_ego,
+                "goal": [dist.goal_time * spec.ego_speed, 0.0, dist.altitude]}
+    if dist.cruise:
+        d["ego"]["cruise_speed"] = spec.ego_speed
+    # Placed against the ego's nominal path, which starts at the altitude already.
+    d["intruders"] = [{"id": it["id"], "position": list(it["position"]),
+                       "velocity": list(it["velocity"]),
                        "sigma": {"position": spec.position_noise, "velocity": spec.velocity_noise},
-                       "model": "constant_velocity", "accel_sigma": 0.01} for it in intruders]
+                       "model": "constant_velocity", "accel_sigma": dist.accel_sigma} for it in intruders]
     design = dict(base.get("design", {}) or {})
     design["refine_iterations"] = int(settings.refine_iterations)
     d["design"] = design

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .models import Vehicle
-from .quadrotor import STATE_DIM, _orthonormalise, rotation_from_euler_zyx
+from .quadrotor import STATE_DIM, _orthonormalise
 
 __all__ = ["AIRFRAME_DIM", "initial_state", "attitude_setpoint", "controller_inputs", "step", "thrust_acceleration"]
 
@@ -58,13 +58,33 @@ def _rotation_with_z(z: np.ndarray, yaw) -> np.ndarray:
     return np.stack([x, y, z], -1)
 
 
+def _euler_zyx(roll, pitch, yaw) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) Rx(roll) (..., 3, 3) on validated numbers (quadrotor's checked form costs
+    more than the controller step it serves)."""
+    cf, sf, ct, st, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    r = np.empty(np.shape(cf) + (3, 3))
+    r[..., 0, 0], r[..., 0, 1], r[..., 0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+    r[..., 1, 0], r[..., 1, 1], r[..., 1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+    r[..., 2, 0], r[..., 2, 1], r[..., 2, 2] = -st, ct * sf, ct * cf
+    return r
+
+
+def _reorthonormalise(x: np.ndarray) -> np.ndarray:
+    """R moved back onto SO(3) by one step of the polar iteration R <- (3 R - R R' R) / 2, which
+    converges quadratically from the tiny drift of one RK4 step (far cheaper than an SVD)."""
+    rot = x[..., 6:15].reshape(x.shape[:-1] + (3, 3))
+    rot = 1.5 * rot - 0.5 * rot @ np.swapaxes(rot, -1, -2) @ rot
+    x[..., 6:15] = rot.reshape(x.shape[:-1] + (9,))
+    return x
+
+
 def attitude_setpoint(vehicle: Vehicle, command, yaw_hold) -> tuple[np.ndarray, np.ndarray]:
     """(commanded thrust (...) N, R_sp (..., 3, 3)) for an attitude or acceleration command."""
     u = np.asarray(command, dtype=float)
     fc = vehicle.controller
     if vehicle.input_level == "attitude":
         thrust = vehicle.hover_thrust + u[..., 0]
-        return thrust, rotation_from_euler_zyx(u[..., 1], u[..., 2], np.broadcast_to(yaw_hold, u.shape[:-1]))
+        return thrust, _euler_zyx(u[..., 1], u[..., 2], np.broadcast_to(yaw_hold, u.shape[:-1]))
     f = u + np.array([0.0, 0.0, vehicle.g])
     # Limit the tilt as a position controller does: keep the vertical part, shorten the horizontal.
     f[..., 2] = np.maximum(f[..., 2], 1e-3 * vehicle.g)
@@ -145,7 +165,10 @@ def step(vehicle: Vehicle, state, command, dt: float, yaw_hold=0.0, wind=(0.0, 0
         k3 = _derivative(x + 0.5 * h * k2, *args)
         k4 = _derivative(x + h * k3, *args)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        x[..., :STATE_DIM] = _orthonormalise(x[..., :STATE_DIM])
+        if lag == 0.0 and vehicle.input_level == "torque":
+            x[..., :STATE_DIM] = _orthonormalise(x[..., :STATE_DIM])    # the paper's vehicle, as before
+        else:
+            x = _reorthonormalise(x)
     return x
 
 

@@ -19,6 +19,8 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
            constraint_phases, penalty}
   simulation: {duration, rate, position_noise, velocity_noise, seed, wind}   (sim node and closed loop)
   validity: {tolerance, speeds, samples, wind, inflate, sigmas}   the model-error guard (core.validity)
+  campaign: {...}                the encounter distribution when this file is a campaign's base
+                                 (reach_ca.campaign.sampling.distribution_of; ignored here)
 
 Sigmas are one-standard-deviation values of a diagonal covariance; the initial set is the
 confidence ellipsoid E(mean, kappa^2 Sigma).
@@ -165,7 +167,8 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     if not isinstance(data, dict):
         raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
     known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
-             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level"}
+             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
+             "campaign"}
     unknown = set(data) - known
     if unknown:
         raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
