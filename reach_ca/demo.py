@@ -62,7 +62,7 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     from reach_ca.core.closed_loop import avoider_for
     from reach_ca.core.ellipsoid import Ellipsoid
     from reach_ca.core.intruder import predict
-    from reach_ca.core.levels import rotate_track
+    from reach_ca.core.levels import world_tube
     from reach_ca.core.reach import ReachTube
     from reach_ca.nodes.convert import (LEVEL_JOINTS, OdometryValidator, joint_trajectory_to_tube, odometry_to_ego,
                                         odometry_to_track)
@@ -101,12 +101,13 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
 
         ego = odometry_to_ego(check(record.odom[ns]))
         x, cov, psi = frames.operating_point(ego)
-        ego_tube = ReachTube(frames.model, Ellipsoid(x, frames._kappa2 * cov), tube, s.nodes)
+        # Drawn over the flown world paths: the design frame's tube rotated back into the world.
+        ego_tube = world_tube(ReachTube(frames.model, Ellipsoid(x, frames._kappa2 * cov), tube, s.nodes), psi)
         intruders = []
         for tid, odom in sorted(record.tracks[ns].items()):
             t = known.get(tid)
             track = odometry_to_track(check(odom), *(() if t is None else (t.model, t.accel_sigma, t.beta)))
-            intruders.append(predict(rotate_track(track, psi), start, s.dt, s.steps, frames.prediction))
+            intruders.append(predict(track, start, s.dt, s.steps, frames.prediction))
         out.append((start - record.start_time, ego_tube, intruders))
     return out
 

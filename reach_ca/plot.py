@@ -371,7 +371,10 @@ def design_figure(report, path) -> Path:
             handles.append(h)
     top.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8.5,
                frameon=False)
-    fig.suptitle(_design_title(report), fontsize=12, color=SAFE_COLOR if report.after.safe else UNSAFE_COLOR)
+    title = _design_title(report)
+    if s.yaw != 0.0:
+        title += f"\npositions in the ego's heading frame (x along its yaw of {np.degrees(s.yaw):.0f} deg), where it designs"
+    fig.suptitle(title, fontsize=12, color=SAFE_COLOR if report.status == "safe" else UNSAFE_COLOR)
     return _save(fig, path)
 
 

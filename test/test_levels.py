@@ -281,3 +281,18 @@ def test_torque_level_is_the_papers_model_and_its_airframe_the_open_loop_rigid_b
     stepped = airframe.step(v, x, u, 0.01, substeps=2)
     reference = integrate(x[:18], v.hover_thrust + u[0], np.array([u[1], u[2], 0.0]), 0.01, v, substeps=2)
     np.testing.assert_allclose(stepped[:18], reference, rtol=0, atol=1e-15)
+
+
+def test_a_design_frame_tube_seen_in_the_world_is_the_same_set_rotated():
+    from reach_ca.core.levels import world_tube
+
+    model, initial, controls = level_case("attitude")
+    tube = ReachTube(model, initial, controls)
+    psi = 1.1
+    seen = world_tube(tube, psi)
+    ls = unit(np.random.default_rng(5), 8, 3)
+    rot = heading_rotation(psi)
+    for t in (0.3, 1.7):
+        np.testing.assert_allclose(seen.support(ls @ seen.model.C, t), tube.support((ls @ rot) @ model.C, t),
+                                   rtol=1e-10, atol=1e-10)
+    assert world_tube(tube, 0.0) is tube

@@ -37,7 +37,7 @@ from .models import HOVER_INPUTS, HOVER_STATES, LinearModel, Vehicle, quadrotor_
 
 __all__ = [
     "LEVELS", "Trim", "level_model", "trim", "control_bound", "heading_rotation", "level_state",
-    "input_units", "UNIT_OF_INPUT", "bias_index", "rotate_track", "tilt_of", "envelope_problem",
+    "input_units", "UNIT_OF_INPUT", "bias_index", "world_tube", "rotate_track", "tilt_of", "envelope_problem",
 ]
 
 LEVELS = ("torque", "attitude", "acceleration")
@@ -293,3 +293,24 @@ def rotate_track(track, psi: float):
     t = np.kron(np.eye(2), rot)
     return replace(track, position=rot @ track.position, velocity=rot @ track.velocity,
                    covariance=t @ track.covariance @ t.T)
+
+
+def world_tube(tube, psi: float):
+    """The ReachTube `tube` of the design frame of yaw psi (rad) seen in the world: the similarity
+    x_w = T x_H, T = blockdiag(Rz(psi), Rz(psi), I) on (p, v, the rest), applied to the model, the
+    initial set and nothing else (the inputs are frame-free), so every support function and set
+    of the result is the original's rotated. psi = 0 returns the tube itself."""
+    if psi == 0.0:
+        return tube
+    from .ellipsoid import Ellipsoid
+    from .models import LinearModel
+    from .reach import ReachTube
+
+    m = tube.model
+    t = np.eye(m.n)
+    rot = heading_rotation(psi)
+    t[0:3, 0:3] = rot
+    t[3:6, 3:6] = rot
+    model = LinearModel(t @ m.A @ t.T, t @ m.B, m.state_names, m.input_names, m.position, m.name)
+    initial = Ellipsoid(t @ tube.initial.center, t @ tube.initial.shape @ t.T)
+    return ReachTube(model, initial, tube.controls, tube.nodes)
