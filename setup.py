@@ -30,6 +30,11 @@ setup(
     extras_require={
         'test': ['pytest', 'hypothesis'],
         'bench': ['ellipsoidal-toolbox'],
+        # The encounter campaign's engine and progress bar (docs/campaign.md). An extra, not
+        # install_requires: package.xml does not declare them (every install_requires needs its
+        # rosdep key there) and the campaign is an optional command; without them only
+        # `reach-ca campaign --workers 0` runs, and the rest says how to install them.
+        'campaign': ['dask[distributed]', 'tqdm'],
     },
     tests_require=['pytest'],
     zip_safe=True,

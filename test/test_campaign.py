@@ -172,9 +172,10 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     # Cheaper than the real settings (2 Hz plans, short tails) so the test stays quick; the
     # code path is the same.
     s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8)
-    rows, summary = cm.campaign(4, 11, 1, tmp_path, s, progress=True)
-    assert "4/4" in capsys.readouterr().err
-    assert {p.name for p in tmp_path.iterdir()} == {"encounters.csv", "summary.json", "summary.png"}
+    rows, summary = cm.campaign(4, 11, 0, tmp_path, s, progress=True)       # serial, in this process
+    assert "4/4" in capsys.readouterr().err                                  # not a terminal: progress lines
+    assert {p.name for p in tmp_path.iterdir()} == {"campaign.json", "encounters.csv", "summary.json",
+                                                    "summary.png", ".lock"}
     with open(tmp_path / "encounters.csv") as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == 4 and list(table[0]) == cm.CSV_COLUMNS
@@ -198,15 +199,24 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance"):
         assert again[key] == js[key]
     # An extension of the same seed (--first) merges with it into the same prefix.
-    rows2, _ = cm.campaign(1, 11, 1, tmp_path / "ext", s, progress=False, first=4)
+    rows2, _ = cm.campaign(1, 11, 0, tmp_path / "ext", s, progress=False, first=4)
     assert [r["index"] for r in rows2] == [4]
     merged = cm.resummarise([tmp_path / "encounters.csv", tmp_path / "ext" / "encounters.csv"],
                             tmp_path / "merged", s, 1)
     assert merged["flown"] == 5
     with open(tmp_path / "merged" / "encounters.csv") as fh:
         assert [int(r["index"]) for r in csv.DictReader(fh)] == [0, 1, 2, 3, 4]
-    with pytest.raises(Exception, match="more than once"):
-        cm.resummarise([tmp_path / "encounters.csv"] * 2, tmp_path / "dup", s, 1)
+    # The same rows twice count once; the same encounter with another outcome is an error.
+    dup = cm.resummarise([tmp_path / "encounters.csv"] * 2, tmp_path / "dup", s, 1)
+    assert dup["flown"] == 4 and dup["duplicates_dropped"] == 4
+    text = (tmp_path / "encounters.csv").read_text().splitlines()
+    cells = next(csv.reader([text[1]]))
+    cells[cm.CSV_COLUMNS.index("mitigated_min_distance")] = "9.5"
+    with open(tmp_path / "changed.csv", "w", newline="") as fh:
+        fh.write(text[0] + "\n")
+        csv.writer(fh, lineterminator="\n").writerow(cells)
+    with pytest.raises(Exception, match="different results"):
+        cm.resummarise([tmp_path / "encounters.csv", tmp_path / "changed.csv"], tmp_path / "dup2", s, 1)
 
 
 def test_replay_prints_every_plan():

@@ -1,16 +1,25 @@
 """Monte Carlo encounter campaign: random encounters, each flown nominal and mitigated (no ROS).
 
-    reach-ca campaign [--encounters N] [--seed S] [--first I] [--workers W] [--out DIR] [--time-limit SEC]
-                      [--rate HZ] [--refine-iterations R] [--verify-samples S] [--deadline SEC]
-                      [--cpa-min SEC] [--cpa-max SEC] [--base SCENARIO] [--quiet]
+    reach-ca campaign [--encounters N] [--seed S] [--first I] [--workers W | --scheduler tcp://HOST:PORT]
+                      [--out DIR | --resume DIR] [--overwrite] [--time-limit SEC] [--rate HZ]
+                      [--refine-iterations R] [--verify-samples S] [--deadline SEC] [--cpa-min SEC]
+                      [--cpa-max SEC] [--tail SEC] [--extra SEC] [--base SCENARIO]
+                      [--progress auto|bar|lines|none] [--progress-every N] [--quiet]
+    reach-ca campaign report DIR [DIR ...] [--out DIR]   (one summary over campaign directories)
     reach-ca campaign --seed S --replay I           (fly encounter I again, print every plan)
     reach-ca campaign --from-csv FILE [FILE ...] --out DIR   (summary and plot from CSVs, merged)
+
+The encounters fly on Dask distributed: an embedded LocalCluster of W worker processes (default
+2), an existing cluster (--scheduler), or serially in this process (--workers 0). Rows stream to
+DIR/encounters.csv as encounters finish (append-only, fsync'ed, each index once) and --resume DIR
+continues a stopped or crashed campaign; docs/campaign.md says how (engine.py, store.py).
 
 Every encounter is flown twice on the core's own closed loop (reach_ca.core.closed_loop.fly: the
 nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS) with the same
 seed: once without the avoider (nominal: the same MPC inside the plain bound Ubar) and once with
-it (mitigated). Results go to DIR (default out/campaign): encounters.csv (one row per encounter),
-summary.json and summary.png. README.md, "The encounter campaign", says how to read them.
+it (mitigated). Results go to DIR (default out/campaign): campaign.json (what the campaign is),
+encounters.csv (one row per encounter, in the order they finished), summary.json and summary.png.
+README.md, "The encounter campaign", says how to read them.
 
 The encounter distribution (every draw independent unless said; encounter i uses the generator
 numpy.random.default_rng([seed, i]), so a run is reproducible whatever the number of workers):
@@ -75,22 +84,29 @@ reported-safe encounters the one-sided exact 95 percent upper bound of the viola
 (1 - 0.05^(1/n), about 3/n, when there are none).
 
 Exit code: 0 when no reported-safe encounter lost separation and none raised; 1 when a
-reported-safe encounter lost separation; 3 when an encounter raised (the row says what).
+reported-safe encounter lost separation; 2 for a bad option (or a --resume that does not match the
+stored campaign); 3 when an encounter raised (the row says what), the cluster could not fly the
+campaign, or encounters were given up after their workers died; 130 when interrupted (Ctrl-C: the
+rows on disk stay, --resume continues).
 """
 
 # The modules: settings (CampaignSettings), sampling (the distribution above), flight (one
 # encounter, nominal and mitigated, measured), statistics (intervals, risk ratio, the summary),
-# report (CSV, JSON, figure, text), runner (workers, progress, re-summaries, replay), command (CLI).
+# report (CSV, JSON, figure, text), store (the campaign directory: manifest, streamed rows, merge),
+# engine (serial or Dask), progress (bar or lines), runner (a campaign, resume, re-summaries, report,
+# replay), command (CLI).
 
 from .command import HELP, add_arguments, run
 from .flight import run_encounter, segment_min_distance
 from .report import CSV_COLUMNS, format_summary, plot_summary, write_csv
-from .runner import campaign, replay, resummarise
+from .engine import DaskEngine, EngineError, SerialEngine, fly_one
+from .runner import CampaignStopped, campaign, replay, report, resummarise
 from .sampling import (
     COUNT_PROBS, KIND_PROBS, KINDS, RANGES, EncounterSpec, IntruderSpec, place_intruders, sample_encounter,
     scenario_for,
 )
 from .settings import CampaignSettings
+from .store import OUTCOME_COLUMNS, merge_rows, read_manifest, read_rows
 from .statistics import clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz, summarise
 
 __all__ = [
@@ -98,4 +114,6 @@ __all__ = [
     "COUNT_PROBS", "sample_encounter", "place_intruders", "scenario_for", "run_encounter", "segment_min_distance",
     "clopper_pearson", "clopper_pearson_upper", "risk_ratio_katz", "paired_bootstrap_ratio", "summarise",
     "write_csv", "plot_summary", "format_summary", "campaign", "resummarise", "replay", "CSV_COLUMNS", "RANGES",
+    "report", "CampaignStopped", "DaskEngine", "SerialEngine", "EngineError", "fly_one", "OUTCOME_COLUMNS",
+    "merge_rows", "read_manifest", "read_rows",
 ]

@@ -26,6 +26,10 @@ CSV_COLUMNS = (
        "plans_over_0_2s", "nominal_time_s", "mitigated_time_s", "wall_time_s", "first_unsafe_message",
        "worst_message", "error"]
 )
+# The columns that measure wall time: they differ between two flights of the same encounter (the
+# rest does not; reach_ca/campaign/store.py, OUTCOME_COLUMNS).
+TIMING_COLUMNS = ("solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s",
+                  "nominal_time_s", "mitigated_time_s", "wall_time_s")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:

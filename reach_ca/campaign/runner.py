@@ -1,181 +1,296 @@
-"""Running a campaign: encounters over worker processes with a progress line, a summary again
-from CSVs, and the replay of one encounter."""
+"""Running a campaign: encounters on an engine (serial, or Dask distributed: engine.py) with rows
+streamed to the campaign directory as they finish (store.py), resumable; the summary again from
+CSVs or from several campaign directories; and the replay of one encounter."""
 
 from __future__ import annotations
 
-import csv
 import json
-import multiprocessing as mp
-import os
 import sys
 import time
 from dataclasses import asdict
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
+from ..core.errors import InvalidInput
+from .engine import DaskEngine, EngineError, SerialEngine
 from .flight import run_encounter
-from .report import CSV_COLUMNS, _fmt, _jsonable, plot_summary, write_csv
-from .sampling import EncounterSpec, _base_dict, sample_encounter
+from .progress import Counts, Progress
+from .report import _jsonable, plot_summary, write_csv
+from .sampling import _base_dict, sample_encounter
 from .settings import CampaignSettings
 from .statistics import summarise
+from .store import (
+    MANIFEST, ROWS, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest, read_rows,
+    write_manifest,
+)
 
 
-_WORKER = {}
+class CampaignStopped(Exception):
+    """The campaign ended without all its encounters (interrupted, or encounters given up after
+    their workers died); `message` says what is on disk and how to continue."""
 
 
-def _worker_init(settings: CampaignSettings):
-    _WORKER["settings"] = settings
-    _WORKER["base"] = _base_dict(settings.base)
-
-
-def _worker_run(spec: EncounterSpec) -> dict:
-    return run_encounter(spec, _WORKER["settings"], _WORKER["base"])
-
-
-class _Progress:
-    """One stderr line, rewritten in place: done/total, rate, ETA and the running counts."""
-
-    def __init__(self, total: int, stream=None):
-        self.total, self.stream, self.t0 = total, stream or sys.stderr, time.perf_counter()
-        self.done = self.nom = self.mit = self.err = self.adv = 0
-
-    def update(self, row: dict) -> None:
-        self.done += 1
-        if row.get("error"):
-            self.err += 1
-        else:
-            self.nom += int(row["nominal_violation"])
-            self.mit += int(row["mitigated_violation"])
-            self.adv += int(row["declared_unsafe_in_advance"])
-        el = time.perf_counter() - self.t0
-        per = el / self.done
-        eta = per * (self.total - self.done)
-        width = 30
-        fill = int(width * self.done / max(self.total, 1))
-        line = (f"\r[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
-                f"{per:5.2f} s/enc ETA {_hms(eta)} | nominal viol {self.nom} mitigated viol {self.mit} "
-                f"declared unsafe {self.adv} errors {self.err} ")
-        self.stream.write(line)
-        self.stream.flush()
-
-    def close(self):
-        self.stream.write("\n")
-        self.stream.flush()
-
-
-def _hms(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"
+def _now() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSettings,
-             progress: bool = True, args: dict | None = None, time_limit: float = 0.0,
-             first: int = 0) -> tuple[list[dict], dict]:
-    """Run `n` encounters and write encounters.csv, summary.json, summary.png into `out`.
-    time_limit (s of wall time, 0: none): stop starting encounters once it is spent and keep the
-    encounters first..k-1 that finished (a prefix, so the early stop does not favour quick ones).
-    first: the index of the first encounter (to extend an earlier run of the same seed)."""
-    out.mkdir(parents=True, exist_ok=True)
-    base = _base_dict(settings.base)
-    sep = float(base[0]["separation"])
-    specs = [sample_encounter(seed, i, sep, settings) for i in range(first, first + n)]
-    bar = _Progress(n) if progress else None
-    rows = []
+             progress: bool | str = True, args: dict | None = None, time_limit: float = 0.0,
+             first: int = 0, scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
+             progress_every: int = 100, dashboard_address: str = ":8787", stream=None) -> tuple[list[dict], dict]:
+    """Fly encounters first..first+n-1 of `seed` into the campaign directory `out` and write
+    summary.json and summary.png there (docs/campaign.md).
+
+    Engine: `scheduler` 'tcp://HOST:PORT' (an existing Dask cluster), else a LocalCluster of
+    `workers` processes, else (workers == 0) this process. Rows are appended to
+    out/encounters.csv as they finish (fsync'ed, each index once). resume: continue the campaign
+    already in `out` (its campaign.json must match seed, first, n and settings; the rows present
+    are kept, a torn last line is dropped and flown again); without it `out` must not hold a
+    campaign unless `overwrite`. time_limit (s of wall time, 0: none): stop starting encounters
+    once it is spent; the summary then keeps the prefix first..k-1 that finished (so the early stop
+    does not favour quick encounters; every finished row stays on disk for a resume).
+    progress: True/'auto' (bar on a terminal, else a line every `progress_every` rows), 'bar',
+    'lines', False/'none'. Returns (rows sorted by index, summary). A KeyboardInterrupt is re-raised
+    after the session is recorded; encounters given up after worker deaths raise CampaignStopped
+    after the summary of the rest is written."""
+    stream = stream or sys.stderr
+    mode = {True: "auto", False: "none"}.get(progress, progress)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInput(f"--out {out}: cannot create it ({exc.strerror or exc})") from exc
+    lock = DirectoryLock(out)
+    try:
+        return _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, scheduler, resume,
+                         overwrite, progress_every, dashboard_address, stream)
+    finally:
+        lock.release()
+
+
+def _open_directory(out: Path, manifest: Manifest, resume: bool, overwrite: bool, note):
+    """The rows already in `out` (resume) or a fresh directory; writes the manifest."""
+    rows_path = out / ROWS
+    if resume:
+        stored = read_manifest(out)
+        diff = stored.differences(manifest)
+        if diff:
+            raise InvalidInput(f"--resume {out}: this campaign differs from the one stored in {out / MANIFEST} "
+                               f"({'; '.join(diff)}); resume with the stored values (omit those options) or "
+                               f"start a new campaign in another --out")
+        manifest.sessions = stored.sessions
+        got = read_rows(rows_path) if rows_path.exists() else None
+        rows = got.rows if got else []
+        if got and got.torn is not None:
+            note(f"{rows_path}: the last line is incomplete (a torn write: {got.torn[:40]!r}...); dropped, "
+                 f"its encounter is flown again")
+        bad = [r["index"] for r in rows if r["seed"] != manifest.seed or r["index"] not in manifest.indices()]
+        if bad:
+            raise InvalidInput(f"{rows_path}: rows {bad[:5]} are not encounters {manifest.first}.."
+                               f"{manifest.first + manifest.encounters - 1} of seed {manifest.seed} "
+                               f"(what {out / MANIFEST} says this campaign is)")
+        return rows, (got.good_bytes if got else 0)
+    if not overwrite and ((out / MANIFEST).exists() or rows_path.exists()):
+        raise InvalidInput(f"--out {out} already holds a campaign ({MANIFEST} or {ROWS}); continue it with "
+                           f"--resume {out}, or start again with --overwrite (deletes its rows)")
+    for name in (ROWS, "errors.txt", "summary.json", "summary.png"):
+        (out / name).unlink(missing_ok=True)
+    return [], 0
+
+
+def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, scheduler, resume, overwrite,
+              progress_every, dashboard_address, stream):
+    manifest = Manifest(seed=seed, first=first, encounters=n, settings=settings,
+                        base_sha256=base_sha256(settings.base))
+    note = lambda text: print(text, file=stream, flush=True)  # noqa: E731 - replaced by the bar's once it runs
+    old, good_bytes = _open_directory(out, manifest, resume, overwrite, note)
+    present = {int(r["index"]) for r in old}
+    todo = [i for i in manifest.indices() if i not in present]
+    counts = Counts()
+    for r in old:
+        counts.add(r)
+    session = {"started": _now(), "engine": None, "rows": 0, "wall_s": None, "ended": "running"}
+    manifest.sessions.append(session)
+    write_manifest(out, manifest)
+    writer = RowWriter(out / ROWS, good_bytes, present)
+    engine = (DaskEngine(scheduler, workers, dashboard_address, note=note) if scheduler or workers > 0
+              else SerialEngine())
     t0 = time.perf_counter()
     stopped = False
-    partial = out / "encounters.partial.csv"
-    with open(partial, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
-        w.writeheader()
+    unfinished: list[int] = []
+    bar = None
 
-        def take(row):
-            rows.append(row)
-            w.writerow({k: _fmt(row.get(k, "")) for k in CSV_COLUMNS})
-            fh.flush()
-            if bar:
-                bar.update(row)
+    def over() -> bool:
+        nonlocal stopped
+        stopped = stopped or (time_limit > 0 and time.perf_counter() - t0 > time_limit)
+        return stopped
 
-        def over() -> bool:
-            return time_limit > 0 and time.perf_counter() - t0 > time_limit
+    def take(row: dict) -> None:
+        if not writer.write(row):
+            return
+        session["rows"] += 1
+        counts.add(row)
+        bar.update(row)
+        if row.get("traceback"):
+            with open(out / "errors.txt", "a", encoding="utf-8") as fh:
+                fh.write(f"encounter {row['index']}:\n{row['traceback']}\n")
 
-        if workers <= 1:
-            for spec in specs:
-                if over():
-                    stopped = True
-                    break
-                take(run_encounter(spec, settings, base))
-        else:
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-                os.environ.setdefault(var, "1")
-            ctx = mp.get_context("spawn")
-            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(settings,))
-            try:
-                for row in pool.imap_unordered(_worker_run, specs, chunksize=1):
-                    take(row)
-                    if over():
-                        stopped = True
-                        break
-            finally:
-                pool.terminate()
-                pool.join()
-    if bar:
-        bar.close()
-    wall = time.perf_counter() - t0
+    try:
+        try:
+            with engine:
+                session["engine"] = engine.description
+                write_manifest(out, manifest)
+                if mode != "none":
+                    note(f"campaign: {len(todo)} of {n} encounters to fly ({len(present)} already in {out / ROWS}) "
+                         f"on {engine.description}")
+                    if isinstance(engine, DaskEngine):
+                        note(f"dask dashboard: {engine.dashboard}" if engine.dashboard else
+                             "dask dashboard: none (the scheduler serves none: bokeh is not installed there)")
+                t0 = time.perf_counter()
+                bar = Progress(n, len(present), mode, progress_every, stream, counts)
+                note = bar.note
+                engine.note = note
+                unfinished = engine.run(seed, todo, settings, manifest.base_sha256, take, over)
+        except EngineError as exc:
+            raise EngineError(f"{exc}; the {len(present) + session['rows']} rows on disk are kept: --resume {out}") \
+                from exc
+        finally:
+            if bar is not None:
+                bar.close()
+            writer.close()
+            session["wall_s"] = time.perf_counter() - t0
+    except KeyboardInterrupt:
+        session["ended"] = "interrupted"
+        write_manifest(out, manifest)
+        print(f"campaign interrupted: {len(present) + session['rows']} of {n} encounters are in {out / ROWS}; "
+              f"continue with: reach-ca campaign --resume {out}", file=stream, flush=True)
+        raise
+    except BaseException:
+        session["ended"] = "failed"
+        write_manifest(out, manifest)
+        raise
+    wall = session["wall_s"]
+    given_up = [i for i in unfinished if i in getattr(engine, "unfinished_reason", {})]
+    session["ended"] = "time limit" if stopped else ("incomplete" if given_up else "finished")
+    write_manifest(out, manifest)
+
+    rows = read_rows(out / ROWS).rows
+    rows.sort(key=lambda r: int(r["index"]))
     if stopped:
         done = {int(r["index"]) for r in rows}
         k = next(i for i in range(first, first + n + 1) if i not in done)
         rows = [r for r in rows if int(r["index"]) < k]
-    summary = summarise(rows, settings, workers, wall, args)
+    summary = summarise(rows, settings, engine.workers, wall, args, timed_rows=session["rows"])
     summary["requested"] = n
     summary["first"] = first
     summary["stopped_by_time_limit"] = stopped
-    write_csv(rows, out / "encounters.csv")
-    partial.unlink(missing_ok=True)
+    summary["engine"] = engine.description
+    summary["sessions"] = len(manifest.sessions)
+    summary["not_finished"] = given_up
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
     plot_summary(rows, summary, out / "summary.png")
-    tb = [r for r in rows if r.get("traceback")]
-    if tb:
-        with open(out / "errors.txt", "w", encoding="utf-8") as fh:
-            for r in tb:
-                fh.write(f"encounter {r['index']}:\n{r['traceback']}\n")
+    if given_up:
+        reasons = "; ".join(f"{i}: {engine.unfinished_reason[i]}" for i in given_up[:5])
+        raise CampaignStopped(f"{len(given_up)} encounters were not finished, their workers died every time "
+                              f"({reasons}); the summary covers the other {len(rows)}; --resume {out} flies them "
+                              f"again")
     return rows, summary
 
 
-def resummarise(csv_path, out: Path, settings: CampaignSettings, workers: int) -> dict:
-    """summary.json and summary.png (and the merged encounters.csv) from one or more encounters
-    CSVs (a path or a list of paths; the same (seed, index) twice is an error). The wall time is
-    estimated as the encounters' summed cost over `workers` (timing.wall_estimated is then true)."""
-    from ..core.errors import InvalidInput
-    paths = [Path(csv_path)] if isinstance(csv_path, (str, Path)) else [Path(p) for p in csv_path]
-    rows = []
+def _read_csvs(paths: list[Path], what: str) -> tuple[list[tuple[str, list[dict]]], list[str]]:
+    sources, notes = [], []
     for path in paths:
-        try:
-            with open(path, newline="", encoding="utf-8") as fh:
-                part = list(csv.DictReader(fh))
-        except OSError as exc:
-            raise InvalidInput(f"--from-csv {path}: cannot read it ({exc.strerror or exc})") from exc
-        missing = set(CSV_COLUMNS) - set(part[0]) if part else set()
-        if not part or missing:
-            raise InvalidInput(f"--from-csv {path}: expected a campaign CSV (missing columns {sorted(missing)[:5]})")
-        rows += part
-    keys = [(r["seed"], r["index"]) for r in rows]
-    if len(set(keys)) != len(keys):
-        raise InvalidInput("--from-csv: the same encounter (seed, index) appears more than once")
-    csv_path = ";".join(str(p) for p in paths)
-    for r in rows:
-        r["n_intruders"] = int(r["n_intruders"])
+        got = read_rows(path)
+        if not got.rows:
+            raise InvalidInput(f"{what} {path}: no encounter rows in it")
+        if got.torn is not None:
+            notes.append(f"{path}: dropped an incomplete last line (a torn write, or a campaign still writing)")
+        sources.append((str(path), got.rows))
+    return sources, notes
+
+
+def _write_summary(rows: list[dict], out: Path, settings: CampaignSettings, workers: int, extra: dict,
+                   args: dict) -> dict:
     wall = sum(float(r["wall_time_s"]) for r in rows) / max(workers, 1)
-    out.mkdir(parents=True, exist_ok=True)
-    summary = summarise(rows, settings, workers, wall, {"from_csv": str(csv_path)})
+    summary = summarise(rows, settings, workers, wall, args)
     summary["timing"]["wall_estimated"] = True
-    if len(paths) > 1:
-        write_csv(rows, out / "encounters.csv")
+    summary.update(extra)
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
     plot_summary(rows, summary, out / "summary.png")
     return summary
+
+
+def resummarise(csv_path, out: Path, settings: CampaignSettings, workers: int) -> dict:
+    """summary.json and summary.png (and the merged encounters.csv) from one or more encounters
+    CSVs (a path or a list of paths). The same (seed, index) twice counts once when both rows
+    have the same outcome (store.OUTCOME_COLUMNS) and is an error otherwise; an incomplete last
+    line is dropped (summary 'notes'). The wall time is estimated as the encounters' summed cost
+    over `workers` (timing.wall_estimated is then true)."""
+    paths = [Path(csv_path)] if isinstance(csv_path, (str, Path)) else [Path(p) for p in csv_path]
+    sources, notes = _read_csvs(paths, "--from-csv")
+    rows, dropped = merge_rows(sources)
+    out.mkdir(parents=True, exist_ok=True)
+    if len(paths) > 1:
+        write_csv(rows, out / "encounters.csv")
+    return _write_summary(rows, out, settings, workers, {"duplicates_dropped": dropped, "notes": notes},
+                          {"from_csv": ";".join(str(p) for p in paths)})
+
+
+def report(directories: list[Path], out: Path | None = None) -> dict:
+    """One summary (summary.json, summary.png, the exact bounds of statistics.summarise) over the
+    rows of several campaign directories (shards, resumed runs, runs of other seeds). Every
+    directory must have been flown with the same settings and base scenario; identical duplicate
+    encounters count once, differing ones are an error. out: where to write (default: the one
+    directory given; required for several, and then not one of them, since the merged
+    encounters.csv is written there). The summary says which requested encounters are missing."""
+    dirs = [Path(d) for d in directories]
+    if not dirs:
+        raise InvalidInput("campaign report: expected at least one campaign directory")
+    if out is None:
+        if len(dirs) > 1:
+            raise InvalidInput("campaign report: --out DIR is required with several directories (the merged "
+                               "encounters.csv goes there)")
+        out = dirs[0]
+    merged_csv = len(dirs) > 1
+    if merged_csv and any(Path(out).resolve() == d.resolve() for d in dirs):
+        raise InvalidInput(f"campaign report: --out {out} is one of the directories merged; its encounters.csv "
+                           f"would be overwritten: choose another --out")
+    manifests = [read_manifest(d) for d in dirs]
+    ref = manifests[0]
+    for d, m in zip(dirs[1:], manifests[1:]):
+        diff = ref.differences(m, labels=(str(dirs[0]), str(d)), skip=("seed", "first", "encounters"))
+        if diff:
+            raise InvalidInput(f"campaign report: {dirs[0]} and {d} were flown differently ({'; '.join(diff)}); "
+                               f"only campaigns of the same settings and base scenario merge into one statistic")
+    sources, notes = [], []
+    for d, m in zip(dirs, manifests):
+        if not (d / ROWS).exists():
+            notes.append(f"{d}: no {ROWS} yet")
+            continue
+        got = read_rows(d / ROWS)
+        if got.torn is not None:
+            notes.append(f"{d / ROWS}: dropped an incomplete last line (a torn write, or a campaign still writing)")
+        bad = [r["index"] for r in got.rows if r["seed"] != m.seed or r["index"] not in m.indices()]
+        if bad:
+            raise InvalidInput(f"{d / ROWS}: rows {bad[:5]} are not encounters {m.first}..{m.first + m.encounters - 1} "
+                               f"of seed {m.seed}, what {d / MANIFEST} says")
+        sources.append((str(d), got.rows))
+    rows, dropped = merge_rows(sources)
+    if not rows:
+        raise InvalidInput(f"campaign report: no encounter rows in {', '.join(map(str, dirs))}")
+    wanted = {(m.seed, i) for m in manifests for i in m.indices()}
+    missing = sorted(wanted - {(int(r["seed"]), int(r["index"])) for r in rows})
+    Path(out).mkdir(parents=True, exist_ok=True)
+    if merged_csv:
+        write_csv(rows, Path(out) / ROWS)
+    extra = {"sources": [{"directory": str(d), "seed": m.seed, "first": m.first, "encounters": m.encounters}
+                         for d, m in zip(dirs, manifests)],
+             "duplicates_dropped": dropped, "missing": len(missing),
+             "missing_examples": [{"seed": s, "index": i} for s, i in missing[:20]], "notes": notes}
+    return _write_summary(rows, Path(out), ref.settings, 1, extra, {"report": [str(d) for d in dirs]})
 
 
 def replay(seed: int, index: int, settings: CampaignSettings = CampaignSettings(), stream=None) -> int:

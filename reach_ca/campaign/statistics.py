@@ -110,8 +110,10 @@ def _realised(rows: list[dict]) -> dict:
 
 
 def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
-              args: dict | None = None) -> dict:
-    """The summary.json content (see README.md, "The encounter campaign")."""
+              args: dict | None = None, timed_rows: int | None = None) -> dict:
+    """The summary.json content (see README.md, "The encounter campaign"). wall: s of wall time
+    that flew `timed_rows` of the rows (default all of them; fewer for a resumed campaign, whose
+    earlier sessions' rows were flown in other runs)."""
     ok = [r for r in rows if not r.get("error")]
     errors = [r for r in rows if r.get("error")]
     n = len(ok)
@@ -123,7 +125,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
     nom_flags = np.array([int(r["nominal_violation"]) for r in ok])
     mit_flags = np.array([int(r["mitigated_violation"]) for r in ok])
     per_enc = np.array([float(r["wall_time_s"]) for r in rows]) if rows else np.zeros(1)
-    throughput = wall / max(len(rows), 1)
+    throughput = wall / max(len(rows) if timed_rows is None else timed_rows, 1)
     plan_times = [float(r["plan_time_mean"]) for r in ok]
     by_kind = {}
     for kind in KINDS:
@@ -173,6 +175,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
         },
         "timing": {
             "wall_s": wall, "workers": workers,
+            "rows_timed": len(rows) if timed_rows is None else timed_rows,
             "seconds_per_encounter_wall": throughput,
             "seconds_per_encounter_worker_mean": float(per_enc.mean()),
             "seconds_per_encounter_worker_p95": float(np.quantile(per_enc, 0.95)),
