@@ -14,7 +14,6 @@ them all), with 24 it stays near a minute and a half.
 import csv
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from reach_ca import campaign as cm
-from reach_ca.campaign.store import OUTCOME_COLUMNS, read_rows, same_outcome
+from reach_ca.campaign.processes import LocalDaskProcesses, stop as _stop
+from reach_ca.campaign.store import read_rows, same_outcome
 
 pytest.importorskip("distributed", reason="the Dask tests need the campaign extra: pip install -e '.[campaign]'")
 
@@ -37,85 +37,11 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_N
        "MPLBACKEND": "Agg"}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """Terminate and reap `proc` (SIGKILL after 10 s)."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(10)
-
-
-class Cluster:
-    """A `dask scheduler` and `dask worker --no-nanny` processes (so SIGKILL kills the worker
-    itself, not a nanny that would restart it), all on 127.0.0.1, logs in `logs`."""
-
-    def __init__(self, logs: Path):
-        self.dask = BIN / "dask"
-        assert self.dask.exists(), f"{self.dask} missing: the campaign extra installs it (pip install -e '.[campaign]')"
-        self.logs, self.procs, self.workers = logs, [], []
-        self.port = _free_port()
-        self.address = f"tcp://127.0.0.1:{self.port}"
-        self.scheduler = self._spawn("scheduler", [str(self.dask), "scheduler", "--host", "127.0.0.1", "--port",
-                                                   str(self.port), "--no-dashboard"])
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
-                break
-            except OSError:
-                assert self.scheduler.poll() is None, (logs / "scheduler.log").read_text()
-                assert time.monotonic() < deadline, "the dask scheduler did not listen within 60 s"
-                time.sleep(0.2)
-
-    def _spawn(self, name: str, cmd: list) -> subprocess.Popen:
-        log = open(self.logs / f"{name}.log", "wb")
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
-        log.close()
-        self.procs.append(proc)
-        return proc
-
-    def start_worker(self) -> subprocess.Popen:
-        k = len(self.workers)
-        w = self._spawn(f"worker{k}", [str(self.dask), "worker", self.address, "--nthreads", "1", "--no-nanny",
-                                       "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{k}",
-                                       "--local-directory", str(self.logs / f"w{k}")])
-        self.workers.append(w)
-        return w
-
-    def wait_for_workers(self, n: int) -> None:
-        from distributed import Client
-        with Client(self.address, timeout=30) as c:
-            c.wait_for_workers(n, timeout=60)
-
-    def executing(self, worker: subprocess.Popen) -> list[str]:
-        """The keys of the encounters `worker` is flying right now."""
-        from distributed import Client
-        name = f"w{self.workers.index(worker)}"
-
-        def keys(dask_worker):
-            return [str(ts.key) for ts in dask_worker.state.executing]
-
-        with Client(self.address, timeout=30) as c:
-            addr = [a for a, w in c.scheduler_info()["workers"].items() if w["name"] == name]
-            return c.run(keys, workers=addr)[addr[0]]
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            _stop(p)
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    c = Cluster(tmp_path_factory.mktemp("dask"))
+    """A `dask scheduler` and two `dask worker --no-nanny` processes (a SIGKILL kills the worker
+    itself, not a nanny that would restart it) on 127.0.0.1, always terminated and reaped."""
+    c = LocalDaskProcesses(tmp_path_factory.mktemp("dask"), env=ENV)
     try:
         c.start_worker()
         c.start_worker()

@@ -1,0 +1,123 @@
+#!/usr/bin/env python
+"""(d) Campaign throughput on Dask distributed: encounters per second with a LocalCluster of 1 and of
+2 worker processes, and through a separate `dask scheduler` with 2 `dask worker` processes (the
+--scheduler path), all three driven by the campaign's own engine (reach_ca.campaign.engine).
+
+All three clusters are started first and warmed up (every worker flies one encounter, so imports
+and first-solve costs are outside the timing). Then every round flies the same batch of
+encounters (new indices each round) once on each cluster, in a shuffled order; what is timed is
+DaskEngine.run from the first submission to the last row. Printed: encounters per second (median
+over rounds, with the 90th percentile of the batch times), the 1 -> 2 worker scaling efficiency
+(rate with 2 / (2 x rate with 1); target >= 90 percent), the scheduler's overhead against the
+LocalCluster of 2 (rate LocalCluster / rate scheduler - 1; target <= 5 percent), the cost per
+encounter in worker-seconds and what 10^6 encounters need (worker-hours; workers for one hour).
+On 2 cores shared with other work the 2-worker numbers are bounded by the cores actually free.
+
+Correctness (asserted, exit 1 on failure): the three clusters give the same rows
+(store.OUTCOME_COLUMNS) for every encounter.
+
+Run: .venv/bin/python bench/bench_campaign.py [--rounds 3] [--batch 12] [--seed 0] [--cheap]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+
+import numpy as np
+
+from reach_ca.campaign import CampaignSettings, DaskEngine
+from reach_ca.campaign.processes import LocalDaskProcesses
+from reach_ca.campaign.store import base_sha256, same_outcome
+
+EFFICIENCY_TARGET = 0.90
+OVERHEAD_TARGET = 0.05
+CHEAP = CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6)
+
+
+def fly(engine: DaskEngine, seed: int, indices: list[int], settings: CampaignSettings, sha: str):
+    rows = {}
+    t0 = time.perf_counter()
+    left = engine.run(seed, indices, settings, sha, lambda r: rows.__setitem__(int(r["index"]), r), lambda: False)
+    elapsed = time.perf_counter() - t0
+    bl.check(not left and sorted(rows) == indices, f"{engine.description}: all {len(indices)} encounters flown")
+    return rows, elapsed
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=12, help="encounters per cluster per round (default 12)")
+    ap.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    ap.add_argument("--cheap", action="store_true",
+                    help="the test's cheap settings instead of the campaign's defaults")
+    args = ap.parse_args()
+    settings = CHEAP if args.cheap else CampaignSettings()
+    sha = base_sha256(settings.base)
+    rng = np.random.default_rng(args.seed)
+    print("bench_campaign: campaign encounters per second on Dask (LocalCluster 1 and 2 workers, scheduler + 2 "
+          "workers)")
+    print("env:", bl.environment())
+    import dask
+    import distributed
+    print(f"dask {dask.__version__}, distributed {distributed.__version__}; settings: "
+          f"{'cheap (test)' if args.cheap else 'campaign defaults'}; {args.rounds} rounds of {args.batch} "
+          f"encounters per cluster, interleaved")
+
+    quiet = lambda text: None  # noqa: E731
+    with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp, \
+            DaskEngine(None, 1, dashboard_address=None, note=quiet) as local1, \
+            DaskEngine(None, 2, dashboard_address=None, note=quiet) as local2, \
+            LocalDaskProcesses(Path(tmp)) as procs:
+        procs.start_worker(nanny=True)
+        procs.start_worker(nanny=True)
+        procs.wait_for_workers(2)
+        with DaskEngine(procs.address, note=quiet) as sched:
+            engines = {"LocalCluster 1 worker": (local1, 1), "LocalCluster 2 workers": (local2, 2),
+                       "scheduler + 2 workers": (sched, 2)}
+            nxt = 10**6                                     # warm-up indices, far from the timed ones
+            for name, (eng, w) in engines.items():
+                fly(eng, args.seed, list(range(nxt, nxt + w)), settings, sha)
+                nxt += w
+            times = {name: [] for name in engines}
+            rows = {name: {} for name in engines}
+            for rnd in range(args.rounds):
+                batch = list(range(rnd * args.batch, (rnd + 1) * args.batch))
+                for k in rng.permutation(len(engines)):
+                    name = list(engines)[k]
+                    got, elapsed = fly(engines[name][0], args.seed, batch, settings, sha)
+                    times[name].append(elapsed)
+                    rows[name].update(got)
+                    print(f"  round {rnd + 1}: {name:<24} {len(batch) / elapsed:6.3f} enc/s", flush=True)
+
+    names = list(engines)
+    differ = [(n, i) for n in names[1:] for i in rows[names[0]] if same_outcome(rows[names[0]][i], rows[n][i])]
+    bl.check(not differ, f"the three clusters give the same rows for all {len(rows[names[0]])} encounters"
+                         + (f" (differ: {differ[:5]})" if differ else ""))
+    rate = {n: args.batch / float(np.median(t)) for n, t in times.items()}
+    print()
+    for n in names:
+        med, p90 = bl.stats_ms(times[n])
+        print(f"{n:<24} {rate[n]:7.3f} enc/s  (batch of {args.batch}: median {med / 1e3:6.2f} s, p90 "
+              f"{p90 / 1e3:6.2f} s, n={len(times[n])})")
+    cost = np.median([float(r["wall_time_s"]) for r in rows[names[0]].values()])
+    per_enc_1 = 1.0 / rate[names[0]]
+    eff = rate[names[1]] / (2 * rate[names[0]])
+    overhead = rate[names[1]] / rate[names[2]] - 1.0
+    print(f"cost per encounter: {per_enc_1:.3f} worker-s from the 1-worker rate (median row wall_time_s "
+          f"{cost:.3f} s)")
+    wh = 1e6 * per_enc_1 / 3600
+    print(f"10^6 encounters: {wh:.0f} worker-hours; in one hour {wh / max(eff, 1e-9):.0f} workers at this run's "
+          f"scaling efficiency ({wh:.0f} at perfect scaling)")
+    bl.target(eff >= EFFICIENCY_TARGET, f"scaling 1 -> 2 workers: efficiency {100 * eff:.1f}% >= "
+                                        f"{100 * EFFICIENCY_TARGET:.0f}%")
+    bl.target(overhead <= OVERHEAD_TARGET, f"scheduler + 2 workers against LocalCluster 2 workers: overhead "
+                                           f"{100 * overhead:+.1f}% <= {100 * OVERHEAD_TARGET:.0f}%")
+
+
+if __name__ == "__main__":
+    bl.main_guard(main)
