@@ -175,7 +175,7 @@ class DaskEngine:
         attempts: dict[int, int] = {}
         inflight: dict = {}
         session = uuid.uuid4().hex[:8]
-        ac = as_completed()
+        ac = as_completed(loop=self.client.loop)      # else it waits on the default (latest) client's loop
 
         def submit(i: int) -> None:
             attempts[i] = attempts.get(i, 0) + 1
