@@ -30,7 +30,7 @@ help:
 	@echo 'make test       run the test suite'
 	@echo 'make demo       run the head-on demo into out/demo'
 	@echo 'make bench      run every bench/*.py'
-	@echo 'make campaign   run the scenario campaign into out/campaign'
+	@echo 'make campaign   run the encounter campaign into out/campaign (CAMPAIGN_ARGS=...: docs/campaign.md)'
 	@echo 'make clean      remove build, install, log, out and caches (keeps $(VENV))'
 	@echo 'make distclean  clean, and remove $(VENV) too'
 
@@ -55,8 +55,11 @@ bench: $(STAMP)
 	if [ -z '$(BENCHES)' ]; then echo 'no bench/*.py found'; fi; \
 	if [ $${#failed[@]} -ne 0 ]; then echo "failed: $${failed[*]}" >&2; exit 1; fi
 
+# Extra `reach-ca campaign` options (docs/campaign.md), e.g. CAMPAIGN_ARGS='--resume out/campaign',
+# '--overwrite', '--workers 4', '--scheduler tcp://HOST:8786', '--encounters 3000'.
+CAMPAIGN_ARGS ?=
 campaign: $(STAMP)
-	$(VENV)/bin/reach-ca campaign --out out/campaign
+	$(VENV)/bin/reach-ca campaign --out out/campaign $(CAMPAIGN_ARGS)
 
 clean:
 	rm -rf build install log out .pytest_cache .hypothesis *.egg-info

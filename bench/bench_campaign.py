@@ -44,7 +44,8 @@ def fly(engine: DaskEngine, seed: int, indices: list[int], settings: CampaignSet
     t0 = time.perf_counter()
     left = engine.run(seed, indices, settings, sha, lambda r: rows.__setitem__(int(r["index"]), r), lambda: False)
     elapsed = time.perf_counter() - t0
-    bl.check(not left and sorted(rows) == indices, f"{engine.description}: all {len(indices)} encounters flown")
+    if left or sorted(rows) != indices:
+        raise bl.CheckFailed(f"{engine.description}: {len(rows)} of {len(indices)} encounters flown (left: {left})")
     return rows, elapsed
 
 
@@ -95,6 +96,7 @@ def main() -> None:
                     print(f"  round {rnd + 1}: {name:<24} {len(batch) / elapsed:6.3f} enc/s", flush=True)
 
     names = list(engines)
+    bl.check(True, f"every batch flown completely on every cluster ({args.rounds} rounds)")
     differ = [(n, i) for n in names[1:] for i in rows[names[0]] if same_outcome(rows[names[0]][i], rows[n][i])]
     bl.check(not differ, f"the three clusters give the same rows for all {len(rows[names[0]])} encounters"
                          + (f" (differ: {differ[:5]})" if differ else ""))
