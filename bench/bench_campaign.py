@@ -113,8 +113,8 @@ def main() -> None:
     print(f"cost per encounter: {per_enc_1:.3f} worker-s from the 1-worker rate (median row wall_time_s "
           f"{cost:.3f} s)")
     wh = 1e6 * per_enc_1 / 3600
-    print(f"10^6 encounters: {wh:.0f} worker-hours; in one hour {wh / max(eff, 1e-9):.0f} workers at this run's "
-          f"scaling efficiency ({wh:.0f} at perfect scaling)")
+    print(f"10^6 encounters: {wh:.0f} worker-hours at this cost; for a one-hour run {np.ceil(wh):.0f} single-thread "
+          f"workers on dedicated cores, {np.ceil(wh / max(eff, 1e-9)):.0f} at this run's 1 -> 2 scaling efficiency")
     bl.target(eff >= EFFICIENCY_TARGET, f"scaling 1 -> 2 workers: efficiency {100 * eff:.1f}% >= "
                                         f"{100 * EFFICIENCY_TARGET:.0f}%")
     bl.target(overhead <= OVERHEAD_TARGET, f"scheduler + 2 workers against LocalCluster 2 workers: overhead "
