@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -126,12 +127,22 @@ def _expected_rc(reference: dict) -> int:
     return 1 if any(r["all_plans_safe"] and r["mitigated_violation"] for r in rows) else 0
 
 
-def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(cluster, reference, tmp_path):
-    out = tmp_path / "killed"
+@contextmanager
+def _quarter_of_a_run(cluster, out: Path):
+    """The driver of encounters 0..N-1 on `cluster`, once a quarter of the rows are on disk; it is
+    stopped and reaped on the way out in any case."""
     proc = _driver(out, "--encounters", str(N), "--seed", str(SEED), "--out", str(out), *CHEAP,
                    scheduler=cluster.address)
     try:
         _wait_rows(proc, out / "encounters.csv", N // 4)
+        yield proc
+    finally:
+        _stop(proc)
+
+
+def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(cluster, reference, tmp_path):
+    out = tmp_path / "killed"
+    with _quarter_of_a_run(cluster, out) as proc:
         victim = cluster.workers[0]
         busy = cluster.executing(victim)
         victim.send_signal(signal.SIGKILL)
@@ -141,8 +152,6 @@ def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(cluster,
         assert at < N, "the campaign finished before the worker was killed: nothing was tested"
         cluster.start_worker()                       # the next tests have two workers again
         rc = _finish(proc)
-    finally:
-        _stop(proc)
     assert rc == _expected_rc(reference), _stderr(out)
     _assert_same_rows(out, reference, range(N))
     cluster.wait_for_workers(2)
@@ -150,14 +159,9 @@ def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(cluster,
 
 def test_an_interrupted_driver_resumes_to_the_same_rows(cluster, reference, tmp_path):
     out = tmp_path / "interrupted"
-    proc = _driver(out, "--encounters", str(N), "--seed", str(SEED), "--out", str(out), *CHEAP,
-                   scheduler=cluster.address)
-    try:
-        _wait_rows(proc, out / "encounters.csv", N // 4)
+    with _quarter_of_a_run(cluster, out) as proc:
         proc.send_signal(signal.SIGINT)
         rc = _finish(proc, 60)
-    finally:
-        _stop(proc)
     assert rc == 130, _stderr(out)
     assert f"--resume {out}" in _stderr(out)
     partial = read_rows(out / "encounters.csv")
