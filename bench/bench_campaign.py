@@ -10,7 +10,9 @@ DaskEngine.run from the first submission to the last row. Printed: encounters pe
 over rounds, with the 90th percentile of the batch times), the 1 -> 2 worker scaling efficiency
 (rate with 2 / (2 x rate with 1); target >= 90 percent), the scheduler's overhead against the
 LocalCluster of 2 (rate LocalCluster / rate scheduler - 1; target <= 5 percent), the cost per
-encounter in worker-seconds and what 10^6 encounters need (worker-hours; workers for one hour).
+encounter in worker-seconds and what 10^6 encounters need (worker-hours; workers for one hour),
+and the row store alone (2000 rows appended with the fsync per row: rows per second, bytes per
+row, memory per row read back).
 On 2 cores shared with other work the 2-worker numbers are bounded by the cores actually free.
 
 Correctness (asserted, exit 1 on failure): the three clusters give the same rows
@@ -47,6 +49,27 @@ def fly(engine: DaskEngine, seed: int, indices: list[int], settings: CampaignSet
     if left or sorted(rows) != indices:
         raise bl.CheckFailed(f"{engine.description}: {len(rows)} of {len(indices)} encounters flown (left: {left})")
     return rows, elapsed
+
+
+def row_store(rows: list[dict], directory: Path, count: int = 2000) -> tuple[float, float, float]:
+    """The campaign's row writer alone: `count` rows (copies of `rows`, new indices) appended with
+    the fsync per row; returns (rows per s, bytes per row on disk, KiB per row read back)."""
+    import tracemalloc
+    from reach_ca.campaign.store import RowWriter, read_rows
+    path = directory / "encounters.csv"
+    writer = RowWriter(path, 0, set())
+    t0 = time.perf_counter()
+    for i in range(count):
+        writer.write({**rows[i % len(rows)], "index": i})
+    elapsed = time.perf_counter() - t0
+    writer.close()
+    tracemalloc.start()
+    back = read_rows(path).rows
+    held = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    if len(back) != count:
+        raise bl.CheckFailed(f"row store: {len(back)} of {count} rows read back")
+    return count / elapsed, path.stat().st_size / count, held / count / 1024
 
 
 def main() -> None:
@@ -95,6 +118,7 @@ def main() -> None:
                     rows[name].update(got)
                     print(f"  round {rnd + 1}: {name:<24} {len(batch) / elapsed:6.3f} enc/s", flush=True)
 
+        store = row_store(list(rows[list(engines)[0]].values()), Path(tmp))
     names = list(engines)
     bl.check(True, f"every batch flown completely on every cluster ({args.rounds} rounds)")
     differ = [(n, i) for n in names[1:] for i in rows[names[0]] if same_outcome(rows[names[0]][i], rows[n][i])]
@@ -115,6 +139,8 @@ def main() -> None:
     wh = 1e6 * per_enc_1 / 3600
     print(f"10^6 encounters: {wh:.0f} worker-hours at this cost; for a one-hour run {np.ceil(wh):.0f} single-thread "
           f"workers on dedicated cores, {np.ceil(wh / max(eff, 1e-9)):.0f} at this run's 1 -> 2 scaling efficiency")
+    print(f"row store (encounters.csv, fsync per row): {store[0]:.0f} rows/s, {store[1]:.0f} bytes per row on disk, "
+          f"{store[2]:.1f} KiB per row read back into memory; 10^6 rows in one hour need {1e6 / 3600:.0f} rows/s")
     bl.target(eff >= EFFICIENCY_TARGET, f"scaling 1 -> 2 workers: efficiency {100 * eff:.1f}% >= "
                                         f"{100 * EFFICIENCY_TARGET:.0f}%")
     bl.target(overhead <= OVERHEAD_TARGET, f"scheduler + 2 workers against LocalCluster 2 workers: overhead "
