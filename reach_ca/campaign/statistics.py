@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, RANGES
+from .sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, cpa_range, distribution_for
 from .settings import CampaignSettings
 
 
@@ -186,9 +186,10 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
             "plans": sum(int(r["plans"]) for r in ok),
         },
         "settings": asdict(settings),
-        "distribution": {"ranges": RANGES, "kinds": dict(zip(KINDS, KIND_PROBS)),
+        "distribution": {"name": distribution_for(settings).name, "ranges": distribution_for(settings).ranges,
+                         "kinds": dict(zip(KINDS, KIND_PROBS)),
                          "intruder_count": dict(zip(("1", "2", "3"), COUNT_PROBS)),
-                         "cpa_time": [settings.cpa_min, settings.cpa_max],
+                         "cpa_time": list(cpa_range(settings)),
                          "doc": "reach_ca/campaign/__init__.py docstring; README.md, The encounter campaign"},
     }
     if args:
