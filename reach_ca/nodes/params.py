@@ -210,7 +210,8 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
 SCENARIO_OWNED = ("vehicle_file", "vehicle.mass", "vehicle.inertia", "vehicle.g", "control_bound.center",
                   "control_bound.semi_axes",
                   "dt", "steps", "separation", "buffer", "confidence", "containment", "directions",
-                  "refine_iterations", "smoothness", "mu_start", "mu_end")
+                  "refine_iterations", "smoothness", "mu_start", "mu_end", "model_error_tolerance",
+                  "model_error_speeds")
 
 SIM = (
     _s("scenario", "", "scenario YAML file ('' = the installed head_on.yaml)", read_only=True),
@@ -293,6 +294,8 @@ def scenario_values(sc: Scenario) -> dict:
         "confidence": float(sc.confidence), "containment": s.containment, "directions": s.directions,
         "refine_iterations": int(s.refine_iterations), "smoothness": float(s.smoothness),
         "mu_start": float(s.mu[0]), "mu_end": float(s.mu[-1]),
+        "model_error_tolerance": float(sc.validity.tolerance),
+        "model_error_speeds": [float(v) for v in sc.validity.speeds],
     }
 
 
@@ -490,8 +493,7 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
         design = replace(scenario.settings, max_intruders=int(values["max_intruders"]))
         confidence = scenario.confidence
         bound = (scenario.bound_center, scenario.bound_semi_axes)
-        validity = replace(scenario.validity, tolerance=float(values["model_error_tolerance"])) \
-            if values["model_error_tolerance"] != 0.5 else scenario.validity
+        validity = scenario.validity      # its tolerance and speeds: scenario-owned parameters
         trim_velocity = tuple(scenario.trim_velocity)
     else:
         vehicle, ubar = plant_from(values)
