@@ -10,7 +10,7 @@ import numpy as np
 
 from .errors import InvalidInput
 
-__all__ = ["as_vector", "as_matrix", "as_psd", "as_positive"]
+__all__ = ["as_vector", "as_matrix", "as_psd", "as_positive", "mapping_for"]
 
 
 def as_vector(value, name: str, dim: int | None = None) -> np.ndarray:
@@ -77,3 +77,17 @@ def as_positive(value, name: str, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidInput(f"{name}: expected a finite number {bound}, got {value!r}")
     return x
+
+
+def mapping_for(cls, data, where: str, extra: tuple = ()) -> dict:
+    """A copy of the mapping `data` (None: empty) whose keys are fields of the dataclass `cls`
+    (or in `extra`); InvalidInput names the unknown keys and the expected ones."""
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise InvalidInput(f"{where}: expected a mapping, got {data!r}")
+    allowed = set(cls.__dataclass_fields__) | set(extra)
+    unknown = set(data) - allowed
+    if unknown:
+        raise InvalidInput(f"{where}: unknown keys {sorted(unknown)} (expected some of {sorted(allowed)})")
+    return dict(data)

@@ -27,13 +27,16 @@ yaw-free and designed in the world frame (psi = 0).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
 
+from .ellipsoid import Ellipsoid
 from .errors import InvalidInput
-from .models import HOVER_INPUTS, HOVER_STATES, LinearModel, Vehicle, quadrotor_hover_model
+from .models import HOVER_STATES, LinearModel, Vehicle, quadrotor_hover_model
+from .quadrotor import rotation_from_euler_zyx
+from .reach import ReachTube
 
 __all__ = [
     "LEVELS", "Trim", "level_model", "trim", "control_bound", "heading_rotation", "level_state",
@@ -187,8 +190,6 @@ def control_bound(vehicle: Vehicle, center, semi_axes, trim_velocity=(0.0, 0.0, 
     `max_tilt`, and its thrust within [min_thrust, max_thrust]: otherwise InvalidInput names the
     speed and the limit (see `envelope_problem`).
     """
-    from .ellipsoid import Ellipsoid
-
     c = np.asarray(center, dtype=float).reshape(3)
     s = np.asarray(semi_axes, dtype=float).reshape(3)
     if np.any(~np.isfinite(s)) or np.any(s <= 0):
@@ -261,8 +262,6 @@ def level_state(vehicle: Vehicle, model: LinearModel, hover10, covariance10, yaw
     t[3:6, 3:6] = rot
     x = np.zeros(model.n)
     if level == "acceleration":
-        from .quadrotor import rotation_from_euler_zyx
-
         b = rotation_from_euler_zyx(x10[6], x10[7], yaw)[:, 2]
         x[0:6] = x10[0:6]
         x[6:9] = vehicle.g * b / b[2] - np.array([0.0, 0.0, vehicle.g])
@@ -287,8 +286,6 @@ def rotate_track(track, psi: float):
     rotated by Rz(-psi). psi = 0 returns the track itself."""
     if psi == 0.0:
         return track
-    from dataclasses import replace
-
     rot = heading_rotation(psi).T
     t = np.kron(np.eye(2), rot)
     return replace(track, position=rot @ track.position, velocity=rot @ track.velocity,
@@ -302,9 +299,6 @@ def world_tube(tube, psi: float):
     of the result is the original's rotated. psi = 0 returns the tube itself."""
     if psi == 0.0:
         return tube
-    from .ellipsoid import Ellipsoid
-    from .models import LinearModel
-    from .reach import ReachTube
 
     m = tube.model
     t = np.eye(m.n)

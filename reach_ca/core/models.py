@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from .checks import as_matrix, as_positive, as_psd
+from .checks import as_matrix, as_positive, as_psd, mapping_for
 from .errors import InvalidInput
 
 __all__ = [
@@ -162,11 +162,7 @@ class InnerLoop:
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "InnerLoop":
-        data = dict(data or {})
-        unknown = set(data) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise InvalidInput(f"vehicle.inner_loop: unknown keys {sorted(unknown)} "
-                               f"(expected some of {sorted(cls.__dataclass_fields__)})")
+        data = mapping_for(cls, data, "vehicle.inner_loop")
         if "order" in data:
             data["order"] = int(data["order"])
         return cls(**data)
@@ -205,11 +201,7 @@ class FlightController:
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "FlightController":
-        data = dict(data or {})
-        unknown = set(data) - set(cls.__dataclass_fields__) - {"max_tilt_deg"}
-        if unknown:
-            raise InvalidInput(f"vehicle.flight_controller: unknown keys {sorted(unknown)} "
-                               f"(expected some of {sorted(cls.__dataclass_fields__)} or max_tilt_deg)")
+        data = mapping_for(cls, data, "vehicle.flight_controller", ("max_tilt_deg",))
         if "max_tilt_deg" in data:
             data["max_tilt"] = np.radians(float(data.pop("max_tilt_deg")))
         return cls(**data)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .checks import as_positive
+from .checks import as_positive, mapping_for
 from .control_tube import ControlTube
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, ReachCaError
@@ -77,12 +77,7 @@ class Validity:
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "Validity":
-        data = dict(data or {})
-        unknown = set(data) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise InvalidInput(f"validity: unknown keys {sorted(unknown)} "
-                               f"(expected some of {sorted(cls.__dataclass_fields__)})")
-        return cls(**data)
+        return cls(**mapping_for(cls, data, "validity"))
 
 
 @dataclass(frozen=True)
