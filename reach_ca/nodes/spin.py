@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
@@ -25,6 +26,11 @@ def run_node(node_class, name: str, args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # SIGINT shuts the context down at once; a timer callback publishing at that moment gets
+        # "context is invalid". That is the requested shutdown, not a failure; anything else is.
+        if rclpy.ok():
+            raise
     except (InvalidInput, ParameterException, ModelInvalid) as exc:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
         raise SystemExit(2)
