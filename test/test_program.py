@@ -16,7 +16,7 @@ import yaml
 
 import reach_ca
 from reach_ca import ControlSetDesigner, load_scenario, predict_intruders
-from reach_ca.core.program import ControlSetProgram
+from reach_ca.core.program import ControlSetProgram, RowBlock
 from reach_ca.core.scenario import scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,6 +129,46 @@ def test_assembled_soc_equals_the_cvxpy_statement(seed):
         assert one.objective == pytest.approx(two.objective, rel=1e-7, abs=1e-9)
         assert one.shortfall == pytest.approx(two.shortfall, rel=1e-6, abs=1e-8)
         np.testing.assert_allclose(one.a, two.a, atol=1e-3)
+
+
+def fence_rows(lay):
+    """A toy constraint family through the builder interface: the ego's mean position offset along
+    x at phase 0's last row, times a parametric coefficient, at most a parametric bound."""
+    return RowBlock("nonneg", (1,), np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(1),
+                    entries={"fence_coef": (np.array([0]), np.array([lay.y[0, -1, 0]]))},
+                    slots={"fence": np.array([0])})
+
+
+def test_a_new_constraint_family_is_one_builder():
+    """An extra family added through `extra_rows` constrains the program as the same row written
+    into an independent formulation does, and its numbers are rewritten like the built-in ones."""
+    lifts = random_lifts(7)
+    numbers = random_numbers(17, lifts)
+    plain = ControlSetProgram(lifts, M, J).solve(*numbers)
+    x_last = lifts[0][(N - 1) * 3]                       # row of lift_0: x offset at the last row
+    fence = float(x_last @ plain.z.ravel()) - 0.02          # binding: the plain optimum violates it
+    prog = ControlSetProgram(lifts, M, J, extra_rows=(fence_rows,))
+    prog.write("fence_coef", [1.0])
+    prog.write("fence", [fence])
+    sol = prog.solve(*numbers)
+
+    z, a = cp.Variable((N, M)), cp.Variable(N)
+    ells, spread, b, mu, smooth = numbers
+    cons = [cp.norm(z, 2, axis=1) + a <= 1, a >= 0, a <= 1, x_last @ cp.vec(z, order="C") <= fence]
+    for f, per_j in enumerate(rows(lifts, ells, spread, z, a)):
+        cons += [lhs <= b[f, :, j] for j, lhs in enumerate(per_j)]
+    ref = cp.Problem(cp.Maximize(mu @ a / N - smooth * cp.norm(z[1:] - z[:-1], "fro")), cons)
+    ref.solve(solver=cp.CLARABEL)
+    assert ref.status == cp.OPTIMAL and ref.value < plain.objective - 1e-5
+    assert sol.shortfall < 1e-8
+    assert sol.objective == pytest.approx(ref.value, rel=1e-6, abs=1e-8)
+    assert float(x_last @ sol.z.ravel()) <= fence + 1e-7
+    prog.write("fence", [fence + 1e3])                   # the row made slack again: the plain optimum
+    assert prog.solve(*numbers).objective == pytest.approx(plain.objective, rel=1e-7, abs=1e-9)
+    with pytest.raises(reach_ca.InvalidInput, match="no parametric entry"):
+        prog.write("geofence", [1.0])
+    with pytest.raises(reach_ca.InvalidInput, match="'clarabel' backend only"):
+        ControlSetProgram(lifts, M, J, backend="cvxpy", extra_rows=(fence_rows,))
 
 
 def test_backend_choices_are_checked():

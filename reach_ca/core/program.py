@@ -24,8 +24,11 @@ not, the first thing the optimum buys is the smallest worst shortfall (the large
 The caller never trusts t alone: the independent verifier decides safe or unsafe.
 
 Two implementations, one program. The SOC form, the one the avoider re-solves on every update,
-is assembled here once as Clarabel's matrices (`_SocClarabel`): the sparsity pattern is fixed, and
-an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at precomputed
+is assembled here once as Clarabel's matrices (`_SocClarabel`): a `Layout` says where each
+variable lives in x, one builder per constraint family returns its rows (`RowBlock`: entries of A,
+b, cone sizes, and where its parametric numbers go) and `assemble` places them in cone order, so a
+new family (a geofence, another vehicle's committed tube) is one new builder. The sparsity pattern
+is fixed, and an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at precomputed
 positions and hands them to the same Clarabel solver object (its data update keeps the symbolic
 factorisation). The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP) and can state
 the SOC form too, which the tests use to check the assembly. Measured on the head-on update
@@ -41,7 +44,7 @@ which weighs every direction of the input space by the bound it has.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import clarabel
 import cvxpy as cp
@@ -50,7 +53,8 @@ import scipy.sparse as sp
 
 from .errors import InvalidInput, SolverFailure
 
-__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS"]
+__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS", "Layout", "RowBlock",
+           "assemble"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
@@ -82,10 +86,13 @@ class ControlSetProgram:
     to the position offsets of the ego's mean at that phase's N constraint times (p = 3).
     containment: 'soc' | 'lmi'. backend: 'auto' (assembled Clarabel for soc, CVXPY for lmi),
     'clarabel' (soc only) or 'cvxpy' (either form). Built once; `solve` pushes new numbers.
+    extra_rows: more constraint families for the assembled form (functions Layout -> RowBlock
+    or a list of them, see `separation_rows` for one with parametric entries); their parametric
+    numbers are set with `write` and kept until written again.
     """
 
     def __init__(self, lifts: list[np.ndarray], m: int, intruders: int, containment: str = "soc",
-                 penalty: float = 1e3, backend: str = "auto"):
+                 penalty: float = 1e3, backend: str = "auto", extra_rows=()):
         if containment not in CONTAINMENT_FORMS:
             raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {containment!r}")
         if backend not in BACKENDS:
@@ -99,8 +106,18 @@ class ControlSetProgram:
         self.phases = len(lifts)
         self.backend = "clarabel" if backend == "auto" and containment == "soc" else \
             ("cvxpy" if backend == "auto" else backend)
-        impl = _SocClarabel if self.backend == "clarabel" else _CvxpyProgram
-        self._impl = impl(lifts, int(m), int(intruders), containment, float(penalty))
+        if extra_rows and self.backend != "clarabel":
+            raise InvalidInput("extra_rows: constraint families are assembled for the 'clarabel' backend only")
+        if self.backend == "clarabel":
+            self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows))
+        else:
+            self._impl = _CvxpyProgram(lifts, int(m), int(intruders), containment, float(penalty))
+
+    def write(self, name: str, values) -> None:
+        """Set the parametric numbers `name` of an extra constraint family (assembled form)."""
+        if self.backend != "clarabel":
+            raise InvalidInput("write: parametric rows of extra families exist in the 'clarabel' backend only")
+        self._impl.write(name, np.asarray(values, dtype=float))
 
     def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
               smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
@@ -141,120 +158,252 @@ class ControlSetProgram:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Where each variable lives in Clarabel's x: integer index arrays into x.
+
+    z (N, m) the normalised centres (row-major), a (N,), slack (F, N, J) one per separation row,
+    t the worst shortfall, y (F, N, p) the position offsets of each phase, r the epigraph of the
+    smoothness norm; `size` is the length of x. `tri` = (rows, steps) of the lower triangle
+    (i <= r): the spread coefficients a separation row carries.
+    """
+
+    steps: int
+    m: int
+    phases: int
+    intruders: int
+    p: int
+    z: np.ndarray
+    a: np.ndarray
+    slack: np.ndarray
+    t: int
+    y: np.ndarray
+    r: int
+    size: int
+    tri: tuple
+
+    @classmethod
+    def of(cls, steps: int, m: int, phases: int, intruders: int, p: int) -> "Layout":
+        at = 0
+
+        def take(*shape):
+            nonlocal at
+            count = int(np.prod(shape))
+            out = at + np.arange(count).reshape(shape)
+            at += count
+            return out
+
+        z, a, slack = take(steps, m), take(steps), take(phases, steps, intruders)
+        t = int(take(1)[0])
+        y = take(phases, steps, p)
+        r = int(take(1)[0])
+        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps))
+
+
+CONES = ("zero", "nonneg", "soc")
+
+
+@dataclass(frozen=True, eq=False)
+class RowBlock:
+    """Rows of one constraint family in Clarabel's form A x + s = b, s in K, numbered from 0
+    within the block.
+
+    cone: one of CONES; sizes: the cone sizes in row order ((rows,) for 'zero' and 'nonneg', one
+    entry per cone for 'soc'). rows, cols, vals (E,): the fixed entries of A (cols index x, see
+    Layout); rhs (rows,): the fixed part of b. entries: name -> (rows (K,), cols (K,)), the A
+    entries written on every solve, in the order their K values are given to `write`; slots:
+    name -> rows (K,) of b written on every solve. Names are unique over the whole program.
+    """
+
+    cone: str
+    sizes: tuple
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    rhs: np.ndarray
+    entries: dict = field(default_factory=dict)
+    slots: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return int(sum(self.sizes))
+
+
+class _Entries:
+    """Collects fixed entries (row, col, value), broadcasting a scalar row or value over cols."""
+
+    def __init__(self):
+        self.rows, self.cols, self.vals = [], [], []
+
+    def put(self, r, c, v) -> "_Entries":
+        self.rows.append(np.broadcast_to(r, np.shape(c)).ravel())
+        self.cols.append(np.asarray(c).ravel())
+        self.vals.append(np.broadcast_to(v, np.shape(c)).astype(float).ravel())
+        return self
+
+    def block(self, cone: str, sizes, rhs=None, entries=None, slots=None) -> RowBlock:
+        count = int(sum(sizes))
+        join = (lambda parts, kind: np.concatenate(parts).astype(kind) if parts else np.zeros(0, kind))
+        return RowBlock(cone, tuple(int(s) for s in sizes), join(self.rows, int), join(self.cols, int),
+                        join(self.vals, float), np.zeros(count) if rhs is None else np.asarray(rhs, dtype=float),
+                        entries or {}, slots or {})
+
+
+# -- the constraint families: each a function of the Layout (and its own data) -> RowBlock(s) ----
+
+def lift_rows(lay: Layout, lifts) -> RowBlock:
+    """y_f - Lift_f z = 0 for every phase f (zero cone, F N p rows)."""
+    e, size = _Entries(), lay.steps * lay.p
+    for f, lift in enumerate(lifts):
+        r_idx, c_idx = np.nonzero(lift)
+        e.put(f * size + r_idx, lay.z.ravel()[c_idx], -lift[r_idx, c_idx])
+        e.put(f * size + np.arange(size), lay.y[f].ravel(), 1.0)
+    return e.block("zero", (lay.phases * size,))
+
+
+def separation_rows(lay: Layout) -> RowBlock:
+    """ell_frj' y_fr + sum_{i<=r} c_frji a_i - s_frj <= b_frj, row f N J + r J + j (nonnegative
+    cone). Parametric: 'ell' (values in (f, j, r, p) order), 'spread' ((f, j, tri) order, tri as
+    Layout.tri) and the right-hand sides 'b' ((f, r, j) order)."""
+    tri_r, tri_i = lay.tri
+    sep = np.arange(lay.slack.size).reshape(lay.slack.shape).transpose(0, 2, 1)    # (F, J, N) row numbers
+    ell_rows = np.repeat(sep, lay.p, axis=-1)
+    ell_cols = np.broadcast_to(lay.y.reshape(lay.phases, 1, -1), ell_rows.shape)
+    c_rows = sep[:, :, tri_r]
+    c_cols = np.broadcast_to(lay.a[tri_i], c_rows.shape)
+    e = _Entries().put(np.arange(lay.slack.size), lay.slack.ravel(), -1.0)
+    return e.block("nonneg", (lay.slack.size,),
+                   entries={"ell": (ell_rows.ravel(), ell_cols.ravel()), "spread": (c_rows.ravel(), c_cols.ravel())},
+                   slots={"b": np.arange(lay.slack.size)})
+
+
+def shortfall_rows(lay: Layout) -> RowBlock:
+    """s - t <= 0, -s <= 0, -t <= 0 (nonnegative cone): every slack at most the worst one."""
+    n, s = lay.slack.size, lay.slack.ravel()
+    e = _Entries().put(np.arange(n), s, 1.0).put(np.arange(n), np.full(n, lay.t), -1.0)
+    e.put(n + np.arange(n), s, -1.0).put(2 * n, [lay.t], -1.0)
+    return e.block("nonneg", (2 * n + 1,))
+
+
+def size_bound_rows(lay: Layout) -> RowBlock:
+    """-a <= 0, a <= 1 (nonnegative cone)."""
+    n = lay.steps
+    e = _Entries().put(np.arange(n), lay.a, -1.0).put(n + np.arange(n), lay.a, 1.0)
+    return e.block("nonneg", (2 * n,), rhs=np.r_[np.zeros(n), np.ones(n)])
+
+
+def containment_rows(lay: Layout) -> RowBlock:
+    """(1 - a_k, z_k) in SOC(m + 1) for every step: U_k inside Ubar."""
+    width = lay.m + 1
+    e = _Entries()
+    e.put(width * np.arange(lay.steps), lay.a, 1.0)
+    e.put(width * np.arange(lay.steps)[:, None] + 1 + np.arange(lay.m), lay.z, -1.0)
+    rhs = np.zeros(width * lay.steps)
+    rhs[::width] = 1.0
+    return e.block("soc", (width,) * lay.steps, rhs=rhs)
+
+
+def smoothness_rows(lay: Layout) -> list[RowBlock]:
+    """-r <= 0 (nonnegative cone) and (r, z_{k+1} - z_k, k = 0..N-2) in SOC(1 + (N-1) m): r bounds
+    ||z_{k+1} - z_k||_F (no cone with a single step)."""
+    blocks = [_Entries().put(0, [lay.r], -1.0).block("nonneg", (1,))]
+    if lay.steps > 1:
+        diff = 1 + np.arange((lay.steps - 1) * lay.m)
+        e = _Entries().put(0, [lay.r], -1.0).put(diff, lay.z[1:].ravel(), -1.0).put(diff, lay.z[:-1].ravel(), 1.0)
+        blocks.append(e.block("soc", (1 + diff.size,)))
+    return blocks
+
+
+@dataclass(frozen=True, eq=False)
+class Assembled:
+    """The families' blocks placed in Clarabel's cone order (zero, nonnegative, second-order; in
+    the order given within each), adjacent zero and nonnegative cones merged into one.
+
+    A (rows, size) CSC with every parametric entry stored (explicit zeros: a fixed pattern), b
+    (rows,), cones (Clarabel cone specs), positions: name -> indices into A.data of that
+    parametric entry's values, slots: name -> rows of b."""
+
+    A: sp.csc_matrix
+    b: np.ndarray
+    cones: list
+    positions: dict
+    slots: dict
+
+
+def assemble(size: int, blocks) -> Assembled:
+    """Stack RowBlocks (or lists of them) over x of length `size` (see Assembled)."""
+    flat = []
+    for blk in blocks:
+        flat += list(blk) if isinstance(blk, (list, tuple)) else [blk]
+    bad = [b.cone for b in flat if b.cone not in CONES]
+    if bad:
+        raise InvalidInput(f"assemble: unknown cone kinds {bad}; expected one of {CONES}")
+    flat.sort(key=lambda blk: CONES.index(blk.cone))          # stable: families keep their order
+    rows, cols, vals, rhs, tags, specs = [], [], [], [], [], []
+    slots: dict = {}
+    start = 0
+    for blk in flat:
+        rows.append(start + blk.rows)
+        cols.append(blk.cols)
+        vals.append(blk.vals)
+        rhs.append(blk.rhs)
+        for name, (r, c) in blk.entries.items():
+            tags.append((name, start + np.asarray(r, dtype=int), np.asarray(c, dtype=int)))
+        for name, r in blk.slots.items():
+            if name in slots:
+                raise InvalidInput(f"assemble: right-hand side {name!r} named twice")
+            slots[name] = start + np.asarray(r, dtype=int)
+        for s in blk.sizes:
+            if blk.cone != "soc" and specs and specs[-1][0] == blk.cone:
+                specs[-1][1] += s
+            else:
+                specs.append([blk.cone, s])
+        start += blk.count
+    names = [t[0] for t in tags]
+    if len(set(names)) != len(names) or set(names) & set(slots):
+        raise InvalidInput(f"assemble: parametric entries named twice: {names} / {sorted(slots)}")
+    tag_rows = [t[1] for t in tags]
+    tag_cols = [t[2] for t in tags]
+    all_rows, all_cols = np.concatenate(rows + tag_rows), np.concatenate(cols + tag_cols)
+    fixed = sum(len(v) for v in vals)
+    values = np.concatenate(vals + [np.zeros(len(all_rows) - fixed)])
+    # Number every entry (1..nnz) to find where each lands in the CSC data.
+    order = sp.csc_matrix((np.arange(1.0, len(all_rows) + 1), (all_rows, all_cols)), shape=(start, size))
+    if order.nnz != len(all_rows):
+        raise AssertionError("control-set program assembly: two entries share a position")
+    entry = order.data.astype(int) - 1
+    A = order.copy()
+    A.data = values[entry]
+    where = np.empty(len(all_rows), dtype=int)
+    where[entry] = np.arange(len(all_rows))
+    positions, at = {}, fixed
+    for name, r, _ in tags:
+        positions[name] = where[at:at + len(r)]
+        at += len(r)
+    make = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT}
+    return Assembled(A, np.concatenate(rhs), [make[kind](s) for kind, s in specs], positions, slots)
+
+
 class _SocClarabel:
     """The SOC form as Clarabel's  min q'x  s.t.  A x + s = b,  s in K  (see the module docstring).
 
-    x = [z (N m, row-major), a (N), s (F N J, row f N + r, column j), t, y (F N 3), r], with r the
-    epigraph of ||z_{k+1} - z_k||_F. Rows, in Clarabel's cone order: y_f - Lift_f z = 0 (zero
-    cone); the separation rows, s <= t, s >= 0, t >= 0, a >= 0, a <= 1, r >= 0 (nonnegative cone);
-    (1 - a_k, z_k) per step and (r, z_{k+1} - z_k, k = 0..N-2) (second-order cones).
+    x as in `Layout`; rows from one builder per constraint family (lift, separation, shortfall,
+    size bounds, containment, smoothness, then `extra`: functions Layout -> RowBlock or a list of
+    them), placed by `assemble`. A family's parametric numbers are written with `write`.
     """
 
-    def __init__(self, lifts, m, intruders, containment, penalty):
-        steps, phases = lifts[0].shape[1] // m, len(lifts)
-        p = lifts[0].shape[0] // steps
-        self.steps, self.m, self.intruders, self.phases = steps, m, intruders, phases
-        rows_sep = phases * steps * intruders
-        iz = np.arange(steps * m).reshape(steps, m)
-        ia = steps * m + np.arange(steps)
-        islack = ia[-1] + 1 + np.arange(rows_sep)                  # index of s[(f N + r), j] = f N J + r J + j
-        it = islack[-1] + 1
-        iy = it + 1 + np.arange(phases * steps * p).reshape(phases, steps, p)
-        ir = iy.size + it + 1
-        self.nx = ir + 1
-        self._iz, self._ia, self._islack, self._it = iz, ia, islack, it
-        rows, cols, vals = [], [], []
-        row = 0
-
-        def put(r, c, v):
-            rows.append(np.broadcast_to(r, np.shape(c)).ravel())
-            cols.append(np.asarray(c).ravel())
-            vals.append(np.broadcast_to(v, np.shape(c)).astype(float).ravel())
-
-        # zero cone: y_f - Lift_f z = 0
-        for f, lift in enumerate(lifts):
-            r_idx, c_idx = np.nonzero(lift)
-            put(row + r_idx, iz.ravel()[c_idx], -lift[r_idx, c_idx])
-            put(row + np.arange(steps * p), iy[f].ravel(), 1.0)
-            row += steps * p
-        zero_rows = row
-        # separation rows (f, r, j): ell'y_fr + sum_{i<=r} c_ri a_i - s <= b; the ell and c entries
-        # are placeholders (tagged below) overwritten on every solve.
-        tri_r, tri_i = np.tril_indices(steps)
-        self._tri = (tri_r, tri_i)
-        sep = row + np.arange(rows_sep).reshape(phases, steps, intruders)
-        self._sep_rows = sep.ravel()
-        tag_rows, tag_cols = [], []
-        for f in range(phases):
-            for j in range(intruders):
-                tag_rows.append(np.repeat(sep[f, :, j], p))
-                tag_cols.append(iy[f].ravel())
-        for f in range(phases):
-            for j in range(intruders):
-                tag_rows.append(sep[f, tri_r, j])
-                tag_cols.append(ia[tri_i])
-        tag_rows, tag_cols = np.concatenate(tag_rows), np.concatenate(tag_cols)
-        put(sep.ravel(), islack, -1.0)
-        row += rows_sep
-        put(row + np.arange(rows_sep), islack, 1.0)                  # s - t <= 0
-        put(row + np.arange(rows_sep), np.full(rows_sep, it), -1.0)
-        row += rows_sep
-        put(row + np.arange(rows_sep), islack, -1.0)                 # -s <= 0
-        row += rows_sep
-        put(row, [it], -1.0)                                          # -t <= 0
-        row += 1
-        put(row + np.arange(steps), ia, -1.0)                         # -a <= 0
-        row += steps
-        put(row + np.arange(steps), ia, 1.0)                          # a <= 1
-        ones_rows = row + np.arange(steps)
-        row += steps
-        put(row, [ir], -1.0)                                          # -r <= 0
-        row += 1
-        nonneg_rows = row - zero_rows
-        # (1 - a_k, z_k) in SOC(m + 1)
-        soc_one = []
-        for k in range(steps):
-            put(row, [ia[k]], 1.0)
-            soc_one.append(row)
-            put(row + 1 + np.arange(m), iz[k], -1.0)
-            row += m + 1
-        # (r, z_{k+1} - z_k) in SOC(1 + (N - 1) m)
-        smooth_dim = 1 + (steps - 1) * m if steps > 1 else 0
-        if smooth_dim:
-            put(row, [ir], -1.0)
-            diff_rows = row + 1 + np.arange((steps - 1) * m)
-            put(diff_rows, iz[1:].ravel(), -1.0)
-            put(diff_rows, iz[:-1].ravel(), 1.0)
-            row += smooth_dim
-        n_rows = row
-        # Number every entry (1..nnz) to find where each lands in the CSC data: the parametric
-        # ones (ell, c) are written there on every solve, the rest are fixed.
-        all_rows = np.concatenate(rows + [tag_rows])
-        all_cols = np.concatenate(cols + [tag_cols])
-        values = np.concatenate(vals + [np.zeros(len(tag_rows))])
-        order = sp.csc_matrix((np.arange(1.0, len(all_rows) + 1), (all_rows, all_cols)), shape=(n_rows, self.nx))
-        if order.nnz != len(all_rows):
-            raise AssertionError("control-set program assembly: two entries share a position")
-        entry = order.data.astype(int) - 1
-        self.A = order.copy()
-        self.A.data = values[entry]                                   # explicit zeros kept: a fixed pattern
-        where = np.empty(len(all_rows), dtype=int)
-        where[entry] = np.arange(len(all_rows))
-        n_ell = phases * intruders * steps * p
-        self._pos_ell = where[len(values) - len(tag_rows):][:n_ell]
-        self._pos_c = where[len(values) - len(tag_rows):][n_ell:]
-        self.b = np.zeros(n_rows)
-        self.b[ones_rows] = 1.0
-        self.b[soc_one] = 1.0
-        self.q = np.zeros(self.nx)
-        self.q[islack] = penalty * 1e-3 / rows_sep
-        self.q[it] = penalty
-        self._ir = ir
-        self.cones = [clarabel.ZeroConeT(zero_rows), clarabel.NonnegativeConeT(nonneg_rows)]
-        self.cones += [clarabel.SecondOrderConeT(m + 1) for _ in range(steps)]
-        if smooth_dim:
-            self.cones.append(clarabel.SecondOrderConeT(smooth_dim))
-        self.P = sp.csc_matrix((self.nx, self.nx))
+    def __init__(self, lifts, m, intruders, containment, penalty, extra=()):
+        steps = lifts[0].shape[1] // m
+        lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps)
+        self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
+        blocks = [lift_rows(lay, lifts), separation_rows(lay), shortfall_rows(lay), size_bound_rows(lay),
+                  containment_rows(lay), smoothness_rows(lay)] + [family(lay) for family in extra]
+        asm = assemble(lay.size, blocks)
+        self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
+        self.q = np.zeros(lay.size)
+        self.q[lay.slack.ravel()] = penalty * 1e-3 / lay.slack.size
+        self.q[lay.t] = penalty
+        self.P = sp.csc_matrix((lay.size, lay.size))
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self.settings.presolve_enable = False      # data updates need the problem as given
@@ -265,14 +414,25 @@ class _SocClarabel:
         self.settings.iterative_refinement_enable = False
         self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
 
+    def write(self, name: str, values: np.ndarray) -> None:
+        """Store a parametric entry's values (A entries or b rows, in its RowBlock's order) for
+        the next solve."""
+        if name in self._positions:
+            self.A.data[self._positions[name]] = values
+        elif name in self._slots:
+            self.b[self._slots[name]] = values
+        else:
+            raise InvalidInput(f"control-set program: no parametric entry {name!r}")
+
     def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
         started = time.perf_counter()
-        tri_r, tri_i = self._tri
-        self.A.data[self._pos_ell] = ells.transpose(0, 2, 1, 3).ravel()                   # (f, j, r, p)
-        self.A.data[self._pos_c] = spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel()  # (f, j, tri)
-        self.b[self._sep_rows] = b.ravel()
-        self.q[self._ia] = -mu / self.steps
-        self.q[self._ir] = smooth
+        lay = self.layout
+        tri_r, tri_i = lay.tri
+        self.write("ell", ells.transpose(0, 2, 1, 3).ravel())                       # (f, j, r, p)
+        self.write("spread", spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel())  # (f, j, tri)
+        self.write("b", b.ravel())
+        self.q[lay.a] = -mu / self.steps
+        self.q[lay.r] = smooth
         self.solver.update(q=self.q, A=self.A.data, b=self.b, settings=self._with(time_limit, refine=False))
         result = self.solver.solve()
         status = str(result.status)
@@ -289,8 +449,7 @@ class _SocClarabel:
                                     "iterative refinement (expected Solved)")
             status = f"{retried} (retried with iterative refinement after {status})"
         x = np.asarray(result.x)
-        z = x[self._iz.ravel()].reshape(self.steps, self.m)
-        return z, x[self._ia], x[self._islack], float(x[self._it]), -float(result.obj_val), status
+        return (x[lay.z], x[lay.a], x[lay.slack.ravel()], float(x[lay.t]), -float(result.obj_val), status)
 
     def _with(self, time_limit, refine: bool):
         self.settings.time_limit = float("inf") if time_limit is None else float(time_limit)
