@@ -63,6 +63,7 @@ def environment() -> str:
     except Exception:  # noqa: BLE001
         pass
     parts.append(f"cores {os.cpu_count()}")
+    parts.append("load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     blas = {k: v for k, v in os.environ.items() if k.startswith("OPENBLAS")}
     parts.append(f"OPENBLAS env: {blas or 'unset'}")
     return ", ".join(parts)
