@@ -29,7 +29,7 @@ setup(
     ],
     extras_require={
         'test': ['pytest', 'hypothesis'],
-        'bench': ['ellipsoidal-toolbox'],
+        'bench': ['ellipsoidal-toolbox', 'qoco', 'ecos'],
     },
     tests_require=['pytest'],
     zip_safe=True,
