@@ -227,7 +227,7 @@ def main() -> None:
                 misclass[name] += int((x[pat.t] > SHORT) != ref_short[i])
 
     print()
-    print(f"{'solver':<10} {'median ms':>10} {'p99 ms':>9} {'iters med':>9} {'fails':>6} {'max rel obj diff':>17} "
+    print(f"{'solver':<15} {'median ms':>10} {'p99 ms':>9} {'iters med':>9} {'fails':>6} {'max rel obj diff':>17} "
           f"{'misclassified':>14}  (n solves)")
     med, p99 = {}, {}
     for name in solvers:
