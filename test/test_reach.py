@@ -22,6 +22,7 @@ from scipy.linalg import expm
 
 from reach_ca.core.control_tube import ControlTube
 from reach_ca.core.ellipsoid import Ellipsoid, tight_external_ellipsoid
+from reach_ca.core.errors import InvalidInput
 from reach_ca.core.models import LinearModel, constant_velocity_model, quadrotor_hover_model
 from reach_ca.core.reach import ReachTube
 
@@ -329,3 +330,24 @@ def test_tight_external_ellipsoid_touches_along_l_and_holds_the_trajectories(nam
     # elsewhere: the extreme point along a perpendicular direction is strictly inside.
     assert norm2[0] >= 1.0 - 1e-5 and norm2[1] >= 1.0 - 1e-5
     assert norm2[2] < 0.99
+
+
+@pytest.mark.parametrize("name", ["hover", "constant_velocity", "oscillator"])
+def test_support_over_an_array_of_times_equals_the_scalar_form(name):
+    """support(L, times) (T, k) row t is support(L, times[t]); grid and off-grid times mixed, so
+    several phases share a call; the scalar-direction and scalar-time forms keep their shapes."""
+    model, initial, controls = make_case(name, seed=11)
+    tube = ReachTube(model, initial, controls)
+    rng = np.random.default_rng(4)
+    ls = unit(rng, 7, model.n)
+    dt = controls.dt
+    times = np.array([0.0, 0.37, dt, 3 * dt + 0.37 - dt, 2 * dt, HORIZON, 0.37 + dt])
+    got = tube.support(ls, times)
+    assert got.shape == (len(times), len(ls))
+    want = np.stack([tube.support(ls, t) for t in times])
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(tube.support(ls[0], times), want[:, 0], rtol=1e-13, atol=1e-13)
+    assert isinstance(tube.support(ls[0], 0.37), float)
+    assert tube.support(ls, 0.37).shape == (len(ls),)
+    with pytest.raises(InvalidInput, match="outside"):
+        tube.support(ls, np.array([0.1, HORIZON + 1.0]))

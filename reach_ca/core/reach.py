@@ -213,17 +213,31 @@ class ReachTube:
     def geometry(self, phase: float) -> GridGeometry:
         return grid_geometry(self.model, self.controls.dt, self.controls.steps, phase, self.nodes)
 
-    def support(self, directions, t: float):
-        """rho(l | R(t)) for l of shape (n,) (returns a float) or (k, n) (returns (k,))."""
+    def support(self, directions, t):
+        """rho(l | R(t)) (m for position rows) for l of shape (n,) or (k, n) and t a time (s) or
+        an array of times (T,): a float, (k,), (T,) or (T, k) respectively. Times on the same
+        phase of the step grid share one batched evaluation."""
         ls = np.asarray(directions, dtype=float)
         single = ls.ndim == 1
         ls = np.atleast_2d(ls)
-        if ls.shape[1] != self.model.n:
+        if ls.ndim != 2 or ls.shape[1] != self.model.n:
             raise InvalidInput(f"ReachTube.support: expected directions of length {self.model.n}, got {ls.shape}")
-        k, phase = self._split(t)
-        aff = affine_support(self.geometry(phase), self.initial, self.controls.shape, ls[None], np.array([k]))
-        val = aff.evaluate(self.controls)[0]
-        return float(val[0]) if single else val
+        scalar_time = np.ndim(t) == 0
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        if times.ndim != 1:
+            raise InvalidInput(f"ReachTube.support: expected a time or a 1-D array of times, got shape {times.shape}")
+        split = [self._split(tt) for tt in times]
+        ks = np.array([k for k, _ in split], dtype=int)
+        phases = np.array([ph for _, ph in split])
+        out = np.empty((len(times), len(ls)))
+        for phase in np.unique(phases):
+            at = np.flatnonzero(phases == phase)
+            aff = affine_support(self.geometry(float(phase)), self.initial, self.controls.shape,
+                                 np.broadcast_to(ls, (len(at),) + ls.shape), ks[at])
+            out[at] = aff.evaluate(self.controls)
+        if scalar_time:
+            return float(out[0, 0]) if single else out[0]
+        return out[:, 0] if single else out
 
     def center(self, t: float) -> np.ndarray:
         """The centre of R(t) (n,): the state under the nominal controls from c0."""
