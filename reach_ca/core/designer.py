@@ -25,13 +25,13 @@ import numpy as np
 
 from .checks import as_positive
 from .control_tube import ControlTube
-from .directions import concat_batches, difference, maximise_margin, unit_rows
+from .directions import SetBatch, maximise_margin_batch, unit_rows
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
 from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
-from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sums
+from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sum_parts
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
 
@@ -393,13 +393,12 @@ class ControlSetDesigner:
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
         """For the tube `controls`, the direction of largest margin at every row (section 7),
         searched from `ells` (never worse than them)."""
-        batches = []
-        for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
-            ego = grid_sums(g, ego_initial, controls, self.C, ks)
-            batches += [difference(ego, intr) for intr in intr_sets[f]]
+        batch = SetBatch.join([SetBatch.ego_minus_intruders(grid_sum_parts(g, ego_initial, controls, self.C, ks),
+                                                            intr_sets[f])
+                               for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks))])
         # One batched search for every (phase, intruder, row), ordered that way.
         starts = ells.transpose(0, 2, 1, 3).reshape(1, -1, ells.shape[-1])
-        best, _ = maximise_margin(*concat_batches(batches), starts)
+        best, _ = maximise_margin_batch(batch, starts)
         return best.reshape(ells.shape[0], ells.shape[2], ells.shape[1], -1).transpose(0, 2, 1, 3)
 
 

@@ -9,38 +9,17 @@ the unit sphere is the Euclidean distance between the sets when they are disjoin
 overlap). f is concave and positively homogeneous, so on the part of the sphere where it is
 positive every local maximum is the global one; where the sets overlap several starts are used.
 
-Everything here is batched: B independent problems (times x intruders) in one numpy pass.
+Everything here is batched: B independent problems (times x intruders) in one numpy pass, the
+shapes shared by many rows (`SetBatch`) stored and multiplied once.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["concat_batches", "difference", "maximise_margin", "unit_rows", "axis_starts"]
-
-
-def concat_batches(batches: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stacked sums (centers (B_i, d), shapes (B_i, P_i, d, d), weights (B_i, P_i)) joined along the
-    batch axis, the shorter sums padded with zero-weight terms: one search for all of them."""
-    p = max(b[1].shape[1] for b in batches)
-    d = batches[0][0].shape[1]
-
-    def pad(q, w):
-        extra = p - q.shape[1]
-        if extra == 0:
-            return q, w
-        return (np.concatenate([q, np.zeros((q.shape[0], extra, d, d))], axis=1),
-                np.concatenate([w, np.zeros((w.shape[0], extra))], axis=1))
-
-    padded = [pad(q, w) for _, q, w in batches]
-    return (np.concatenate([b[0] for b in batches]), np.concatenate([q for q, _ in padded]),
-            np.concatenate([w for _, w in padded]))
-
-
-def difference(ego: tuple, intruder: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """D = E + (-I) for stacked sums (centers, shapes, weights), batched over the first axis."""
-    return (ego[0] - intruder[0], np.concatenate([ego[1], intruder[1]], axis=1),
-            np.concatenate([ego[2], intruder[2]], axis=1))
+__all__ = ["SetBatch", "maximise_margin", "maximise_margin_batch", "unit_rows", "axis_starts"]
 
 
 def unit_rows(v: np.ndarray, fallback=None) -> np.ndarray:
@@ -59,32 +38,146 @@ def axis_starts(batch: int, dim: int) -> np.ndarray:
     return np.concatenate([eye, -eye])[:, None, :].repeat(batch, axis=1)
 
 
-def _spread_terms(qt, ell):
-    """(Q_p ell (B, d, P), sqrt(ell' Q_p ell) (B, P)) for qt (B, d, d, P), Q_p symmetric."""
-    b, d, _, p = qt.shape
-    ql = (ell[:, None, :] @ qt.reshape(b, d, d * p)).reshape(b, d, p)
-    return ql, np.sqrt(np.maximum((ell[:, None, :] @ ql)[:, 0], 0.0))
+@dataclass(frozen=True, eq=False)
+class SetBatch:
+    """B sums D_b = c_b + sum_p w_bp E(0, Q_bp) whose terms come in two parts.
+
+    centers (B, d). Own terms, one set per row: own (B, Po, d, d) symmetric, own_w (B, Po).
+    Shared terms: shared (G, Ps, d, d), the same shapes for every row of a group (a reachable
+    tube's input terms are one set of shapes for all times of a phase, only their weights vary),
+    group (B,) in 0..G-1, shared_w (B, Ps). With the shapes stored once per group, a search over
+    B rows moves B (Po + Ps) numbers per term product instead of B (Po + Ps) d^2.
+    """
+
+    centers: np.ndarray
+    own: np.ndarray
+    own_w: np.ndarray
+    shared: np.ndarray
+    group: np.ndarray
+    shared_w: np.ndarray
+
+    @classmethod
+    def dense(cls, centers, shapes, weights) -> "SetBatch":
+        """Every term its row's own: shapes (B, P, d, d), weights (B, P)."""
+        c = np.asarray(centers, dtype=float)
+        d = c.shape[1]
+        return cls(c, np.asarray(shapes, dtype=float), np.asarray(weights, dtype=float), np.zeros((1, 0, d, d)),
+                   np.zeros(len(c), dtype=int), np.zeros((len(c), 0)))
+
+    @classmethod
+    def ego_minus_intruders(cls, ego_parts: tuple, intruders: list[tuple]) -> "SetBatch":
+        """D = E + (-I_j) for every intruder j and time t, rows (j, t).
+
+        ego_parts: (centers (T, d), init (T, d, d), classes (C, d, d), weights (T, 1 + C)), as
+        ReachTube.sum_parts gives: the ego's classes become the batch's one shared group.
+        intruders: per intruder its stacked sets (centers (T, d), shapes (T, P_j, d, d), weights
+        (T, P_j)); each row's own terms are the ego's initial image and the intruder's terms."""
+        c, init, classes, w = ego_parts
+        own = [(np.concatenate([init[:, None], q], axis=1), np.concatenate([w[:, :1], wj], axis=1))
+               for _, q, wj in intruders]
+        po = max(q.shape[1] for q, _ in own)
+        own = [_pad_terms(q, wq, po) for q, wq in own]
+        count = len(intruders)
+        return cls(np.concatenate([c - ci for ci, _, _ in intruders]), np.concatenate([q for q, _ in own]),
+                   np.concatenate([wq for _, wq in own]), classes[None], np.zeros(count * len(c), dtype=int),
+                   np.tile(w[:, 1:], (count, 1)))
+
+    @property
+    def size(self) -> int:
+        return len(self.centers)
+
+    def rows(self, idx) -> "SetBatch":
+        """The sets of rows `idx` (the shared shapes are kept whole)."""
+        return SetBatch(self.centers[idx], self.own[idx], self.own_w[idx], self.shared, self.group[idx],
+                        self.shared_w[idx])
+
+    @staticmethod
+    def join(batches: list["SetBatch"]) -> "SetBatch":
+        """Rows of all batches in order, own and shared terms padded with zero-weight terms."""
+        po = max(b.own.shape[1] for b in batches)
+        ps = max(b.shared.shape[1] for b in batches)
+        own = [_pad_terms(b.own, b.own_w, po) for b in batches]
+        shared = [_pad_terms(b.shared, b.shared_w, ps) for b in batches]
+        first = np.cumsum([0] + [len(b.shared) for b in batches[:-1]])
+        return SetBatch(np.concatenate([b.centers for b in batches]), np.concatenate([q for q, _ in own]),
+                        np.concatenate([w for _, w in own]), np.concatenate([q for q, _ in shared]),
+                        np.concatenate([b.group + g0 for b, g0 in zip(batches, first)]),
+                        np.concatenate([w for _, w in shared]))
 
 
-def _value(c, qt, w, ell):
-    """f = -rho(ell | D) alone, batched over rows (qt as in _value_grad)."""
-    _, s = _spread_terms(qt, ell)
-    return -(np.einsum("bi,bi->b", c, ell) + np.einsum("bp,bp->b", w, s))
+def _pad_terms(shapes, weights, count):
+    """shapes (..., P, d, d) and weights (B, P) padded to `count` terms with zero-weight ones."""
+    extra = count - shapes.shape[-3]
+    if extra == 0:
+        return shapes, weights
+    d = shapes.shape[-1]
+    return (np.concatenate([shapes, np.zeros(shapes.shape[:-3] + (extra, d, d))], axis=-3),
+            np.concatenate([weights, np.zeros((weights.shape[0], extra))], axis=1))
 
 
-def _value_grad(c, qt, w, ell):
-    """f = -rho(ell | D), its gradient and Hessian in R^d, batched over rows.
+class _Prepared:
+    """A SetBatch laid out for the search: own shapes with the term axis last, shared shapes as
+    the matrices of one product per group, and `take` for a subset of rows (shared shapes are
+    not copied)."""
 
-    qt (B, d, d, P): the shapes with the term axis last, so every product below is one long
-    vector operation per row rather than P tiny 3x3 ones (measured: 2.3x faster for P = 338)."""
-    b, d, _, p = qt.shape
-    ql, s = _spread_terms(qt, ell)
+    def __init__(self, batch: SetBatch, rows=None, parent=None):
+        if parent is None:
+            self.c, self.wo, self.ws, self.group = batch.centers, batch.own_w, batch.shared_w, batch.group
+            self.qo = np.ascontiguousarray(np.moveaxis(batch.own, 1, -1))          # (B, d, d, Po)
+            g, ps, d, _ = batch.shared.shape
+            # (d, d Ps) with [j, i Ps + p] = Q_p[j, i]: ell @ it = Q_p ell for every p at once
+            self.lq = np.ascontiguousarray(batch.shared.transpose(0, 2, 3, 1)).reshape(g, d, d * ps)
+            self.q9 = batch.shared.reshape(g, ps, d * d)                          # (G, Ps, d d)
+            self.where = [(k, np.flatnonzero(self.group == k)) for k in range(g)] if ps else []
+        else:
+            self.c, self.wo, self.ws, self.group = (parent.c[rows], parent.wo[rows], parent.ws[rows],
+                                                    parent.group[rows])
+            self.qo, self.lq, self.q9 = parent.qo[rows], parent.lq, parent.q9
+            self.where = [(k, np.flatnonzero(self.group == k)) for k, _ in parent.where]
+            self.where = [(k, at) for k, at in self.where if at.size]
+        self.w = np.concatenate([self.wo, self.ws], axis=1)
+
+    def take(self, rows) -> "_Prepared":
+        return _Prepared(None, rows, self)
+
+    def spread(self, ell):
+        """(Q_p ell (B, d, P), sqrt(ell' Q_p ell) (B, P)) over own then shared terms."""
+        b, d, _, po = self.qo.shape
+        ql_own = (ell[:, None, :] @ self.qo.reshape(b, d, d * po)).reshape(b, d, po)
+        ps = self.ws.shape[1]
+        ql = np.zeros((b, d, po + ps))
+        ql[:, :, :po] = ql_own
+        for k, at in self.where:
+            ql[at, :, po:] = (ell[at] @ self.lq[k]).reshape(-1, d, ps)
+        return ql, np.sqrt(np.maximum(np.einsum("bdp,bd->bp", ql, ell), 0.0))
+
+    def weighted_shapes(self, inv):
+        """sum_p inv_bp Q_bp (B, d, d) for weights inv (B, Po + Ps)."""
+        b, d, _, po = self.qo.shape
+        out = (self.qo.reshape(b, d * d, po) @ inv[:, :po, None])[..., 0]
+        for k, at in self.where:
+            out[at] += inv[at, po:] @ self.q9[k]
+        return out.reshape(b, d, d)
+
+
+def _value(batch: _Prepared, ell):
+    """f = -rho(ell | D) alone, batched over rows."""
+    _, s = batch.spread(ell)
+    return -(np.einsum("bi,bi->b", batch.c, ell) + np.einsum("bp,bp->b", batch.w, s))
+
+
+def _value_grad(batch: _Prepared, ell):
+    """f = -rho(ell | D), its gradient and Hessian in R^d, batched over rows: every product is one
+    long vector operation per row (own terms) or one matrix product per group (shared terms),
+    never P tiny d x d ones."""
+    ql, s = batch.spread(ell)
+    c, w = batch.c, batch.w
     rho = np.einsum("bi,bi->b", c, ell) + np.einsum("bp,bp->b", w, s)
     pos = s > 1e-300
     inv = np.divide(w, s, out=np.zeros_like(s), where=pos)
     grad = c + (ql @ inv[:, :, None])[..., 0]
     inv3 = np.divide(inv, s * s, out=np.zeros_like(s), where=pos)
-    hess = (qt.reshape(b, d * d, p) @ inv[:, :, None]).reshape(b, d, d)
+    hess = batch.weighted_shapes(inv)
     hess = hess - (ql * inv3[:, None, :]) @ ql.transpose(0, 2, 1)
     return -rho, -grad, -hess
 
@@ -94,6 +187,15 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     """max over unit ell of f(ell) = -rho(ell | D_b), for each of B sets D_b.
 
     centers (B, d), shapes (B, P, d, d), weights (B, P): D_b = c_b + sum_p w_bp E(0, Q_bp).
+    starts (S, B, d). See `maximise_margin_batch`, which this calls with every term a row's own.
+    Returns (ell (B, d) unit, margin (B,)).
+    """
+    return maximise_margin_batch(SetBatch.dense(centers, shapes, weights), starts, iterations, tol)
+
+
+def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int = 40, tol: float = 1e-10):
+    """max over unit ell of f(ell) = -rho(ell | D_b), for each of the B sets of `batch`.
+
     starts (S, B, d): starting directions (normalised here). Riemannian Newton on the sphere,
     safeguarded: a Newton step is kept only if it raises f, otherwise a gradient step whose length
     adapts; so the result is never worse than the best start. Where the sets are apart (f > 0) the
@@ -103,14 +205,15 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     margin (B,)).
     """
     s_count, b_count, dim = starts.shape
-    c, w = np.asarray(centers, dtype=float), np.asarray(weights, dtype=float)
-    qt = np.ascontiguousarray(np.moveaxis(np.asarray(shapes, dtype=float), 1, -1))   # (B, d, d, P)
-    scale = np.linalg.norm(c, axis=1) + np.sum(w * np.sqrt(np.maximum(np.einsum("biip->bp", qt), 0)), axis=1)
+    prep = _Prepared(batch)
+    traces = np.concatenate([np.einsum("bpii->bp", batch.own), np.einsum("gpii->gp", batch.shared)[batch.group]],
+                            axis=1)
+    scale = np.linalg.norm(prep.c, axis=1) + np.sum(prep.w * np.sqrt(np.maximum(traces, 0)), axis=1)
     scale = np.maximum(scale, 1e-12)
     first = unit_rows(starts.reshape(-1, dim)).reshape(s_count, b_count, dim)
     # Rows of the search: (start, problem) pairs, all starts where no start is apart yet.
     if s_count > 1:
-        f0 = np.stack([_value(c, qt, w, first[k]) for k in range(s_count)])
+        f0 = np.stack([_value(prep, first[k]) for k in range(s_count)])
         lead = np.argmax(f0, axis=0)
         apart = f0[lead, np.arange(b_count)] > 0
         keep = (np.arange(s_count)[:, None] == lead[None, :]) | ~apart[None, :]
@@ -120,8 +223,8 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     ell = first[which, prob]
     single = s_count == 1
     if not single:
-        c, qt, w, scale = c[prob], qt[prob], w[prob], scale[prob]
-    f, g, h = _value_grad(c, qt, w, ell)
+        prep, scale = prep.take(prob), scale[prob]
+    f, g, h = _value_grad(prep, ell)
     step = 0.5 / scale
     eye = np.eye(dim)
     idx = np.arange(len(ell))                                        # rows still moving
@@ -146,12 +249,12 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
         v = np.where(np.all(np.isfinite(v), axis=1)[:, None], v, step[idx, None] * rg)
         predicted = np.sum(v * rg, axis=1)                          # first-order gain of the step
         trial = unit_rows(e + v)
-        ft, gt, ht = _value_grad(c[idx], qt[idx], w[idx], trial)
+        ft, gt, ht = _value_grad(prep.take(idx), trial)
         ok = ft > fi
         if not np.all(ok):
             miss = np.flatnonzero(~ok)
             alt = unit_rows(e[miss] + step[idx[miss], None] * rg[miss])
-            fa, ga, ha = _value_grad(c[idx[miss]], qt[idx[miss]], w[idx[miss]], alt)
+            fa, ga, ha = _value_grad(prep.take(idx[miss]), alt)
             better = fa > fi[miss]
             take = miss[better]
             trial[take], ft[take], gt[take], ht[take] = alt[better], fa[better], ga[better], ha[better]

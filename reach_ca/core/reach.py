@@ -28,7 +28,8 @@ from .ellipsoid import Ellipsoid, EllipsoidSum
 from .errors import InvalidInput
 from .models import LinearModel
 
-__all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "ReachTube", "DEFAULT_NODES"]
+__all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "grid_sum_parts", "ReachTube",
+           "DEFAULT_NODES"]
 
 DEFAULT_NODES = 8
 
@@ -261,6 +262,11 @@ class ReachTube:
         at a time carry weight 0, so every time has the same P and batches stay rectangular."""
         return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks)
 
+    def sum_parts(self, phase: float, ks, rows=None):
+        """The sets of `stacked_sets` in parts (see grid_sum_parts): centers (T, p), init
+        (T, p, p), input-term shapes (C, p, p) shared by every time, weights (T, 1 + C)."""
+        return grid_sum_parts(self.geometry(phase), self.initial, self.controls, rows, ks)
+
 
 def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks) -> np.ndarray:
     """The centres (T, p) of R(t_k), k in ks, projected by `rows` (p, n) (default: identity)."""
@@ -335,11 +341,20 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
     """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets):
     the initial set's image, then the input terms with proportional shapes merged (`_Terms`)."""
+    centers, init, classes, weights = grid_sum_parts(geom, initial, controls, rows, ks)
+    shapes = np.concatenate([init[:, None], np.broadcast_to(classes, (len(init),) + classes.shape)], axis=1)
+    return centers, shapes, weights
+
+
+def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
+    """R(t_k), k in ks, in parts: centers (T, p), the initial set's image init (T, p, p), the
+    merged input-term shapes (C, p, p), the same at every time of the phase grid, and weights
+    (T, 1 + C): column 0 for init, then one per class (0 for steps not yet started)."""
     ks = np.asarray(ks, dtype=int)
     n, steps = geom.model.n, geom.steps
     c_rows = np.eye(n) if rows is None else np.asarray(rows, dtype=float)
     cphi = np.einsum("pn,tnr->tpr", c_rows, geom.phi[ks])
-    init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)[:, None]
+    init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)
     terms = _terms(geom, controls.shape, c_rows)
     # Term (lag d, node g) at time k is step i = k - 1 - d, once that step has ended.
     step = ks[:, None] - 1 - np.arange(steps)[None, :]                  # (T, lag d)
@@ -351,9 +366,8 @@ def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, row
     else:
         w_part = np.zeros((len(ks), geom.partial_weight.shape[0]))
     weights = np.concatenate([w_lag, w_part], axis=1) @ terms.merge       # (T, C)
-    shapes = np.concatenate([init, np.broadcast_to(terms.shapes, (len(ks),) + terms.shapes.shape)], axis=1)
     centers = grid_centers(geom, initial, controls, c_rows, ks)
-    return centers, shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
+    return centers, init, terms.shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
 
 
 def _psd_sqrt(m: np.ndarray) -> np.ndarray:

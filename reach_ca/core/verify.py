@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .directions import axis_starts, concat_batches, difference, maximise_margin, unit_rows
+from .directions import SetBatch, axis_starts, maximise_margin_batch, unit_rows
 from .intruder import IntruderTube
 from .reach import ReachTube
 
@@ -56,25 +56,26 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     rows = ego.model.C
     count = len(intruders)
     # Every (sample time, intruder) pair is one problem of a single batched search, ordered
-    # (phase, intruder, time).
+    # (phase, intruder, time); the ego's input-term shapes are stored once per phase.
     times, batches, toward, hinted = [], [], [], []
     for phase in np.arange(samples_per_step) * dt / samples_per_step:
         ks = np.arange(0, steps + 1) if phase == 0 else np.arange(0, steps)
-        ego_sets = ego.stacked_sets(phase, ks, rows)
+        ego_parts = ego.sum_parts(phase, ks, rows)
         hint = _hint(hints, phase, ks, count)
-        for j, intr in enumerate(intruders):
-            isets = intr.stacked_sets(phase, ks)
-            batches.append(difference(ego_sets, isets))
-            toward.append(unit_rows(isets[0] - ego_sets[0]))
-            hinted.append(toward[-1] if hint is None else np.where(np.isnan(hint[:, j]), toward[-1], hint[:, j]))
+        isets = [intr.stacked_sets(phase, ks) for intr in intruders]
+        batches.append(SetBatch.ego_minus_intruders(ego_parts, isets))
+        near = unit_rows(np.stack([s[0] for s in isets]) - ego_parts[0][None])           # (J, T, 3)
+        toward.append(near.reshape(-1, near.shape[-1]))
+        hinted.append(toward[-1] if hint is None else
+                      np.where(np.isnan(hint), near.transpose(1, 0, 2), hint).transpose(1, 0, 2).reshape(-1, 3))
         times.append(ks * dt + phase)
-    c, q, w = concat_batches(batches)
+    batch = SetBatch.join(batches)
     starts = np.stack([np.concatenate(toward), np.concatenate(hinted)])
-    ell, f = maximise_margin(c, q, w, starts if hints else starts[:1])
+    ell, f = maximise_margin_batch(batch, starts if hints else starts[:1])
     overlap = np.flatnonzero(f <= 0)
     if overlap.size:
         more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
-        ell[overlap], f[overlap] = maximise_margin(c[overlap], q[overlap], w[overlap], more)
+        ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more)
     margins, dirs, at = [], [], 0
     for ts in times:
         size = len(ts) * count
@@ -95,9 +96,10 @@ def _hint(hints: dict | None, phase: float, ks: np.ndarray, count: int) -> np.nd
     for ph, (hk, hd) in hints.items():
         if abs(ph - phase) < 1e-9 and hd.shape[1] == count:
             out = np.full((len(ks), count, hd.shape[2]), np.nan)
-            where = {int(k): r for r, k in enumerate(hk)}
-            for r, k in enumerate(ks):
-                if int(k) in where:
-                    out[r] = hd[where[int(k)]]
+            hk = np.asarray(hk, dtype=int)
+            row = np.full(max(int(ks.max(initial=0)), int(hk.max(initial=0))) + 1, -1)
+            row[hk] = np.arange(len(hk))                  # row of each hinted time index, -1: none
+            at = row[ks]
+            out[at >= 0] = hd[at[at >= 0]]
             return out
     return None
