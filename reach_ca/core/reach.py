@@ -317,18 +317,19 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
         each = np.einsum("dpr,dqr->dpq", factors, factors)                 # (D, p, p)
         scale = np.linalg.norm(each.reshape(len(each), -1), axis=1)
         unit = each / np.where(scale > 0, scale, 1.0)[:, None, None]
-        reps, label = [], np.zeros(len(each), dtype=int)
-        for d, u in enumerate(unit):
-            if scale[d] == 0:
-                continue                                  # a zero term (merge weight 0) joins class 0
-            for c, r in enumerate(reps):
-                if np.max(np.abs(u - r)) <= 1e-12:
-                    label[d] = c
-                    break
+        flat = unit.reshape(len(unit), -1)
+        close = np.max(np.abs(flat[:, None, :] - flat[None, :, :]), axis=2) <= 1e-12     # (D, D)
+        # Each term joins the first class (in order of creation) whose shape is its own; a term
+        # matching none opens a class. A zero term (merge weight 0) joins class 0.
+        first, label = [], np.zeros(len(each), dtype=int)
+        for d in np.flatnonzero(scale > 0):
+            hit = np.flatnonzero(close[d, first]) if first else ()
+            if len(hit):
+                label[d] = hit[0]
             else:
-                label[d] = len(reps)
-                reps.append(u)
-        reps = reps or [np.zeros(each.shape[1:])]
+                label[d] = len(first)
+                first.append(d)
+        reps = [unit[d] for d in first] or [np.zeros(each.shape[1:])]
         merge = np.zeros((len(each), len(reps)))
         merge[np.arange(len(each)), label] = np.sqrt(scale)
         terms = _Terms(np.stack(reps), merge)
