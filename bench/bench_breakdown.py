@@ -75,20 +75,6 @@ class Timers:
         setattr(owner, attr, timed)
 
 
-class _TimedSolver:
-    """Clarabel's solver object with its solve timed (the builtin's methods cannot be patched)."""
-
-    def __init__(self, solver, timers: Timers):
-        self._solver, self._timers = solver, timers
-
-    def update(self, **kw):
-        return self._solver.update(**kw)
-
-    def solve(self):
-        with self._timers.piece("solve"):
-            return self._solver.solve()
-
-
 def instrument(timers: Timers) -> None:
     timers.wrap(receding_mod, "predict", "prediction")
     timers.wrap(designer_mod.ControlSetDesigner, "_rows", "rows")
@@ -98,22 +84,18 @@ def instrument(timers: Timers) -> None:
         timers.wrap(receding_mod.RecedingHorizonAvoider, attr, "directions")
     timers.wrap(receding_mod.RecedingHorizonAvoider, "check", "check")
 
-    init, solve = program_mod._SocClarabel.__init__, program_mod._SocClarabel.solve
-
-    def timed_init(self, *args, **kwargs):
-        init(self, *args, **kwargs)
-        self.solver = _TimedSolver(self.solver, timers)
+    clock, solve = bl.SolverClock().install(), program_mod._SocClarabel.solve
 
     def timed_solve(self, *args, **kwargs):
-        before = timers.current["solve"]
+        before = clock.total
         t0 = time.perf_counter()
         try:
             return solve(self, *args, **kwargs)
         finally:
-            # the program's own work: everything in its solve but Clarabel's solve
-            timers.current["numbers"] += time.perf_counter() - t0 - (timers.current["solve"] - before)
+            # Clarabel's solve, and the program's own work: everything else in its solve
+            timers.current["solve"] += clock.total - before
+            timers.current["numbers"] += time.perf_counter() - t0 - (clock.total - before)
 
-    program_mod._SocClarabel.__init__ = timed_init
     program_mod._SocClarabel.solve = timed_solve
 
 

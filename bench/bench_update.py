@@ -23,7 +23,8 @@ held to one thread.
 Correctness (asserted, exit 1 on failure): on every update the baseline's optimum equals ours
 (objective to 1e-4 relative), the baseline's a stays in [0, 1], refine never ends below fixed and
 the one-thread run gives the same optimum.
-Targets (reported only): ours median <= 10 ms and >= 20x faster than the fresh-LMI baseline.
+Targets (reported only): ours median <= 2.5 ms, >= 50x faster than the fresh-LMI baseline, and
+<= 1.5x Clarabel's own solve time inside it (the solver's floor; medians of the same run).
 
 Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw]
 """
@@ -175,6 +176,7 @@ def main() -> None:
     ps = sc.prediction_settings()
     print(f"N = {base.steps}, dt = {base.dt} s, constraint phases = {base.rows_per_step}, "
           f"nodes = {base.nodes}, containment (ours) = {base.containment}")
+    clock = bl.SolverClock().install()     # Clarabel's own time inside each assembled program
     t0 = time.perf_counter()
     ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
             for mode in ("fixed", "refine")}
@@ -194,7 +196,7 @@ def main() -> None:
     if bl.set_blas_threads(blas_default):
         times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
-    ours_solve, cvxpy_solve, gains, worst_rel, worst_a = [], [], [], 0.0, 0.0
+    ours_solve, cvxpy_solve, clarabel_own, gains, worst_rel, worst_a = [], [], [], [], 0.0, 0.0
     statuses = Counter()
     refine_solves = []
     variants = list(times)
@@ -213,7 +215,10 @@ def main() -> None:
                 finally:
                     bl.set_blas_threads(blas_default)
             else:
+                clock.reset()
                 res[name], dt_s = bl.timed(ours[name.split()[1]].design, ego, intr)
+                if name == "ours fixed" and rep >= args.warmup:
+                    clarabel_own.append(clock.total)
             if rep >= args.warmup:
                 times[name].append(dt_s)
         fixed, refine = res["ours fixed"], res["ours refine"]
@@ -259,6 +264,8 @@ def main() -> None:
     print(f"  ours fixed, program solve (numbers written into the assembled matrices + Clarabel): median "
           f"{bl.stats_ms(ours_solve)[0]:.2f} ms; through CVXPY (parameter update + Clarabel + unpacking): "
           f"{bl.stats_ms(cvxpy_solve)[0]:.2f} ms")
+    floor = bl.stats_ms(clarabel_own)[0]
+    print(f"  ours fixed, Clarabel's own solve (DefaultSolver.solve alone): median {floor:.2f} ms")
     print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
           "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
@@ -267,8 +274,10 @@ def main() -> None:
     print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
     print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
           f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
-    bl.target(med["ours fixed"] <= 10.0, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 10 ms")
-    bl.target(ratio >= 20.0, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline (>= 20x)")
+    bl.target(med["ours fixed"] <= 2.5, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 2.5 ms")
+    bl.target(ratio >= 50.0, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline (>= 50x)")
+    bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
+                                                f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
 
     if not args.no_raw:
         print()

@@ -156,6 +156,45 @@ def clear_geometry_cache() -> bool:
     return done
 
 
+class SolverClock:
+    """Clarabel's own solve time inside the assembled programs: after `install()`, every
+    `_SocClarabel` built wraps its solver so each `solve()` adds its wall time to `total` (s) and
+    counts in `calls`; `reset()` zeroes both (e.g. before each timed update)."""
+
+    def __init__(self):
+        self.total, self.calls = 0.0, 0
+
+    def reset(self) -> None:
+        self.total, self.calls = 0.0, 0
+
+    def install(self) -> "SolverClock":
+        from reach_ca.core import program
+
+        clock, init = self, program._SocClarabel.__init__
+
+        class Timed:
+            def __init__(self, solver):
+                self._solver = solver
+
+            def update(self, **kw):
+                return self._solver.update(**kw)
+
+            def solve(self):
+                t0 = time.perf_counter()
+                try:
+                    return self._solver.solve()
+                finally:
+                    clock.total += time.perf_counter() - t0
+                    clock.calls += 1
+
+        def timed_init(obj, *args, **kwargs):
+            init(obj, *args, **kwargs)
+            obj.solver = Timed(obj.solver)
+
+        program._SocClarabel.__init__ = timed_init
+        return self
+
+
 # -- scenario pieces ----------------------------------------------------------------------------
 
 def load_head_on():
