@@ -176,6 +176,7 @@ class ControlSetDesigner:
         # Row r of phase 0 is time (r+1) dt; of a phase > 0, r dt + phase.
         self.row_ks = [np.arange(1, s.steps + 1) if f == 0 else np.arange(s.steps) for f in range(len(s.phases))]
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
+        self._bound: ControlTube | None = None
         self._programs: dict[int, ControlSetProgram] = {}
 
     def _lift(self, geom, ks) -> np.ndarray:
@@ -200,7 +201,10 @@ class ControlSetDesigner:
 
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:
-        return ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+        """Ubar held over the horizon (read-only, built once)."""
+        if self._bound is None:
+            self._bound = ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+        return self._bound
 
     def controls_from(self, z: np.ndarray, a: np.ndarray) -> ControlTube:
         q = self.ubar.center + z @ self.L.T
@@ -383,8 +387,8 @@ class ControlSetDesigner:
         if time_limit is not None and time_limit <= 0:
             raise SolverFailure("deadline passed before the solve started")
         sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
-        controls = self.controls_from(sol.z, sol.a)
-        margins = near - s.separation - np.stack([e.evaluate(controls) for e in egos])
+        q, a = self.ubar.center + sol.z @ self.L.T, np.sqrt(np.clip(sol.a, 0, 1) ** 2)
+        margins = near - s.separation - np.stack([e.evaluate_at(q, a) for e in egos])
         return sol, margins
 
     def _intruder_sets(self, intruders: list) -> list:

@@ -132,8 +132,11 @@ class AffineSupport:
 
     def evaluate(self, controls: ControlTube) -> np.ndarray:
         """The support values (T, P) for a given control tube."""
-        return (self.const + np.einsum("tpim,im->tp", self.mean, controls.centers)
-                + self.spread @ controls.a)
+        return self.evaluate_at(controls.centers, controls.a)
+
+    def evaluate_at(self, centers: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """The support values (T, P) for centres q (steps, m) and sizes a (steps,) in [0, 1]."""
+        return self.const + np.einsum("tpim,im->tp", self.mean, centers) + self.spread @ a
 
 
 def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarray,
@@ -371,6 +374,19 @@ def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube
     return centers, init, terms.shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
 
 
+_SQRT_CACHE: dict = {}
+
+
 def _psd_sqrt(m: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh(m)
-    return v * np.sqrt(np.maximum(w, 0.0))
+    """F (n, n) with F F' = m for m PSD (n, n). Kept by the matrix's numbers: an update asks for
+    the same few (the ego's and each intruder's initial shape, Mbar) several times; read-only."""
+    m = np.asarray(m, dtype=float)
+    key = (m.tobytes(), m.shape)
+    fac = _SQRT_CACHE.get(key)
+    if fac is None:
+        if len(_SQRT_CACHE) > 256:
+            _SQRT_CACHE.clear()
+        w, v = np.linalg.eigh(m)
+        fac = _SQRT_CACHE[key] = v * np.sqrt(np.maximum(w, 0.0))
+        fac.setflags(write=False)
+    return fac
