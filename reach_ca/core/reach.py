@@ -159,29 +159,84 @@ def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarra
     const = lphi @ initial.center + np.sqrt(np.maximum(
         np.sum((lphi @ _psd_sqrt(initial.shape)) ** 2, axis=-1), 0.0))
 
-    lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # d = k - i for 1-based step i+1
-    done = (lag >= 0)[:, None, :]
-    lagc = np.clip(lag, 0, steps - 1)[:, None, :]
+    fac = _support_factors(geom, ubar_shape)
+    ones = np.ones(m)
     # l' Phi(d dt) Gamma for every lag d, then placed at step i = k - 1 - d.
-    per_lag = (flat @ geom.gain.transpose(1, 0, 2).reshape(n, -1)).reshape(t_count, p_count, steps, m)
-    mean = np.take_along_axis(per_lag, np.broadcast_to(lagc[..., None], per_lag.shape), axis=2) * done[..., None]
+    per_lag = (flat @ fac.gain).reshape(t_count, p_count, steps, m)
+    at, done = _lag_gather(ks, steps, p_count, m)
+    mean = np.take(per_lag, at) * done[..., None]
     # ||L' B' Phi(tau)' l|| at every node (sqrt(l' Phi B Mbar B' Phi' l)), summed with the weights.
-    fac = _psd_sqrt(ubar_shape)
     nodes = geom.node_gain.shape[1]
-    lfb = (flat @ geom.node_gain.transpose(2, 0, 1, 3).reshape(n, -1)).reshape(-1, m) @ fac
-    nrm = np.sqrt(np.sum(lfb * lfb, axis=1)).reshape(t_count, p_count, steps, nodes)
+    lfb = (flat @ fac.node).reshape(-1, m)
+    nrm = np.sqrt((lfb * lfb) @ ones).reshape(t_count, p_count, steps, nodes)
     spread_lag = nrm @ geom.node_weight                              # (T, P, steps)
-    spread = np.take_along_axis(spread_lag, np.broadcast_to(lagc, spread_lag.shape), axis=2) * done
+    at, _ = _lag_gather(ks, steps, p_count, 1)
+    spread = np.take(spread_lag, at[..., 0]) * done
 
     if geom.phase > 0:
         cur = ks < steps                                             # step k+1 is in progress
         idx = np.clip(ks, 0, steps - 1)
         tt = np.arange(len(ks))
         mean[tt, :, idx, :] += (ls @ geom.partial_gain) * cur[:, None, None]
-        lpb = (flat @ geom.partial_node_gain.transpose(1, 0, 2).reshape(n, -1)).reshape(-1, m) @ fac
-        pn = np.sqrt(np.sum(lpb * lpb, axis=1)).reshape(t_count, p_count, -1) @ geom.partial_weight
+        lpb = (flat @ fac.partial).reshape(-1, m)
+        pn = np.sqrt((lpb * lpb) @ ones).reshape(t_count, p_count, -1) @ geom.partial_weight
         spread[tt, :, idx] += pn * cur[:, None]
     return AffineSupport(ks, const, mean, spread)
+
+
+_GATHER: dict = {}
+
+
+def _lag_gather(ks: np.ndarray, steps: int, p_count: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where step i's term sits in a per-lag array (T, P, steps, width) at time index k (lag
+    d = k - 1 - i): flat indices (T, P, steps, width) and done (T, 1, steps), 1 where step i has
+    ended by time k. Depends on the time indices and sizes only, so kept."""
+    key = (ks.tobytes(), steps, p_count, width)
+    entry = _GATHER.get(key)
+    if entry is None:
+        if len(_GATHER) > 512:
+            _GATHER.clear()
+        lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # (T, steps)
+        lagc = np.clip(lag, 0, steps - 1)
+        t, p, w = np.ix_(np.arange(len(ks)), np.arange(p_count), np.arange(width))
+        at = ((t * p_count + p)[:, :, None, :] * steps + lagc[:, None, :, None]) * width + w[:, :, None, :]
+        entry = _GATHER[key] = (at, (lag >= 0)[:, None, :].astype(float))
+        for arr in entry:
+            arr.setflags(write=False)
+    return entry
+
+
+@dataclass(frozen=True, eq=False)
+class _SupportFactors:
+    """A geometry's gains laid out for one product per direction batch: gain (n, steps m) =
+    [Phi(d dt + phase) Gamma]_d side by side; node (n, steps nodes m) and partial (n, nodes m):
+    Phi(tau) B L at every quadrature node, L L' = Mbar (so ||l' Phi(tau) B L|| is the spread
+    integrand)."""
+
+    gain: np.ndarray
+    node: np.ndarray
+    partial: np.ndarray
+
+
+_FACTORS: dict = {}
+
+
+def _support_factors(geom: GridGeometry, ubar_shape: np.ndarray) -> _SupportFactors:
+    """The _SupportFactors of `geom` and Mbar: fixed, so computed once and kept."""
+    key = (id(geom), np.asarray(ubar_shape, dtype=float).tobytes())
+    entry = _FACTORS.get(key)
+    if entry is None:
+        if len(_FACTORS) > 256:
+            _FACTORS.clear()
+        n = geom.model.n
+        fac = _psd_sqrt(ubar_shape)
+        out = _SupportFactors(np.ascontiguousarray(geom.gain.transpose(1, 0, 2).reshape(n, -1)),
+                              np.ascontiguousarray((geom.node_gain @ fac).transpose(2, 0, 1, 3).reshape(n, -1)),
+                              np.ascontiguousarray((geom.partial_node_gain @ fac).transpose(1, 0, 2).reshape(n, -1)))
+        for arr in (out.gain, out.node, out.partial):
+            arr.setflags(write=False)
+        entry = _FACTORS[key] = (geom, out)   # holding the geometry keeps its id from reuse
+    return entry[1]
 
 
 class ReachTube:
