@@ -329,17 +329,36 @@ class ReachTube:
 def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks) -> np.ndarray:
     """The centres (T, p) of R(t_k), k in ks, projected by `rows` (p, n) (default: identity)."""
     ks = np.asarray(ks, dtype=int)
-    steps = geom.steps
     c_rows = np.eye(geom.model.n) if rows is None else np.asarray(rows, dtype=float)
-    lag = ks[:, None] - 1 - np.arange(steps)[None, :]
-    done = (lag >= 0)[:, :, None, None]
-    centers = np.einsum("pn,tnr,r->tp", c_rows, geom.phi[ks], initial.center)
-    centers = centers + np.einsum("pn,tinm,im->tp", c_rows, geom.gain[np.clip(lag, 0, steps - 1)] * done, controls.centers)
-    if geom.phase > 0:
-        cur = ks < steps
-        idx = np.clip(ks, 0, steps - 1)
-        centers = centers + cur[:, None] * np.einsum("pn,nm,tm->tp", c_rows, geom.partial_gain, controls.centers[idx])
-    return centers
+    free, forced = _center_maps(geom, c_rows, ks)
+    return ((free @ initial.center) + forced @ controls.centers.ravel()).reshape(len(ks), -1)
+
+
+_CENTER_MAPS: dict = {}
+
+
+def _center_maps(geom: GridGeometry, rows: np.ndarray, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The centres at times k in ks as maps: free (T p, n) = rows Phi(t_k) on the initial centre and
+    forced (T p, N m) on the nominal controls (row-major q), the steps ended by t_k through their
+    gains and the step in progress through the partial gain. Fixed per geometry, rows and times:
+    kept."""
+    key = (id(geom), rows.tobytes(), rows.shape, ks.tobytes())
+    entry = _CENTER_MAPS.get(key)
+    if entry is None:
+        if len(_CENTER_MAPS) > 512:
+            _CENTER_MAPS.clear()
+        steps, m, p = geom.steps, geom.model.m, rows.shape[0]
+        lag = ks[:, None] - 1 - np.arange(steps)[None, :]
+        done = (lag >= 0)[:, :, None, None]
+        forced = np.einsum("pn,tinm->tpim", rows, geom.gain[np.clip(lag, 0, steps - 1)] * done)   # (T, p, N, m)
+        if geom.phase > 0:
+            cur = np.flatnonzero(ks < steps)
+            forced[cur, :, ks[cur], :] += rows @ geom.partial_gain
+        free = np.einsum("pn,tnr->tpr", rows, geom.phi[ks]).reshape(-1, geom.model.n)
+        entry = _CENTER_MAPS[key] = (geom, free, forced.reshape(len(ks) * p, steps * m))
+        for arr in entry[1:]:
+            arr.setflags(write=False)
+    return entry[1], entry[2]
 
 
 _TERMS: dict = {}
