@@ -194,7 +194,7 @@ def _lag_gather(ks: np.ndarray, steps: int, p_count: int, width: int) -> tuple[n
     key = (ks.tobytes(), steps, p_count, width)
     entry = _GATHER.get(key)
     if entry is None:
-        if len(_GATHER) > 512:
+        if len(_GATHER) > 128:
             _GATHER.clear()
         lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # (T, steps)
         lagc = np.clip(lag, 0, steps - 1)
@@ -226,7 +226,7 @@ def _support_factors(geom: GridGeometry, ubar_shape: np.ndarray) -> _SupportFact
     key = (id(geom), np.asarray(ubar_shape, dtype=float).tobytes())
     entry = _FACTORS.get(key)
     if entry is None:
-        if len(_FACTORS) > 256:
+        if len(_FACTORS) > 128:
             _FACTORS.clear()
         n = geom.model.n
         fac = _psd_sqrt(ubar_shape)
@@ -345,7 +345,7 @@ def _center_maps(geom: GridGeometry, rows: np.ndarray, ks: np.ndarray) -> tuple[
     key = (id(geom), rows.tobytes(), rows.shape, ks.tobytes())
     entry = _CENTER_MAPS.get(key)
     if entry is None:
-        if len(_CENTER_MAPS) > 512:
+        if len(_CENTER_MAPS) > 128:
             _CENTER_MAPS.clear()
         steps, m, p = geom.steps, geom.model.m, rows.shape[0]
         lag = ks[:, None] - 1 - np.arange(steps)[None, :]
@@ -395,17 +395,18 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
         scale = np.linalg.norm(each.reshape(len(each), -1), axis=1)
         unit = each / np.where(scale > 0, scale, 1.0)[:, None, None]
         flat = unit.reshape(len(unit), -1)
-        close = np.max(np.abs(flat[:, None, :] - flat[None, :, :]), axis=2) <= 1e-12     # (D, D)
-        # Each term joins the first class (in order of creation) whose shape is its own; a term
-        # matching none opens a class. A zero term (merge weight 0) joins class 0.
+        # Each term joins the first class (in order of creation) whose shape is its own, and a
+        # term matching none opens one: the first term not yet placed opens the next class and
+        # takes every remaining term with its shape, one comparison per class (a constant-velocity
+        # intruder has one class, whatever the number of terms). A zero term (merge weight 0)
+        # joins class 0.
         first, label = [], np.zeros(len(each), dtype=int)
-        for d in np.flatnonzero(scale > 0):
-            hit = np.flatnonzero(close[d, first]) if first else ()
-            if len(hit):
-                label[d] = hit[0]
-            else:
-                label[d] = len(first)
-                first.append(d)
+        left = np.flatnonzero(scale > 0)
+        while left.size:
+            same = np.max(np.abs(flat[left] - flat[left[0]]), axis=1) <= 1e-12
+            label[left[same]] = len(first)
+            first.append(left[0])
+            left = left[~same]
         reps = [unit[d] for d in first] or [np.zeros(each.shape[1:])]
         merge = np.zeros((len(each), len(reps)))
         merge[np.arange(len(each)), label] = np.sqrt(scale)
