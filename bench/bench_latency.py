@@ -14,7 +14,7 @@ is "odometry sent -> tube received": validation, prediction, the design, the ind
 check, conversion and both DDS hops.
 
 1. One update at a time (--updates, default 100): send, wait for the tube, repeat. Median and p95.
-   Target: median <= 20 ms.
+   Target: median <= 20 ms (issue 3).
 2. Sustained (--sustain s, default 30) odometry and tracks at --rate Hz (default 10), sent on a
    timer whatever the avoider does. Reported: tubes published per second, the latency over the
    first and the last third (a growing backlog would show as a growing latency), how many

@@ -5,7 +5,7 @@ Ours: a ControlSetDesigner built once (its DPP program canonicalised once); per 
 ego initial set and intruder track (centres shifted by a few mm, as a new odometry / track report
 gives), and `designer.design(...)` re-solves with the new numbers. Timed: the wall time of
 `designer.design(...)`, with directions='fixed' (the paper's nominal directions; the target) and,
-separately, directions='refine' (the alternation of directions and sets).
+separately, directions='refine' (the alternation of MATH.md section 7).
 
 Baseline: the paper's formulation of the same program -- the S-procedure LMI containment with a
 multiplier lambda_k per step, the separation rows written densely over all of z (no position-
@@ -13,7 +13,7 @@ offset variables), built as a FRESH cvxpy problem on every update (constants, no
 solved with Clarabel. Its numbers (nominal directions, affine support coefficients) come from
 the same core routines, and its timed wall time includes computing them, like ours. It is built
 in normalised control coordinates w = L^-1 (u - cbar), L L' = Mbar, as ours is: in raw physical
-units Clarabel fails on it; the script shows that once, and what SCS returns
+units Clarabel fails on it (MATH.md section 6); the script shows that once, and what SCS returns
 there, outside the timing.
 
 Also timed, interleaved: ours (fixed) with the program re-solved through CVXPY (its DPP
@@ -97,7 +97,7 @@ def baseline_problem(designer: ControlSetDesigner, mean, spread, rhs, raw_units:
                 b = rhs[f, :, j] - mean[f, :, j].reshape(steps, -1) @ np.tile(ubar.center, steps)
             cons.append(dense @ xvec + spread[f, :, j] @ a - slack[f * steps:(f + 1) * steps, j] <= b)
     # E(q_k, a_k^2 Mbar) in E(cbar, Mbar) as the paper's S-procedure LMI (in normalised
-    # coordinates Mbar = I and q_k - cbar = z_k); a_k >= 0 kept explicitly (the LMI alone admits a_k < 0).
+    # coordinates Mbar = I and q_k - cbar = z_k); a_k >= 0 kept explicitly (MATH.md section 6).
     eye = np.eye(m)
     half = L if raw_units else eye                       # Mbar^(1/2): diagonal Mbar, so Cholesky = sqrt
     shape = ubar.shape if raw_units else eye

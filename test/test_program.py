@@ -1,6 +1,6 @@
-"""The control-set program : both containment forms, re-solves, infeasibility.
+"""The control-set program (MATH.md section 6): both containment forms, re-solves, infeasibility.
 
-References: an independent CVXPY formulation written here from the program's statement (no Parameters, hard
+References: an independent CVXPY formulation written here from MATH.md (no Parameters, hard
 separation rows, the containment as ||z_k|| + a_k <= 1), the minimal worst shortfall from its own
 small program, and point sampling of U_k against Ubar's quadratic form.
 """
@@ -65,7 +65,7 @@ def rows(lifts, ells, spread, z, a):
 
 
 def reference_optimum(lifts, ells, spread, b, mu, smooth):
-    """The program with hard separation rows, written without Parameters."""
+    """MATH.md section 6 with hard separation rows, written without Parameters."""
     z, a = cp.Variable((N, M)), cp.Variable(N)
     cons = [cp.norm(z, 2, axis=1) + a <= 1, a >= 0, a <= 1]
     for f, per_j in enumerate(rows(lifts, ells, spread, z, a)):
@@ -286,7 +286,7 @@ def test_infeasible_shortfall_is_the_minimal_worst_violation():
 
 
 def test_lmi_without_a_nonnegative_would_be_wrong():
-    """The LMI sees a_k only through a_k I. Its block with z = 0, a = -0.5 and
+    """MATH.md: the LMI sees a_k only through a_k I. Its block with z = 0, a = -0.5 and
     lambda = a^2 is PSD, and on an infeasible instance the bare LMI buys a smaller shortfall with
     negative a, which the program (a >= 0 kept) must not do."""
     a, lam = -0.5, 0.25

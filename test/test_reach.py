@@ -1,4 +1,4 @@
-"""ReachTube's support function against computations that do not use it.
+"""ReachTube's support function (MATH.md section 4) against computations that do not use it.
 
 References used here, none of them from reach_ca.core.reach:
 - brute force: trajectories of x' = A x + B u simulated with the exact zero-order-hold step

@@ -1,4 +1,4 @@
-"""One design update: tubes in, control-set tube out.
+"""One design update: tubes in, control-set tube out (MATH.md sections 6 and 7).
 
 `ControlSetDesigner` owns what does not change between updates (the ego model's grid geometry,
 the lift matrices, the convex programs, one per number of intruders) and on every call of
@@ -44,7 +44,7 @@ class DesignSettings:
     """dt (s), steps N, separation (m, between the two vehicles' position sets), buffer (m, added
     to the separation in the program only; the verifier checks the plain separation), mu (N,)
     the size weights (paper's mu_k), smoothness (w_smooth), containment 'soc' | 'lmi', directions
-    'fixed' (paper: from the nominal trajectories) | 'refine' (alternate directions and sets),
+    'fixed' (paper: from the nominal trajectories) | 'refine' (alternate, section 7),
     refine_iterations (max), refine_tol (relative objective gain to stop), constraint_phases
     (rows per step: 1 = the paper's grid points only; 0 = automatic, rows at most
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
@@ -161,7 +161,7 @@ def as_intruder(tube, index: int = 0) -> IntruderTube:
 
 
 class ControlSetDesigner:
-    """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model`."""
+    """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (MATH.md section 6)."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings):
         if ubar.dim != model.m:
@@ -235,7 +235,7 @@ class ControlSetDesigner:
         previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
         update's, shifted to this start); with directions 'refine' the first solve already uses
         the directions of largest margin for it, so in a receding horizon the alternation of
-        (directions, then sets) goes on across updates and `refine_iterations` can be 0 online.
+        MATH.md section 7 goes on across updates and `refine_iterations` can be 0 online.
         `deadline` (s of wall time for the whole call, not counting the one-time build of the
         program for a new number of intruders): the first solve gets what is left of it as its
         time limit (SolverFailure past it); refinement stops early rather than overrun it.
@@ -337,7 +337,7 @@ class ControlSetDesigner:
         return run, starts
 
     def _alternate(self, run: "_Run", ego_initial, intruders, intr_sets, rounds: int, left, totals: dict) -> None:
-        """Up to `rounds` of the alternation from `run`: directions of largest margin for its
+        """Up to `rounds` of MATH.md section 7 from `run`: directions of largest margin for its
         tube, then a solve with them; stops at the refine tolerance, a solver failure or the
         deadline. Updates `run` (kept only where the objective did not drop) and `totals`."""
         s = self.settings
@@ -395,7 +395,7 @@ class ControlSetDesigner:
         return [[t.stacked_sets(g.phase, ks) for t in intruders] for g, ks in zip(self.geometries, self.row_ks)]
 
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
-        """For the tube `controls`, the direction of largest margin at every row,
+        """For the tube `controls`, the direction of largest margin at every row (section 7),
         searched from `ells` (never worse than them)."""
         batch = SetBatch.join([SetBatch.ego_minus_intruders(grid_sum_parts(g, ego_initial, controls, self.C, ks),
                                                             intr_sets[f])

@@ -1,4 +1,4 @@
-"""Separating directions: the outer maximisation over l of the alternation, done per time.
+"""Separating directions: the outer maximisation over l of MATH.md section 7, done per time.
 
 For position sets E (ego) and I (intruder) at one time, the margin along a unit direction ell is
 

@@ -1,4 +1,4 @@
-"""The control-set program (paper Problem 3.3), built once and re-solved.
+"""The control-set program (MATH.md section 6, paper Problem 3.3), built once and re-solved.
 
 Variables, in normalised control coordinates z = L^-1 (q - cbar) with L L' = Mbar (so Ubar is
 the unit ball and U_k = E(z_k, a_k^2 I)):  z (N, m), a (N,), slack s >= 0 per separation row,

@@ -1,4 +1,4 @@
-"""Support functions of reachable sets of x' = A x + B u.
+"""Support functions of reachable sets of x' = A x + B u (MATH.md section 4).
 
 For the initial set X0 = E(c0, M0) and controls u(s) in U_i = E(q_i, a_i^2 Mbar) on step i,
 i.e. s in [(i-1) dt, i dt):

@@ -1,4 +1,4 @@
-"""Verification, independent of the optimiser.
+"""Verification, independent of the optimiser (MATH.md section 8).
 
 `verify_separation` samples every step of [0, T] on a fine grid (the program only constrains the
 grid points t_k) and at each time searches the sphere for the best separating direction. The
