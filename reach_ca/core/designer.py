@@ -25,13 +25,13 @@ import numpy as np
 
 from .checks import as_positive
 from .control_tube import ControlTube
-from .directions import concat_batches, difference, maximise_margin, unit_rows
+from .directions import SetBatch, maximise_margin_batch, unit_rows
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
 from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
-from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sums
+from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sum_parts
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
 
@@ -176,6 +176,7 @@ class ControlSetDesigner:
         # Row r of phase 0 is time (r+1) dt; of a phase > 0, r dt + phase.
         self.row_ks = [np.arange(1, s.steps + 1) if f == 0 else np.arange(s.steps) for f in range(len(s.phases))]
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
+        self._bound: ControlTube | None = None
         self._programs: dict[int, ControlSetProgram] = {}
 
     def _lift(self, geom, ks) -> np.ndarray:
@@ -200,7 +201,10 @@ class ControlSetDesigner:
 
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:
-        return ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+        """Ubar held over the horizon (read-only, built once)."""
+        if self._bound is None:
+            self._bound = ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+        return self._bound
 
     def controls_from(self, z: np.ndarray, a: np.ndarray) -> ControlTube:
         q = self.ubar.center + z @ self.L.T
@@ -383,8 +387,8 @@ class ControlSetDesigner:
         if time_limit is not None and time_limit <= 0:
             raise SolverFailure("deadline passed before the solve started")
         sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
-        controls = self.controls_from(sol.z, sol.a)
-        margins = near - s.separation - np.stack([e.evaluate(controls) for e in egos])
+        q, a = self.ubar.center + sol.z @ self.L.T, np.sqrt(np.clip(sol.a, 0, 1) ** 2)
+        margins = near - s.separation - np.stack([e.evaluate_at(q, a) for e in egos])
         return sol, margins
 
     def _intruder_sets(self, intruders: list) -> list:
@@ -393,13 +397,12 @@ class ControlSetDesigner:
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
         """For the tube `controls`, the direction of largest margin at every row (section 7),
         searched from `ells` (never worse than them)."""
-        batches = []
-        for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
-            ego = grid_sums(g, ego_initial, controls, self.C, ks)
-            batches += [difference(ego, intr) for intr in intr_sets[f]]
+        batch = SetBatch.join([SetBatch.ego_minus_intruders(grid_sum_parts(g, ego_initial, controls, self.C, ks),
+                                                            intr_sets[f])
+                               for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks))])
         # One batched search for every (phase, intruder, row), ordered that way.
         starts = ells.transpose(0, 2, 1, 3).reshape(1, -1, ells.shape[-1])
-        best, _ = maximise_margin(*concat_batches(batches), starts)
+        best, _ = maximise_margin_batch(batch, starts)
         return best.reshape(ells.shape[0], ells.shape[2], ells.shape[1], -1).transpose(0, 2, 1, 3)
 
 

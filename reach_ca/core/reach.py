@@ -28,7 +28,8 @@ from .ellipsoid import Ellipsoid, EllipsoidSum
 from .errors import InvalidInput
 from .models import LinearModel
 
-__all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "ReachTube", "DEFAULT_NODES"]
+__all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "grid_sum_parts", "ReachTube",
+           "DEFAULT_NODES"]
 
 DEFAULT_NODES = 8
 
@@ -131,8 +132,11 @@ class AffineSupport:
 
     def evaluate(self, controls: ControlTube) -> np.ndarray:
         """The support values (T, P) for a given control tube."""
-        return (self.const + np.einsum("tpim,im->tp", self.mean, controls.centers)
-                + self.spread @ controls.a)
+        return self.evaluate_at(controls.centers, controls.a)
+
+    def evaluate_at(self, centers: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """The support values (T, P) for centres q (steps, m) and sizes a (steps,) in [0, 1]."""
+        return self.const + np.einsum("tpim,im->tp", self.mean, centers) + self.spread @ a
 
 
 def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarray,
@@ -155,29 +159,84 @@ def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarra
     const = lphi @ initial.center + np.sqrt(np.maximum(
         np.sum((lphi @ _psd_sqrt(initial.shape)) ** 2, axis=-1), 0.0))
 
-    lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # d = k - i for 1-based step i+1
-    done = (lag >= 0)[:, None, :]
-    lagc = np.clip(lag, 0, steps - 1)[:, None, :]
+    fac = _support_factors(geom, ubar_shape)
+    ones = np.ones(m)
     # l' Phi(d dt) Gamma for every lag d, then placed at step i = k - 1 - d.
-    per_lag = (flat @ geom.gain.transpose(1, 0, 2).reshape(n, -1)).reshape(t_count, p_count, steps, m)
-    mean = np.take_along_axis(per_lag, np.broadcast_to(lagc[..., None], per_lag.shape), axis=2) * done[..., None]
+    per_lag = (flat @ fac.gain).reshape(t_count, p_count, steps, m)
+    at, done = _lag_gather(ks, steps, p_count, m)
+    mean = np.take(per_lag, at) * done[..., None]
     # ||L' B' Phi(tau)' l|| at every node (sqrt(l' Phi B Mbar B' Phi' l)), summed with the weights.
-    fac = _psd_sqrt(ubar_shape)
     nodes = geom.node_gain.shape[1]
-    lfb = (flat @ geom.node_gain.transpose(2, 0, 1, 3).reshape(n, -1)).reshape(-1, m) @ fac
-    nrm = np.sqrt(np.sum(lfb * lfb, axis=1)).reshape(t_count, p_count, steps, nodes)
+    lfb = (flat @ fac.node).reshape(-1, m)
+    nrm = np.sqrt((lfb * lfb) @ ones).reshape(t_count, p_count, steps, nodes)
     spread_lag = nrm @ geom.node_weight                              # (T, P, steps)
-    spread = np.take_along_axis(spread_lag, np.broadcast_to(lagc, spread_lag.shape), axis=2) * done
+    at, _ = _lag_gather(ks, steps, p_count, 1)
+    spread = np.take(spread_lag, at[..., 0]) * done
 
     if geom.phase > 0:
         cur = ks < steps                                             # step k+1 is in progress
         idx = np.clip(ks, 0, steps - 1)
         tt = np.arange(len(ks))
         mean[tt, :, idx, :] += (ls @ geom.partial_gain) * cur[:, None, None]
-        lpb = (flat @ geom.partial_node_gain.transpose(1, 0, 2).reshape(n, -1)).reshape(-1, m) @ fac
-        pn = np.sqrt(np.sum(lpb * lpb, axis=1)).reshape(t_count, p_count, -1) @ geom.partial_weight
+        lpb = (flat @ fac.partial).reshape(-1, m)
+        pn = np.sqrt((lpb * lpb) @ ones).reshape(t_count, p_count, -1) @ geom.partial_weight
         spread[tt, :, idx] += pn * cur[:, None]
     return AffineSupport(ks, const, mean, spread)
+
+
+_GATHER: dict = {}
+
+
+def _lag_gather(ks: np.ndarray, steps: int, p_count: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where step i's term sits in a per-lag array (T, P, steps, width) at time index k (lag
+    d = k - 1 - i): flat indices (T, P, steps, width) and done (T, 1, steps), 1 where step i has
+    ended by time k. Depends on the time indices and sizes only, so kept."""
+    key = (ks.tobytes(), steps, p_count, width)
+    entry = _GATHER.get(key)
+    if entry is None:
+        if len(_GATHER) > 128:
+            _GATHER.clear()
+        lag = ks[:, None] - 1 - np.arange(steps)[None, :]                # (T, steps)
+        lagc = np.clip(lag, 0, steps - 1)
+        t, p, w = np.ix_(np.arange(len(ks)), np.arange(p_count), np.arange(width))
+        at = ((t * p_count + p)[:, :, None, :] * steps + lagc[:, None, :, None]) * width + w[:, :, None, :]
+        entry = _GATHER[key] = (at, (lag >= 0)[:, None, :].astype(float))
+        for arr in entry:
+            arr.setflags(write=False)
+    return entry
+
+
+@dataclass(frozen=True, eq=False)
+class _SupportFactors:
+    """A geometry's gains laid out for one product per direction batch: gain (n, steps m) =
+    [Phi(d dt + phase) Gamma]_d side by side; node (n, steps nodes m) and partial (n, nodes m):
+    Phi(tau) B L at every quadrature node, L L' = Mbar (so ||l' Phi(tau) B L|| is the spread
+    integrand)."""
+
+    gain: np.ndarray
+    node: np.ndarray
+    partial: np.ndarray
+
+
+_FACTORS: dict = {}
+
+
+def _support_factors(geom: GridGeometry, ubar_shape: np.ndarray) -> _SupportFactors:
+    """The _SupportFactors of `geom` and Mbar: fixed, so computed once and kept."""
+    key = (id(geom), np.asarray(ubar_shape, dtype=float).tobytes())
+    entry = _FACTORS.get(key)
+    if entry is None:
+        if len(_FACTORS) > 128:
+            _FACTORS.clear()
+        n = geom.model.n
+        fac = _psd_sqrt(ubar_shape)
+        out = _SupportFactors(np.ascontiguousarray(geom.gain.transpose(1, 0, 2).reshape(n, -1)),
+                              np.ascontiguousarray((geom.node_gain @ fac).transpose(2, 0, 1, 3).reshape(n, -1)),
+                              np.ascontiguousarray((geom.partial_node_gain @ fac).transpose(1, 0, 2).reshape(n, -1)))
+        for arr in (out.gain, out.node, out.partial):
+            arr.setflags(write=False)
+        entry = _FACTORS[key] = (geom, out)   # holding the geometry keeps its id from reuse
+    return entry[1]
 
 
 class ReachTube:
@@ -213,17 +272,31 @@ class ReachTube:
     def geometry(self, phase: float) -> GridGeometry:
         return grid_geometry(self.model, self.controls.dt, self.controls.steps, phase, self.nodes)
 
-    def support(self, directions, t: float):
-        """rho(l | R(t)) for l of shape (n,) (returns a float) or (k, n) (returns (k,))."""
+    def support(self, directions, t):
+        """rho(l | R(t)) (m for position rows) for l of shape (n,) or (k, n) and t a time (s) or
+        an array of times (T,): a float, (k,), (T,) or (T, k) respectively. Times on the same
+        phase of the step grid share one batched evaluation."""
         ls = np.asarray(directions, dtype=float)
         single = ls.ndim == 1
         ls = np.atleast_2d(ls)
-        if ls.shape[1] != self.model.n:
+        if ls.ndim != 2 or ls.shape[1] != self.model.n:
             raise InvalidInput(f"ReachTube.support: expected directions of length {self.model.n}, got {ls.shape}")
-        k, phase = self._split(t)
-        aff = affine_support(self.geometry(phase), self.initial, self.controls.shape, ls[None], np.array([k]))
-        val = aff.evaluate(self.controls)[0]
-        return float(val[0]) if single else val
+        scalar_time = np.ndim(t) == 0
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        if times.ndim != 1:
+            raise InvalidInput(f"ReachTube.support: expected a time or a 1-D array of times, got shape {times.shape}")
+        split = [self._split(tt) for tt in times]
+        ks = np.array([k for k, _ in split], dtype=int)
+        phases = np.array([ph for _, ph in split])
+        out = np.empty((len(times), len(ls)))
+        for phase in np.unique(phases):
+            at = np.flatnonzero(phases == phase)
+            aff = affine_support(self.geometry(float(phase)), self.initial, self.controls.shape,
+                                 np.broadcast_to(ls, (len(at),) + ls.shape), ks[at])
+            out[at] = aff.evaluate(self.controls)
+        if scalar_time:
+            return float(out[0, 0]) if single else out[0]
+        return out[:, 0] if single else out
 
     def center(self, t: float) -> np.ndarray:
         """The centre of R(t) (n,): the state under the nominal controls from c0."""
@@ -247,21 +320,45 @@ class ReachTube:
         at a time carry weight 0, so every time has the same P and batches stay rectangular."""
         return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks)
 
+    def sum_parts(self, phase: float, ks, rows=None):
+        """The sets of `stacked_sets` in parts (see grid_sum_parts): centers (T, p), init
+        (T, p, p), input-term shapes (C, p, p) shared by every time, weights (T, 1 + C)."""
+        return grid_sum_parts(self.geometry(phase), self.initial, self.controls, rows, ks)
+
 
 def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks) -> np.ndarray:
     """The centres (T, p) of R(t_k), k in ks, projected by `rows` (p, n) (default: identity)."""
     ks = np.asarray(ks, dtype=int)
-    steps = geom.steps
     c_rows = np.eye(geom.model.n) if rows is None else np.asarray(rows, dtype=float)
-    lag = ks[:, None] - 1 - np.arange(steps)[None, :]
-    done = (lag >= 0)[:, :, None, None]
-    centers = np.einsum("pn,tnr,r->tp", c_rows, geom.phi[ks], initial.center)
-    centers = centers + np.einsum("pn,tinm,im->tp", c_rows, geom.gain[np.clip(lag, 0, steps - 1)] * done, controls.centers)
-    if geom.phase > 0:
-        cur = ks < steps
-        idx = np.clip(ks, 0, steps - 1)
-        centers = centers + cur[:, None] * np.einsum("pn,nm,tm->tp", c_rows, geom.partial_gain, controls.centers[idx])
-    return centers
+    free, forced = _center_maps(geom, c_rows, ks)
+    return ((free @ initial.center) + forced @ controls.centers.ravel()).reshape(len(ks), -1)
+
+
+_CENTER_MAPS: dict = {}
+
+
+def _center_maps(geom: GridGeometry, rows: np.ndarray, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The centres at times k in ks as maps: free (T p, n) = rows Phi(t_k) on the initial centre and
+    forced (T p, N m) on the nominal controls (row-major q), the steps ended by t_k through their
+    gains and the step in progress through the partial gain. Fixed per geometry, rows and times:
+    kept."""
+    key = (id(geom), rows.tobytes(), rows.shape, ks.tobytes())
+    entry = _CENTER_MAPS.get(key)
+    if entry is None:
+        if len(_CENTER_MAPS) > 128:
+            _CENTER_MAPS.clear()
+        steps, m, p = geom.steps, geom.model.m, rows.shape[0]
+        lag = ks[:, None] - 1 - np.arange(steps)[None, :]
+        done = (lag >= 0)[:, :, None, None]
+        forced = np.einsum("pn,tinm->tpim", rows, geom.gain[np.clip(lag, 0, steps - 1)] * done)   # (T, p, N, m)
+        if geom.phase > 0:
+            cur = np.flatnonzero(ks < steps)
+            forced[cur, :, ks[cur], :] += rows @ geom.partial_gain
+        free = np.einsum("pn,tnr->tpr", rows, geom.phi[ks]).reshape(-1, geom.model.n)
+        entry = _CENTER_MAPS[key] = (geom, free, forced.reshape(len(ks) * p, steps * m))
+        for arr in entry[1:]:
+            arr.setflags(write=False)
+    return entry[1], entry[2]
 
 
 _TERMS: dict = {}
@@ -297,18 +394,20 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
         each = np.einsum("dpr,dqr->dpq", factors, factors)                 # (D, p, p)
         scale = np.linalg.norm(each.reshape(len(each), -1), axis=1)
         unit = each / np.where(scale > 0, scale, 1.0)[:, None, None]
-        reps, label = [], np.zeros(len(each), dtype=int)
-        for d, u in enumerate(unit):
-            if scale[d] == 0:
-                continue                                  # a zero term (merge weight 0) joins class 0
-            for c, r in enumerate(reps):
-                if np.max(np.abs(u - r)) <= 1e-12:
-                    label[d] = c
-                    break
-            else:
-                label[d] = len(reps)
-                reps.append(u)
-        reps = reps or [np.zeros(each.shape[1:])]
+        flat = unit.reshape(len(unit), -1)
+        # Each term joins the first class (in order of creation) whose shape is its own, and a
+        # term matching none opens one: the first term not yet placed opens the next class and
+        # takes every remaining term with its shape, one comparison per class (a constant-velocity
+        # intruder has one class, whatever the number of terms). A zero term (merge weight 0)
+        # joins class 0.
+        first, label = [], np.zeros(len(each), dtype=int)
+        left = np.flatnonzero(scale > 0)
+        while left.size:
+            same = np.max(np.abs(flat[left] - flat[left[0]]), axis=1) <= 1e-12
+            label[left[same]] = len(first)
+            first.append(left[0])
+            left = left[~same]
+        reps = [unit[d] for d in first] or [np.zeros(each.shape[1:])]
         merge = np.zeros((len(each), len(reps)))
         merge[np.arange(len(each)), label] = np.sqrt(scale)
         terms = _Terms(np.stack(reps), merge)
@@ -321,11 +420,20 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
     """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets):
     the initial set's image, then the input terms with proportional shapes merged (`_Terms`)."""
+    centers, init, classes, weights = grid_sum_parts(geom, initial, controls, rows, ks)
+    shapes = np.concatenate([init[:, None], np.broadcast_to(classes, (len(init),) + classes.shape)], axis=1)
+    return centers, shapes, weights
+
+
+def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
+    """R(t_k), k in ks, in parts: centers (T, p), the initial set's image init (T, p, p), the
+    merged input-term shapes (C, p, p), the same at every time of the phase grid, and weights
+    (T, 1 + C): column 0 for init, then one per class (0 for steps not yet started)."""
     ks = np.asarray(ks, dtype=int)
     n, steps = geom.model.n, geom.steps
     c_rows = np.eye(n) if rows is None else np.asarray(rows, dtype=float)
     cphi = np.einsum("pn,tnr->tpr", c_rows, geom.phi[ks])
-    init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)[:, None]
+    init = np.einsum("tpn,nr,tqr->tpq", cphi, initial.shape, cphi)
     terms = _terms(geom, controls.shape, c_rows)
     # Term (lag d, node g) at time k is step i = k - 1 - d, once that step has ended.
     step = ks[:, None] - 1 - np.arange(steps)[None, :]                  # (T, lag d)
@@ -337,11 +445,23 @@ def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, row
     else:
         w_part = np.zeros((len(ks), geom.partial_weight.shape[0]))
     weights = np.concatenate([w_lag, w_part], axis=1) @ terms.merge       # (T, C)
-    shapes = np.concatenate([init, np.broadcast_to(terms.shapes, (len(ks),) + terms.shapes.shape)], axis=1)
     centers = grid_centers(geom, initial, controls, c_rows, ks)
-    return centers, shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
+    return centers, init, terms.shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
+
+
+_SQRT_CACHE: dict = {}
 
 
 def _psd_sqrt(m: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh(m)
-    return v * np.sqrt(np.maximum(w, 0.0))
+    """F (n, n) with F F' = m for m PSD (n, n). Kept by the matrix's numbers: an update asks for
+    the same few (the ego's and each intruder's initial shape, Mbar) several times; read-only."""
+    m = np.asarray(m, dtype=float)
+    key = (m.tobytes(), m.shape)
+    fac = _SQRT_CACHE.get(key)
+    if fac is None:
+        if len(_SQRT_CACHE) > 256:
+            _SQRT_CACHE.clear()
+        w, v = np.linalg.eigh(m)
+        fac = _SQRT_CACHE[key] = v * np.sqrt(np.maximum(w, 0.0))
+        fac.setflags(write=False)
+    return fac
