@@ -165,12 +165,17 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-raw", action="store_true", help="skip the raw-units baseline attempt")
+    ap.add_argument("--scenario", default=None, metavar="FILE",
+                    help="scenario file (default config/scenarios/head_on.yaml, the torque level; e.g. "
+                         "config/scenarios/realistic_head_on.yaml for the attitude level, N = 25)")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
 
-    print("bench_update: one receding-horizon update, head_on, one intruder")
+    from reach_ca import load_scenario
+
+    sc = bl.load_head_on() if args.scenario is None else load_scenario(args.scenario)
+    print(f"bench_update: one receding-horizon update, {sc.name} ({sc.level} level), one intruder")
     print("env:", bl.environment())
-    sc = bl.load_head_on()
     model = sc.model  # one model object: the grid-geometry cache is keyed by it
     base = sc.settings
     ps = sc.prediction_settings()
@@ -188,7 +193,7 @@ def main() -> None:
 
     def make_update():
         ego = bl.perturbed_ego(sc.ego_initial, rng)
-        intr = [predict(bl.perturbed_track(tr, rng), 0.0, base.dt, base.steps, ps) for tr in sc.tracks]
+        intr = [predict(bl.perturbed_track(tr, rng), 0.0, base.dt, base.steps, ps) for tr in sc.design_tracks]
         return ego, intr
 
     blas_default = bl.default_blas_threads()
@@ -274,12 +279,16 @@ def main() -> None:
     print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
     print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
           f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
-    bl.target(med["ours fixed"] <= 2.5, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 2.5 ms")
-    bl.target(ratio >= 50.0, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline (>= 50x)")
+    # The torque level's targets are the solver floor's; a setpoint level's (N = 25 on the
+    # realistic vehicle) those it was built to: 10 ms and 20x.
+    limit, times_faster = (2.5, 50.0) if sc.level == "torque" else (10.0, 20.0)
+    bl.target(med["ours fixed"] <= limit, f"ours (fixed) median {med['ours fixed']:.2f} ms <= {limit:g} ms")
+    bl.target(ratio >= times_faster, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline "
+                                     f"(>= {times_faster:g}x)")
     bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
                                                 f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
 
-    if not args.no_raw:
+    if not args.no_raw and sc.level == "torque":
         print()
         print("the same baseline in raw physical units (q in N, N m; once, not timed for the ratio):")
         ego, intr = make_update()
