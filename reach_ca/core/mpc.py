@@ -158,15 +158,16 @@ class ControlSetMPC:
             # The SciPy canonicaliser takes every shape of this problem (the C++ one not all of them).
             self.problem.solve(solver=SOLVER, canon_backend=cp.SCIPY_CANON_BACKEND)
             ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.w.value is not None
-        except cp.error.SolverError:
-            ok = False
+            why = self.problem.status
+        except cp.error.SolverError as exc:
+            ok, why = False, f"solver error: {exc}"
         t = self.problem.solver_stats.solve_time if ok and self.problem.solver_stats else 0.0
         if not ok:
             # The centre of U_k is inside U_k; if the hold runs into the next step and the two
             # sets do not meet, the centre of the later set is the safe choice for most of it.
             k = k_end if k_end != k0 else k0
             return MPCCommand(tube.centers[min(k, tube.steps - 1)].copy(), k, "nominal",
-                              f"MPC solve failed ({self.problem.status}): flying the centre of U_{k}")
+                              f"MPC solve failed ({why}): flying the centre of U_{k}")
         w0 = np.asarray(self.w.value)[0]
         u0 = self.ubar.center + self.L @ w0
         return MPCCommand(u0, k0, "tracking", f"tracking the goal inside U_{k0}", float(t or 0.0))
