@@ -38,7 +38,10 @@ from reach_ca.campaign.store import base_sha256, same_outcome
 
 EFFICIENCY_TARGET = 0.90
 OVERHEAD_TARGET = 0.05
-CHEAP = CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6)
+# --cheap: the paper's base (open-loop torque level at 20 Hz physics), the cheapest encounters.
+PAPER_BASE = str(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml")
+CHEAP = CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6,
+                         base=PAPER_BASE)
 
 
 def fly(engine: DaskEngine, seed: int, indices: list[int], settings: CampaignSettings, sha: str):

@@ -30,9 +30,12 @@ pytest.importorskip("distributed", reason="the Dask tests need the campaign extr
 
 N = 24
 SEED = 21
-SETTINGS = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6)
+# The paper's base: its encounters are the cheapest to fly (the engine, not the vehicle, is tested).
+PAPER_BASE = str(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml")
+SETTINGS = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6,
+                               base=PAPER_BASE)
 CHEAP = ["--rate", "2", "--refine-iterations", "0", "--tail", "1", "--extra", "0", "--cpa-min", "3.5",
-         "--cpa-max", "3.6"]
+         "--cpa-max", "3.6", "--base", PAPER_BASE]
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
        "MPLBACKEND": "Agg"}
@@ -218,7 +221,7 @@ def _campaign_dir(tmp_path: Path, rows: list[dict]) -> Path:
     from reach_ca.campaign.store import Manifest, RowWriter, base_sha256, write_manifest
     out = tmp_path / "dir"
     out.mkdir()
-    write_manifest(out, Manifest(SEED, 0, 4, SETTINGS, base_sha256("")))
+    write_manifest(out, Manifest(SEED, 0, 4, SETTINGS, base_sha256(PAPER_BASE)))
     w = RowWriter(out / "encounters.csv", 0, set())
     for r in rows:
         assert w.write(r)
