@@ -77,9 +77,9 @@ def main() -> None:
     from rclpy.node import Node
     from trajectory_msgs.msg import JointTrajectory
 
-    from reach_ca.nodes.avoider import INTRUDERS_QOS, ODOM_QOS, TUBE_QOS
-    from reach_ca.nodes.convert import stamp_to_seconds
-    from reach_ca.nodes.harness import NodeProcesses, probe_node, reserved_domain, spin_until
+    from reach_ca.nodes.interface import INTRUDERS_QOS, ODOM_QOS, TUBE_QOS
+    from reach_ca.nodes.stamps import stamp_to_seconds
+    from reach_ca.testing.harness import NodeProcesses, probe_node, reserved_domain, spin_until
 
     with reserved_domain() as domain, tempfile.TemporaryDirectory() as logs, NodeProcesses(domain, logs) as procs:
         procs.start("avoider", avoider_params)

@@ -64,8 +64,9 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     from reach_ca.core.intruder import predict
     from reach_ca.core.levels import world_tube
     from reach_ca.core.reach import ReachTube
-    from reach_ca.nodes.convert import (LEVEL_JOINTS, OdometryValidator, joint_trajectory_to_tube, odometry_to_ego,
-                                        odometry_to_track)
+    from reach_ca.nodes.convert import joint_trajectory_to_tube, odometry_to_ego, odometry_to_track
+    from reach_ca.nodes.interface import LEVEL_JOINTS
+    from reach_ca.nodes.validation import OdometryValidator
 
     if record.shape is None or not record.tubes:
         return []
@@ -243,7 +244,7 @@ def run(args) -> int:
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
-        from reach_ca.nodes.harness import HarnessTimeout, fly_processes, reserved_domain
+        from reach_ca.testing.harness import HarnessTimeout, fly_processes, reserved_domain
     except ImportError as exc:
         print(f"error: the demo needs rclpy and the ROS messages ({exc}); run `make venv`", file=sys.stderr)
         return EXIT_FAILURE

@@ -13,13 +13,15 @@ import yaml
 pytest.importorskip("rclpy")
 
 from reach_ca.core.scenario import load_scenario  # noqa: E402
-from reach_ca.nodes.convert import LEVEL_JOINTS, joint_trajectory_to_tube  # noqa: E402
-from reach_ca.nodes.harness import TOLERANT_AVOIDER, fly_processes  # noqa: E402
+from reach_ca.nodes.convert import joint_trajectory_to_tube
+from reach_ca.nodes.interface import LEVEL_JOINTS  # noqa: E402
+from reach_ca.testing.harness import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes  # noqa: E402
 
 
 def _fly(path, ros_domain, tmp_path, avoid):
     record = fly_processes(path, avoid=avoid, domain_id=ros_domain, log_dir=tmp_path / "logs",
-                           startup_timeout=90.0, avoider_params=TOLERANT_AVOIDER)
+                           startup_timeout=90.0, avoider_params=TOLERANT_AVOIDER,
+                           mpc_params=TOLERANT_MPC)
     assert record.times[-1] == pytest.approx(load_scenario(path).simulation.duration, abs=1e-6)
     return record
 

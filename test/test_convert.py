@@ -22,13 +22,7 @@ from reach_ca.core.control_tube import ControlTube  # noqa: E402
 from reach_ca.core.errors import InvalidInput  # noqa: E402
 from reach_ca.core.tracks import Track  # noqa: E402
 from reach_ca.nodes.convert import (  # noqa: E402
-    ODOMETRY_REASONS,
-    REASONS,
-    TUBE_JOINTS,
-    OdometryValidator,
-    Rejected,
     diagnostic_status,
-    duration_to_seconds,
     ego_to_odometry,
     hover_inputs_to_wrench,
     joint_trajectory_to_tube,
@@ -36,14 +30,14 @@ from reach_ca.nodes.convert import (  # noqa: E402
     odometry_to_ego,
     odometry_to_track,
     outline_markers,
-    seconds_to_duration,
-    seconds_to_stamp,
     shape_to_multiarray,
-    stamp_to_seconds,
     track_to_odometry,
     tube_to_joint_trajectory,
     wrench_to_hover_inputs,
 )
+from reach_ca.nodes.interface import TUBE_JOINTS
+from reach_ca.nodes.stamps import duration_to_seconds, seconds_to_duration, seconds_to_stamp, stamp_to_seconds
+from reach_ca.nodes.validation import ODOMETRY_REASONS, OdometryValidator, REASONS, Rejected  # noqa: E402
 
 WORLD = "world"
 NOW = 1000.0

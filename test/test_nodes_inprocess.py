@@ -1,4 +1,4 @@
-"""The three nodes in one process (reach_ca.nodes.harness.InProcessLoop): a fresh rclpy Context on a
+"""The three nodes in one process (reach_ca.testing.harness.InProcessLoop): a fresh rclpy Context on a
 private domain per test, all nodes on the loop's clock, stepped deterministically.
 
 What is checked: the tube message round-trips (mpc decodes what the avoider designed, to 1e-9);
@@ -25,8 +25,9 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from reach_ca.core.tracks import Track  # noqa: E402
 from reach_ca.nodes import params  # noqa: E402
-from reach_ca.nodes.convert import joint_trajectory_to_tube, stamp_to_seconds, track_to_odometry  # noqa: E402
-from reach_ca.nodes.harness import set_remote_parameters  # noqa: E402
+from reach_ca.nodes.convert import joint_trajectory_to_tube, track_to_odometry
+from reach_ca.nodes.stamps import stamp_to_seconds  # noqa: E402
+from reach_ca.testing.harness import set_remote_parameters  # noqa: E402
 
 
 class Probe(Node):

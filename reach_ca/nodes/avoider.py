@@ -14,7 +14,7 @@ Topics (relative names, so a namespace per vehicle works):
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
 
 Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
-(core.levels); control_set's joint_names name that level's inputs (convert.LEVEL_JOINTS). At
+(core.levels); control_set's joint_names name that level's inputs (interface.LEVEL_JOINTS). At
 start-up the node measures the model error of its vehicle, level, bound and horizon
 (core.validity): within `model_error_tolerance` it is added to the separation (shown on
 /diagnostics); beyond it the node refuses to start (exit 2) with the number.
@@ -48,10 +48,7 @@ from dataclasses import replace
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.clock import JumpThreshold
-from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -64,10 +61,17 @@ from reach_ca.core.receding import Plan, RecedingHorizonAvoider
 from reach_ca.core.tracks import Track
 from reach_ca.core.validity import inflated, measure_model_error
 from reach_ca.nodes.spin import run_node
-from reach_ca.nodes.convert import (
-    OdometryValidator,
-    Rejected,
+from reach_ca.nodes.interface import (
+    BACKWARD_JUMP,
+    DIAGNOSTICS_QOS,
+    INTRUDERS_QOS,
     LEVEL_JOINTS,
+    MARKERS_QOS,
+    ODOM_QOS,
+    SHAPE_QOS,
+    TUBE_QOS,
+)
+from reach_ca.nodes.convert import (
     diagnostic_status,
     odometry_to_ego,
     odometry_to_track,
@@ -75,40 +79,10 @@ from reach_ca.nodes.convert import (
     shape_to_multiarray,
     tube_to_joint_trajectory,
 )
+from reach_ca.nodes.validation import OdometryValidator, Rejected
 from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
-__all__ = ["AvoiderNode", "main", "BACKWARD_JUMP", "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS",
-           "DIAGNOSTICS_QOS"]
-
-# Ego odometry: sensor data (best effort, keep last 1). A newer estimate supersedes an older one,
-# so a lost or dropped sample costs nothing and there is never a backlog of stale states; a
-# best-effort subscription also matches any publisher (reliable or not).
-ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
-# Intruder tracks: reliable, keep last 20. One topic carries every track, one message per track:
-# keep-last-1 would let track B's message overwrite track A's in a burst, so the depth is the most
-# tracks expected per burst. Reliable, because each message is the only news of its track.
-INTRUDERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE)
-# The tube: reliable, keep last 1, transient local. The newest tube is the only one that matters
-# (keep last 1: no stale tubes queue up at a slow consumer), it must arrive (reliable), and a
-# controller that starts or restarts late gets the newest one at once (transient local; it is
-# stamped, so the consumer sees its age). A volatile subscriber is compatible too.
-TUBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Mbar: published once at start and constant; latched (transient local) so late joiners get it.
-SHAPE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# RViz: RViz's default subscription is reliable/volatile; keep last 1 since only the newest
-# outlines are drawn (each array starts with DELETEALL).
-MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-# /diagnostics: what diagnostic_updater and the aggregator use (reliable, depth 10).
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-
-# Any backward jump of the node's clock, and a change of its source (e.g. /clock appearing).
-BACKWARD_JUMP = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=True)
+__all__ = ["AvoiderNode", "main"]
 
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
 _EGO_COLOR = (0.12, 0.47, 0.71)

@@ -1,31 +1,20 @@
-"""ROS messages <-> core values: the one place where message fields become numpy arrays.
+"""Core values <-> ROS messages: the one place where message fields become numpy arrays and back.
 
-Everything arriving from the wire is checked here once (finite, frames, stamps, quaternion,
-covariance) and rejected with a `Rejected(reason, detail)`; the core behind it then only sees
-valid values. Builders (core values -> messages) raise `InvalidInput` on bad arguments, since those
-are programming errors of the caller, not bad data on a topic.
+Incoming odometry is validated first (reach_ca.nodes.validation: a ValidOdometry); here it
+becomes an EgoEstimate or a Track. The tube (`control_set`, `control_set/shape`) and the commands
+(`cmd`) are built and parsed here with the contract of reach_ca.nodes.interface; a parse that
+fails raises validation.Rejected with its reason. Builders (core values -> messages) raise
+`InvalidInput` on bad arguments, since those are programming errors of the caller, not bad data
+on a topic.
 
-Conventions (REP-103, REP-105, nav_msgs/Odometry):
-- World frame ENU, z up. `pose` is in `header.frame_id` (the world frame); `twist` is in
-  `child_frame_id` (the body), so the world velocity is R(q) v_body and twist.angular are the body
-  rates (p, q, r).
-- Quaternions in core arrays are (w, x, y, z), unit, body to world (reach_ca.core.quadrotor);
-  geometry_msgs/Quaternion stores them as fields x, y, z, w.
-- Covariances are row-major 6x6 over (x, y, z, rot_x, rot_y, rot_z). The rotation block of the pose
-  covariance is read as the covariance of the ZYX Euler angles (roll, pitch, yaw), the convention
-  of robot_localization; the twist covariance is in the child frame.
-- An all-zero covariance block means "unknown" (the sensor_msgs convention) and is rejected.
-- Times are float seconds on the ROS clock; messages carry them as integer (sec, nanosec), so any
-  time that crosses a message is quantised to 1 ns.
+Conventions (REP-103, REP-105, nav_msgs/Odometry): world frame ENU, z up; `pose` in the world
+frame, `twist` in the body; quaternions in core arrays are (w, x, y, z), unit, body to world.
+Times: reach_ca.nodes.stamps.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
-from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, Point, WrenchStamped
 from nav_msgs.msg import Odometry
@@ -37,366 +26,22 @@ from visualization_msgs.msg import Marker, MarkerArray
 from reach_ca.core.checks import as_matrix, as_positive, as_psd, as_vector
 from reach_ca.core.control_tube import ControlTube
 from reach_ca.core.errors import InvalidInput
-from reach_ca.core.quadrotor import euler_zyx_from_rotation, quat_to_rotation
+from reach_ca.core.quadrotor import quat_to_rotation
 from reach_ca.core.tracks import EgoEstimate, Track
+from reach_ca.nodes.interface import ATTITUDE_JOINTS, LEVEL_JOINTS, TUBE_JOINTS
+from reach_ca.nodes.stamps import NS as _NS, seconds_to_duration, seconds_to_stamp, stamp_to_seconds
+from reach_ca.nodes.validation import _SYM_RTOL, Rejected, ValidOdometry, _stamp_ns, rotate_linear_block
 
 __all__ = [
-    "REASONS", "ODOMETRY_REASONS", "TUBE_JOINTS", "Rejected",
-    "stamp_to_seconds", "seconds_to_stamp", "duration_to_seconds", "seconds_to_duration",
-    "ValidOdometry", "OdometryValidator", "odometry_to_ego", "odometry_to_track",
-    "ego_to_odometry", "track_to_odometry", "rotate_linear_block",
+    "odometry_to_ego", "odometry_to_track", "ego_to_odometry", "track_to_odometry",
     "tube_to_joint_trajectory", "shape_to_multiarray", "multiarray_to_shape", "joint_trajectory_to_tube",
-    "wrench_to_hover_inputs", "hover_inputs_to_wrench", "diagnostic_status", "outline_markers",
-    "LEVEL_JOINTS", "COMMAND_TYPES", "ATTITUDE_JOINTS", "command_to_msg", "msg_to_command",
+    "wrench_to_hover_inputs", "hover_inputs_to_wrench", "command_to_msg", "msg_to_command",
+    "diagnostic_status", "outline_markers",
 ]
 
-ODOMETRY_REASONS = (
-    "non_finite",                    # a NaN or inf in pose, twist or a covariance (or after rotation)
-    "quaternion_norm",               # |q| differs from 1 by more than the tolerance
-    "covariance_asymmetric",         # C != C' beyond rounding
-    "covariance_negative_diagonal",  # a variance < 0
-    "covariance_not_psd",            # an eigenvalue < 0 beyond rounding
-    "covariance_zero",               # position or linear-velocity block all zero ("unknown")
-    "covariance_too_large",          # a standard deviation beyond the configured maximum
-    "frame_id",                      # header.frame_id is not the world frame
-    "child_frame_id",                # child_frame_id empty or equal to the world frame
-    "stamp_invalid",                 # sec < 0 or nanosec >= 1e9
-    "stamp_zero",                    # stamp never set
-    "stamp_future",                  # stamp later than now + max_future
-    "stamp_backwards",               # older than the last accepted stamp of this child_frame_id
-    "stamp_duplicate",               # equal to the last accepted stamp of this child_frame_id
-)
-TUBE_REASONS = (
-    "joint_names",        # not exactly TUBE_JOINTS
-    "trajectory_empty",   # no points
-    "point_size",         # positions or effort not of length 3
-    "time_from_start",    # not 0, dt, 2 dt, ... with dt > 0
-    "effort_negative",    # a half-width < 0
-    "alpha_mismatch",     # effort_i^2 / Mbar_ii disagree between axes
-    "alpha_range",        # alpha_k > 1: the set would leave the physical bound
-    "shape_layout",       # Float64MultiArray layout is not m x m row-major
-    "shape_invalid",      # Mbar not symmetric positive definite
-)
-REASONS = ODOMETRY_REASONS + TUBE_REASONS
-
-TUBE_JOINTS = ("thrust", "torque_x", "torque_y")
-
-_NS = 1_000_000_000
-_SYM_RTOL = 1e-9   # asymmetry allowed, relative to the largest entry (rounding of R S R' etc.)
-_PSD_RTOL = 1e-9   # negative eigenvalue allowed, relative to the largest one
 _TIME_TOL_NS = 2   # jitter allowed in time_from_start: each k dt is rounded to 1 ns
 _ALPHA_TOL = 1e-9  # disagreement allowed between the per-axis alpha_k (alpha is in [0, 1])
 
-
-class Rejected(InvalidInput):
-    """A message that failed validation.
-
-    reason: one of REASONS (short, machine-readable, for counters and diagnostics).
-    detail: what was wrong and what was expected, for a human reading a log.
-    """
-
-    def __init__(self, reason: str, detail: str):
-        if reason not in REASONS:
-            raise ValueError(f"Rejected: unknown reason {reason!r}; expected one of {REASONS}")
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-        self.detail = detail
-
-
-# ---------------------------------------------------------------------------------------- time
-
-def _split_ns(t: float, name: str, allow_negative: bool) -> tuple[int, int]:
-    """Float seconds -> (sec, nanosec) with 0 <= nanosec < 1e9, rounded to the nearest ns."""
-    t = float(t)
-    if not math.isfinite(t) or (t < 0 and not allow_negative):
-        bound = "finite" if allow_negative else "finite and >= 0"
-        raise InvalidInput(f"{name}: expected a time in seconds, {bound}, got {t!r}")
-    sec = math.floor(t)
-    nsec = round((t - sec) * _NS)  # t - floor(t) is exact in floating point
-    if nsec >= _NS:
-        sec, nsec = sec + 1, nsec - _NS
-    if not -2**31 <= sec < 2**31:
-        raise InvalidInput(f"{name}: {t!r} s does not fit a ROS time (int32 seconds)")
-    return int(sec), int(nsec)
-
-
-def stamp_to_seconds(stamp: Time) -> float:
-    """builtin_interfaces/Time -> float seconds (sec + nanosec / 1e9)."""
-    return stamp.sec + stamp.nanosec / _NS
-
-
-def seconds_to_stamp(t: float) -> Time:
-    """Float seconds (finite, >= 0) -> builtin_interfaces/Time, rounded to the nearest ns."""
-    sec, nsec = _split_ns(t, "stamp", allow_negative=False)
-    return Time(sec=sec, nanosec=nsec)
-
-
-def duration_to_seconds(d: Duration) -> float:
-    """builtin_interfaces/Duration -> float seconds."""
-    return d.sec + d.nanosec / _NS
-
-
-def seconds_to_duration(t: float) -> Duration:
-    """Float seconds (finite, may be negative) -> builtin_interfaces/Duration, nearest ns."""
-    sec, nsec = _split_ns(t, "duration", allow_negative=True)
-    return Duration(sec=sec, nanosec=nsec)
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * _NS + int(stamp.nanosec)
-
-
-# ------------------------------------------------------------------------------------ odometry
-
-def _frozen(arr) -> np.ndarray:
-    out = np.array(arr, dtype=float)
-    out.setflags(write=False)
-    return out
-
-
-@dataclass(frozen=True, eq=False)
-class ValidOdometry:
-    """An Odometry that passed OdometryValidator.check, as arrays (all finite, read-only).
-
-    stamp (s); frame_id (the world frame); child_frame_id (the body / track id).
-    position (3,) m, world. quaternion (4,) (w, x, y, z), normalised, body to world; rotation (3, 3)
-    the same as a matrix. velocity_body (3,) m/s in the child frame, as sent; velocity_world (3,)
-    = rotation @ velocity_body. angular_velocity (3,) body rates (p, q, r) rad/s.
-    pose_covariance (6, 6) world, over (x, y, z, roll, pitch, yaw); twist_covariance (6, 6) as
-    sent, in the child frame; twist_covariance_world (6, 6) = T S T' with T = blockdiag(R, I): its
-    linear block in the world frame, its angular block still over the body rates. Covariances are
-    symmetric and positive semidefinite (projected onto the PSD cone if rounding made them not).
-    """
-
-    stamp: float
-    frame_id: str
-    child_frame_id: str
-    position: np.ndarray
-    quaternion: np.ndarray
-    rotation: np.ndarray
-    velocity_body: np.ndarray
-    velocity_world: np.ndarray
-    angular_velocity: np.ndarray
-    pose_covariance: np.ndarray
-    twist_covariance: np.ndarray
-    twist_covariance_world: np.ndarray
-
-    @property
-    def euler_zyx(self) -> np.ndarray:
-        """(roll, pitch, yaw) rad, R = Rz(yaw) Ry(pitch) Rx(roll)."""
-        return euler_zyx_from_rotation(self.rotation)
-
-
-def rotate_linear_block(cov6, rotation) -> np.ndarray:
-    """T C T' with T = blockdiag(R, I3): re-express the linear part of a 6x6 (linear, angular)
-    covariance in another frame (R maps the old frame to the new one); the angular part is kept."""
-    c = as_matrix(cov6, "covariance", (6, 6))
-    r = as_matrix(rotation, "rotation", (3, 3))
-    t = np.eye(6)
-    t[:3, :3] = r
-    out = t @ c @ t.T
-    return 0.5 * (out + out.T)
-
-
-def _vec3(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
-
-
-def _first_non_finite(fields: dict) -> str | None:
-    for name, arr in fields.items():
-        bad = ~np.isfinite(arr)
-        if np.any(bad):
-            k = int(np.flatnonzero(bad)[0])
-            return f"{name}[{k}] = {float(arr.reshape(-1)[k])!r}"
-    return None
-
-
-def _checked_covariance(flat, name: str) -> np.ndarray:
-    """A 6x6 covariance from a row-major 36-array: symmetric, variances >= 0, PSD. Returns it
-    symmetrised (and projected onto the PSD cone when rounding left a tiny negative eigenvalue)."""
-    c = np.asarray(flat, dtype=float).reshape(6, 6)
-    with np.errstate(all="ignore"):
-        scale = float(np.max(np.abs(c)))
-        diff = np.abs(c - c.T)
-        asym = float(np.max(diff))
-        if not asym <= _SYM_RTOL * scale:
-            i, j = np.unravel_index(int(np.argmax(np.where(np.isfinite(diff), diff, np.inf))), (6, 6))
-            raise Rejected("covariance_asymmetric",
-                           f"{name}: expected a symmetric row-major 6x6 matrix, but entry ({i}, {j}) = "
-                           f"{c[i, j]:.6g} and ({j}, {i}) = {c[j, i]:.6g}")
-        neg = np.flatnonzero(np.diag(c) < 0)
-        if neg.size:
-            k = int(neg[0])
-            raise Rejected("covariance_negative_diagonal",
-                           f"{name}: expected variances >= 0 on the diagonal, but entry ({k}, {k}) = {c[k, k]:.6g}")
-        if scale == 0.0:
-            return np.zeros((6, 6))
-        sym = 0.5 * (c / scale + (c / scale).T)
-        w, v = np.linalg.eigh(sym)
-        if w[0] < -_PSD_RTOL * max(w[-1], 0.0):
-            raise Rejected("covariance_not_psd",
-                           f"{name}: expected a positive semidefinite matrix, but its smallest eigenvalue is "
-                           f"{w[0] * scale:.6g} (largest {w[-1] * scale:.6g})")
-        if w[0] < 0:
-            sym = (v * np.maximum(w, 0.0)) @ v.T
-            sym = 0.5 * (sym + sym.T)
-        return sym * scale
-
-
-def _check_block(cov: np.ndarray, block: slice, name: str, max_sigma: float | None, units: str) -> None:
-    sub = cov[block, block]
-    if max_sigma is not None:
-        sigma = math.sqrt(float(np.max(np.diag(sub))))
-        if sigma > max_sigma:
-            raise Rejected("covariance_too_large",
-                           f"{name}: largest standard deviation is {sigma:.6g} {units}; expected at most "
-                           f"{max_sigma:.6g} {units} (the configured maximum)")
-
-
-class OdometryValidator:
-    """Checks nav_msgs/Odometry at the boundary and remembers the last accepted stamp per source.
-
-    world_frame: the frame header.frame_id must name. max_future (s): how far a stamp may lie
-    ahead of `now` (clock skew between machines). max_sigma_pos (m), max_sigma_vel (m/s): the
-    largest standard deviation accepted on any axis of the position / linear-velocity blocks.
-    quat_tolerance: how far |q| may be from 1 before the message is rejected (within it, q is
-    normalised). Optional max_sigma_angle (rad) and max_sigma_rate (rad/s) bound the roll/pitch
-    and roll/pitch-rate variances the same way (None: unbounded; a pure intruder tracker may not
-    know them; yaw is not bounded: the hover model holds it at zero).
-
-    `counts[reason]` counts rejections per reason (every ODOMETRY_REASONS key present), `accepted`
-    the messages that passed. A rejection never changes the stored stamps.
-    """
-
-    def __init__(self, world_frame: str, max_future: float, max_sigma_pos: float, max_sigma_vel: float,
-                 quat_tolerance: float, *, max_sigma_angle: float | None = None,
-                 max_sigma_rate: float | None = None):
-        if not isinstance(world_frame, str) or not world_frame:
-            raise InvalidInput(f"OdometryValidator world_frame: expected a non-empty frame name, got {world_frame!r}")
-        self.world_frame = world_frame
-        self.max_future = as_positive(max_future, "OdometryValidator max_future (s)", allow_zero=True)
-        self.max_sigma_pos = as_positive(max_sigma_pos, "OdometryValidator max_sigma_pos (m)")
-        self.max_sigma_vel = as_positive(max_sigma_vel, "OdometryValidator max_sigma_vel (m/s)")
-        self.max_sigma_angle = None if max_sigma_angle is None else as_positive(
-            max_sigma_angle, "OdometryValidator max_sigma_angle (rad)")
-        self.max_sigma_rate = None if max_sigma_rate is None else as_positive(
-            max_sigma_rate, "OdometryValidator max_sigma_rate (rad/s)")
-        tol = as_positive(quat_tolerance, "OdometryValidator quat_tolerance", allow_zero=True)
-        if tol >= 1.0:
-            raise InvalidInput(f"OdometryValidator quat_tolerance: expected a value in [0, 1), got {tol!r}")
-        self.quat_tolerance = tol
-        self.counts: dict[str, int] = dict.fromkeys(ODOMETRY_REASONS, 0)
-        self.accepted = 0
-        self._last_ns: dict[str, int] = {}
-
-    @property
-    def last_stamps(self) -> dict[str, float]:
-        """A copy of the last accepted stamp (s) per child_frame_id."""
-        return {k: ns / _NS for k, ns in self._last_ns.items()}
-
-    def last_stamp(self, child_frame_id: str) -> float | None:
-        """The last accepted stamp (s) of this source, or None."""
-        ns = self._last_ns.get(child_frame_id)
-        return None if ns is None else ns / _NS
-
-    def reset(self, child_frame_id: str | None = None) -> None:
-        """Forget the last stamp of one source (or of all): after a clock jump or a restart."""
-        if child_frame_id is None:
-            self._last_ns.clear()
-        else:
-            self._last_ns.pop(child_frame_id, None)
-
-    def check(self, msg: Odometry, now: float) -> ValidOdometry:
-        """The validated message, or Rejected (counted in `counts`). `now`: the clock (s)."""
-        now = float(now)
-        if not math.isfinite(now):
-            raise InvalidInput(f"OdometryValidator.check now: expected a finite time in seconds, got {now!r}")
-        try:
-            valid, ns = self._validate(msg, now)
-        except Rejected as exc:
-            self.counts[exc.reason] += 1
-            raise
-        self._last_ns[valid.child_frame_id] = ns
-        self.accepted += 1
-        return valid
-
-    def _validate(self, msg: Odometry, now: float) -> tuple[ValidOdometry, int]:
-        frame, child = msg.header.frame_id, msg.child_frame_id
-        if frame != self.world_frame:
-            raise Rejected("frame_id", f"header.frame_id is {frame!r}; expected the world frame {self.world_frame!r} "
-                                       "(pose in the world frame, REP-105)")
-        if not child or child == frame:
-            raise Rejected("child_frame_id", f"child_frame_id is {child!r}; expected the body frame or track id "
-                                             f"(non-empty, not {frame!r}), the frame of the twist")
-        ns = self._stamp(msg.header.stamp, child)
-        pose, twist = msg.pose.pose, msg.twist.twist
-        o = pose.orientation
-        q = np.array([o.w, o.x, o.y, o.z], dtype=float)
-        fields = {
-            "pose.position": _vec3(pose.position), "pose.orientation (w, x, y, z)": q,
-            "twist.linear": _vec3(twist.linear), "twist.angular": _vec3(twist.angular),
-            "pose.covariance": np.asarray(msg.pose.covariance, dtype=float),
-            "twist.covariance": np.asarray(msg.twist.covariance, dtype=float),
-        }
-        bad = _first_non_finite(fields)
-        if bad is not None:
-            raise Rejected("non_finite", f"{bad}; expected finite numbers everywhere")
-        with np.errstate(all="ignore"):
-            norm = float(np.linalg.norm(q))
-        if not abs(norm - 1.0) <= self.quat_tolerance:
-            raise Rejected("quaternion_norm", f"pose.orientation has norm {norm:.6g}; expected a unit quaternion "
-                                              f"(|norm - 1| <= {self.quat_tolerance:g})")
-        q = q / norm
-        p_cov = _checked_covariance(fields["pose.covariance"], "pose.covariance")
-        t_cov = _checked_covariance(fields["twist.covariance"], "twist.covariance")
-        for cov, name in ((p_cov[:3, :3], "pose.covariance position block"),
-                          (t_cov[:3, :3], "twist.covariance linear block")):
-            if not np.any(cov):
-                raise Rejected("covariance_zero", f"{name} is all zero, which ROS reads as 'unknown'; "
-                                                  "expected the estimate's uncertainty")
-        _check_block(p_cov, slice(0, 3), "pose.covariance position", self.max_sigma_pos, "m")
-        _check_block(t_cov, slice(0, 3), "twist.covariance linear", self.max_sigma_vel, "m/s")
-        # Roll, pitch and their rates only: the hover model uses them; yaw (and its rate) is held
-        # at zero by the model, and a large yaw variance is how ROS says "yaw unknown".
-        _check_block(p_cov, slice(3, 5), "pose.covariance roll/pitch", self.max_sigma_angle, "rad")
-        _check_block(t_cov, slice(3, 5), "twist.covariance roll/pitch rate", self.max_sigma_rate, "rad/s")
-        rot = quat_to_rotation(q)
-        with np.errstate(all="ignore"):
-            v_world = rot @ fields["twist.linear"]
-            t_world = rotate_linear_block(t_cov, rot)
-        if not (np.all(np.isfinite(v_world)) and np.all(np.isfinite(t_world))):
-            raise Rejected("non_finite", "twist overflows when rotated to the world frame; expected magnitudes "
-                                         "a vehicle can have")
-        self._order(ns, now, child)
-        valid = ValidOdometry(
-            ns / _NS, frame, child, _frozen(fields["pose.position"]), _frozen(q), _frozen(rot),
-            _frozen(fields["twist.linear"]), _frozen(v_world), _frozen(fields["twist.angular"]),
-            _frozen(p_cov), _frozen(t_cov), _frozen(t_world))
-        return valid, ns
-
-    @staticmethod
-    def _stamp(stamp, child: str) -> int:
-        if stamp.sec < 0 or stamp.nanosec >= _NS:
-            raise Rejected("stamp_invalid", f"header.stamp of {child!r} is sec={stamp.sec}, nanosec={stamp.nanosec}; "
-                                            "expected sec >= 0 and 0 <= nanosec < 1e9")
-        if stamp.sec == 0 and stamp.nanosec == 0:
-            raise Rejected("stamp_zero", f"header.stamp of {child!r} is zero (never set); expected the time of "
-                                         "validity of the estimate")
-        return _stamp_ns(stamp)
-
-    def _order(self, ns: int, now: float, child: str) -> None:
-        t = ns / _NS
-        if t - now > self.max_future:
-            raise Rejected("stamp_future", f"header.stamp of {child!r} is {t:.9f} s, {t - now:.6g} s ahead of the "
-                                           f"clock; expected at most {self.max_future:g} s ahead")
-        last = self._last_ns.get(child)
-        if last is not None and ns == last:
-            raise Rejected("stamp_duplicate", f"header.stamp of {child!r} is {t:.9f} s, the same as the last "
-                                              "accepted message; expected a newer stamp")
-        if last is not None and ns < last:
-            age = (last - ns) / _NS
-            raise Rejected("stamp_backwards", f"header.stamp of {child!r} is {t:.9f} s, {age:.6g} s older than "
-                                              f"the last accepted {last / _NS:.9f} s; expected a newer stamp")
 
 
 def odometry_to_ego(valid: ValidOdometry) -> EgoEstimate:
@@ -668,18 +313,6 @@ def hover_inputs_to_wrench(u3, hover_thrust: float, stamp: float, frame_id: str)
     return msg
 
 
-# ----------------------------------------------------------------- commands at every input level
-
-ATTITUDE_JOINTS = ("thrust", "roll", "pitch", "yaw")
-# The `control_set` joint names of each input level (core.levels): thrust absolute (N), torques
-# (N m), roll and pitch setpoints (rad, heading-relative ZYX), world-frame accelerations (m/s^2).
-LEVEL_JOINTS = {
-    "torque": TUBE_JOINTS,
-    "attitude": ("thrust", "roll", "pitch"),
-    "acceleration": ("accel_x", "accel_y", "accel_z"),
-}
-# The `cmd` message of each input level.
-COMMAND_TYPES = {"torque": WrenchStamped, "attitude": JointState, "acceleration": AccelStamped}
 
 
 def command_to_msg(level: str, u3, hover_thrust: float, stamp: float, frame_id: str, yaw: float = 0.0):

@@ -7,7 +7,7 @@ tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest
   sub  odom               nav_msgs/Odometry                 ego estimate
   sub  control_set        trajectory_msgs/JointTrajectory   the tube (decoded with Mbar)
   sub  control_set/shape  std_msgs/Float64MultiArray        Mbar (latched)
-  pub  cmd                at the vehicle's input level (convert.COMMAND_TYPES): torque: geometry_msgs/
+  pub  cmd                at the vehicle's input level (interface.COMMAND_TYPES): torque: geometry_msgs/
                           WrenchStamped (force.z thrust N, torque x, y N m, body); attitude:
                           sensor_msgs/JointState (thrust N, roll, pitch, yaw rad); acceleration:
                           geometry_msgs/AccelStamped (accel.linear m/s^2, world frame)
@@ -28,33 +28,34 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from reach_ca.core.control_tube import ControlTube
 from reach_ca.core.levels import frame_yaw, heading_rotation, level_model, level_state
 from reach_ca.core.mpc import ControlSetMPC, MPCCommand
-from reach_ca.nodes.avoider import BACKWARD_JUMP, DIAGNOSTICS_QOS, ODOM_QOS, SHAPE_QOS, TUBE_QOS
 from reach_ca.nodes.spin import run_node
 from reach_ca.nodes.convert import (
-    OdometryValidator,
-    Rejected,
-    COMMAND_TYPES,
-    LEVEL_JOINTS,
     command_to_msg,
     diagnostic_status,
     joint_trajectory_to_tube,
     multiarray_to_shape,
     odometry_to_ego,
 )
+from reach_ca.nodes.interface import (
+    BACKWARD_JUMP,
+    CMD_OUT_QOS,
+    COMMAND_TYPES,
+    DIAGNOSTICS_QOS,
+    LEVEL_JOINTS,
+    ODOM_QOS,
+    SHAPE_QOS,
+    TUBE_QOS,
+)
+from reach_ca.nodes.validation import OdometryValidator, Rejected
 from reach_ca.nodes.params import MPC, MpcConfig, declare_with_scenario, install_validation, mpc_config
 
-__all__ = ["MpcNode", "main", "CMD_QOS"]
-
-# Commands out: reliable, keep last 1 (the newest wrench is the one to apply; nothing stale queues).
-CMD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+__all__ = ["MpcNode", "main"]
 
 _LEVEL = {"tracking": DiagnosticStatus.OK, "bound": DiagnosticStatus.OK, "nominal": DiagnosticStatus.WARN,
           "hover": DiagnosticStatus.WARN, "no_odometry": DiagnosticStatus.ERROR}
@@ -92,7 +93,7 @@ class MpcNode(Node):
         self.create_subscription(JointTrajectory, "control_set", self._on_tube, TUBE_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         # Created last: a `cmd` publisher in the graph means this node is ready to command.
-        self._cmd_pub = self.create_publisher(COMMAND_TYPES[self.level], "cmd", CMD_QOS)
+        self._cmd_pub = self.create_publisher(COMMAND_TYPES[self.level], "cmd", CMD_OUT_QOS)
         self._timer = self.create_timer(cfg.period, self._on_timer) if cfg.use_timer else None
         self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
         install_validation(self, MPC, lambda v: mpc_config(v, scenario), self._apply)

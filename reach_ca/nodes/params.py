@@ -160,7 +160,7 @@ DESIGN = (
     _s("max_intruders", 8, "most tracks one design takes (the nearest)", low=1, high=64, read_only=True),
 )
 
-# Input checks at the boundary (reach_ca.nodes.convert.OdometryValidator), changeable at run time.
+# Input checks at the boundary (reach_ca.nodes.validation.OdometryValidator), changeable at run time.
 VALIDATION = (
     _s("max_future", 0.1, "how far a stamp may lie ahead of this node's clock (s): clock skew tolerance",
        low=0.0, high=10.0),
@@ -537,7 +537,7 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
 
 def _validator_check(values: dict) -> None:
     """The validator's own constructor checks (without building one)."""
-    from reach_ca.nodes.convert import OdometryValidator
+    from reach_ca.nodes.validation import OdometryValidator
     OdometryValidator(**validator_kwargs(values))
 
 

@@ -12,7 +12,7 @@ Topics:
   pub  truth/ego         nav_msgs/Odometry           the true ego state (zero covariance), truth_rate
   pub  truth/intruders   nav_msgs/Odometry           the true intruder states, truth_rate
   pub  /clock            rosgraph_msgs/Clock         the simulated time (publish_clock)
-  sub  cmd               the vehicle's input level (convert.COMMAND_TYPES): WrenchStamped (torque),
+  sub  cmd               the vehicle's input level (interface.COMMAND_TYPES): WrenchStamped (torque),
                          JointState thrust/roll/pitch/yaw (attitude), AccelStamped (acceleration),
                          flown through the simulated flight controller (core.airframe)
 
@@ -36,43 +36,26 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from reach_ca.core.errors import InvalidInput
 from reach_ca.core.quadrotor import rotation_from_euler_zyx, rotation_to_quat
 from reach_ca.core.world import World
 from reach_ca.nodes.spin import run_node
-from reach_ca.nodes.convert import (
+from reach_ca.nodes.interface import (
+    CLOCK_QOS,
+    CMD_IN_QOS,
     COMMAND_TYPES,
-    ego_to_odometry,
-    msg_to_command,
-    rotate_linear_block,
-    seconds_to_stamp,
-    stamp_to_seconds,
-    track_to_odometry,
+    INTRUDERS_PUB_QOS,
+    ODOM_PUB_QOS,
+    TRUTH_QOS,
 )
+from reach_ca.nodes.convert import ego_to_odometry, msg_to_command, track_to_odometry
+from reach_ca.nodes.stamps import seconds_to_stamp, stamp_to_seconds
+from reach_ca.nodes.validation import rotate_linear_block
 from reach_ca.nodes.params import SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario, sim_config
 
 __all__ = ["SimNode", "main"]
-
-# Odometry out: reliable, keep last 1. Keep last 1 because only the newest estimate matters (the
-# avoider and the mpc subscribe best effort, depth 1); reliable because a reliable writer matches
-# every reader (a best-effort writer would not match a reliable reader such as a default echo).
-ODOM_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
-# Tracks out: one topic for every intruder, so the depth must hold one burst (one per track).
-INTRUDERS_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.VOLATILE)
-# Truth: a recorder must get every sample (it measures the closest approach), so a deep queue.
-TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-# Commands in: the newest wrench wins and is held; reliable keep last 1 never queues stale ones.
-CMD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
-# /clock: as rclpy's TimeSource subscribes (best effort, depth 1); a reliable writer matches it.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
 
 _MAX_CATCHUP_S = 0.1     # at most this much simulated time per timer tick; beyond, the sim falls behind
 
@@ -107,7 +90,7 @@ class SimNode(Node):
         self._truth_intruders_pub = self.create_publisher(Odometry, "truth/intruders", TRUTH_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if cfg.publish_clock else None
         self.level = self.vehicle.input_level
-        self.create_subscription(COMMAND_TYPES[self.level], "cmd", self._on_cmd, CMD_QOS)
+        self.create_subscription(COMMAND_TYPES[self.level], "cmd", self._on_cmd, CMD_IN_QOS)
 
         # The pacing timer runs on the steady clock: the sim is the time source, it must not wait
         # on its own /clock.

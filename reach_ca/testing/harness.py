@@ -51,8 +51,9 @@ from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from reach_ca.nodes.avoider import SHAPE_QOS
-from reach_ca.nodes.convert import multiarray_to_shape, stamp_to_seconds
+from reach_ca.nodes.interface import SHAPE_QOS
+from reach_ca.nodes.convert import multiarray_to_shape
+from reach_ca.nodes.stamps import stamp_to_seconds
 
 __all__ = ["reserved_domain", "ros_environment", "executable", "NodeProcesses", "Recorder", "FlightRecord",
            "fly_processes", "set_remote_parameters", "InProcessLoop", "spin_until", "HarnessTimeout"]
@@ -401,6 +402,10 @@ class FlightRecord:
 # deadline would test the machine's load, not the behaviour. The deadline and clock-skew paths have
 # tests of their own (test_receding.py, test_faults_dds.py) that set what they need.
 TOLERANT_AVOIDER = {"deadline": 1.0, "max_future": 0.5}
+# The mpc on /clock, on a loaded machine: the same skew tolerance (its default 0.1 s makes it hold
+# hover on odometry a late /clock puts "in the future", which at the setpoint levels brakes the
+# vehicle).
+TOLERANT_MPC = {"max_future": 0.5}
 
 
 def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir, real_time_factor: float = 1.0,
