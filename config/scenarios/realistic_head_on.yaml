@@ -37,7 +37,8 @@ weights:
   mu: {start: 1.0, end: 1.0}
   smoothness: 0.1
 design: {containment: soc, directions: refine, refine_iterations: 5, nodes: 8}
-simulation: {duration: 25.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
+# 30 s: the encounter (about 7 s in) and the way on to the goal 75 m ahead, with time to arrive.
+simulation: {duration: 30.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
 # The linear model must hold: measured under the full bound at hover, 5 and 8 m/s; up to 1 m it
 # is added to the separation.
 validity: {tolerance: 1.0, speeds: [0.0, 5.0, 8.0], samples: 16}
