@@ -58,7 +58,9 @@ numpy.random.default_rng([seed, i]), so a run is reproducible whatever the numbe
                  intruders fly straight)
 
 Everything not drawn (vehicle, Ubar, separation, dt, horizon, weights, confidence) comes from the
-base scenario (--base, default config/scenarios/head_on.yaml).
+base scenario (--base, default config/scenarios/realistic_head_on.yaml). The distribution stated
+above is the paper's (`--base config/scenarios/head_on.yaml`); a base with a `campaign:` section,
+as the default is, draws the realistic one with that section's ranges instead (docs/campaign.md).
 
 Campaign settings (chosen for speed, and stated in summary.json): estimates at --rate 4 Hz and a
 plan on every estimate (one plan per tube step of 0.25 s), refine_iterations 1, verify_samples 2

@@ -81,7 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra", type=_nonnegative_float, default=None, metavar="SEC",
                         help=f"longest mitigated flight beyond the nominal one (default {d.extra:g} s)")
     parser.add_argument("--base", default=None, metavar="SCENARIO",
-                        help="base scenario for everything not drawn (default config/scenarios/head_on.yaml)")
+                        help="base scenario for everything not drawn, and with a campaign: section the distribution "
+                             "(default config/scenarios/realistic_head_on.yaml; the paper's: "
+                             "config/scenarios/head_on.yaml)")
     parser.add_argument("--time-limit", type=float, default=0.0, metavar="SEC",
                         help="stop starting encounters after SEC s of wall time and report the finished "
                              "prefix first..k-1 (default 0: no limit)")
