@@ -19,7 +19,7 @@ nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS
 seed: once without the avoider (nominal: the same MPC inside the plain bound Ubar) and once with
 it (mitigated). Results go to DIR (default out/campaign): campaign.json (what the campaign is),
 encounters.csv (one row per encounter, in the order they finished), summary.json and summary.png.
-README.md, "The encounter campaign", says how to read them.
+docs/campaign.md says how to read them and how to run the campaign on a cluster.
 
 The encounter distribution (every draw independent unless said; encounter i uses the generator
 numpy.random.default_rng([seed, i]), so a run is reproducible whatever the number of workers):
