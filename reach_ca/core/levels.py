@@ -39,7 +39,7 @@ from .quadrotor import rotation_from_euler_zyx
 from .reach import ReachTube
 
 __all__ = [
-    "LEVELS", "Trim", "level_model", "trim", "control_bound", "heading_rotation", "level_state",
+    "LEVELS", "Trim", "level_model", "trim", "trim_attitude", "trim_point", "control_bound", "heading_rotation", "level_state",
     "input_units", "UNIT_OF_INPUT", "bias_index", "world_tube", "rotate_track", "tilt_of", "envelope_problem",
 ]
 
@@ -98,6 +98,21 @@ def trim(vehicle: Vehicle, velocity=(0.0, 0.0, 0.0)) -> Trim:
     phi = float(np.arcsin(np.clip(-b[1], -1.0, 1.0)))
     theta = float(np.arctan2(b[0], b[2]))
     return Trim(tuple(float(x) for x in v), vehicle.mass * norm, phi, theta)
+
+
+def trim_attitude(vehicle: Vehicle, velocity=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(roll, pitch) (2,) rad of steady flight at `velocity` (m/s, the vehicle's heading frame);
+    level for the torque level, whose model is the hover linearisation."""
+    if vehicle.input_level == "torque":
+        return np.zeros(2)
+    tr = trim(vehicle, velocity)
+    return np.array([tr.phi, tr.theta])
+
+
+def trim_point(forward_speed: float, resolution: float) -> np.ndarray:
+    """The attitude level's operating point (3,) m/s: the speed along the heading rounded to
+    `resolution`, no lateral or vertical part (the avoider's trim rule, core.receding)."""
+    return np.array([np.round(forward_speed / resolution) * resolution + 0.0, 0.0, 0.0])
 
 
 def tilt_of(phi, theta):

@@ -46,7 +46,8 @@ from .designer import ControlSetDesigner, Design, DesignSettings
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, ReachCaError
 from .intruder import IntruderTube, PredictionSettings, confidence_scale, predict
-from .levels import bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track
+from .levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track,
+                     trim_point)
 from .models import LinearModel, Vehicle
 from .reach import ReachTube
 from .tracks import EgoEstimate, Track
@@ -172,8 +173,7 @@ class RecedingHorizonAvoider:
         level's units (see core.levels.control_bound); built at `trim_velocity` (m/s, design frame)."""
         tv = np.asarray(trim_velocity, dtype=float)
         if vehicle.input_level == "attitude":
-            res = settings.trim_resolution
-            tv = np.array([np.round(tv[0] / res) * res + 0.0, 0.0, 0.0])
+            tv = trim_point(tv[0], settings.trim_resolution)
         return cls(level_model(vehicle, tv), control_bound(vehicle, center, semi_axes, tv), settings, vehicle,
                    (tuple(center), tuple(semi_axes)))
 
@@ -198,9 +198,8 @@ class RecedingHorizonAvoider:
             # The trim follows the speed along the heading only: lateral and vertical manoeuvres
             # would otherwise move the operating point on every update of an avoidance, and the
             # tilt they add is small next to the cruise tilt (the model error measures the rest).
-            res = (self.settings if settings is None else settings).trim_resolution
             forward = float(heading_rotation(psi)[:, 0] @ ego.state[3:6])
-            tv = np.array([np.round(forward / res) * res + 0.0, 0.0, 0.0])
+            tv = trim_point(forward, (self.settings if settings is None else settings).trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))

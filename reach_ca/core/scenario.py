@@ -39,7 +39,8 @@ from .designer import DesignSettings
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput
 from .intruder import PredictionSettings, confidence_scale
-from .levels import bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track
+from .levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track,
+                     trim_attitude)
 from .models import LinearModel, Vehicle
 from .tracks import PREDICTION_MODELS, EgoEstimate, Track
 from .validity import Validity
@@ -203,7 +204,7 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     yaw = np.radians(_number(ego, "heading_deg", "ego", 0.0))
     velocity = as_vector(_get(ego, "velocity", "ego"), "ego.velocity", 3)
     x10 = np.concatenate([as_vector(_get(ego, "position", "ego"), "ego.position", 3), velocity,
-                          _trim_attitude(vehicle, heading_rotation(yaw).T @ velocity), np.zeros(2)])
+                          trim_attitude(vehicle, heading_rotation(yaw).T @ velocity), np.zeros(2)])
     estimate = EgoEstimate(0.0, x10, np.diag(ego_sigma**2), float(yaw))
     trim_velocity = heading_rotation(frame_yaw(vehicle, yaw)).T @ velocity
     model = level_model(vehicle, trim_velocity)
@@ -256,17 +257,6 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
                     ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source,
                     estimate, tuple(center), tuple(semi), validity,
                     as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True))
-
-
-def _trim_attitude(vehicle: Vehicle, velocity_h) -> np.ndarray:
-    """Roll and pitch (rad) of steady flight at `velocity_h` (m/s, the vehicle's heading frame):
-    the ego starts in trim."""
-    if vehicle.input_level == "torque":
-        return np.zeros(2)
-    from .levels import trim
-
-    tr = trim(vehicle, velocity_h)
-    return np.array([tr.phi, tr.theta])
 
 
 def _read_yaml(path: Path) -> dict:

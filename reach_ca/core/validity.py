@@ -21,7 +21,8 @@ from .checks import as_positive, mapping_for
 from .control_tube import ControlTube
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, ReachCaError
-from .levels import control_bound, level_model, level_state
+from .intruder import confidence_scale
+from .levels import bias_index, control_bound, level_model, level_state, trim_attitude
 from .models import Vehicle
 from .nonlinear_check import check_nonlinear
 from .reach import ReachTube
@@ -119,24 +120,12 @@ def measure_model_error(vehicle: Vehicle, center, semi_axes, dt: float, steps: i
         vel = np.array([speed, 0.0, 0.0])
         model = level_model(vehicle, vel)
         ubar = control_bound(vehicle, center, semi_axes, vel)
-        x10 = np.concatenate([np.zeros(3), vel, _trim_attitude(vehicle, vel), np.zeros(2)])
+        x10 = np.concatenate([np.zeros(3), vel, trim_attitude(vehicle, vel), np.zeros(2)])
         x, cov = level_state(vehicle, model, x10, np.diag(hover_sig**2))
-        from .intruder import confidence_scale
-
-        one = 1 if "one" in model.state_names else 0
-        initial = Ellipsoid(x, confidence_scale(0.997, model.n - one) ** 2 * cov)
+        initial = Ellipsoid(x, confidence_scale(0.997, model.n - (bias_index(model) is not None)) ** 2 * cov)
         tube = ReachTube(model, initial, ControlTube.constant(ubar, dt, steps), nodes)
         per[speed] = check_nonlinear(vehicle, tube, validity.samples, wind=validity.wind).max_excursion
     return ModelError(max(per.values()), per, validity.tolerance)
-
-
-def _trim_attitude(vehicle: Vehicle, velocity) -> np.ndarray:
-    from .levels import trim
-
-    if vehicle.input_level == "torque":
-        return np.zeros(2)
-    tr = trim(vehicle, velocity)
-    return np.array([tr.phi, tr.theta])
 
 
 def inflated(settings, error: ModelError, validity: Validity):
