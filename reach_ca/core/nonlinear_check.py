@@ -94,7 +94,10 @@ def boundary_trajectories(vehicle: Vehicle, tube: ReachTube, samples: int = 16, 
     if one is not None:
         dirs[:, one] = 0.0  # the constant state has no spread; keep it at exactly 1
     x0 = tube.initial.center + dirs @ _psd_sqrt(tube.initial.shape).T
-    state = airframe_states(vehicle, model, x0, vehicle.hover_thrust + ctl.centers[0][0])
+    # The motor's thrust starts at the first set's nominal thrust (the attitude level's dT); the
+    # other levels' states fix it themselves.
+    thrust = vehicle.hover_thrust + ctl.centers[0][0] if vehicle.input_level == "attitude" else None
+    state = airframe_states(vehicle, model, x0, thrust)
     lfac = _psd_sqrt(ctl.shape)
     held = _sphere(rng, samples, ctl.m)
     half = samples // 2
