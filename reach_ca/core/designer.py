@@ -163,7 +163,9 @@ def as_intruder(tube, index: int = 0) -> IntruderTube:
 class ControlSetDesigner:
     """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (docs/math.md section 6)."""
 
-    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings):
+    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings, families: tuple = ()):
+        """families: more constraint families for every program (functions Layout -> RowBlock,
+        see core.program), their parametric numbers set with `write`."""
         if ubar.dim != model.m:
             raise InvalidInput(f"control bound has dimension {ubar.dim}, model has {model.m} inputs")
         if np.linalg.eigvalsh(ubar.shape)[0] <= 0:
@@ -178,6 +180,8 @@ class ControlSetDesigner:
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
         self._bound: ControlTube | None = None
         self._programs: dict[int, ControlSetProgram] = {}
+        self.families = tuple(families)
+        self._written: dict[str, np.ndarray] = {}
 
     def _lift(self, geom, ks) -> np.ndarray:
         """(N p, N m): z (row-major) -> position offset of the ego's mean at each row time."""
@@ -195,9 +199,20 @@ class ControlSetDesigner:
         number of tracks costs one build, every other update only new parameter values."""
         if intruders not in self._programs:
             s = self.settings
-            self._programs[intruders] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty,
-                                                         s.backend)
+            prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend,
+                                     self.families)
+            for name, values in self._written.items():
+                prog.write(name, values)
+            self._programs[intruders] = prog
         return self._programs[intruders]
+
+    def write(self, name: str, values) -> None:
+        """Set the parametric numbers `name` of a constraint family in every program, built or
+        yet to be built (kept until written again)."""
+        values = np.asarray(values, dtype=float)
+        for prog in self._programs.values():
+            prog.write(name, values)
+        self._written[name] = values.copy()
 
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:

@@ -56,7 +56,7 @@ from .verify import SeparationReport, verify_separation
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
 
 LEVELS = ("OK", "WARN", "ERROR")
-SOURCES = ("designed", "bound", "previous", "fallback")
+SOURCES = ("designed", "bound", "previous", "fallback", "committed")
 
 
 @dataclass(frozen=True)
@@ -121,7 +121,9 @@ class Plan:
     LEVELS, message: one line an operator can act on. check: the independent TubeCheck.
     tracks_used: ids designed against; tracks_dropped: id -> reason. design: the Design when
     one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s).
-    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9)."""
+    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
+    commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
+    (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation)."""
 
     start: float
     tube: ControlTube | None
@@ -137,6 +139,8 @@ class Plan:
     update_time: float = 0.0
     yaw: float = 0.0
     settings: AvoiderSettings | None = None
+    commitment: object | None = None
+    rules: tuple = ()
 
     @property
     def verified_margin(self) -> float | None:
@@ -183,7 +187,7 @@ class RecedingHorizonAvoider:
         if key not in self._points:
             if len(self._points) >= 16:
                 self._points.pop(next(iter(self._points)))
-            self._points[key] = ControlSetDesigner(model, ubar, self.settings.design)
+            self._points[key] = ControlSetDesigner(model, ubar, self.settings.design, self._families())
         self.model, self.ubar, self.designer = model, ubar, self._points[key]
         self._kappa2 = confidence_scale(self.settings.confidence, model.n - (bias_index(model) is not None)) ** 2
 
@@ -249,11 +253,12 @@ class RecedingHorizonAvoider:
             check = self.check(tube, ego_initial, [], settings=s)
             level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
                 ("ERROR", "the control bound itself failed the tube check")
-            return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
-                        ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi)
+            return self._settle(s, now, ego_initial, Plan(
+                start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
+                ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi))
         try:
-            intruders = [predict(rotate_track(self.tracks[i], psi), start, s.design.dt, s.design.steps,
-                                 self.prediction) for i in active]
+            intruders = self._predictions(s, start, psi, active)
+            self._prepare(s, start)
             directions, searched = self._warm_directions(s, start, active)
             # Directions the check searched for the previous tube need no second search against
             # it; should they fail to meet the rows now (the geometry jumped), one round of
@@ -280,8 +285,26 @@ class RecedingHorizonAvoider:
             msg = (f"UNSAFE: no tube keeps {s.design.separation:.2f} m; best worst margin {sep.worst_margin:+.3f} m "
                    f"against {worst} at t+{sep.worst_time:.2f} s (program binds at t+{design.binding[0]:.2f} s "
                    f"on {intruders[design.binding[1]].track_id})")
-        return Plan(start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active),
-                    dropped, design, ego_tube, tuple(intruders), yaw=psi)
+        return self._settle(s, now, ego_initial, Plan(
+            start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active), dropped,
+            design, ego_tube, tuple(intruders), yaw=psi))
+
+    # -- what a cooperating avoider changes (core.cooperation) ---------------------------------
+    def _families(self) -> tuple:
+        """More constraint families for every designer (none here)."""
+        return ()
+
+    def _predictions(self, s: AvoiderSettings, start: float, psi: float, active: list[str]) -> list[IntruderTube]:
+        """The tube of every active track over the horizon from `start`, in the design frame."""
+        return [predict(rotate_track(self.tracks[i], psi), start, s.design.dt, s.design.steps, self.prediction)
+                for i in active]
+
+    def _prepare(self, s: AvoiderSettings, start: float) -> None:
+        """Write this design's numbers of the extra families (none here)."""
+
+    def _settle(self, s: AvoiderSettings, now: float, ego_initial: Ellipsoid, plan: Plan) -> Plan:
+        """The plan to publish from a checked one (here: that one)."""
+        return plan
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
               ego_tube: ReachTube | None = None, hints: dict | None = None,

@@ -1,0 +1,290 @@
+"""A fleet flown in closed loop without ROS: every vehicle its own airframe, avoider and MPC, the
+link between them, and non-cooperative intruders, on one clock (docs/fleet.md).
+
+Per physics tick: each vehicle's estimate at the scenario's rate; tracks of the peers and their
+commitments over the link (its rate, latency and loss); tracks of the non-cooperative intruders
+from the vehicle's own sensor (the estimate's noise, no link). Every vehicle plans at the start
+of each design step (so its plans sit on its commitments' grid, core.commitment), publishes its
+commitment with the plan, and its MPC flies inside the tube it published, as in
+core.closed_loop.fly. With `cooperate` off, every vehicle predicts its peers from their tracks at
+constant velocity (the comparison without commitments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .closed_loop import level_controller, mpc_state
+from .control_tube import ControlTube
+from .cooperation import RULES, CooperationSettings, CooperativeAvoider
+from .encounter import model_error_of
+from .errors import InvalidInput
+from .fleet_scenario import FleetScenario
+from .mpc import MPCSettings
+from .receding import AvoiderSettings, RecedingHorizonAvoider
+from .tracks import Track
+from .validity import inflated
+from .world import IntruderState, World
+
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider"]
+
+
+@dataclass(frozen=True)
+class FleetSettings:
+    """physics_dt (s), seed, duration (s, default the fleet file's), cooperate (None: the fleet
+    file's choice), mpc settings, deadline (s of wall time per design)."""
+
+    physics_dt: float = 0.02
+    seed: int = 0
+    duration: float | None = None
+    cooperate: bool | None = None
+    mpc: MPCSettings = MPCSettings()
+    deadline: float = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class FleetLog:
+    """times (T,) s; positions (K, T, 3) of the vehicles and intruders (J, T, 3), true, m;
+    goals (K, 3); plans[k]: (time, level, source, verified margin or None, update time s, rules)
+    per plan of vehicle k; separation (m, the fleet file's, not inflated); ids; cooperate."""
+
+    times: np.ndarray
+    positions: np.ndarray
+    intruders: np.ndarray
+    goals: np.ndarray
+    plans: list
+    separation: float
+    ids: tuple
+    intruder_ids: tuple
+    cooperate: bool
+    goal_tolerance: float
+
+    def pair_distances(self) -> np.ndarray:
+        """(K, K, T) distances between vehicles (m); the diagonal is inf."""
+        d = np.linalg.norm(self.positions[:, None] - self.positions[None], axis=-1)
+        d[np.arange(len(self.ids)), np.arange(len(self.ids))] = np.inf
+        return d
+
+    def smallest_pair_distance(self) -> np.ndarray:
+        """(T,) the smallest distance between any two vehicles at each time (m)."""
+        return self.pair_distances().min(axis=(0, 1))
+
+    def intruder_distances(self) -> np.ndarray:
+        """(K, J, T) distances from each vehicle to each non-cooperative intruder (m)."""
+        if self.intruders.size == 0:
+            return np.zeros((len(self.ids), 0, len(self.times)))
+        return np.linalg.norm(self.positions[:, None] - self.intruders[None], axis=-1)
+
+    def arrival_times(self) -> np.ndarray:
+        """(K,) the first time each vehicle is within goal_tolerance of its goal (s), nan if never."""
+        near = np.linalg.norm(self.positions - self.goals[:, None], axis=-1) <= self.goal_tolerance
+        return np.array([self.times[np.argmax(n)] if n.any() else np.nan for n in near])
+
+    def path_lengths(self) -> np.ndarray:
+        """(K,) the length flown by each vehicle (m)."""
+        return np.linalg.norm(np.diff(self.positions, axis=1), axis=-1).sum(axis=1)
+
+    def losses(self) -> list:
+        """Every loss of separation: (kind 'pair' | 'intruder', a, b, closest distance m, time s)
+        per pair that came closer than the separation (one entry per pair, its closest time)."""
+        out = []
+        d = self.pair_distances()
+        for a in range(len(self.ids)):
+            for b in range(a + 1, len(self.ids)):
+                t = int(np.argmin(d[a, b]))
+                if d[a, b, t] < self.separation:
+                    out.append(("pair", self.ids[a], self.ids[b], float(d[a, b, t]), float(self.times[t])))
+        di = self.intruder_distances()
+        for a in range(di.shape[0]):
+            for j in range(di.shape[1]):
+                t = int(np.argmin(di[a, j]))
+                if di[a, j, t] < self.separation:
+                    out.append(("intruder", self.ids[a], self.intruder_ids[j], float(di[a, j, t]),
+                                float(self.times[t])))
+        return out
+
+    def declared_before(self, vehicle: str, time: float, lead: float = 1.0) -> bool:
+        """Whether `vehicle` published an unsafe (ERROR) plan at least `lead` s before `time`."""
+        k = self.ids.index(vehicle)
+        return any(p[1] == "ERROR" and p[0] <= time - lead for p in self.plans[k])
+
+    def rule_counts(self) -> dict:
+        """How often each cooperation rule (core.cooperation.RULES) fired, over all vehicles."""
+        counts: dict = {}
+        for plans in self.plans:
+            for p in plans:
+                for r in p[5]:
+                    key = next((k for k in RULES if r.startswith(k)), r)
+                    counts[key] = counts.get(key, 0) + 1
+        return counts
+
+    def update_times(self) -> np.ndarray:
+        return np.array([p[4] for plans in self.plans for p in plans if p[2] in ("designed", "committed")])
+
+    def summary(self) -> dict:
+        arrive = self.arrival_times()
+        smallest = self.smallest_pair_distance()
+        di = self.intruder_distances()
+        ut = self.update_times()
+        losses = self.losses()
+        return {
+            "vehicles": len(self.ids), "intruders": len(self.intruder_ids), "cooperate": self.cooperate,
+            "separation_m": self.separation,
+            "smallest_pair_distance_m": float(smallest.min()),
+            "smallest_intruder_distance_m": float(di.min()) if di.size else None,
+            "losses_of_separation": len([x for x in losses if x[0] == "pair"]),
+            "losses_to_intruders": len([x for x in losses if x[0] == "intruder"]),
+            "losses_to_intruders_declared": sum(1 for x in losses if x[0] == "intruder"
+                                                and self.declared_before(x[1], x[4])),
+            "all_arrived": bool(np.all(np.isfinite(arrive))),
+            "time_all_arrived_s": float(np.max(arrive)) if np.all(np.isfinite(arrive)) else None,
+            "arrival_times_s": [None if not np.isfinite(a) else round(float(a), 2) for a in arrive],
+            "path_length_m": [round(float(x), 2) for x in self.path_lengths()],
+            "straight_line_m": [round(float(np.linalg.norm(g - p)), 2) for g, p in
+                                zip(self.goals, self.positions[:, 0])],
+            "unsafe_plans": sum(1 for plans in self.plans for p in plans if p[1] == "ERROR"),
+            "plans": sum(len(p) for p in self.plans),
+            "rules": self.rule_counts(),
+            "update_ms_median": float(np.median(ut) * 1e3) if ut.size else None,
+            "update_ms_p95": float(np.percentile(ut, 95) * 1e3) if ut.size else None,
+        }
+
+
+def fleet_avoider(fleet: FleetScenario, k: int, cooperate: bool, plan_period: float,
+                  deadline: float = 0.5) -> RecedingHorizonAvoider:
+    """The avoider of member k: cooperating (core.cooperation) or not (constant-velocity peers),
+    its separation inflated by its measured model error."""
+    member = fleet.members[k]
+    sc = member.scenario
+    error = model_error_of(sc) if sc.level != "torque" else None
+    design = inflated(sc.settings, error, sc.validity) if error is not None else sc.settings
+    settings = AvoiderSettings(design=design, confidence=sc.confidence, deadline=deadline,
+                               track_timeout=max(1.0, 3.0 / fleet.link.rate + fleet.link.latency))
+    if not cooperate:
+        return RecedingHorizonAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings,
+                                                  sc.trim_velocity)
+    generations = 1 + int(np.ceil(fleet.link.latency / plan_period - 1e-9))
+    coop = CooperationSettings(member.vehicle_id, fleet.allowance, generations, fleet.link_timeout,
+                               0.0 if error is None else float(error.value))
+    return CooperativeAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings, coop)
+
+
+class _Pilot:
+    """One vehicle's MPC and the tube it flies (as in core.closed_loop.fly)."""
+
+    def __init__(self, scenario, settings: MPCSettings):
+        if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
+            settings = replace(settings, cruise_speed=scenario.cruise_speed)
+        self.scenario = scenario
+        self.mpc = level_controller(scenario, settings)
+        self.tube: ControlTube | None = None
+        self.start_tick = 0
+        self.u = np.zeros(scenario.model.m)
+        self.next_tick = 0
+        self.estimate = None
+
+    def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
+        boundary = self.tube is not None and i >= self.start_tick and (i - self.start_tick) % step_len == 0
+        if (measured or boundary or i >= self.next_tick) and self.estimate is not None:
+            to_boundary = step_len - (i - self.start_tick) % step_len if self.tube is not None else period
+            hold = min(period - i % period, to_boundary)
+            self.next_tick = i + hold
+            x, goal = mpc_state(self.scenario, self.estimate)
+            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+        return self.u
+
+
+def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:
+    """Fly the fleet (see the module docstring). `on_plan(k, plan)` sees every plan."""
+    dt = settings.physics_dt
+    rng = np.random.default_rng(settings.seed)
+    cooperate = fleet.cooperate if settings.cooperate is None else settings.cooperate
+    first = fleet.members[0].scenario
+    step_len = int(round(first.settings.dt / dt))
+    period = int(round(1.0 / (first.simulation.rate * dt)))
+    link_every = max(1, int(round(1.0 / (fleet.link.rate * dt))))
+    latency = int(round(fleet.link.latency / dt))
+    if abs(step_len * dt - first.settings.dt) > 1e-9 or step_len % period:
+        raise InvalidInput(f"fleet: dt = {first.settings.dt} s must be a whole number of estimate periods "
+                           f"({1.0 / first.simulation.rate} s) and of physics steps ({dt} s)")
+    K = len(fleet.members)
+    worlds = []
+    for m in fleet.members:
+        w = World(m.scenario)
+        w.intruders = []
+        worlds.append(w)
+    intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model, t.accel_sigma, t.beta)
+                 for t in fleet.intruders]
+    avoiders = [fleet_avoider(fleet, k, cooperate, first.settings.dt, settings.deadline) for k in range(K)]
+    pilots = [_Pilot(m.scenario, settings.mpc) for m in fleet.members]
+    link = fleet.link
+    goals = np.array([m.scenario.goal for m in fleet.members])
+    # A cooperating vehicle's bound is centred on its cruise input (core.fleet_scenario); within
+    # its braking distance of the goal it moves the centre to hover, so it can stop there.
+    trims = [fleet.trim_of(k) for k in range(K)]
+    brake = [fleet.braking_distance(k) for k in range(K)]
+    braking = [False] * K
+    queue: list = []                       # (tick due, receiver k, kind, payload)
+    duration = fleet.duration if settings.duration is None else settings.duration
+    times, pos, ipos = [], [], []
+    plans: list = [[] for _ in range(K)]
+    for i in range(int(round(duration / dt)) + 1):
+        t = i * dt
+        measured = i % period == 0
+        if measured:
+            for k in range(K):
+                est = worlds[k].ego_estimate(rng)
+                pilots[k].estimate = est
+                avoiders[k].update_ego(est)
+                noise = worlds[k].noise
+                cov = np.diag([noise.position**2] * 3 + [noise.velocity**2] * 3)
+                for it in intruders:
+                    avoiders[k].update_track(Track(it.track_id, t, it.position + rng.normal(size=3) * noise.position,
+                                                   it.velocity + rng.normal(size=3) * noise.velocity, cov,
+                                                   it.model, it.accel_sigma, it.beta))
+        if i % link_every == 0:
+            cov = np.diag([link.position_noise**2] * 3 + [link.velocity_noise**2] * 3)
+            for k in range(K):
+                true = worlds[k].ego
+                for r in range(K):
+                    if r != k and rng.uniform() >= link.loss:
+                        tr = Track(fleet.ids[k], t, true[0:3] + rng.normal(size=3) * link.position_noise,
+                                   true[3:6] + rng.normal(size=3) * link.velocity_noise, cov, "constant_velocity",
+                                   link.accel_sigma, 1.0)
+                        queue.append((i + latency, r, "track", tr))
+        due = [q for q in queue if q[0] <= i]
+        queue = [q for q in queue if q[0] > i]
+        for _, r, kind, payload in due:
+            if kind == "track":
+                avoiders[r].update_track(payload)
+            elif cooperate:
+                avoiders[r].update_commitment(payload)
+        if i % step_len == 0:
+            for k in range(K):
+                if cooperate and not braking[k] and pilots[k].estimate is not None and \
+                        np.linalg.norm(goals[k] - pilots[k].estimate.state[:3]) < brake[k]:
+                    braking[k] = True
+                    avoiders[k].retrim(np.asarray(fleet.members[k].scenario.bound_center) - trims[k])
+                plan = avoiders[k].plan(t)
+                plans[k].append((t, plan.level, plan.source, plan.verified_margin, plan.update_time, plan.rules))
+                if on_plan is not None:
+                    on_plan(k, plan)
+                if plan.tube is not None:
+                    pilots[k].tube, pilots[k].start_tick = plan.tube, int(round(plan.start / dt))
+                if cooperate and plan.commitment is not None:
+                    for r in range(K):
+                        if r != k and rng.uniform() >= link.loss:
+                            queue.append((i + latency, r, "commitment", plan.commitment))
+        times.append(t)
+        pos.append([w.ego_position for w in worlds])
+        ipos.append([it.position.copy() for it in intruders])
+        for k in range(K):
+            worlds[k].step(dt, pilots[k].command(i, dt, period, step_len, measured))
+        for it in intruders:
+            it.step(t, dt)
+    positions = np.array(pos).transpose(1, 0, 2)
+    ipos = np.array(ipos).reshape(len(times), len(intruders), 3).transpose(1, 0, 2)
+    return FleetLog(np.array(times), positions, ipos, goals, plans, fleet.separation, fleet.ids,
+                    tuple(it.track_id for it in intruders), cooperate, fleet.goal_tolerance)
