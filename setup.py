@@ -30,7 +30,7 @@ setup(
     ],
     extras_require={
         'test': ['pytest', 'hypothesis'],
-        'bench': ['ellipsoidal-toolbox', 'qoco', 'ecos'],
+        'bench': ['ellipsoidal-toolbox', 'qoco', 'ecos', 'pyrvo'],
         # The encounter campaign's engine and progress bar (docs/campaign.md). An extra, not
         # install_requires: package.xml does not declare them (every install_requires needs its
         # rosdep key there) and the campaign is an optional command; without them only

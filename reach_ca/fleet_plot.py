@@ -40,8 +40,9 @@ def _rule_key(rule: str) -> str | None:
     return None
 
 
-def fleet_figure(log, path, title: str = "") -> Path:
-    """Write the figure of `log` (a FleetLog) to `path` (PNG)."""
+def fleet_figure(log, path, title: str = "", rules_title: str | None = None) -> Path:
+    """Write the figure of `log` (a FleetLog) to `path` (PNG); `rules_title` replaces the
+    title of the rules panel (e.g. for a method that has no plans)."""
     fig = Figure(figsize=(15, 5.2))
     ax_path, ax_dist, ax_rule = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.1, 1.0, 1.0]})
     every = max(1, int(round(2.0 / (log.times[1] - log.times[0]))))
@@ -105,15 +106,15 @@ def fleet_figure(log, path, title: str = "") -> Path:
     ax_rule.set_ylim(-0.7, len(log.ids) - 0.3)
     ax_rule.set_xlim(log.times[0], log.times[-1])
     ax_rule.set_xlabel("time (s)")
-    ax_rule.set_title("cooperation rules fired (nested commitments not drawn)" if log.cooperate
-                      else "cooperation off: peers predicted at constant velocity")
+    ax_rule.set_title(rules_title or ("cooperation rules fired (nested commitments not drawn)" if log.cooperate
+                                      else "cooperation off: peers predicted at constant velocity"))
     if handles:
         ax_rule.legend(handles=handles, fontsize=7, loc="upper right")
     ax_rule.grid(alpha=0.3, axis="x")
     s = log.summary()
     arrived = f"all at goals by {s['time_all_arrived_s']:.1f} s" if s["all_arrived"] else \
         f"{sum(a is not None for a in s['arrival_times_s'])} of {s['vehicles']} reached their goals"
-    fig.suptitle(f"{title}  {s['vehicles']} vehicles{', cooperating' if log.cooperate else ', not cooperating'}: "
+    fig.suptitle(f"{title}  {s['vehicles']} vehicles: "
                  f"closest {s['smallest_pair_distance_m']:.2f} m (separation {log.separation:g} m), "
                  f"{s['losses_of_separation']} losses of separation, {arrived}", fontsize=11)
     fig.tight_layout()

@@ -1,0 +1,119 @@
+"""Fleets on the core loop (core.fleet): fleet files, the symmetric swap, and the claim of
+committed tubes: any mix of old and new commitments of two vehicles stays clear, whatever the
+order and delay of their updates."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings, strategies as st
+
+from reach_ca.core.errors import InvalidInput
+from reach_ca.core.fleet import FleetSettings, fly_fleet
+from reach_ca.core.fleet_scenario import fleet_from_dict, load_fleet
+from reach_ca.core.verify import verify_separation
+
+ROOT = Path(__file__).resolve().parents[1]
+SWAP = ROOT / "config/fleets/swap_4.yaml"
+
+
+def _pair(radius=15.0, duration=12.0, **link):
+    """Two vehicles swapping across a circle (exactly symmetric without noise)."""
+    data = yaml.safe_load(SWAP.read_text())
+    data["fleet"]["circle"].update(count=2, radius=radius)
+    data["simulation"]["duration"] = duration
+    data["link"].update(link)
+    return fleet_from_dict(data, SWAP.parent, "pair")
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: d.update(colour="red"), "unknown keys"),
+    (lambda d: d["fleet"].pop("circle"), "exactly one of vehicles, circle, streams"),
+    (lambda d: d["fleet"].update(vehicles=[{"id": "a", "position": [0, 0, 0], "goal": [1, 0, 0]},
+                                           {"id": "a", "position": [5, 0, 0], "goal": [6, 0, 0]}]),
+     "exactly one of"),
+    (lambda d: d["link"].update(loss=1.5), "link.loss"),
+    (lambda d: d["fleet"]["cooperation"].update(enabeld=True), "fleet.cooperation: unknown keys"),
+])
+def test_bad_fleet_files_say_what_is_wrong(mutate, message):
+    data = yaml.safe_load(SWAP.read_text())
+    mutate(data)
+    with pytest.raises(InvalidInput, match=message):
+        fleet_from_dict(data, SWAP.parent)
+
+
+def test_duplicate_ids_are_refused():
+    data = yaml.safe_load(SWAP.read_text())
+    data["fleet"].pop("circle")
+    data["fleet"]["vehicles"] = [{"id": "a", "position": [0, 0, 20], "goal": [10, 0, 20]},
+                                 {"id": "a", "position": [5, 5, 20], "goal": [6, 9, 20]}]
+    with pytest.raises(InvalidInput, match="unique"):
+        fleet_from_dict(data, SWAP.parent)
+
+
+def test_every_shipped_fleet_file_loads_with_its_vehicles_on_their_goals_apart():
+    for path in sorted((ROOT / "config/fleets").glob("*.yaml")):
+        fleet = load_fleet(path)
+        starts = np.array([m.scenario.ego.state[:3] for m in fleet.members])
+        gaps = np.linalg.norm(starts[:, None] - starts[None], axis=-1) + np.eye(len(starts)) * 1e9
+        assert gaps.min() > 2 * fleet.separation, path.name
+
+
+def test_an_exactly_symmetric_swap_neither_collides_nor_freezes():
+    """Both vehicles see mirror images of one encounter (noise of 1e-6 m: a track needs some
+    uncertainty); the designs and the priority rule must still get both home without a loss
+    of separation."""
+    data = yaml.safe_load(SWAP.read_text())
+    data["fleet"]["circle"].update(count=2, radius=15.0)
+    data["fleet"]["sigma"] = {"position": 1e-6, "velocity": 1e-6, "attitude": 1e-6, "rate": 1e-6}
+    data["simulation"].update(duration=14.0, position_noise=1e-6, velocity_noise=1e-6)
+    data["link"].update(position_noise=1e-6, velocity_noise=1e-6, latency=0.0)
+    log = fly_fleet(fleet_from_dict(data, SWAP.parent, "symmetric"), FleetSettings())
+    s = log.summary()
+    assert s["losses_of_separation"] == 0, s
+    assert s["all_arrived"], s
+    keeps = [r for p in log.plans[1] for r in p[5] if r.startswith("keep priority")]
+    assert not keeps, f"uav2 has no priority over uav1, yet kept: {keeps}"
+
+
+def _current(made: list) -> list:
+    """(from, until, commitment, checked safe, first contact) per commitment a vehicle published:
+    it is the vehicle's current one from its sending until the next is sent."""
+    out = []
+    for i, (c, safe, first) in enumerate(made):
+        until = made[i + 1][0].sent if i + 1 < len(made) else c.sent + 1.0
+        out.append((c.sent, until, c, safe, first))
+    return out
+
+
+@settings(max_examples=3, deadline=None)
+@given(latency=st.sampled_from([0.0, 0.1, 0.3]), seed=st.integers(0, 1000))
+def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(latency, seed):
+    """At every moment each vehicle is inside its current commitment. Whatever the link's delay,
+    and whichever of them updated last, the two current commitments are the separation apart,
+    wherever both plans were checked safe; the exception is the declared one, two first-contact
+    commitments made before either vehicle heard the other."""
+    fleet = _pair(latency=latency)
+    made = {vid: [] for vid in fleet.ids}
+
+    def record(k, plan):
+        if plan.commitment is not None:
+            made[fleet.ids[k]].append((plan.commitment, plan.check is not None and plan.check.safe,
+                                       "first contact" in plan.rules))
+
+    fly_fleet(fleet, FleetSettings(seed=seed, duration=8.0), on_plan=record)
+    checked = 0
+    for a_from, a_until, a, a_safe, a_first in _current(made[fleet.ids[0]]):
+        for b_from, b_until, b, b_safe, b_first in _current(made[fleet.ids[1]]):
+            if b_from >= a_until or a_from >= b_until or (a_first and b_first) or not (a_safe and b_safe):
+                continue
+            later, earlier = (a, b) if a.start >= b.start else (b, a)
+            report = verify_separation(later.tube, [earlier.prediction(later.start, later.tube.controls.steps)],
+                                       fleet.separation, 2)
+            checked += 1
+            assert report.worst_margin >= -1e-6, (a.sequence, b.sequence, report.worst_margin)
+    assert checked > 20
