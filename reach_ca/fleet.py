@@ -3,11 +3,15 @@ and MPC, committed tubes over a simulated link (docs/fleet.md).
 
     reach-ca fleet FLEET_FILE [--out DIR] [--no-cooperation] [--seed S] [--duration SEC]
                               [--latency SEC] [--loss P]
+    reach-ca fleet FLEET_FILE --random N [--seed S] [--out DIR]   (N random fleet encounters)
 
 Writes DIR/fleet.png (paths from above, the smallest distances over time, the cooperation rules
-that fired) and DIR/summary.json, and prints the summary. Exit codes: 0 when no two vehicles
-came closer than the separation and every vehicle reached its goal, 1 otherwise, 2 for invalid
-input.
+that fired) and DIR/summary.json, and prints the summary. With --random, flies N random
+encounters on the file's settings (core.fleet_scenario.random_fleet: 4 to 8 drones, some with a
+non-cooperative intruder), appends one row per encounter to DIR/random.csv as it finishes and
+prints the totals. Exit codes: 0 when no two vehicles came closer than the separation and every
+vehicle reached its goal (with --random: no undeclared loss and no deadlock), 1 otherwise, 2 for
+invalid input.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="SEC", help="flight time (default: the file's)")
     p.add_argument("--latency", type=float, default=None, metavar="SEC", help="override the link latency")
     p.add_argument("--loss", type=float, default=None, metavar="P", help="override the link loss probability")
+    p.add_argument("--random", type=int, default=0, metavar="N", help="fly N random encounters on the file's settings")
 
 
 def format_summary(s: dict) -> str:
@@ -62,7 +67,61 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+RANDOM_COLUMNS = ("index", "seed", "vehicles", "intruders", "closest_pair_m", "losses", "losses_undeclared",
+                  "closest_intruder_m", "intruder_losses", "intruder_losses_declared", "all_arrived",
+                  "time_all_arrived_s", "unsafe_plans", "plans", "update_ms_median", "wall_s")
+
+
+def run_random(args) -> int:
+    """N random fleet encounters (see the module docstring), one CSV row each as it finishes."""
+    import csv
+    import time
+
+    import numpy as np
+    import yaml
+
+    from .core.fleet_scenario import fleet_from_dict, random_fleet
+
+    path = Path(args.fleet)
+    base = yaml.safe_load(path.read_text())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with open(out / "random.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, RANDOM_COLUMNS)
+        writer.writeheader()
+        for i in range(args.random):
+            rng = np.random.default_rng([args.seed, i])
+            fleet = fleet_from_dict(random_fleet(base, rng), path.parent, f"{path}#random{i}")
+            t0 = time.perf_counter()
+            s = fly_fleet(fleet, FleetSettings(seed=int(rng.integers(2**31)))).summary()
+            row = {"index": i, "seed": args.seed, "vehicles": s["vehicles"], "intruders": s["intruders"],
+                   "closest_pair_m": round(s["smallest_pair_distance_m"], 3), "losses": s["losses_of_separation"],
+                   "losses_undeclared": s["losses_undeclared"],
+                   "closest_intruder_m": None if s["smallest_intruder_distance_m"] is None else
+                   round(s["smallest_intruder_distance_m"], 3),
+                   "intruder_losses": s["losses_to_intruders"], "intruder_losses_declared":
+                   s["losses_to_intruders_declared"], "all_arrived": s["all_arrived"],
+                   "time_all_arrived_s": s["time_all_arrived_s"], "unsafe_plans": s["unsafe_plans"],
+                   "plans": s["plans"], "update_ms_median": round(s["update_ms_median"] or 0.0, 1),
+                   "wall_s": round(time.perf_counter() - t0, 1)}
+            writer.writerow(row)
+            fh.flush()
+            rows.append(row)
+            print(", ".join(f"{k} {row[k]}" for k in RANDOM_COLUMNS), flush=True)
+    undeclared = sum(r["losses_undeclared"] for r in rows)
+    deadlocks = sum(not r["all_arrived"] for r in rows)
+    intr = sum(r["intruder_losses"] for r in rows)
+    intr_declared = sum(r["intruder_losses_declared"] for r in rows)
+    print(f"{len(rows)} random fleet encounters: {sum(r['losses'] for r in rows)} pair losses of separation "
+          f"({undeclared} undeclared), {deadlocks} without every vehicle at its goal, {intr} losses to "
+          f"non-cooperative intruders ({intr_declared} declared at least 1 s ahead); rows in {out / 'random.csv'}")
+    return 0 if undeclared == 0 and deadlocks == 0 and intr == intr_declared else 1
+
+
 def run(args) -> int:
+    if args.random:
+        return run_random(args)
     fleet = load_fleet(args.fleet)
     link = fleet.link
     if args.latency is not None:

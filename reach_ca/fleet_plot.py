@@ -106,7 +106,7 @@ def fleet_figure(log, path, title: str = "", rules_title: str | None = None) -> 
     ax_rule.set_ylim(-0.7, len(log.ids) - 0.3)
     ax_rule.set_xlim(log.times[0], log.times[-1])
     ax_rule.set_xlabel("time (s)")
-    ax_rule.set_title(rules_title or ("cooperation rules fired (nested commitments not drawn)" if log.cooperate
+    ax_rule.set_title(rules_title or ("rules fired (steady nesting not drawn)" if log.cooperate
                                       else "cooperation off: peers predicted at constant velocity"))
     if handles:
         ax_rule.legend(handles=handles, fontsize=7, loc="upper right")

@@ -201,20 +201,21 @@ def nesting_excess(commitment: Commitment, start: float, initial: Ellipsoid, ste
     js = np.arange(min(int(steps), c.steps - k) + 1)
     K = k + js
     lifted = sphere_directions(directions) @ t.model.C                     # (D, n)
-    fresh_rows = np.einsum("dn,tnj->tdj", lifted, geom.phi[js])             # l' Phi(j dt), (T, D, n)
-    held_rows = np.einsum("dn,tnj->tdj", lifted, geom.phi[K])
+    fresh_rows = lifted[None] @ geom.phi[js]                                  # l' Phi(j dt), (T, D, n)
+    held_rows = lifted[None] @ geom.phi[K]
     fresh = fresh_rows @ initial.center + _norms(fresh_rows, initial.shape)
     held = held_rows @ t.initial.center + _norms(held_rows, t.initial.shape)
     if k > 0:
         d = K[:, None] - 1 - np.arange(k)[None, :]                            # steps flown before K, (T, k)
-        mean = np.einsum("tkij,kj->ti", geom.gain[d], c.centers[:k])           # (T, n)
+        mean = (geom.gain[d] @ c.centers[:k, :, None])[..., 0].sum(axis=1)     # (T, n)
         L = np.linalg.cholesky(c.shape)
-        node = np.einsum("dn,tkgnm,mr->tdkgr", lifted, geom.node_gain[d], L)   # (T, D, k, G, m)
-        spread = np.einsum("tdkg,g,k->td", np.linalg.norm(node, axis=-1), geom.node_weight, c.a[:k])
+        shaped = (geom.node_gain[d] @ L).swapaxes(-1, -2)                      # (T, k, G, m, n)
+        node = np.linalg.norm(shaped @ lifted.T, axis=-2)                      # (T, k, G, D)
+        spread = np.einsum("tkgd,g,k->td", node, geom.node_weight, c.a[:k], optimize=True)
         held = held + mean @ lifted.T + spread
     return float(np.max(fresh - held))
 
 
 def _norms(rows: np.ndarray, shape: np.ndarray) -> np.ndarray:
     """sqrt(r' shape r) for every row r of rows (..., n)."""
-    return np.sqrt(np.clip(np.einsum("...i,ij,...j->...", rows, shape, rows), 0.0, None))
+    return np.sqrt(np.clip(((rows @ shape) * rows).sum(axis=-1), 0.0, None))

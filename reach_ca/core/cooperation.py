@@ -110,16 +110,6 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         return cls(level_model(vehicle), control_bound(vehicle, center, semi_axes), settings, cooperation, vehicle,
                    (tuple(center), tuple(semi_axes)))
 
-    def retrim(self, center) -> None:
-        """Centre the control bound on `center` (the level's units; the input that holds the
-        velocity the vehicle now wants, e.g. zero to stop at its goal) from the next plan on.
-        The next commitment is then renewed: the sets committed about the old centre need not
-        fit in the moved bound."""
-        center = np.asarray(center, dtype=float)
-        if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
-            raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
-        self._use(self.model, Ellipsoid(center, self.ubar.shape))
-
     # -- inputs ----------------------------------------------------------------------------
     def update_commitment(self, commitment: Commitment) -> bool:
         """Keep a peer's commitment if it is newer than the one held (by sequence, then by

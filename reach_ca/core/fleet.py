@@ -110,6 +110,18 @@ class FleetLog:
         k = self.ids.index(vehicle)
         return any(p[1] == "ERROR" and p[0] <= time - lead for p in self.plans[k])
 
+    def undeclared_pair_losses(self, window: float = 4.0) -> list:
+        """The pair losses neither vehicle declared: no ERROR plan of either in the `window` s
+        (a horizon) before the closest time. These are the ones a safe claim would have missed."""
+        out = []
+        for kind, a, b, dist, t in self.losses():
+            if kind != "pair":
+                continue
+            plans = self.plans[self.ids.index(a)] + self.plans[self.ids.index(b)]
+            if not any(p[1] == "ERROR" and t - window <= p[0] <= t for p in plans):
+                out.append((a, b, dist, t))
+        return out
+
     def rule_counts(self) -> dict:
         """How often each cooperation rule (core.cooperation.RULES) fired, over all vehicles."""
         counts: dict = {}
@@ -135,6 +147,7 @@ class FleetLog:
             "smallest_pair_distance_m": float(smallest.min()),
             "smallest_intruder_distance_m": float(di.min()) if di.size else None,
             "losses_of_separation": len([x for x in losses if x[0] == "pair"]),
+            "losses_undeclared": len(self.undeclared_pair_losses()),
             "losses_to_intruders": len([x for x in losses if x[0] == "intruder"]),
             "losses_to_intruders_declared": sum(1 for x in losses if x[0] == "intruder"
                                                 and self.declared_before(x[1], x[4])),
@@ -221,8 +234,8 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
     pilots = [_Pilot(m.scenario, settings.mpc) for m in fleet.members]
     link = fleet.link
     goals = np.array([m.scenario.goal for m in fleet.members])
-    # A cooperating vehicle's bound is centred on its cruise input (core.fleet_scenario); within
-    # its braking distance of the goal it moves the centre to hover, so it can stop there.
+    # A vehicle's bound is centred on its cruise input (core.fleet_scenario); within its braking
+    # distance of the goal it moves the centre to hover, so it can stop there.
     trims = [fleet.trim_of(k) for k in range(K)]
     brake = [fleet.braking_distance(k) for k in range(K)]
     braking = [False] * K
@@ -263,7 +276,7 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
                 avoiders[r].update_commitment(payload)
         if i % step_len == 0:
             for k in range(K):
-                if cooperate and not braking[k] and pilots[k].estimate is not None and \
+                if not braking[k] and pilots[k].estimate is not None and \
                         np.linalg.norm(goals[k] - pilots[k].estimate.state[:3]) < brake[k]:
                     braking[k] = True
                     avoiders[k].retrim(np.asarray(fleet.members[k].scenario.bound_center) - trims[k])

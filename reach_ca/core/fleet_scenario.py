@@ -20,7 +20,7 @@ from .checks import as_positive, as_vector
 from .errors import InvalidInput
 from .scenario import Scenario, _read_yaml, scenario_from_dict
 
-__all__ = ["LinkSettings", "FleetMember", "FleetScenario", "load_fleet", "fleet_from_dict"]
+__all__ = ["LinkSettings", "FleetMember", "FleetScenario", "load_fleet", "fleet_from_dict", "random_fleet"]
 
 SHARED = ("vehicle", "vehicle_file", "input_level", "control_bound", "separation", "dt", "horizon", "confidence",
           "weights", "design", "simulation", "validity")
@@ -216,3 +216,48 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
         as_positive(coop.get("link_timeout", 1.0), "fleet.cooperation.link_timeout"),
         bool(coop.get("enabled", True)), float(sim.duration),
         as_positive(fleet.get("goal_tolerance", 1.5), "fleet.goal_tolerance"), source)
+
+
+def random_fleet(base: dict, rng: np.random.Generator) -> dict:
+    """A random fleet encounter on the keys of `base` (a fleet file's mapping), docs/fleet.md:
+
+    K ~ U{4..8} vehicles near a circle of radius R ~ U(20, 35) m at altitude 20 m (each angle
+    jittered by up to a sixth of the spacing, each height by U(-2, 2) m); each flies to the
+    opposite side, turned by U(-20, 20) deg, at a common cruise speed U(3, 5) m/s; with
+    probability 1/2 one non-cooperative drone at U(3, 6) m/s crosses the circle on a random
+    course through a point within R/2 of the centre, reaching it when the fleet does. The flight
+    lasts 2 R / cruise + 12 s."""
+    data = {k: v for k, v in base.items() if k != "intruders"}
+    fleet = dict(base["fleet"])
+    for key in ("vehicles", "circle", "streams"):
+        fleet.pop(key, None)
+    count = int(rng.integers(4, 9))
+    radius = float(rng.uniform(20.0, 35.0))
+    cruise = float(rng.uniform(3.0, 5.0))
+    spacing = 2 * np.pi / count
+    phase = rng.uniform(0, 2 * np.pi)
+    vehicles = []
+    for i in range(count):
+        ang = phase + i * spacing + rng.uniform(-1, 1) * spacing / 6
+        turn = np.radians(rng.uniform(-20.0, 20.0))
+        z = 20.0 + rng.uniform(-2.0, 2.0)
+        start = [radius * np.cos(ang), radius * np.sin(ang), z]
+        goal = [radius * np.cos(ang + np.pi + turn), radius * np.sin(ang + np.pi + turn), z]
+        vehicles.append({"id": f"uav{i + 1}", "position": start, "goal": goal})
+    fleet.update(vehicles=vehicles, cruise_speed=cruise)
+    data["fleet"] = fleet
+    sim = dict(base.get("simulation", {}))
+    sim["duration"] = float(np.ceil(2 * radius / cruise + 12.0))
+    data["simulation"] = sim
+    if rng.uniform() < 0.5:
+        speed = float(rng.uniform(3.0, 6.0))
+        course = rng.uniform(0, 2 * np.pi)
+        through = rng.uniform(0, radius / 2) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0])
+        u = np.array([np.cos(course), np.sin(course), 0.0])
+        meet = radius / cruise
+        start = np.array([0.0, 0.0, 20.0]) + through - u * speed * meet
+        data["intruders"] = [{"id": "intruder_1", "position": start.tolist(), "velocity": (u * speed).tolist(),
+                              "sigma": {"position": 0.3, "velocity": 0.1}, "model": "constant_velocity",
+                              "accel_sigma": 0.3}]
+    data["name"] = f"{base.get('name', 'fleet')}_random"
+    return data

@@ -210,6 +210,16 @@ class RecedingHorizonAvoider:
         x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
         return x, cov, psi
 
+    def retrim(self, center) -> None:
+        """Centre the control bound on `center` (the level's units: the input that holds the
+        velocity the vehicle now wants, e.g. zero to stop at its goal) from the next plan on.
+        A cooperating avoider renews its commitment then (core.cooperation): the sets committed
+        about the old centre need not fit in the moved bound."""
+        center = np.asarray(center, dtype=float)
+        if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
+            raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
+        self._use(self.model, Ellipsoid(center, self.ubar.shape))
+
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:
         self.ego = estimate
