@@ -11,7 +11,8 @@ within the fleet's horizontal acceleration bound. Its radius is half the separat
     .venv/bin/python bench/bench_fleet_orca.py [--fleets F ...] [--figures DIR] [--seed S]
 
 Prints one row per (fleet, method): smallest pairwise distance, losses of separation, the time
-until all reach their goals, the mean path length over the straight line, and the wall time.
+until all reach their goals, the mean path length over the straight line, the plans the
+independent check did not verify safe (ERROR), and the wall time.
 """
 
 from __future__ import annotations
@@ -83,8 +84,9 @@ def _row(name: str, method: str, log: FleetLog, wall: float) -> str:
     ratio = np.mean(np.array(s["path_length_m"]) / np.array(s["straight_line_m"]))
     arrived = f"{s['time_all_arrived_s']:.1f}" if s["all_arrived"] else \
         f"({sum(a is not None for a in s['arrival_times_s'])}/{s['vehicles']})"
-    return (f"{name:18s} {method:22s} {s['smallest_pair_distance_m']:8.2f} {s['losses_of_separation']:7d} "
-            f"{arrived:>10s} {ratio:10.3f} {wall:8.1f}")
+    unsafe = f"{s['unsafe_plans']}/{s['plans']}" if s["plans"] else "-"
+    return (f"{name:18s} {method:24s} {s['smallest_pair_distance_m']:8.2f} {s['losses_of_separation']:7d} "
+            f"{arrived:>10s} {ratio:10.3f} {unsafe:>13s} {wall:8.1f}")
 
 
 def main(argv=None) -> int:
@@ -99,8 +101,8 @@ def main(argv=None) -> int:
         print("bench_fleet_orca: pyrvo is not installed (pip install -e '.[bench]')", file=sys.stderr)
         return 2
     out = Path(args.figures)
-    print(f"{'fleet':18s} {'method':22s} {'closest':>8s} {'losses':>7s} {'all at (s)':>10s} "
-          f"{'path/line':>10s} {'wall s':>8s}")
+    print(f"{'fleet':18s} {'method':24s} {'closest':>8s} {'losses':>7s} {'all at (s)':>10s} "
+          f"{'path/line':>10s} {'unsafe plans':>13s} {'wall s':>8s}")
     for path in args.fleets:
         fleet = load_fleet(ROOT / path if not Path(path).is_absolute() else path)
         sep = fleet.separation

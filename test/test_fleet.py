@@ -117,3 +117,17 @@ def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(l
             checked += 1
             assert report.worst_margin >= -1e-6, (a.sequence, b.sequence, report.worst_margin)
     assert checked > 20
+
+
+def test_the_fleet_command_writes_its_figure_and_summary_and_exits_1_when_not_home(tmp_path, capsys):
+    from reach_ca.cli import main
+
+    code = main(["fleet", str(SWAP), "--duration", "1.0", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 1                      # nobody is home after 1 s
+    assert "0 of 4 reached their goals" in out and "closest two" in out
+    assert (tmp_path / "fleet.png").stat().st_size > 10_000
+    import json
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["vehicles"] == 4 and summary["losses_of_separation"] == 0 and not summary["all_arrived"]

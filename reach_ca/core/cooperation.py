@@ -174,6 +174,10 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         self._active_mode, self._active_reason = mode, reason
 
     def _settle(self, s: AvoiderSettings, now: float, ego_initial: Ellipsoid, plan: Plan) -> Plan:
+        if plan.source == "bound":
+            # No track in range: nothing was predicted or prepared for this plan.
+            self._lost, self._seen = [], {}
+            self._prepare(s, plan.start)
         rules = [f"link lost: {', '.join(self._lost)} (constant-velocity prediction)"] if self._lost else []
         mode = self._active_mode
         recheck = self._recheck(s, plan)
