@@ -20,7 +20,7 @@ next stays inside it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from .control_tube import ControlTube
 from .ellipsoid import Ellipsoid
 from .errors import InvalidInput
 from .intruder import IntruderTube
-from .program import Layout, RowBlock, _Entries
+from .program import Layout, RowBlock, containment_rows
 from .reach import ReachTube, grid_geometry
 
 __all__ = ["Commitment", "nesting_rows", "cone_targets", "nest_values", "nesting_excess", "nesting_gap", "padded",
@@ -143,14 +143,10 @@ def cone_targets(commitment: Commitment | None, start: float, steps: int, ubar: 
 
 def nesting_rows(lay: Layout) -> RowBlock:
     """(a_old_k - a_k, z_k - z_old_k) in SOC(m + 1) for every step: the new set inside the
-    committed one. Parametric right-hand sides 'nest' ((k, 1 + m) order: a_old_k, -z_old_k)."""
-    width = lay.m + 1
-    e = _Entries()
-    e.put(width * np.arange(lay.steps), lay.a, 1.0)
-    e.put(width * np.arange(lay.steps)[:, None] + 1 + np.arange(lay.m), lay.z, -1.0)
-    rhs = np.zeros(width * lay.steps)
-    rhs[::width] = 1.0
-    return e.block("soc", (width,) * lay.steps, rhs=rhs, slots={"nest": np.arange(width * lay.steps)})
+    committed one. The containment rows of the program with parametric right-hand sides 'nest'
+    ((k, 1 + m) order: a_old_k, -z_old_k); (1, 0) is the containment in Ubar itself."""
+    block = containment_rows(lay)
+    return replace(block, slots={"nest": np.arange(block.count)})
 
 
 def nest_values(a_old: np.ndarray, z_old: np.ndarray) -> np.ndarray:
