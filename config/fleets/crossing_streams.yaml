@@ -1,8 +1,8 @@
 name: crossing_streams
 description: >
-  Two streams of three small quadrotors, 12 m apart in line, cross at right angles at 4 m/s:
-  the streams meet at the crossing point. Each flies acceleration setpoints and runs its own
-  avoider.
+  Two streams of three small quadrotors, 15 m apart in line, cross at right angles at 4 m/s:
+  the streams meet at the crossing point and fly on, in line, to 30 m beyond it. Each flies
+  acceleration setpoints and runs its own avoider.
 vehicle_file: ../vehicles/small_quad.yaml
 input_level: acceleration
 # World-frame acceleration setpoints (m/s^2) about zero: 3 m/s^2 horizontally, 2 vertically.
@@ -17,10 +17,10 @@ weights:
   mu: {start: 1.0, end: 1.0}
   smoothness: 0.1
 design: {containment: soc, directions: refine, refine_iterations: 3, nodes: 6}
-simulation: {duration: 30.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
+simulation: {duration: 45.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
 validity: {tolerance: 1.0, speeds: [0.0, 4.0], samples: 8}
 fleet:
-  streams: {center: [0.0, 0.0, 20.0], per_stream: 3, spacing: 12.0, length: 60.0, angle_deg: 90.0}
+  streams: {center: [0.0, 0.0, 20.0], per_stream: 3, spacing: 15.0, length: 60.0, angle_deg: 90.0}
   cruise_speed: 4.0
   sigma: {position: 0.1, velocity: 0.05, attitude: 0.01, rate: 0.01}
   goal_tolerance: 1.5

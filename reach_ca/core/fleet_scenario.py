@@ -125,7 +125,8 @@ def _circle(spec: dict) -> list[dict]:
 
 def _streams(spec: dict) -> list[dict]:
     """Two streams crossing at `angle_deg`: `per_stream` vehicles each, `spacing` m apart in
-    line, every vehicle flying `length` m through the crossing point `center`."""
+    line, the leader `length` / 2 m before the crossing point `center`; every vehicle flies
+    through it to `length` / 2 m beyond, in line as it came (the leader farthest)."""
     center = as_vector(spec.get("center", [0.0, 0.0, 20.0]), "fleet.streams.center", 3)
     per = int(spec.get("per_stream", 2))
     spacing = as_positive(spec.get("spacing", 10.0), "fleet.streams.spacing")
@@ -136,8 +137,9 @@ def _streams(spec: dict) -> list[dict]:
         u = np.array([np.cos(course), np.sin(course), 0.0])
         for i in range(per):
             back = length / 2 + i * spacing
+            ahead = length / 2 + (per - 1 - i) * spacing
             out.append({"id": f"uav{len(out) + 1}", "position": (center - back * u).tolist(),
-                        "goal": (center + (length - back) * u).tolist()})
+                        "goal": (center + ahead * u).tolist()})
     return out
 
 
