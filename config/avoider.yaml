@@ -53,3 +53,7 @@ avoider:
     model_error_tolerance: 0.5      # m: the start-up model error up to this is added to the separation; beyond, exit 2
     model_error_speeds: [0.0]       # m/s along the heading, where the start-up measurement flies
     trim_resolution: 1.0            # m/s: the attitude level's trim follows the speed in these steps
+    managed: false                  # true: a lifecycle node waiting for configure/activate (read-only)
+    expected_publishers:            # publishers each input topic should have; else WARN; -1 = not checked
+      odom: 1
+      intruders: 1

@@ -276,7 +276,7 @@ class Flight:
 
     # -- what was recorded ----------------------------------------------------------------------
     def avoider_diagnostics(self) -> list[dict]:
-        return [d for d in self.rec.diagnostics if d["name"].startswith("avoider")]
+        return [d for d in self.rec.diagnostics if d["name"] == "avoider: control-set tube"]
 
     def mpc_diagnostics(self) -> list[dict]:
         return [d for d in self.rec.diagnostics if d["name"].startswith("mpc")]

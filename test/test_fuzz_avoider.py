@@ -131,7 +131,7 @@ class Fuzzer(Node):
 
     def _on_diagnostics(self, msg: DiagnosticArray):
         for st in msg.status:
-            if not st.name.startswith("avoider"):
+            if st.name != "avoider: control-set tube":
                 continue
             values = {kv.key: kv.value for kv in st.values}
             self.diagnostics.append({"level": st.level[0] if isinstance(st.level, bytes) else int(st.level),

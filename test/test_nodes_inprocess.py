@@ -37,6 +37,7 @@ class Probe(Node):
         super().__init__("probe", **kwargs)
         self.tubes = []
         self.diagnostics = []
+        self.input_statuses = []
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(JointTrajectory, "control_set", self.tubes.append, qos)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
@@ -44,7 +45,8 @@ class Probe(Node):
         self.intruder_pub = self.create_publisher(Odometry, "intruders", 10)
 
     def _on_diag(self, msg):
-        self.diagnostics += [s for s in msg.status if s.name.startswith("avoider")]
+        self.diagnostics += [s for s in msg.status if s.name == "avoider: control-set tube"]
+        self.input_statuses += [s for s in msg.status if s.name == "avoider: input publishers"]
 
     def last_values(self) -> dict:
         return {kv.key: kv.value for kv in self.diagnostics[-1].values}
@@ -290,3 +292,79 @@ def test_decoding_a_tube_needs_the_matching_shape(inprocess_loop, scenario_path)
     _, tube2 = joint_trajectory_to_tube(msg, loop.mpc.config.ubar.shape, loop.mpc.hover_thrust)
     np.testing.assert_allclose(tube.alpha, tube2.alpha, atol=1e-12)
     assert start == pytest.approx(loop.avoider.last_plan.start, abs=1e-9)
+
+
+def _plan_again(loop) -> None:
+    """Step until the avoider has planned on a new odometry (the sim sends one every other step)."""
+    plans = loop.avoider.stats["plans"]
+    while loop.avoider.stats["plans"] == plans:
+        loop.step()
+
+
+def _kv(status) -> dict:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_diagnostics_count_the_publishers_of_each_input_and_warn_on_a_second_one(inprocess_loop, scenario_path):
+    """The sim alone publishes odom and intruders: OK, naming it. A second node publishing tracks
+    (here the probe, as a spoofer would) turns the status WARN and names that node; the expected
+    counts are parameters, changeable at run time."""
+    loop = inprocess_loop(scenario_path("head_on"))
+    loop.step()
+    first = loop.avoider.last_input_status
+    assert first.level == DiagnosticStatus.OK, first.message
+    assert _kv(first)["odom publishers"] == "1" and _kv(first)["intruders publisher nodes"] == "/sim"
+
+    probe = loop.add_node(Probe(context=loop.context))
+    loop.spin_until(lambda: loop.avoider.count_publishers("intruders") == 2, "the probe's publishers in the graph")
+    n = len(probe.input_statuses)
+    _plan_again(loop)
+    loop.spin_until(lambda: len(probe.input_statuses) > n, "the input status on /diagnostics")
+    warn = probe.input_statuses[-1]
+    assert warn.level == DiagnosticStatus.WARN
+    assert "/intruders has 2 publisher(s), expected 1" in warn.message and "/probe" in warn.message
+    assert _kv(warn)["intruders publishers"] == "2" and _kv(warn)["intruders publisher nodes"] == "/probe, /sim"
+    # The tube itself is not affected: its own status stays what the plan says.
+    assert loop.avoider.last_plan.level == "OK"
+
+    results = set_remote_parameters(probe, loop.executor, "/avoider",
+                                    {"expected_publishers.odom": 2, "expected_publishers.intruders": -1})
+    assert [r.successful for r in results] == [True, True], [r.reason for r in results]
+    _plan_again(loop)
+    ok = loop.avoider.last_input_status
+    assert ok.level == DiagnosticStatus.OK, ok.message
+    assert _kv(ok)["intruders expected publishers"] == "not checked"
+
+
+def test_unmanaged_is_active_at_once_and_managed_waits_unconfigured(ros_domain, scenario_path):
+    """`managed` false (the default): configured and active when constructed, as a plain node.
+    `managed` true: nothing built until configure; configure then builds the programs and
+    measures the model error, without publishing; cleanup releases them."""
+    import rclpy
+    from rclpy.context import Context
+
+    from reach_ca.nodes.avoider import AvoiderNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    nodes = []
+    try:
+        common = [Parameter("scenario", value=scenario_path("head_on"))]
+        plain = AvoiderNode(context=ctx, parameter_overrides=common)
+        nodes.append(plain)
+        assert plain._state_machine.current_state[1] == "active" and plain.core is not None
+        managed = AvoiderNode("managed_avoider", context=ctx,
+                              parameter_overrides=common + [Parameter("managed", value=True)])
+        nodes.append(managed)
+        assert managed._state_machine.current_state[1] == "unconfigured"
+        assert managed.core is None and managed.count_publishers("control_set") == 1   # only the plain one's
+        managed.trigger_configure()
+        assert managed._state_machine.current_state[1] == "inactive"
+        assert managed.core is not None and managed.model_error.within_tolerance
+        assert managed.stats["plans"] == 0
+        managed.trigger_cleanup()
+        assert managed._state_machine.current_state[1] == "unconfigured" and managed.core is None
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        ctx.try_shutdown()

@@ -389,6 +389,11 @@ class RecedingHorizonAvoider:
                             prev.tracks_used, dropped)
         return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
+    def fallback(self, now: float, why: str) -> Plan:
+        """The declared fallback (hover-hold, ERROR) at `now`, asked for by the caller (e.g. a node
+        leaving its active state): `why` says who asked."""
+        return _with_time(self._fallback(self.settings, now, why), 0.0, self.settings)
+
     def _fallback(self, s: AvoiderSettings, now: float, why: str, dropped: dict | None = None) -> Plan:
         d = s.design
         hover = self.ubar.center if self.vehicle is None or self.vehicle.input_level == "torque" \

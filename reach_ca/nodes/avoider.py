@@ -11,7 +11,14 @@ Topics (relative names, so a namespace per vehicle works):
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
   pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
-  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them; and
+                          the number of publishers of each input (WARN when not the expected one)
+
+Lifecycle (docs/ros.md, "Lifecycle"): a rclpy lifecycle node. Configure measures the model error
+and builds the programs, activate starts planning and publishing, deactivate publishes the
+declared fallback once and stops, cleanup and shutdown release everything. With the parameter
+`managed` false (the default) the node drives itself to active at construction, so it runs as a
+plain node.
 
 Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
 (core.levels); control_set's joint_names name that level's inputs (interface.LEVEL_JOINTS). At
@@ -48,7 +55,7 @@ from dataclasses import replace
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -82,7 +89,11 @@ from reach_ca.nodes.convert import (
 from reach_ca.nodes.validation import OdometryValidator, Rejected
 from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
-__all__ = ["AvoiderNode", "main"]
+__all__ = ["AvoiderNode", "main", "TUBE_STATUS", "INPUTS_STATUS"]
+
+# The names of the statuses on /diagnostics, after "<node name>: ".
+TUBE_STATUS = "control-set tube"
+INPUTS_STATUS = "input publishers"
 
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
 _EGO_COLOR = (0.12, 0.47, 0.71)
@@ -99,17 +110,95 @@ def _finite_or_raise(name: str, values) -> None:
         raise NonFinite(f"{name}: non-finite values; refusing to publish")
 
 
-class AvoiderNode(Node):
-    """See the module docstring. kwargs go to rclpy.node.Node (context=, parameter_overrides=, ...)."""
+class AvoiderNode(LifecycleNode):
+    """See the module docstring. kwargs go to rclpy.node.Node (context=, parameter_overrides=, ...).
+
+    A lifecycle node (docs/ros.md, "Lifecycle"). With `managed` false (the default) it configures
+    and activates itself here, so it runs as a plain node; with `managed` true it waits,
+    unconfigured, for a lifecycle manager's ChangeState. The parameters are declared and checked
+    here in both modes: a bad one refuses the node before any transition."""
 
     def __init__(self, node_name: str = "avoider", **kwargs):
         super().__init__(node_name, **kwargs)
         values, scenario = declare_with_scenario(self, AVOIDER)
-        self.config: AvoiderConfig = avoider_config(values, scenario)
-        cfg = self.config
-        self.hover_thrust = cfg.vehicle.hover_thrust
-        self.level = cfg.vehicle.input_level
+        # The configuration as the parameters give it; configure adds the model error it measures.
+        self._given: AvoiderConfig = avoider_config(values, scenario)
+        self.config: AvoiderConfig = self._given
+        self.managed = bool(values["managed"])
+        self.hover_thrust = self._given.vehicle.hover_thrust
+        self.level = self._given.vehicle.input_level
         self.joints = LEVEL_JOINTS[self.level]
+        self._lock = threading.Lock()          # guards the pending inputs and the counters
+        self._plan_lock = threading.Lock()     # held by a plan from its inputs to its last publish
+        self._active = False
+        self._configured = False
+        self._transition_error: Exception | None = None
+        self.core: RecedingHorizonAvoider | None = None
+        self.last_plan: Plan | None = None
+        self.last_tube_msg: JointTrajectory | None = None
+        self.last_diagnostics: DiagnosticStatus | None = None
+        self.last_input_status: DiagnosticStatus | None = None
+        self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
+        install_validation(self, AVOIDER, lambda v: avoider_config(v, scenario), self._apply)
+        if not self.managed:
+            for trigger in (self.trigger_configure, self.trigger_activate):
+                if trigger() != TransitionCallbackReturn.SUCCESS:
+                    raise self._transition_error or RuntimeError(f"{trigger.__name__} failed")
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Measure the model error, build the programs, create the topics; nothing is published."""
+        try:
+            self._configure()
+        except Exception as exc:  # noqa: BLE001 - a refused configuration is a FAILURE, with its reason
+            self._transition_error = exc
+            self.get_logger().fatal(f"cannot configure: {type(exc).__name__}: {exc}")
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Publish Mbar (latched) and start planning on the inputs that arrive from now on."""
+        result = super().on_activate(state)       # enables the lifecycle publishers
+        if result != TransitionCallbackReturn.SUCCESS:
+            return result
+        self._shape_pub.publish(self.shape_msg)
+        with self._plan_lock:
+            self._active = True
+        self.get_logger().info("active: planning on every ego odometry")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_publishing("deactivated")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info("cleaned up: programs, topics and the planner released")
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._active:
+            self._stop_publishing("shutting down")
+        self._release()
+        return super().on_shutdown(state)
+
+    def _stop_publishing(self, why: str) -> None:
+        """Wait for a running plan to finish, stop planning, then publish the declared fallback
+        once: the latched control_set a controller keeps is then hover-hold, never a tube
+        designed for inputs this node no longer watches."""
+        with self._plan_lock:
+            self._active = False
+            with self._lock:
+                self._pending_ego, self._pending_tracks = None, {}
+            now = self.now()
+            plan = self.core.fallback(now, f"avoider {why}")
+            self._publish(plan, now)
+        self.get_logger().info(f"{why}: published the hover-hold fallback once; no more tubes until activated")
+
+    def _configure(self) -> None:
+        cfg = self._given
+        self.config = cfg
         self.model_error = self._measure_model_error()
         settings = replace(cfg.settings, design=inflated(cfg.settings.design, self.model_error, cfg.validity))
         self.config = cfg = replace(cfg, settings=settings)
@@ -122,42 +211,71 @@ class AvoiderNode(Node):
         # tracker that does not know it may say so with any variance there.
         self._track_validator = OdometryValidator(**_without_attitude_bounds(cfg.validator))
 
-        self._lock = threading.Lock()          # guards the pending inputs and the counters
         self._wake = threading.Event()
-        self._stopping = False
+        self._stop = threading.Event()
         self._pending_ego = None
         self._pending_tracks: dict = {}
         self.rejected = {"odom": Counter(), "intruders": Counter()}
         self.stats = Counter()                 # odometry_accepted, odometry_superseded, plans, ...
-        self.last_plan: Plan | None = None
-        self.last_tube_msg: JointTrajectory | None = None
-        self.last_diagnostics: DiagnosticStatus | None = None
-        self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
+        self.last_plan = None
+        self.last_tube_msg = None
+        self.last_input_stamp = None
         self._last_ego_stamp: float | None = None
         self._last_request = -math.inf
 
-        self._shape_pub = self.create_publisher(Float64MultiArray, "control_set/shape", SHAPE_QOS)
-        self._tube_pub = self.create_publisher(JointTrajectory, "control_set", TUBE_QOS)
-        self._marker_pub = self.create_publisher(MarkerArray, "~/tubes", MARKERS_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._shape_pub = self.create_lifecycle_publisher(Float64MultiArray, "control_set/shape", SHAPE_QOS)
+        self._tube_pub = self.create_lifecycle_publisher(JointTrajectory, "control_set", TUBE_QOS)
+        self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "~/tubes", MARKERS_QOS)
+        self._diag_pub = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.shape_msg = shape_to_multiarray(cfg.ubar.shape)
         _finite_or_raise("control_set/shape", self.shape_msg.data)
-        self._shape_pub.publish(self.shape_msg)
 
-        self._planner = threading.Thread(target=self._planner_loop, name=f"{node_name}_planner", daemon=True)
+        self._planner = threading.Thread(target=self._planner_loop, args=(self._wake, self._stop),
+                                         name=f"{self.get_name()}_planner", daemon=True)
         self._planner.start()
         # The intruders subscription is created first: when both topics are ready in one wait, the
         # executor takes the tracks before the ego estimate that triggers the plan.
-        self.create_subscription(Odometry, "intruders", self._on_intruder, INTRUDERS_QOS)
-        self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self._intruder_sub = self.create_subscription(Odometry, "intruders", self._on_intruder, INTRUDERS_QOS)
+        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._watchdog = self.create_timer(cfg.plan_period, self._on_watchdog)
         self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
-        install_validation(self, AVOIDER, lambda v: avoider_config(v, scenario), self._apply)
+        self._configured = True
         s = cfg.settings.design
         self.get_logger().info(
-            f"avoider ready ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
+            f"avoider configured ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
             f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
-            f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}")
+            f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}"
+            + ("" if self.managed else "; unmanaged: activating"))
+
+    def _release(self) -> None:
+        """Undo _configure: stop the planner, destroy the topics and the timer, drop the programs."""
+        self._active = False
+        planner = getattr(self, "_planner", None)
+        if planner is not None:
+            self._stop.set()
+            self._wake.set()
+            if planner.is_alive() and threading.current_thread() is not planner:
+                planner.join(timeout=10.0)
+            self._planner = None
+        for name in ("_intruder_sub", "_odom_sub"):
+            sub = getattr(self, name, None)
+            if sub is not None:
+                self.destroy_subscription(sub)
+                setattr(self, name, None)
+        for name in ("_shape_pub", "_tube_pub", "_marker_pub", "_diag_pub"):
+            pub = getattr(self, name, None)
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+                setattr(self, name, None)
+        if getattr(self, "_watchdog", None) is not None:
+            self.destroy_timer(self._watchdog)
+            self._watchdog = None
+        if getattr(self, "_jump", None) is not None:
+            self._jump.unregister()
+            self._jump = None
+        self.core = None
+        self._configured = False
+        self.config = self._given
 
     def _measure_model_error(self):
         """The model error of this configuration (core.validity); ModelInvalid beyond tolerance."""
@@ -201,12 +319,18 @@ class AvoiderNode(Node):
     def _apply(self, cfg: AvoiderConfig) -> None:
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
         # The start-up model error stays in the separation (the design parameters are read-only).
-        cfg = replace(cfg, settings=replace(cfg.settings, design=self.core.settings.design))
+        self._given = cfg
+        core = self.core
+        if core is None:
+            self.config = cfg          # unconfigured: the next configure starts from it
+            self.get_logger().info("parameters updated")
+            return
+        cfg = replace(cfg, settings=replace(cfg.settings, design=core.settings.design))
         self.config = cfg
         # One reference assignment of a frozen AvoiderSettings: the planner thread may be inside
         # core.plan, which reads `settings` once at its start, so that plan finishes on the old
         # snapshot and the change takes effect at the next plan (docs/math.md section 9).
-        self.core.settings = cfg.settings
+        core.settings = cfg.settings
         for v, given in ((self._ego_validator, cfg.validator),
                          (self._track_validator, _without_attitude_bounds(cfg.validator))):
             for key, value in given.items():
@@ -274,6 +398,8 @@ class AvoiderNode(Node):
         the newest is older than odom_timeout (the core then plans the fallback, ERROR). Between
         the two a re-plan would only repeat the last design (same start, same inputs), so none is
         made; a plan an odometry asked for within plan_period also makes this tick unnecessary."""
+        if not self._active:
+            return
         now = self.now()
         if now - self._last_request < 0.999 * self.config.plan_period:
             return
@@ -289,16 +415,20 @@ class AvoiderNode(Node):
         self._wake.set()
 
     # ------------------------------------------------------------------ planner thread
-    def _planner_loop(self) -> None:
+    def _planner_loop(self, wake: threading.Event, stop: threading.Event) -> None:
+        # Its own events, not the node's attributes: a later configure makes new ones, and a
+        # planner of an earlier configuration that is still finishing a design must not see them.
         while True:
-            self._wake.wait()
-            if self._stopping:
+            wake.wait()
+            if stop.is_set():
                 return
-            self._wake.clear()
+            wake.clear()
             try:
-                self.plan_once()
+                with self._plan_lock:
+                    if self._active:
+                        self.plan_once()
             except Exception as exc:  # noqa: BLE001 - the planner must survive anything
-                if self._stopping:
+                if stop.is_set():
                     return
                 with self._lock:
                     self.stats["planner_faults"] += 1
@@ -417,20 +547,45 @@ class AvoiderNode(Node):
 
     def _publish_diagnostics(self, plan: Plan, now: float, published: bool) -> None:
         level = _LEVEL[plan.level] if published or plan.tube is None else DiagnosticStatus.ERROR
-        status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame, level,
+        status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame, level,
                                    plan.message, self.diagnostic_values(plan, now, published))
-        self._send_status(status, now)
+        self._send_status(status, now, self.input_publishers_status())
+
+    def input_publishers_status(self) -> DiagnosticStatus:
+        """How many publishers each input topic has, and which nodes they are: WARN when a count
+        differs from `expected_publishers.<topic>`. A second publisher on `intruders` may be a
+        node faking tracks (or a second tracker nobody fused), on `odom` two estimators fighting;
+        without DDS security the graph is the only place this shows."""
+        values, problems = {}, []
+        for topic, sub in (("odom", self._odom_sub), ("intruders", self._intruder_sub)):
+            infos = self.get_publishers_info_by_topic(sub.topic_name)
+            nodes = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+            expected = self.config.expected_publishers.get(topic, -1)
+            values[f"{topic} publishers"] = len(infos)
+            values[f"{topic} expected publishers"] = expected if expected >= 0 else "not checked"
+            values[f"{topic} publisher nodes"] = ", ".join(nodes)
+            if expected >= 0 and len(infos) != expected:
+                problems.append(f"{sub.topic_name} has {len(infos)} publisher(s), expected {expected}"
+                                + (f" ({', '.join(nodes)})" if nodes else ""))
+        if problems:
+            level, message = DiagnosticStatus.WARN, "; ".join(problems)
+        else:
+            level, message = DiagnosticStatus.OK, "every input topic has the expected publishers"
+        status = diagnostic_status(f"{self.get_name()}: {INPUTS_STATUS}", self.config.body_frame, level, message,
+                                   values)
+        self.last_input_status = status
+        return status
 
     def _publish_fault(self, exc: Exception) -> None:
-        status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame,
+        status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame,
                                    DiagnosticStatus.ERROR, f"planner fault: {type(exc).__name__}: {exc}",
                                    {"status": "planner fault", "planner faults": self.stats["planner_faults"]})
         self._send_status(status, self.now())
 
-    def _send_status(self, status: DiagnosticStatus, now: float) -> None:
+    def _send_status(self, status: DiagnosticStatus, now: float, *others: DiagnosticStatus) -> None:
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status]
+        msg.status = [status, *others]
         self.last_diagnostics = status
         self._diag_pub.publish(msg)
 
@@ -458,10 +613,7 @@ class AvoiderNode(Node):
 
     # ------------------------------------------------------------------ teardown
     def destroy_node(self):
-        self._stopping = True
-        self._wake.set()
-        if self._planner.is_alive() and threading.current_thread() is not self._planner:
-            self._planner.join(timeout=10.0)
+        self._release()
         return super().destroy_node()
 
 

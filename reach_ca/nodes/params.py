@@ -204,6 +204,13 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        "the nonlinear vehicle under the full bound", low=0.0, high=100.0, read_only=True),
     _s("trim_resolution", 1.0, "the attitude level re-linearises about the speed along the heading rounded to "
        "this step (m/s)", low=0.01, high=100.0, read_only=True),
+    _s("managed", False, "false: configure and activate at start (a plain node); true: a lifecycle node that "
+       "waits, unconfigured, for ChangeState (configure, activate, deactivate, cleanup, shutdown)",
+       read_only=True),
+    _s("expected_publishers.odom", 1, "publishers `odom` should have (your estimator); another count is a WARN "
+       "on /diagnostics (status 'input publishers'); -1 = not checked", low=-1, high=1000),
+    _s("expected_publishers.intruders", 1, "publishers `intruders` should have (your tracker or the sim); "
+       "another count is a WARN on /diagnostics; -1 = not checked", low=-1, high=1000),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
@@ -475,6 +482,8 @@ class AvoiderConfig:
     bound: tuple = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
     validity: object = None
     trim_velocity: tuple = (0.0, 0.0, 0.0)
+    # input topic -> the number of publishers it should have (-1: not checked)
+    expected_publishers: dict = field(default_factory=lambda: {"odom": 1, "intruders": 1})
 
     def track_class(self, track_id: str) -> tuple[str, float, float]:
         """(model, accel_sigma, beta) for a track: the scenario's for an intruder it names (so the
@@ -532,7 +541,8 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                          int(values["marker_samples"]), values["scenario"] or "parameters", scenario,
                          {} if scenario is None else {t.track_id: (t.model, t.accel_sigma, t.beta)
                                                       for t in scenario.tracks},
-                         bound, validity, trim_velocity)
+                         bound, validity, trim_velocity,
+                         {t: int(values[f"expected_publishers.{t}"]) for t in ("odom", "intruders")})
 
 
 def _validator_check(values: dict) -> None:

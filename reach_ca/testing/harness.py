@@ -56,7 +56,8 @@ from reach_ca.nodes.convert import multiarray_to_shape
 from reach_ca.nodes.stamps import stamp_to_seconds
 
 __all__ = ["reserved_domain", "ros_environment", "executable", "NodeProcesses", "Recorder", "FlightRecord",
-           "fly_processes", "set_remote_parameters", "InProcessLoop", "spin_until", "HarnessTimeout"]
+           "fly_processes", "set_remote_parameters", "InProcessLoop", "spin_until", "HarnessTimeout",
+           "change_lifecycle_state", "get_lifecycle_state"]
 
 _NS = 1_000_000_000
 DOMAIN_RANGE = (1, 101)  # ROS_DOMAIN_ID values that are safe on every platform: 0..101
@@ -267,6 +268,37 @@ def set_remote_parameters(node: Node, executor, target: str, values: dict, timeo
         node.destroy_client(client)
 
 
+def _call(node: Node, executor, srv_type, name: str, request, timeout: float):
+    client = node.create_client(srv_type, name)
+    try:
+        spin_until(executor, lambda: client.service_is_ready(), timeout, name)
+        future = client.call_async(request)
+        spin_until(executor, future.done, timeout, f"the reply of {name}")
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def change_lifecycle_state(node: Node, executor, target: str, transition: str, timeout: float = 60.0) -> bool:
+    """Ask lifecycle node `target` for `transition` ('configure', 'activate', 'deactivate',
+    'cleanup', 'shutdown') through its ChangeState service (what `ros2 lifecycle set` does).
+    Returns whether the transition succeeded."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    req = ChangeState.Request(transition=Transition(label=transition))
+    return bool(_call(node, executor, ChangeState, f"{target.rstrip('/')}/change_state", req, timeout).success)
+
+
+def get_lifecycle_state(node: Node, executor, target: str, timeout: float = 30.0) -> str:
+    """The current state label of lifecycle node `target` ('unconfigured', 'inactive', 'active',
+    'finalized'), through its GetState service (what `ros2 lifecycle get` does)."""
+    from lifecycle_msgs.srv import GetState
+
+    return _call(node, executor, GetState, f"{target.rstrip('/')}/get_state", GetState.Request(),
+                 timeout).current_state.label
+
+
 # ----------------------------------------------------------------------------- recording
 
 def _reliable(depth: int, transient: bool = False) -> QoSProfile:
@@ -356,8 +388,9 @@ class Recorder(Node):
         intr = np.array([[self.truth_intruders[s][i] for s in stamps] for i in ids]).reshape(len(ids), -1, 3)
         return times, ego, intr, tuple(ids)
 
-    def avoider_diagnostics(self, prefix: str = "avoider") -> list[dict]:
-        return [d for d in self.diagnostics if d["name"].startswith(prefix)]
+    def avoider_diagnostics(self, name: str = "avoider: control-set tube") -> list[dict]:
+        """The avoider's per-plan statuses (not its other statuses, such as its input publishers)."""
+        return [d for d in self.diagnostics if d["name"] == name]
 
 
 @dataclass
