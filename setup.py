@@ -18,6 +18,7 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
         ('share/' + package_name + '/config/vehicles', sorted(glob('config/vehicles/*.yaml'))),
+        ('share/' + package_name + '/config/sros2', sorted(glob('config/sros2/*.xml'))),
     ],
     python_requires='>=3.10',
     install_requires=[

@@ -128,6 +128,9 @@ def test_install_tree_has_config(prefix, colcon_build):
         assert got == wanted, f'{sub}/*.yaml in the source tree vs share/{PACKAGE}/{sub}'
     assert list((share / 'config').rglob('*.yaml')), \
         f'no YAML under share/{PACKAGE}/config (config/*.yaml is missing from the source tree)'
+    # the SROS2 policy, where `ros2 security create_permission` finds it on an install
+    wanted = sorted(p.name for p in (src / 'config' / 'sros2').glob('*.xml'))
+    assert wanted and sorted(p.name for p in (share / 'config' / 'sros2').glob('*.xml')) == wanted
 
 
 def _installed_entry_points(prefix):
