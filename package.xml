@@ -37,6 +37,9 @@
        `pip install clarabel`. Both must be importable by the interpreter in the console scripts'
        shebang (/usr/bin/python3 on a system ROS install). -->
   <exec_depend>python3-cvxpy-pip</exec_depend>
+  <!-- Recording and replay of flights (`reach-ca demo` with its record option, `reach-ca replay`)
+       need rosbags, which has no rosdep key: `pip install rosbags` (setup.py's extra `record`).
+       The nodes do not need it. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -37,6 +37,10 @@ setup(
         # rosdep key there) and the campaign is an optional command; without them only
         # `reach-ca campaign --workers 0` runs, and the rest says how to install them.
         'campaign': ['dask[distributed]', 'tqdm'],
+        # Recorded flights (docs/recording.md): `reach-ca demo --record` and `reach-ca replay`
+        # read and write rosbag2 bags with rosbags (pure Python, Apache-2.0). An extra for the
+        # same reason as the campaign's: no rosdep key for it, and the nodes never need it.
+        'record': ['rosbags>=0.10'],
     },
     tests_require=['pytest'],
     zip_safe=True,

@@ -43,6 +43,7 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("demo", "reach_ca.demo"),          # closed-loop demo of one scenario (make demo)
     ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
     ("params", "reach_ca.paramdoc"),    # the node parameter tables of docs/ros.md
+    ("replay", "reach_ca.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
 )
 
 from .core.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402

@@ -1,6 +1,7 @@
 """Fly a scenario in closed loop with the three ROS 2 nodes (avoider, sim, mpc) over DDS.
 
-    reach-ca demo SCENARIO --out DIR [--real-time-factor F] [--no-nominal]
+    reach-ca demo SCENARIO --out DIR [--real-time-factor F] [--no-nominal] [--duration S]
+                  [--avoider-param NAME=VALUE ...] [--record BAG [--record-exclude REGEX]]
 
 Starts the installed `sim`, `avoider` and `mpc` executables as processes on a private ROS domain
 (localhost discovery only; the sim publishes /clock and every node runs on sim time), records the
@@ -10,6 +11,10 @@ reported) and writes DIR/flight.png (the flown paths over the designed tubes, an
 between the vehicles over time) and DIR/summary.json. For comparison it also flies the nominal
 encounter (the same MPC inside the plain bound Ubar, no avoider) on the core's closed loop, which
 takes a second or two; --no-nominal skips that.
+
+--record BAG records every topic of the flight into a new rosbag2 bag in MCAP storage (the
+directory BAG, with metadata.yaml and BAG/<name>.mcap), with what was flown (the scenario and
+the avoider's parameters) in its metadata, for `reach-ca replay BAG` (docs/recording.md).
 
 Exit codes: 0 separation kept, 1 separation lost, 2 invalid input, 3 the nodes could not run.
 """
@@ -35,6 +40,52 @@ def add_arguments(parser) -> None:
                         help="simulated seconds per wall second (default 1.0)")
     parser.add_argument("--no-nominal", action="store_true",
                         help="do not fly the nominal encounter (no avoider) for comparison")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="fly only the first S simulated seconds (default: the scenario's duration)")
+    parser.add_argument("--avoider-param", action="append", default=[], metavar="NAME=VALUE",
+                        help="an avoider parameter (YAML value), e.g. deadline=1.0; repeatable")
+    parser.add_argument("--record", metavar="BAG", default=None,
+                        help="record every topic into the new rosbag2 (MCAP) bag directory BAG")
+    parser.add_argument("--record-exclude", metavar="REGEX", default=None,
+                        help="topics not to record (a regular expression, as ros2 bag record --exclude), "
+                             "e.g. '/avoider/tubes' (the RViz outlines, the bulk of a bag)")
+
+
+def parse_parameters(items, option: str = "--avoider-param") -> dict:
+    """NAME=VALUE strings -> {name: value}, each value read as YAML (1.0 a float, true a bool)."""
+    import yaml
+
+    from reach_ca.core.errors import InvalidInput
+
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise InvalidInput(f"{option} {item!r}: expected NAME=VALUE, e.g. deadline=1.0")
+        try:
+            out[name.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise InvalidInput(f"{option} {item!r}: the value is not YAML ({exc})") from exc
+    return out
+
+
+def recording_metadata(scenario_file: str, scenario, avoider_params: dict, duration: float) -> dict:
+    """What a replay needs to build the same avoider: the scenario (as a path relative to the
+    package's root when it is one of the shipped ones, so a bag made here replays elsewhere; its
+    digest, to notice a changed file) and the avoider's parameters."""
+    import hashlib
+
+    import reach_ca
+
+    path = Path(scenario_file).resolve()
+    root = Path(reach_ca.__file__).resolve().parents[1]
+    try:
+        shown = path.relative_to(root).as_posix()
+    except ValueError:
+        shown = str(path)
+    return {"recorded_by": "reach-ca demo", "scenario": shown, "scenario_name": scenario.name,
+            "scenario_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "avoider_parameters": avoider_params, "duration_s": duration}
 
 
 def _percentile(values, q) -> float | None:
@@ -241,6 +292,16 @@ def run(args) -> int:
     if not args.real_time_factor > 0:
         print(f"error: --real-time-factor must be > 0, got {args.real_time_factor}", file=sys.stderr)
         return EXIT_INVALID
+    duration = scenario.simulation.duration if args.duration is None else args.duration
+    if not 0 < duration <= scenario.simulation.duration:
+        print(f"error: --duration must be in (0, {scenario.simulation.duration:g}] s (the scenario's), got "
+              f"{args.duration}", file=sys.stderr)
+        return EXIT_INVALID
+    try:
+        avoider_params = parse_parameters(args.avoider_param)
+    except InvalidInput as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INVALID
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
@@ -248,20 +309,30 @@ def run(args) -> int:
     except ImportError as exc:
         print(f"error: the demo needs rclpy and the ROS messages ({exc}); run `make venv`", file=sys.stderr)
         return EXIT_FAILURE
+    bag = None
+    if args.record:
+        from reach_ca.recording import BagRecorder
+        try:
+            bag = BagRecorder(args.record, args.record_exclude,
+                              recording_metadata(args.scenario, scenario, avoider_params, duration))
+        except InvalidInput as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_INVALID
 
     print(f"flying {scenario.name} with avoider, sim and mpc as processes (this takes about "
-          f"{scenario.simulation.duration / args.real_time_factor + 10:.0f} s) ...", flush=True)
+          f"{duration / args.real_time_factor + 10:.0f} s) ...", flush=True)
     try:
         with reserved_domain() as domain:
             record = fly_processes(args.scenario, avoid=True, domain_id=domain, log_dir=out_dir / "logs",
-                                   real_time_factor=args.real_time_factor)
+                                   real_time_factor=args.real_time_factor, duration=duration,
+                                   avoider_params=avoider_params, bag=bag)
     except (HarnessTimeout, RuntimeError, FileNotFoundError) as exc:
         print(f"error: the closed loop could not run: {exc}\n(logs in {out_dir / 'logs'})", file=sys.stderr)
         return EXIT_FAILURE
     nominal = None
     if not args.no_nominal:
         from reach_ca.core.closed_loop import FlightSettings, fly
-        nominal = fly(scenario, FlightSettings(avoid=False))
+        nominal = fly(scenario, FlightSettings(avoid=False, duration=duration))
 
     summary = summarise(record, scenario, nominal)
     summary["domain_id"] = domain
@@ -279,6 +350,12 @@ def run(args) -> int:
                   nominal=None if nominal is None else (nominal.times, nominal.ego, nominal.distance))
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     print(format_summary(summary, out_dir))
+    if bag is not None:
+        size = sum(f.stat().st_size for f in bag.path.iterdir())
+        topics = ", ".join(f"{t} {n}" for t, n in sorted(bag.counts.items()))
+        print(f"  recorded           {bag.path} ({size / 1024:.0f} KiB, {sum(bag.counts.values())} messages: {topics})")
+        for topic, why in sorted(bag.skipped.items()):
+            print(f"    not recorded {topic}: {why}")
     return EXIT_KEPT if summary["separation_kept"] else EXIT_LOST
 
 

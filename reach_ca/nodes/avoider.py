@@ -531,6 +531,12 @@ class AvoiderNode(LifecycleNode):
         for it in plan.intruder_tubes:
             # the track's age now: the tube start's age plus how much older the track was than it
             values[f"track {it.track_id} age s"] = (now - plan.start) + it.offset
+        # Exact stamps (a float key shows 6 digits, too few for ROS time since the epoch): which
+        # odometry and which track messages this plan was made from, so a replay can feed the same.
+        if published:
+            values["tube start stamp"] = f"{plan.start:.9f}"
+        for it in plan.intruder_tubes:
+            values[f"track {it.track_id} stamp"] = f"{plan.start - it.offset:.9f}"
         for topic in ("odom", "intruders"):
             values[f"rejected {topic}"] = sum(rejected[topic].values())
             for reason, n in sorted(rejected[topic].items()):

@@ -444,8 +444,10 @@ TOLERANT_MPC = {"max_future": 0.5}
 def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir, real_time_factor: float = 1.0,
                   duration: float | None = None, startup_timeout: float = 60.0, flight_timeout: float | None = None,
                   avoider_params: dict | None = None, mpc_params: dict | None = None,
-                  sim_params: dict | None = None, start_time: float = 1.0) -> FlightRecord:
-    """Fly `scenario` with the installed executables over DDS (see the module docstring)."""
+                  sim_params: dict | None = None, start_time: float = 1.0, bag=None) -> FlightRecord:
+    """Fly `scenario` with the installed executables over DDS (see the module docstring).
+    `bag`: a reach_ca.recording.BagRecorder that records every topic of the flight, from before
+    the sim is unpaused to the end (closed here)."""
     from reach_ca.core.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -462,9 +464,18 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
                             **(mpc_params or {})})
         try:
             with probe_node(domain_id, lambda ctx: Recorder(context=ctx)) as (rec, executor):
+                if bag is not None:
+                    bag.attach(rec)
+                    rec.create_timer(0.5, bag.discover)       # topics that appear later
+
                 def ready() -> bool:
                     ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
                           and rec.count_subscribers("cmd") >= 2)
+                    if bag is not None:
+                        bag.discover()
+                        ok = ok and {"/odom", "/intruders", "/cmd", "/truth/ego", "/clock"} <= bag.topics
+                        if avoid:
+                            ok = ok and {"/control_set", "/control_set/shape", "/diagnostics"} <= bag.topics
                     if avoid:
                         ok = (ok and rec.shape is not None and rec.count_subscribers("odom") >= 3
                               and rec.count_subscribers("intruders") >= 2
@@ -491,7 +502,11 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
                 record = FlightRecord(str(scenario), avoid, times[keep] - start_time, ego[keep], intr[:, keep], ids,
                                       tubes, rec.shape, rec.avoider_diagnostics(), dict(rec.odom), dict(rec.intruders),
                                       time.monotonic() - t_wall, start_time)
+                if bag is not None:
+                    bag.close()
         finally:
+            if bag is not None:
+                bag.close()                # idempotent; a failed flight still leaves a readable bag
             codes = procs.stop()
     record.exit_codes = codes
     record.logs = {name: procs.log_tail(name, 200) for name in procs.procs}
