@@ -108,13 +108,15 @@ class BagRecorder:
             if self.exclude is not None and self.exclude.search(topic):
                 self.skipped[topic] = "excluded"
                 continue
-            if len(types) != 1:
-                self.skipped[topic] = f"more than one type: {', '.join(types)}"
-                continue
             infos = self._node.get_publishers_info_by_topic(topic)
             if not infos:
                 continue                                   # only subscribers so far: nothing to record
-            self._subscribe(topic, types[0], infos)
+            # What is recorded is what the publishers send (a subscriber may name another type).
+            published = sorted({i.topic_type for i in infos})
+            if len(published) != 1:
+                self.skipped[topic] = f"publishers of more than one type: {', '.join(published)}"
+                continue
+            self._subscribe(topic, published[0], infos)
 
     def _subscribe(self, topic: str, type_name: str, infos) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

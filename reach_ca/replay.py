@@ -80,6 +80,7 @@ class ReplayReport:
     tolerance: float
     counts: dict                              # topic -> messages in the bag
     odometry_fed: int = 0
+    odometry_skipped: int = 0                 # superseded in the recording: not planned on there
     tracks_fed: int = 0
     clock: str = "/clock"
     comparisons: list = field(default_factory=list)
@@ -126,6 +127,8 @@ def _recorded_statuses(recording) -> list[dict]:
             out.append({"level": _LEVELS.get(int(level), str(level)), "source": values.get("source", ""),
                         "start": exact if exact is not None else _float(values.get("tube start s")),
                         "start_ns": None if exact is None else int(round(exact * _NS)), "tracks": tracks,
+                        "odometry_ns": (None if _float(values.get("odometry stamp")) is None
+                                        else int(round(float(values["odometry stamp"]) * _NS))),
                         "message": st.message, "margin": _float(values.get("verified margin m"))})
     return out
 
@@ -201,8 +204,12 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
     pending = sorted(recording.on("/intruders"), key=lambda tm: (_stamp_ns(tm[1].header.stamp), tm[0]))
     # The tracks each recorded plan was made from: DDS does not order two topics, so the recorded
     # avoider sometimes planned on an odometry before that instant's track had reached it.
-    used = {st["start_ns"]: st["tracks"] for st in _recorded_statuses(recording)
+    statuses = _recorded_statuses(recording)
+    used = {st["start_ns"]: st["tracks"] for st in statuses
             if st["start_ns"] is not None and st["source"] in ("designed", "bound")}
+    # The odometry the recorded avoider planned on: one that arrived while a design ran was
+    # replaced by the next before it was planned on, and feeding it would change the warm starts.
+    planned_on = {st["odometry_ns"] for st in statuses if st["odometry_ns"] is not None}
 
     replayed: dict[int, tuple] = {}
     with reserved_domain() as domain:
@@ -243,6 +250,9 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
             ci = 0
             for received, msg in odometry:
                 s_ns = _stamp_ns(msg.header.stamp)
+                if planned_on and s_ns not in planned_on:
+                    report.odometry_skipped += 1
+                    continue
                 # The clock: the newest /clock the recording had received by then.
                 while ci < len(clocks) and clocks[ci][0] <= received:
                     ci += 1
@@ -332,7 +342,9 @@ def format_report(r: ReplayReport) -> str:
         f"  in the bag         {c.get('/odom', 0)} odometry, {c.get('/intruders', 0)} tracks, "
         f"{c.get('/control_set', 0)} tubes, {c.get('/clock', 0)} clock",
         f"  replayed           {r.odometry_fed} odometry and {r.tracks_fed} tracks into a fresh avoider (in process, "
-        f"its clock from {r.clock}): {r.replayed_plans} plans in {r.wall_time:.1f} s",
+        f"its clock from {r.clock}): {r.replayed_plans} plans in {r.wall_time:.1f} s"
+        + (f"; {r.odometry_skipped} odometry not fed (superseded in the recording while a design ran)"
+           if r.odometry_skipped else ""),
         f"  compared           {len(r.comparisons)} recorded tubes (designed or the bound); "
         f"{len(r.not_compared)} not compared (previous tube or fallback in the recording)",
         f"  statuses           {same_status} of {len(compared)} equal (level and source)"

@@ -535,6 +535,9 @@ class AvoiderNode(LifecycleNode):
         # odometry and which track messages this plan was made from, so a replay can feed the same.
         if published:
             values["tube start stamp"] = f"{plan.start:.9f}"
+        ego = self.core.ego
+        if ego is not None:
+            values["odometry stamp"] = f"{ego.stamp:.9f}"      # the estimate planned on (superseded ones are not)
         for it in plan.intruder_tubes:
             values[f"track {it.track_id} stamp"] = f"{plan.start - it.offset:.9f}"
         for topic in ("odom", "intruders"):

@@ -51,7 +51,7 @@ from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from reach_ca.nodes.interface import SHAPE_QOS
+from reach_ca.nodes.interface import COMMAND_TYPES, SHAPE_QOS
 from reach_ca.nodes.convert import multiarray_to_shape
 from reach_ca.nodes.stamps import stamp_to_seconds
 
@@ -313,7 +313,8 @@ def _ns(stamp) -> int:
 class Recorder(Node):
     """Records what flows between the nodes: truth, odometry, tracks, tubes, commands, diagnostics."""
 
-    def __init__(self, node_name: str = "recorder", max_messages: int = 20000, **kwargs):
+    def __init__(self, node_name: str = "recorder", max_messages: int = 20000, command_type=WrenchStamped,
+                 **kwargs):
         super().__init__(node_name, **kwargs)
         self.max_messages = max_messages
         self.truth_ego: dict[int, np.ndarray] = {}
@@ -333,7 +334,9 @@ class Recorder(Node):
         self.create_subscription(JointTrajectory, "control_set", self._on_tube, _reliable(50, transient=True))
         self.create_subscription(Float64MultiArray, "control_set/shape", self._on_shape, SHAPE_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, _reliable(50))
-        self.create_subscription(WrenchStamped, "cmd", self._on_cmd, _reliable(50))
+        # The type of the input level's command (interface.COMMAND_TYPES): another type on the
+        # same topic would leave two types in the graph, which a recording cannot take.
+        self.create_subscription(command_type, "cmd", self._on_cmd, _reliable(50))
 
     def _bounded(self, store: dict) -> None:
         if len(store) > self.max_messages:
@@ -363,7 +366,7 @@ class Recorder(Node):
         self.shape_msg = msg
         self.shape = multiarray_to_shape(msg)
 
-    def _on_cmd(self, msg: WrenchStamped) -> None:
+    def _on_cmd(self, msg) -> None:
         self.cmds += 1
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -463,7 +466,8 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
         procs.start("mpc", {"scenario": scenario, "use_sim_time": True, "require_tube": bool(avoid),
                             **(mpc_params or {})})
         try:
-            with probe_node(domain_id, lambda ctx: Recorder(context=ctx)) as (rec, executor):
+            with probe_node(domain_id, lambda ctx: Recorder(context=ctx, command_type=COMMAND_TYPES[sc.level])
+                            ) as (rec, executor):
                 if bag is not None:
                     bag.attach(rec)
                     rec.create_timer(0.5, bag.discover)       # topics that appear later

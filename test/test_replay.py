@@ -1,0 +1,107 @@
+"""Recorded flights replay as regression tests (docs/recording.md).
+
+test/data/bags/ holds two reference recordings made by `reach-ca demo --record` (3 s each of the
+paper's head-on encounter at the torque level, and of the realistic head-on at the attitude
+level). Replaying one feeds its odometry and tracks into a fresh avoider on the recorded clock;
+every tube the avoider designed then must come out again within the stated tolerance (1e-3 of
+the bound's semi-axis on q_k, 1e-3 on alpha_k) with the same level and source. A change to the
+design, the prediction, the check or the node's handling of its inputs that alters the tubes
+fails here, naming the plans that differ.
+"""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+
+from reach_ca import cli  # noqa: E402
+from reach_ca.replay import DEFAULT_TOLERANCE, replay  # noqa: E402
+
+BAGS = Path(__file__).resolve().parent / "data" / "bags"
+REFERENCES = ("head_on", "realistic_head_on")
+# What a reference recording must hold to be replayed and looked at (Foxglove, ros2 bag play).
+TOPICS = {"/odom", "/intruders", "/clock", "/control_set", "/control_set/shape", "/diagnostics", "/cmd",
+          "/truth/ego", "/truth/intruders"}
+
+
+@pytest.mark.parametrize("name", REFERENCES)
+def test_the_reference_recordings_open_with_the_library_reader(name):
+    """Every message of every topic deserialises with rosbags' own typestore (no ROS involved),
+    from the bag directory and from the .mcap file alone (what Foxglove opens); small files."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = BAGS / name
+    mcap = next(bag.glob("*.mcap"))
+    assert sum(f.stat().st_size for f in bag.iterdir()) < 300_000
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert TOPICS <= {c.topic for c in reader.connections}
+        assert all(c.msgdef.data for c in reader.connections), "every schema is in the file"
+        counts = {}
+        for conn, _, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    assert counts["/control_set"] >= 20 and counts["/odom"] >= 20
+    with Reader(mcap) as alone:
+        assert sum(1 for _ in alone.messages()) == sum(counts.values())
+
+
+@pytest.mark.parametrize("name", REFERENCES)
+def test_replaying_a_reference_recording_reproduces_its_tubes(name, record_property):
+    report = replay(BAGS / name)
+    compared = [c for c in report.comparisons if c.replayed is not None]
+    record_property("max_dq", report.max_dq)
+    record_property("max_dalpha", report.max_dalpha)
+    record_property("wall_time_s", round(report.wall_time, 2))
+    assert report.tolerance == DEFAULT_TOLERANCE
+    assert len(compared) == len(report.comparisons) >= 20, "every recorded design has its replayed plan"
+    assert report.reproduced, "\n" + "\n".join(
+        f"t = {c.start:.3f} s: recorded {c.recorded}, replayed {c.replayed}, dq {c.dq:.2e}, dalpha {c.dalpha:.2e}"
+        for c in report.disagreements)
+    assert report.max_dq <= DEFAULT_TOLERANCE and report.max_dalpha <= DEFAULT_TOLERANCE
+
+
+def test_a_change_that_alters_the_tubes_fails_the_replay(tmp_path, capsys):
+    """The same recording replayed into an avoider that keeps 1.3 m instead of 1 m: the designs
+    differ, and `reach-ca replay` says so and exits 1."""
+    src = Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
+    data = yaml.safe_load(src.read_text())
+    data["separation"] = 1.3
+    data["vehicle_file"] = str(src.parent / data["vehicle_file"])
+    changed = tmp_path / "head_on_1.3m.yaml"
+    changed.write_text(yaml.safe_dump(data))
+    code = cli.main(["replay", str(BAGS / "head_on"), "--scenario", str(changed)])
+    out = capsys.readouterr().out
+    assert code == 1, out
+    assert "DIFFERENT" in out and "differs at t = " in out
+
+
+def test_replay_refuses_what_is_not_a_bag(tmp_path, capsys):
+    assert cli.main(["replay", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "not a rosbag2 bag" in err and "metadata.yaml" in err
+
+
+def test_the_demo_records_every_topic_and_its_recording_replays(tmp_path, capsys):
+    """`reach-ca demo --record` over DDS: every topic of the flight is in the bag (the RViz
+    outlines too: the recorder subscribing makes the avoider publish them), with what was flown
+    in its metadata; the bag replays within the tolerance."""
+    from reach_ca.recording import read_bag
+
+    bag = tmp_path / "flight"
+    code = cli.main(["demo", str(Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"),
+                     "--out", str(tmp_path / "out"), "--duration", "1.5", "--no-nominal",
+                     "--avoider-param", "deadline=5.0", "--avoider-param", "max_future=0.5", "--record", str(bag)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert f"recorded           {bag}" in out
+    recording = read_bag(bag, topics={"/avoider/tubes", "/odom"})
+    assert {"/avoider/tubes", "/odom"} <= set(recording.counts), recording.counts
+    assert recording.custom["scenario"] == "config/scenarios/head_on.yaml"
+    assert recording.custom["avoider_parameters"] == {"deadline": 5.0, "max_future": 0.5}
+    report = replay(bag)
+    assert report.reproduced and len(report.comparisons) >= 5, report.disagreements
