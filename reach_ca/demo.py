@@ -75,10 +75,10 @@ def recording_metadata(scenario_file: str, scenario, avoider_params: dict, durat
     digest, to notice a changed file) and the avoider's parameters."""
     import hashlib
 
-    import reach_ca
+    from reach_ca.nodes.params import default_scenario_path
 
     path = Path(scenario_file).resolve()
-    root = Path(reach_ca.__file__).resolve().parents[1]
+    root = Path(default_scenario_path()).parents[2]     # the source tree, or the installed share directory
     try:
         shown = path.relative_to(root).as_posix()
     except ValueError:

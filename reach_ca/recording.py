@@ -102,6 +102,8 @@ class BagRecorder:
 
     def discover(self) -> None:
         """Subscribe to every topic in the graph not yet recorded (nor excluded nor skipped)."""
+        if self._closed:
+            return
         for topic, types in self._node.get_topic_names_and_types():
             if topic in self._connections or topic in self.skipped:
                 continue

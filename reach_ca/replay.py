@@ -217,6 +217,9 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
         rclpy.init(args=[], context=ctx, domain_id=domain)
         nodes = []
         executor = None
+        # Its start-up lines would bury the report; warnings and errors still show.
+        log_level = rclpy.logging.get_logger_effective_level("avoider")
+        rclpy.logging.set_logger_level("avoider", rclpy.logging.LoggingSeverity.WARN)
         try:
             try:
                 avoider = AvoiderNode(context=ctx,
@@ -237,9 +240,8 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
             clock = avoider.get_clock()
 
             def taken(topic: str) -> int:
-                with avoider._lock:
-                    key = "odometry_accepted" if topic == "/odom" else "tracks_accepted"
-                    return avoider.stats[key] + sum(avoider.rejected[topic.lstrip("/")].values())
+                key = "odometry_accepted" if topic == "/odom" else "tracks_accepted"
+                return avoider.stats[key] + sum(avoider.rejected[topic.lstrip("/")].values())
 
             def feed(topic: str, msg) -> None:
                 before = taken(topic)
@@ -265,10 +267,11 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
                     feed("/intruders", item[1])
                     pending.remove(item)
                     report.tracks_fed += 1
+                accepted = avoider.stats["odometry_accepted"]
                 feed("/odom", msg)
                 report.odometry_fed += 1
                 stamp = s_ns / _NS
-                if avoider._last_ego_stamp != stamp:
+                if avoider.stats["odometry_accepted"] == accepted:
                     continue                                   # rejected: nothing to plan on
                 spin_until(executor, lambda: avoider.last_input_stamp == stamp, timeout,
                            f"the plan on the odometry of t = {stamp:.3f} s")
@@ -287,6 +290,7 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
             ctx.try_shutdown()
+            rclpy.logging.set_logger_level("avoider", log_level)
     _compare(report, recording, tubes, shapes[-1][1], replayed, shape, hover, joints)
     report.wall_time = time.monotonic() - t_wall
     return report

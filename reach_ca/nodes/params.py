@@ -269,7 +269,7 @@ def default_scenario_path() -> str:
             path = Path(get_package_share_directory("reach_ca")) / "config" / "scenarios" / "head_on.yaml"
             if path.is_file():
                 return str(path)
-        except PackageNotFoundError:
+        except (PackageNotFoundError, OSError):    # OSError: no AMENT_PREFIX_PATH (a plain venv)
             pass
     except ImportError:
         pass
