@@ -5,8 +5,8 @@
 BAG is a rosbag2 bag (MCAP storage) as `reach-ca demo --record BAG` writes it (or its .mcap
 file). A fresh `AvoiderNode` is built in this process from what the bag's metadata says was flown
 (the scenario and the avoider's parameters; --scenario and --set override them), on a private
-ROS domain. Its clock is driven by the recording: before each message it is set to the newest
-recorded /clock (the message's own stamp when the bag has no /clock). The recorded odometry and
+ROS domain. Its clock is driven by the recording: before each odometry it is set to the newest
+recorded /clock, never behind that odometry's stamp (the stamp itself when the bag has no /clock). The recorded odometry and
 tracks are then published to it one at a time, in the order they were received, and after each
 odometry this waits for the avoider's plan on it. Every recorded tube the avoider designed (or
 the full bound it published) is compared with the replayed plan on the same odometry:
@@ -255,10 +255,12 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
                 if planned_on and s_ns not in planned_on:
                     report.odometry_skipped += 1
                     continue
-                # The clock: the newest /clock the recording had received by then.
+                # The clock: the newest /clock the recording had received by then, but not behind
+                # the odometry itself: on a loaded machine the recorder's /clock lags the avoider's,
+                # and the replay must not refuse as "in the future" what the avoider accepted.
                 while ci < len(clocks) and clocks[ci][0] <= received:
                     ci += 1
-                clock.set_ros_time_override(Time(nanoseconds=clocks[ci - 1][1] if ci else s_ns))
+                clock.set_ros_time_override(Time(nanoseconds=max(clocks[ci - 1][1] if ci else s_ns, s_ns)))
                 limit = used.get(s_ns)
                 due = [(t, tr) for t, tr in pending if _stamp_ns(tr.header.stamp) <= s_ns
                        and (limit is None or tr.child_frame_id not in limit
