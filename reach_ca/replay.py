@@ -261,10 +261,11 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
                 while ci < len(clocks) and clocks[ci][0] <= received:
                     ci += 1
                 clock.set_ros_time_override(Time(nanoseconds=max(clocks[ci - 1][1] if ci else s_ns, s_ns)))
-                limit = used.get(s_ns)
-                due = [(t, tr) for t, tr in pending if _stamp_ns(tr.header.stamp) <= s_ns
-                       and (limit is None or tr.child_frame_id not in limit
-                            or _stamp_ns(tr.header.stamp) <= limit[tr.child_frame_id])]
+                limit = used.get(s_ns) or {}
+                # Up to the stamp the recorded plan used (which may be newer than the odometry:
+                # a track that reached the avoider first), else up to the odometry's.
+                due = [(t, tr) for t, tr in pending
+                       if _stamp_ns(tr.header.stamp) <= limit.get(tr.child_frame_id, s_ns)]
                 for item in due:
                     feed("/intruders", item[1])
                     pending.remove(item)

@@ -538,8 +538,12 @@ class AvoiderNode(LifecycleNode):
         ego = self.core.ego
         if ego is not None:
             values["odometry stamp"] = f"{ego.stamp:.9f}"      # the estimate planned on (superseded ones are not)
+        tracks = self.core.tracks          # the planner thread's own: what this plan was made from
         for it in plan.intruder_tubes:
-            values[f"track {it.track_id} stamp"] = f"{plan.start - it.offset:.9f}"
+            # the track's own stamp: one newer than the ego estimate is predicted from the ego's
+            # time (offset 0), so start - offset would not name it
+            track = tracks.get(it.track_id)
+            values[f"track {it.track_id} stamp"] = f"{(track.stamp if track else plan.start - it.offset):.9f}"
         for topic in ("odom", "intruders"):
             values[f"rejected {topic}"] = sum(rejected[topic].values())
             for reason, n in sorted(rejected[topic].items()):
