@@ -105,3 +105,18 @@ def test_the_demo_records_every_topic_and_its_recording_replays(tmp_path, capsys
     assert recording.custom["avoider_parameters"] == {"deadline": 5.0, "max_future": 0.5}
     report = replay(bag)
     assert report.reproduced and len(report.comparisons) >= 5, report.disagreements
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--duration", "0"], "--duration must be in (0, 12] s (the scenario's)"),
+    (["--avoider-param", "deadline"], "expected NAME=VALUE"),
+    (["--record", "EXISTING"], "exists already"),
+    (["--record", "NEW", "--record-exclude", "("], "not a regular expression"),
+])
+def test_the_demo_refuses_bad_recording_options_before_flying(tmp_path, capsys, args, says):
+    (tmp_path / "EXISTING").mkdir()
+    args = [str(tmp_path / a) if a in ("EXISTING", "NEW") else a for a in args]
+    scenario = Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
+    assert cli.main(["demo", str(scenario), "--out", str(tmp_path / "out"), *args]) == 2
+    assert says in capsys.readouterr().err
+    assert not (tmp_path / "NEW").exists()
