@@ -315,9 +315,11 @@ def _compare(report, recording, tubes, recorded_shape, replayed, shape, hover, j
             report.notes.append(f"the recorded tube of t = {start:.3f} s has no status on /diagnostics")
             continue
         if status["source"] not in ("designed", "bound"):
-            if start_ns not in replayed:
-                report.not_compared.append((start, status["level"], status["source"], status["message"]))
-                continue
+            # The previous tube shifted, or the fallback: what the recorded machine's timing made
+            # of that moment, not a design to reproduce (a shifted start may even fall on an
+            # odometry's stamp).
+            report.not_compared.append((start, status["level"], status["source"], status["message"]))
+            continue
         recorded = (status["level"], status["source"])
         if start_ns not in replayed:
             report.comparisons.append(Comparison(start, recorded, None))
