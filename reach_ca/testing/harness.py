@@ -51,12 +51,13 @@ from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from reach_ca.nodes.interface import SHAPE_QOS
+from reach_ca.nodes.interface import COMMAND_TYPES, SHAPE_QOS
 from reach_ca.nodes.convert import multiarray_to_shape
 from reach_ca.nodes.stamps import stamp_to_seconds
 
 __all__ = ["reserved_domain", "ros_environment", "executable", "NodeProcesses", "Recorder", "FlightRecord",
-           "fly_processes", "set_remote_parameters", "InProcessLoop", "spin_until", "HarnessTimeout"]
+           "fly_processes", "set_remote_parameters", "InProcessLoop", "spin_until", "HarnessTimeout",
+           "change_lifecycle_state", "get_lifecycle_state"]
 
 _NS = 1_000_000_000
 DOMAIN_RANGE = (1, 101)  # ROS_DOMAIN_ID values that are safe on every platform: 0..101
@@ -267,6 +268,37 @@ def set_remote_parameters(node: Node, executor, target: str, values: dict, timeo
         node.destroy_client(client)
 
 
+def _call(node: Node, executor, srv_type, name: str, request, timeout: float):
+    client = node.create_client(srv_type, name)
+    try:
+        spin_until(executor, lambda: client.service_is_ready(), timeout, name)
+        future = client.call_async(request)
+        spin_until(executor, future.done, timeout, f"the reply of {name}")
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def change_lifecycle_state(node: Node, executor, target: str, transition: str, timeout: float = 60.0) -> bool:
+    """Ask lifecycle node `target` for `transition` ('configure', 'activate', 'deactivate',
+    'cleanup', 'shutdown') through its ChangeState service (what `ros2 lifecycle set` does).
+    Returns whether the transition succeeded."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    req = ChangeState.Request(transition=Transition(label=transition))
+    return bool(_call(node, executor, ChangeState, f"{target.rstrip('/')}/change_state", req, timeout).success)
+
+
+def get_lifecycle_state(node: Node, executor, target: str, timeout: float = 30.0) -> str:
+    """The current state label of lifecycle node `target` ('unconfigured', 'inactive', 'active',
+    'finalized'), through its GetState service (what `ros2 lifecycle get` does)."""
+    from lifecycle_msgs.srv import GetState
+
+    return _call(node, executor, GetState, f"{target.rstrip('/')}/get_state", GetState.Request(),
+                 timeout).current_state.label
+
+
 # ----------------------------------------------------------------------------- recording
 
 def _reliable(depth: int, transient: bool = False) -> QoSProfile:
@@ -281,7 +313,8 @@ def _ns(stamp) -> int:
 class Recorder(Node):
     """Records what flows between the nodes: truth, odometry, tracks, tubes, commands, diagnostics."""
 
-    def __init__(self, node_name: str = "recorder", max_messages: int = 20000, **kwargs):
+    def __init__(self, node_name: str = "recorder", max_messages: int = 20000, command_type=WrenchStamped,
+                 **kwargs):
         super().__init__(node_name, **kwargs)
         self.max_messages = max_messages
         self.truth_ego: dict[int, np.ndarray] = {}
@@ -301,7 +334,9 @@ class Recorder(Node):
         self.create_subscription(JointTrajectory, "control_set", self._on_tube, _reliable(50, transient=True))
         self.create_subscription(Float64MultiArray, "control_set/shape", self._on_shape, SHAPE_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, _reliable(50))
-        self.create_subscription(WrenchStamped, "cmd", self._on_cmd, _reliable(50))
+        # The type of the input level's command (interface.COMMAND_TYPES): another type on the
+        # same topic would leave two types in the graph, which a recording cannot take.
+        self.create_subscription(command_type, "cmd", self._on_cmd, _reliable(50))
 
     def _bounded(self, store: dict) -> None:
         if len(store) > self.max_messages:
@@ -331,7 +366,7 @@ class Recorder(Node):
         self.shape_msg = msg
         self.shape = multiarray_to_shape(msg)
 
-    def _on_cmd(self, msg: WrenchStamped) -> None:
+    def _on_cmd(self, msg) -> None:
         self.cmds += 1
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -356,8 +391,9 @@ class Recorder(Node):
         intr = np.array([[self.truth_intruders[s][i] for s in stamps] for i in ids]).reshape(len(ids), -1, 3)
         return times, ego, intr, tuple(ids)
 
-    def avoider_diagnostics(self, prefix: str = "avoider") -> list[dict]:
-        return [d for d in self.diagnostics if d["name"].startswith(prefix)]
+    def avoider_diagnostics(self, name: str = "avoider: control-set tube") -> list[dict]:
+        """The avoider's per-plan statuses (not its other statuses, such as its input publishers)."""
+        return [d for d in self.diagnostics if d["name"] == name]
 
 
 @dataclass
@@ -411,8 +447,10 @@ TOLERANT_MPC = {"max_future": 0.5}
 def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir, real_time_factor: float = 1.0,
                   duration: float | None = None, startup_timeout: float = 60.0, flight_timeout: float | None = None,
                   avoider_params: dict | None = None, mpc_params: dict | None = None,
-                  sim_params: dict | None = None, start_time: float = 1.0) -> FlightRecord:
-    """Fly `scenario` with the installed executables over DDS (see the module docstring)."""
+                  sim_params: dict | None = None, start_time: float = 1.0, bag=None) -> FlightRecord:
+    """Fly `scenario` with the installed executables over DDS (see the module docstring).
+    `bag`: a reach_ca.recording.BagRecorder that records every topic of the flight, from before
+    the sim is unpaused to the end (closed here)."""
     from reach_ca.core.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -428,10 +466,20 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
         procs.start("mpc", {"scenario": scenario, "use_sim_time": True, "require_tube": bool(avoid),
                             **(mpc_params or {})})
         try:
-            with probe_node(domain_id, lambda ctx: Recorder(context=ctx)) as (rec, executor):
+            with probe_node(domain_id, lambda ctx: Recorder(context=ctx, command_type=COMMAND_TYPES[sc.level])
+                            ) as (rec, executor):
+                if bag is not None:
+                    bag.attach(rec)
+                    rec.create_timer(0.5, bag.discover)       # topics that appear later
+
                 def ready() -> bool:
                     ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
                           and rec.count_subscribers("cmd") >= 2)
+                    if bag is not None:
+                        bag.discover()
+                        ok = ok and {"/odom", "/intruders", "/cmd", "/truth/ego", "/clock"} <= bag.topics
+                        if avoid:
+                            ok = ok and {"/control_set", "/control_set/shape", "/diagnostics"} <= bag.topics
                     if avoid:
                         ok = (ok and rec.shape is not None and rec.count_subscribers("odom") >= 3
                               and rec.count_subscribers("intruders") >= 2
@@ -458,7 +506,11 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
                 record = FlightRecord(str(scenario), avoid, times[keep] - start_time, ego[keep], intr[:, keep], ids,
                                       tubes, rec.shape, rec.avoider_diagnostics(), dict(rec.odom), dict(rec.intruders),
                                       time.monotonic() - t_wall, start_time)
+                if bag is not None:
+                    bag.close()
         finally:
+            if bag is not None:
+                bag.close()                # idempotent; a failed flight still leaves a readable bag
             codes = procs.stop()
     record.exit_codes = codes
     record.logs = {name: procs.log_tail(name, 200) for name in procs.procs}
