@@ -28,8 +28,8 @@ from reach_ca.core.errors import InvalidInput
 from reach_ca.core.quadrotor import euler_zyx_from_rotation, quat_to_rotation
 from reach_ca.nodes.stamps import NS as _NS
 
-__all__ = ["REASONS", "ODOMETRY_REASONS", "TUBE_REASONS", "Rejected", "ValidOdometry", "OdometryValidator",
-           "rotate_linear_block"]
+__all__ = ["REASONS", "ODOMETRY_REASONS", "TUBE_REASONS", "COMMITMENT_REASONS", "Rejected",
+           "ValidOdometry", "OdometryValidator", "rotate_linear_block"]
 
 ODOMETRY_REASONS = (
     "non_finite",                    # a NaN or inf in pose, twist or a covariance (or after rotation)
@@ -58,7 +58,14 @@ TUBE_REASONS = (
     "shape_layout",       # Float64MultiArray layout is not m x m row-major
     "shape_invalid",      # Mbar not symmetric positive definite
 )
-REASONS = ODOMETRY_REASONS + TUBE_REASONS
+# The cooperating vehicles' commitment message (reach_ca.nodes.commitment_msg).
+COMMITMENT_REASONS = (
+    "commitment_layout",    # segments missing, unknown, out of order, of the wrong size, or gaps
+    "commitment_format",    # the format tag is not commitment_msg.FORMAT
+    "commitment_integer",   # sequence, nodes, renewed or C not whole numbers / 0-1 selectors
+    "commitment_invalid",   # the core refused the numbers (not PSD, alpha outside [0, 1], ...)
+)
+REASONS = ODOMETRY_REASONS + TUBE_REASONS + COMMITMENT_REASONS
 
 _SYM_RTOL = 1e-9   # asymmetry allowed, relative to the largest entry (rounding of R S R' etc.)
 _PSD_RTOL = 1e-9   # negative eigenvalue allowed, relative to the largest one
