@@ -44,6 +44,7 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
     ("params", "reach_ca.paramdoc"),    # the node parameter tables of docs/ros.md
     ("fleet", "reach_ca.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)
+    ("fleet-demo", "reach_ca.fleet_demo"),  # the fleet over DDS, one process per node (make fleet-demo)
 )
 
 from .core.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402

@@ -79,6 +79,7 @@ from reach_ca.nodes.convert import (
     shape_to_multiarray,
     tube_to_joint_trajectory,
 )
+from reach_ca.nodes.fleet_member import FleetMember
 from reach_ca.nodes.validation import OdometryValidator, Rejected
 from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
@@ -113,8 +114,11 @@ class AvoiderNode(Node):
         self.model_error = self._measure_model_error()
         settings = replace(cfg.settings, design=inflated(cfg.settings.design, self.model_error, cfg.validity))
         self.config = cfg = replace(cfg, settings=settings)
-        # Builds the grid geometry and the one-intruder program before any message is taken.
-        self.core = RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity)
+        # Builds the grid geometry and the one-intruder program before any message is taken. A
+        # cooperating fleet member (scenario FLEET_FILE#ID) plans with its CooperativeAvoider.
+        self.fleet_member = FleetMember.attach(self)
+        self.core = (self.fleet_member.core if self.fleet_member is not None else
+                     RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity))
         self.model = self.core.model
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
@@ -237,6 +241,8 @@ class AvoiderNode(Node):
         except Exception as exc:  # noqa: BLE001 - nothing may escape a callback
             self._reject("odom", exc)
             return
+        if self.fleet_member is not None and not self.fleet_member.on_grid(ego.stamp):
+            return
         with self._lock:
             if self._pending_ego is not None:
                 self.stats["odometry_superseded"] += 1   # a newer estimate replaced one not yet planned on
@@ -317,8 +323,12 @@ class AvoiderNode(Node):
             self.core.update_ego(ego)
         for track in tracks.values():
             self.core.update_track(track)
+        if self.fleet_member is not None:
+            self.fleet_member.before_plan()
         now = self.now()
         plan = self.core.plan(now)
+        if self.fleet_member is not None:
+            self.fleet_member.after_plan(plan)
         self._publish(plan, now)
         # Set last: a harness waiting on it sees the plan's outputs already published.
         self.last_input_stamp = None if self.core.ego is None else self.core.ego.stamp
@@ -413,6 +423,8 @@ class AvoiderNode(Node):
         values["plans"] = stats.get("plans", 0)
         values["tubes published"] = stats.get("tubes_published", 0)
         values["planner faults"] = stats.get("planner_faults", 0)
+        if self.fleet_member is not None:
+            values.update(self.fleet_member.diagnostic_values(plan))
         return values
 
     def _publish_diagnostics(self, plan: Plan, now: float, published: bool) -> None:

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 __all__ = [
     "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS", "DIAGNOSTICS_QOS", "BACKWARD_JUMP",
     "CMD_OUT_QOS", "ODOM_PUB_QOS", "INTRUDERS_PUB_QOS", "TRUTH_QOS", "CMD_IN_QOS", "CLOCK_QOS",
-    "TUBE_JOINTS", "ATTITUDE_JOINTS", "LEVEL_JOINTS", "COMMAND_TYPES",
+    "TUBE_JOINTS", "ATTITUDE_JOINTS", "LEVEL_JOINTS", "COMMAND_TYPES", "COMMITMENT_QOS",
 ]
 
 # ------------------------------------------------------------------------- subscribed by the avoider (and mpc)
@@ -91,3 +91,12 @@ LEVEL_JOINTS = {
 }
 # The `cmd` message of each input level.
 COMMAND_TYPES = {"torque": WrenchStamped, "attitude": JointState, "acceleration": AccelStamped}
+
+# ------------------------------------------------------------------- a fleet's committed tubes
+
+# commitment (an avoider's, to the link) and peers/commitments (the link's, to an avoider):
+# reliable, keep last 10, volatile. Every commitment is news (a receiver keeps the newest per
+# peer by sequence), and one burst may carry one per peer, so more than one must queue; volatile,
+# because a commitment is only valid near its start and one a late joiner missed is stale.
+COMMITMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)

@@ -118,8 +118,9 @@ def _s(name, default, description, **kw) -> ParamSpec:
 # ------------------------------------------------------------------------------- the parameters
 
 COMMON = (
-    _s("scenario", "", "scenario YAML file; '' = use the explicit vehicle/control_bound/design parameters. "
-       "When set, those come from the file (an override that disagrees is refused)", read_only=True),
+    _s("scenario", "", "scenario YAML file, or FLEET_FILE#VEHICLE_ID (one vehicle of a fleet); '' = use the "
+       "explicit vehicle/control_bound/design parameters. When set, those come from the file (an override that "
+       "disagrees is refused)", read_only=True),
     _s("world_frame", "map", "world frame (ENU): odometry header.frame_id must name it", read_only=True),
     _s("body_frame", "base_link", "the ego's body frame: ego odometry child_frame_id; frame of the control sets "
        "and of cmd", read_only=True),
@@ -204,6 +205,9 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        "the nonlinear vehicle under the full bound", low=0.0, high=100.0, read_only=True),
     _s("trim_resolution", 1.0, "the attitude level re-linearises about the speed along the heading rounded to "
        "this step (m/s)", low=0.01, high=100.0, read_only=True),
+    _s("cooperate", True, "with a fleet member as `scenario` (FLEET_FILE#VEHICLE_ID): exchange committed tubes "
+       "with the peers (commitment, peers/commitments; docs/fleet.md) if the fleet file enables cooperation; "
+       "false: predict the peers from their tracks", read_only=True),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
@@ -230,6 +234,8 @@ SIM = (
     _s("start_time", 1.0, "simulated time of the first state (s, > 0: a zero stamp means 'never set'); used "
        "with publish_clock or use_sim_time", low=1e-3, high=1e9, read_only=True),
     _s("seed", -1, "noise seed (-1 = the scenario's)", low=-1, high=2**31 - 1, read_only=True),
+    _s("fleet_file", "", "fleet file (config/fleets/*.yaml): fly every vehicle of the fleet, each in its "
+       "namespace, and the link between them (docs/fleet.md); '' = the one-vehicle `scenario`", read_only=True),
 )
 
 MPC = COMMON + PLANT + VALIDATION + (
@@ -270,7 +276,11 @@ def default_scenario_path() -> str:
 
 
 def resolve_scenario(path: str) -> Scenario:
-    """load_scenario with every failure (missing file, bad YAML, bad keys) as InvalidInput."""
+    """load_scenario with every failure (missing file, bad YAML, bad keys) as InvalidInput.
+    FLEET_FILE#VEHICLE_ID names one member of a fleet file: its one-vehicle scenario."""
+    if "#" in path:
+        from reach_ca.nodes.fleet_link import member_scenario
+        return member_scenario(path)
     try:
         return load_scenario(path)
     except InvalidInput:

@@ -239,8 +239,14 @@ class SimNode(Node):
         self.stats["truth"] += 1
 
 
+def _make_sim(**kwargs):
+    """The fleet's sim when `fleet_file` is set (reach_ca.nodes.fleet_sim), else this one."""
+    from reach_ca.nodes.fleet_sim import FleetSimNode, fleet_file_requested
+    return FleetSimNode(**kwargs) if fleet_file_requested(**kwargs) else SimNode(**kwargs)
+
+
 def main(args=None):
-    run_node(SimNode, "sim", args)
+    run_node(_make_sim, "sim", args)
 
 
 if __name__ == "__main__":

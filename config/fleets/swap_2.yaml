@@ -1,0 +1,28 @@
+name: swap_2
+description: >
+  Two small quadrotors on a 12 m circle swap antipodal points at 4 m/s, head on: the smallest
+  fleet, short enough for the closed-loop DDS test. Each flies acceleration setpoints and runs
+  its own avoider.
+vehicle_file: ../vehicles/small_quad.yaml
+input_level: acceleration
+# World-frame acceleration setpoints (m/s^2) about zero: 3 m/s^2 horizontally, 2 vertically.
+control_bound:
+  center: [0.0, 0.0, 0.0]
+  semi_axes: [1.2, 1.2, 0.8]
+separation: 3.0
+dt: 0.2
+horizon: 4.0
+confidence: 0.997
+weights:
+  mu: {start: 1.0, end: 1.0}
+  smoothness: 0.1
+design: {containment: soc, directions: refine, refine_iterations: 3, nodes: 6}
+simulation: {duration: 12.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
+validity: {tolerance: 1.0, speeds: [0.0, 4.0], samples: 8}
+fleet:
+  circle: {center: [0.0, 0.0, 20.0], radius: 12.0, count: 2, phase_deg: 0.0}
+  cruise_speed: 4.0
+  sigma: {position: 0.1, velocity: 0.05, attitude: 0.01, rate: 0.01}
+  goal_tolerance: 1.5
+  cooperation: {enabled: true, allowance: 0.5, link_timeout: 1.0}
+link: {rate: 10.0, latency: 0.1, loss: 0.0, position_noise: 0.1, velocity_noise: 0.05, accel_sigma: 2.0}
