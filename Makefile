@@ -23,12 +23,13 @@ export MPLBACKEND
 # Children (pip builds, colcon, the tests) must not inherit make's job server or flags.
 unexport MAKEFLAGS MFLAGS MAKELEVEL
 
-.PHONY: help venv test demo bench campaign clean distclean
+.PHONY: help venv test demo fleet-demo bench campaign clean distclean
 
 help:
 	@echo 'make venv       create/refresh $(VENV) (tools/bootstrap.sh)'
 	@echo 'make test       run the test suite'
 	@echo 'make demo       run the head-on demo into out/demo'
+	@echo 'make fleet-demo fly $(FLEET) over DDS into out/fleet-demo (FLEET_ARGS=...: docs/fleet.md)'
 	@echo 'make bench      run every bench/*.py'
 	@echo 'make campaign   run the encounter campaign into out/campaign (CAMPAIGN_ARGS=...: docs/campaign.md)'
 	@echo 'make clean      remove build, install, log, out and caches (keeps $(VENV))'
@@ -45,6 +46,13 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/reach-ca demo $(SCENARIO) --out out/demo
+
+# The fleet over DDS: sim + one avoider and one mpc process per vehicle (docs/fleet.md), e.g.
+# FLEET=config/fleets/swap_8.yaml FLEET_ARGS='--real-time-factor 0.2 --runs 3'.
+FLEET ?= config/fleets/swap_4.yaml
+FLEET_ARGS ?=
+fleet-demo: $(STAMP)
+	$(VENV)/bin/reach-ca fleet-demo $(FLEET) --out out/fleet-demo $(FLEET_ARGS)
 
 bench: $(STAMP)
 	@failed=(); \

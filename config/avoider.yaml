@@ -53,3 +53,4 @@ avoider:
     model_error_tolerance: 0.5      # m: the start-up model error up to this is added to the separation; beyond, exit 2
     model_error_speeds: [0.0]       # m/s along the heading, where the start-up measurement flies
     trim_resolution: 1.0            # m/s: the attitude level's trim follows the speed in these steps
+    cooperate: true                 # with scenario FLEET_FILE#VEHICLE_ID: exchange committed tubes (docs/fleet.md)

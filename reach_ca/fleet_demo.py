@@ -7,7 +7,8 @@ vehicle in its namespace (docs/fleet.md, "Over DDS").
 Starts the processes on a reserved ROS domain (localhost discovery only; the sim publishes
 /clock, every node runs on sim time), records the true positions and every plan from a node in
 this process, stops and reaps the processes, and writes the same DIR/fleet.png and
-DIR/summary.json as `reach-ca fleet`, the summary with an `over_dds` section: per avoider its
+DIR/summary.json as `reach-ca fleet` (and DIR/plans.json: every plan as the avoiders reported it
+on /diagnostics; DIR/flight.npz: the true paths), the summary with an `over_dds` section: per avoider its
 update time (median, p95), plans, plan rate (per simulated and per wall second), plan latency
 (publish time minus the estimate's stamp) and backlog (design steps it did not plan on). With
 --runs N it flies N times (seeds S, S+1, ...) into DIR/run_1, ... and writes DIR/runs.json.
@@ -93,9 +94,16 @@ def _fly_once(args, fleet, out: Path, seed: int) -> tuple[dict, bool]:
         "avoiders": stats, "kept_up": kept_up(stats, flight.dt), "exit_codes": flight.exit_codes,
     }
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    # Every plan as the avoiders reported it (stamp on the sim clock, message, diagnostics values).
+    (out / "plans.json").write_text(json.dumps(_jsonable(flight.diagnostics)) + "\n")
+    import numpy as np
+    log = flight.log
+    np.savez_compressed(out / "flight.npz", times=log.times, positions=log.positions, intruders=log.intruders,
+                        goals=log.goals, ids=np.array(log.ids))
     fig = fleet_figure(flight.log, out / "fleet.png", f"{fleet.name} over DDS (sim + {len(fleet.ids)} avoider and "
                                                       f"mpc processes)")
-    print(format_summary(summary))
+    # The core loop's summary line says one process flew every vehicle; here each has its own.
+    print(format_summary(summary).replace("(one process flies every vehicle)", "(over every avoider process)"))
     print(format_dds(summary["over_dds"]))
     print(f"wrote {fig}, {out / 'summary.json'}")
     ok = summary["losses_of_separation"] == 0 and summary["all_arrived"]

@@ -150,6 +150,8 @@ class FleetMember:
             "commitments received": stats.get("commitments_received", 0),
             "peers live": ", ".join(sorted(self.core.live(now))),
             "braking": self.braking,
+            "goal distance m": ("" if self.core.ego is None else
+                                float(np.linalg.norm(np.asarray(self.scenario.goal) - self.core.ego.state[:3]))),
             "odometry off grid": stats.get("odometry_off_grid", 0),
             "rejected commitments": sum(rejected.values()),
         }
