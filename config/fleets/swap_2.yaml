@@ -17,7 +17,7 @@ weights:
   mu: {start: 1.0, end: 1.0}
   smoothness: 0.1
 design: {containment: soc, directions: refine, refine_iterations: 3, nodes: 6}
-simulation: {duration: 12.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
+simulation: {duration: 10.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
 validity: {tolerance: 1.0, speeds: [0.0, 4.0], samples: 8}
 fleet:
   circle: {center: [0.0, 0.0, 20.0], radius: 12.0, count: 2, phase_deg: 0.0}

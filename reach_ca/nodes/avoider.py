@@ -12,6 +12,9 @@ Topics (relative names, so a namespace per vehicle works):
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
   pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
+A fleet member (scenario FLEET_FILE#VEHICLE_ID, `cooperate`; reach_ca.nodes.fleet_member) also:
+  pub  commitment         std_msgs/Float64MultiArray        its committed tube, with every plan that commits one
+  sub  peers/commitments  std_msgs/Float64MultiArray        the other vehicles' (nodes.commitment_msg)
 
 Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
 (core.levels); control_set's joint_names name that level's inputs (interface.LEVEL_JOINTS). At

@@ -23,6 +23,9 @@ the world against the wall clock (it needs publish_clock unless 1). With `use_ti
 world advances only when `advance(dt)` is called (the in-process test harness does that).
 `paused: true` holds the world (nothing but /clock is published); the harness unpauses it
 when every node is up.
+
+With `fleet_file` set, the `sim` executable runs reach_ca.nodes.fleet_sim.FleetSimNode instead:
+every vehicle of the fleet in its namespace, and the link between them.
 """
 
 from __future__ import annotations

@@ -18,6 +18,8 @@ and counts the commitments on the wire. `FleetFlight.log` is the same core.fleet
 from __future__ import annotations
 
 import math
+import signal
+import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,11 +116,15 @@ class FleetFlight:
 
 
 def _plans(diags: list, start_time: float) -> list:
-    """FleetLog.plans rows (time, level, source, margin, update time s, rules) from diagnostics."""
+    """FleetLog.plans rows (time, level, source, margin, update time s, rules) from diagnostics.
+    Statuses without a tube (before the first odometry: the sim is paused until every node is
+    up) are not plans of the flight; the core loop has none of them either."""
     out = []
     for stamp, _, v in diags:
         start = _float(v.get("tube start s"))
-        t = (start if start is not None else stamp) - start_time
+        if start is None:
+            continue
+        t = start - start_time
         rules = tuple(r for r in v.get("rules", "").split(RULE_SEPARATOR) if r)
         out.append((t, v.get("level", "ERROR"), v.get("source", ""), _float(v.get("verified margin m")),
                     (_float(v.get("update time ms"), 0.0)) / 1e3, rules))
@@ -178,7 +184,10 @@ def fly_fleet_processes(fleet_file: str, *, domain_id: int, log_dir, real_time_f
                                            **TOLERANT_AVOIDER, "deadline": deadline, **(avoider_params or {})},
                         program="avoider",
                         extra_args=["-r", f"__ns:=/{vid}", "-r", f"__node:=avoider_{vid}"])
+            # The mpc commands at the estimate rate, as core.fleet's pilots do (and half the CPU
+            # of its default 20 Hz, times K vehicles on one machine).
             procs.start(f"mpc_{vid}", {"scenario": member, "use_sim_time": True, **TOLERANT_MPC,
+                                       "rate": float(fleet.members[0].scenario.simulation.rate),
                                        **(mpc_params or {})}, program="mpc",
                         extra_args=["-r", f"__ns:=/{vid}", "-r", f"__node:=mpc_{vid}"])
         try:
@@ -199,7 +208,10 @@ def fly_fleet_processes(fleet_file: str, *, domain_id: int, log_dir, real_time_f
                     raise RuntimeError(f"could not unpause the sim: {results}")
                 t_flight = time.monotonic()
                 end = start_time + duration
-                timeout = flight_timeout if flight_timeout is not None else 3.0 * duration / real_time_factor + 60.0
+                # The sim runs slower than asked when the machine cannot keep its pace: allow down
+                # to a twentieth of real time before calling the flight stuck.
+                timeout = flight_timeout if flight_timeout is not None else \
+                    max(3.0 / real_time_factor, 20.0) * duration + 60.0
                 spin_until(executor, lambda: rec.latest_truth_time >= end - 1e-9, timeout,
                            f"the flight to reach t = {duration:g} s", check=procs.check_alive)
                 flight_wall = time.monotonic() - t_flight
@@ -210,12 +222,34 @@ def fly_fleet_processes(fleet_file: str, *, domain_id: int, log_dir, real_time_f
                 flight = FleetFlight(log, diags, dict(rec.commitments), time.monotonic() - t_wall, flight_wall,
                                      float(real_time_factor), fleet.members[0].scenario.settings.dt, duration)
         finally:
-            # Nine or more Python processes tearing down at once on a busy machine need longer
-            # than the default grace; a SIGKILL here would hide a shutdown that does not work.
-            codes = procs.stop(grace=30.0, term_grace=5.0)
+            codes = _stop_vehicles_then_sim(procs)
     flight.exit_codes = codes
     flight.logs = {name: procs.log_tail(name, 60) for name in procs.procs}
     return flight
+
+
+def _stop_vehicles_then_sim(procs: NodeProcesses, grace: float = 20.0) -> dict:
+    """SIGINT to every avoider and mpc, wait, then to the sim, then NodeProcesses.stop for what
+    is left (SIGTERM, SIGKILL) and the exit codes. The vehicles' nodes go first: while the sim
+    runs, /clock and their peers are still there, so none tears down against vanished endpoints;
+    and on a busy machine a dozen Python processes need longer than the default grace."""
+    for group in ([n for n in procs.procs if n != "sim"], ["sim"]):
+        for name in group:
+            proc = procs.procs.get(name)
+            if proc is not None and proc.poll() is None:
+                try:
+                    proc.send_signal(signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace
+        for name in group:
+            proc = procs.procs.get(name)
+            if proc is not None:
+                try:
+                    proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+    return procs.stop(grace=5.0, term_grace=5.0)
 
 
 def _log(rec: FleetRecorder, fleet, start_time: float, end: float, cooperate: bool) -> FleetLog:
