@@ -18,6 +18,7 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
         ('share/' + package_name + '/config/vehicles', sorted(glob('config/vehicles/*.yaml'))),
+        ('share/' + package_name + '/config/fleets', sorted(glob('config/fleets/*.yaml'))),
     ],
     python_requires='>=3.10',
     install_requires=[
