@@ -46,12 +46,13 @@ def add_arguments(p) -> None:
                    help="the avoiders predict their peers from tracks (no commitments)")
 
 
-def kept_up(stats: dict, dt: float) -> bool:
-    """Every avoider planned at >= MIN_PLAN_RATE per simulated second and on every design step
-    (no backlog: none missed, none published later than one step after its estimate)."""
+def kept_up(stats: dict) -> bool:
+    """Every avoider planned at >= MIN_PLAN_RATE per simulated second and on every design step:
+    no backlog, i.e. no grid estimate superseded before a design was free (the last step of the
+    flight may end before its plan is out). A design longer than a step is caught up on the next
+    estimate; that shows as plan latency, reported beside this."""
     return all(s["plan_rate_hz_sim"] is not None and s["plan_rate_hz_sim"] >= MIN_PLAN_RATE
-               and s["backlog_steps_missed"] <= 1 and s["plan_latency_s_max"] is not None
-               and s["plan_latency_s_max"] < dt for s in stats.values())
+               and s["odometry_superseded"] == 0 and s["backlog_steps_missed"] <= 1 for s in stats.values())
 
 
 def format_dds(over: dict) -> str:
@@ -67,8 +68,8 @@ def format_dds(over: dict) -> str:
                      f"{s['plan_rate_hz_wall']:.1f} Hz wall); latency median {s['plan_latency_s_median']:.2f} s, "
                      f"max {s['plan_latency_s_max']:.2f} s; {s['odometry_superseded']} estimates superseded; "
                      f"{s['commitments_published']} commitments")
-    lines.append(f"kept up             {'yes' if over['kept_up'] else 'NO'} (every avoider >= {MIN_PLAN_RATE:g} Hz, "
-                 "no step missed, every plan out within one step)")
+    lines.append(f"kept up             {'yes' if over['kept_up'] else 'NO'} (every avoider >= {MIN_PLAN_RATE:g} Hz "
+                 "of sim time, no estimate superseded, no step missed)")
     return "\n".join(lines)
 
 
@@ -91,7 +92,7 @@ def _fly_once(args, fleet, out: Path, seed: int) -> tuple[dict, bool]:
         "real_time_factor": flight.real_time_factor,
         "achieved_real_time_factor": flight.duration / flight.flight_wall_time,
         "wall_time_s": flight.wall_time, "flight_wall_time_s": flight.flight_wall_time,
-        "avoiders": stats, "kept_up": kept_up(stats, flight.dt), "exit_codes": flight.exit_codes,
+        "avoiders": stats, "kept_up": kept_up(stats), "exit_codes": flight.exit_codes,
     }
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     # Every plan as the avoiders reported it (stamp on the sim clock, message, diagnostics values).
