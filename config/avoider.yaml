@@ -57,3 +57,4 @@ avoider:
     expected_publishers:            # publishers each input topic should have; else WARN; -1 = not checked
       odom: 1
       intruders: 1
+    cooperate: true                 # with scenario FLEET_FILE#VEHICLE_ID: exchange committed tubes (docs/fleet.md)

@@ -45,6 +45,7 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("params", "reach_ca.paramdoc"),    # the node parameter tables of docs/ros.md
     ("replay", "reach_ca.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)
+    ("fleet-demo", "reach_ca.fleet_demo"),  # the fleet over DDS, one process per node (make fleet-demo)
 )
 
 from .core.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402
