@@ -107,6 +107,8 @@ def _status_line(report) -> str:
                 f"intruder tube over [0, {horizon:g}] s, and its margin covers the model error")
     if report.status == "model_error":
         return f"status             MODEL ERROR (not safe): {report.status_reason}"
+    if report.after.safe:
+        return f"status             UNSAFE: {report.status_reason}"
     return (f"status             UNSAFE: the best design found comes closer than {s.separation:g} m to an "
             f"intruder tube within [0, {horizon:g}] s")
 
@@ -141,6 +143,14 @@ def format_verification(report) -> str:
         ib, ia = int(np.argmin(b.margins[:, j])), int(np.argmin(a.margins[:, j]))
         lines.append(f"  {name:<16}{_mm(b.margins[ib, j]):>14} at t = {b.times[ib]:5.2f} s"
                      f"{_mm(a.margins[ia, j]):>16} at t = {a.times[ia]:5.2f} s")
+    st = report.static
+    if st is not None:
+        lines += ["", f"Static constraints (clearance {report.scenario.statics.clearance:g} m): worst margin "
+                  f"{_mm(st.worst_margin)} at t = {st.worst_time:.2f} s on {st.worst_name}"
+                  f" ({'kept' if st.safe else 'LEFT'})"]
+        for k, name in enumerate(st.names):
+            i = int(np.argmin(st.margins[:, k]))
+            lines.append(f"  {name:<28}{_mm(st.margins[i, k]):>14} at t = {st.times[i]:5.2f} s")
     return "\n".join(lines)
 
 
@@ -221,6 +231,8 @@ def verification_dict(report) -> dict:
         "nonlinear_max_excursion_m": None if report.nonlinear is None else report.nonlinear.max_excursion,
         "status_reason": report.status_reason,
         "model_error_m": None if report.model_error is None else report.model_error.value,
+        "static_margin_m": None if report.static is None else report.static.worst_margin,
+        "static_worst": None if report.static is None else report.static.worst_name,
     }
 
 

@@ -19,7 +19,7 @@ on a finer grid still.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from .ellipsoid import Ellipsoid
 from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
-from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution
+from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution, static_rows
 from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sum_parts
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
@@ -126,6 +126,10 @@ class Design:
     (s); refine_time: direction searches (s); solutions: the number of solves. starts: the
     direction starts alternated from (1: the given or nominal ones; more when a design from the
     nominal ones fell short and the perpendicular starts were tried, see `design`).
+    static_margin (F, N, K): with static constraints (core.static), the planned margin of every
+    face and obstacle row (m, clearance subtracted; the program's view, not the verifier's), and
+    static_directions (F, N, K, 3) the rows' directions (the face normals, the obstacles' searched
+    directions); None without.
     """
 
     controls: ControlTube
@@ -140,6 +144,8 @@ class Design:
     refine_time: float
     solutions: int
     starts: int = 1
+    static_margin: np.ndarray | None = None
+    static_directions: np.ndarray | None = None
 
     @property
     def refinement_gain(self) -> float:
@@ -177,7 +183,8 @@ class ControlSetDesigner:
         self.row_ks = [np.arange(1, s.steps + 1) if f == 0 else np.arange(s.steps) for f in range(len(s.phases))]
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
         self._bound: ControlTube | None = None
-        self._programs: dict[int, ControlSetProgram] = {}
+        self._programs: dict = {}
+        self._statics = None          # the static constraints of the design under way (design frame)
 
     def _lift(self, geom, ks) -> np.ndarray:
         """(N p, N m): z (row-major) -> position offset of the ego's mean at each row time."""
@@ -190,14 +197,17 @@ class ControlSetDesigner:
                 lift[r * p:(r + 1) * p, k * m:(k + 1) * m] = self.C @ geom.partial_gain @ self.L
         return lift
 
-    def program(self, intruders: int) -> ControlSetProgram:
-        """The program for this many intruders, built on first use and kept: a change in the
-        number of tracks costs one build, every other update only new parameter values."""
-        if intruders not in self._programs:
+    def program(self, intruders: int, statics: int = 0) -> ControlSetProgram:
+        """The program for this many intruders (and `statics` static rows per constraint time,
+        core.static), built on first use and kept: a change in the number of tracks costs one
+        build, every other update only new parameter values."""
+        key = intruders if not statics else (intruders, int(statics))
+        if key not in self._programs:
             s = self.settings
-            self._programs[intruders] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty,
-                                                         s.backend)
-        return self._programs[intruders]
+            extra = [static_rows(int(statics))] if statics else ()
+            self._programs[key] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty,
+                                                    s.backend, extra_rows=extra)
+        return self._programs[key]
 
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:
@@ -229,7 +239,7 @@ class ControlSetDesigner:
     def design(self, ego_initial: Ellipsoid, intruders: list,
                directions: np.ndarray | None = None, warm: ControlTube | None = None,
                deadline: float | None = None, refine_iterations: int | None = None,
-               refine_when_short: bool = False) -> Design:
+               refine_when_short: bool = False, statics=None) -> Design:
         """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
         start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
         previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
@@ -251,8 +261,23 @@ class ControlSetDesigner:
         row; the design with the best objective is kept. Where the centres close head on the
         nominal directions point along the closing line, and the alternation from them can stall
         far from a design that exists (measured: head-on at zero offset, -1.78 m against +5.1 mm
-        verified)."""
-        self.program(len(intruders))
+        verified).
+
+        `statics`: core.static.StaticConstraints in the design frame (geofence faces, altitude
+        limits, obstacles), rows of every constraint time sharing the shortfall with the
+        separation rows (docs/math.md section 11); the obstacles' directions are searched for
+        the tube each solve starts from (the warm tube, the previous solve's, or Ubar held)."""
+        if statics is not None and statics.obstacles and self.settings.backend == "cvxpy":
+            raise InvalidInput("design: static constraints need the assembled backend ('auto' or 'clarabel')")
+        self._statics = statics if statics else None
+        try:
+            return self._design(ego_initial, intruders, directions, warm, deadline, refine_iterations,
+                                refine_when_short)
+        finally:
+            self._statics = None
+
+    def _design(self, ego_initial, intruders, directions, warm, deadline, refine_iterations, refine_when_short):
+        self.program(len(intruders), 0 if self._statics is None else self._statics.rows)
         started = time.perf_counter()
 
         def left() -> float | None:
@@ -307,8 +332,10 @@ class ControlSetDesigner:
         sol, ells, margins = run.sol, run.ells, run.margins
         f, r, j = np.unravel_index(np.argmin(margins), margins.shape)
         binding = (float(self.row_times()[f, r]), int(j))
+        static = sol.static
         return Design(self.controls_from(sol.z, sol.a), ells, margins, sol.shortfall, binding, objective_fixed,
-                      sol.objective, tuple(run.history), totals["solve"], totals["refine"], totals["solves"], starts)
+                      sol.objective, tuple(run.history), totals["solve"], totals["refine"], totals["solves"], starts,
+                      None if static is None else static[0], None if static is None else static[1])
 
     def _restart_across(self, run: "_Run", nominal, ego_initial, intruders, intr_sets, rounds: int, left,
                         totals: dict) -> tuple["_Run", int]:
@@ -386,10 +413,56 @@ class ControlSetDesigner:
         b = near - s.separation - s.buffer - const
         if time_limit is not None and time_limit <= 0:
             raise SolverFailure("deadline passed before the solve started")
-        sol = self.program(len(intruders)).solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
+        statics = self._statics
+        program = self.program(len(intruders), 0 if statics is None else statics.rows)
+        static = None if statics is None else self._write_static(program, ego_initial, statics, warm)
+        sol = program.solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
         q, a = self.ubar.center + sol.z @ self.L.T, np.sqrt(np.clip(sol.a, 0, 1) ** 2)
         margins = near - s.separation - np.stack([e.evaluate_at(q, a) for e in egos])
+        if static is not None:
+            affs, limits, dirs = static
+            planned = limits - np.stack([e.evaluate_at(q, a) for e in affs])              # (F, N, K)
+            sol = replace(sol, static=(planned, dirs))
         return sol, margins
+
+    def _write_static(self, program: ControlSetProgram, ego_initial: Ellipsoid, statics, warm):
+        """Write the static rows (core.program.static_rows) for this solve: per constraint time
+        the face normals and, for each obstacle, the direction of largest margin for the tube
+        the solve starts from (`warm` (z, a), else Ubar held). Returns the supports (per
+        phase), the limits (F, N, K) the supports must stay below (clearance subtracted, no
+        buffer) and the directions (F, N, K, 3)."""
+        s = self.settings
+        tube = self.bound_tube() if warm is None else self.controls_from(*warm)
+        affs, limits, dirs = [], [], []
+        for g, ks in zip(self.geometries, self.row_ks):
+            d = np.broadcast_to(statics.normals, (len(ks), statics.faces, 3))
+            lim = np.broadcast_to(statics.offsets, (len(ks), statics.faces))
+            if statics.obstacles:
+                od = self._obstacle_directions(g, ks, ego_initial, tube, statics.obstacles)      # (N, O, 3)
+                near = -np.stack([o.support(-od[:, j]) for j, o in enumerate(statics.obstacles)], axis=1)
+                d, lim = np.concatenate([d, od], axis=1), np.concatenate([lim, near], axis=1)
+            affs.append(affine_support(g, ego_initial, self.ubar.shape, d @ self.C, ks))
+            limits.append(lim - statics.clearance)
+            dirs.append(d)
+        limits, dirs = np.stack(limits), np.stack(dirs)
+        const = np.stack([e.const + np.einsum("tpim,m->tp", e.mean, self.ubar.center) for e in affs])
+        tri_r, tri_i = np.tril_indices(s.steps)
+        spread = np.stack([e.spread for e in affs])                                     # (F, N, K, N)
+        program.write("static_ell", dirs.transpose(0, 2, 1, 3).ravel())                 # (f, k, r, p)
+        program.write("static_spread", spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel())
+        program.write("static_b", (limits - s.buffer - const).transpose(0, 2, 1).ravel())
+        return affs, limits, dirs
+
+    def _obstacle_directions(self, geom, ks, ego_initial: Ellipsoid, controls: ControlTube, obstacles) -> np.ndarray:
+        """(T, O, 3): per time of `ks` and obstacle, the direction of largest margin between the
+        ego's position set under `controls` and the obstacle, searched from the direction to the
+        obstacle's point nearest the ego's centre."""
+        parts = grid_sum_parts(geom, ego_initial, controls, self.C, ks)
+        batch = SetBatch.ego_minus_intruders(parts, [o.stacked_sets(geom.phase, ks) for o in obstacles])
+        centre = parts[0]
+        toward = np.concatenate([unit_rows(o.nearest(centre) - centre) for o in obstacles])   # (O T, 3)
+        best, _ = maximise_margin_batch(batch, toward[None])
+        return best.reshape(len(obstacles), len(ks), 3).transpose(1, 0, 2)
 
     def _intruder_sets(self, intruders: list) -> list:
         return [[t.stacked_sets(g.phase, ks) for t in intruders] for g, ks in zip(self.geometries, self.row_ks)]

@@ -3,7 +3,8 @@
 Validity is part of the verdict (core.validity): the model error under the full bound is measured
 first; beyond the scenario's tolerance nothing is called safe; within it the separation of the
 design is inflated by it; and the designed tube's own nonlinear excursion must be covered by its
-verified margin.
+verified margin. The scenario's static constraints (geofence, altitude limits, obstacles) are
+rows of the same program and checked by the same independent verification (core.static).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from .levels import input_units
 from .nonlinear_check import NonlinearCheck, check_nonlinear
 from .reach import ReachTube
 from .scenario import Scenario
+from .static import StaticReport, verify_static
 from .validity import ModelError, measure_model_error
 from .verify import SeparationReport, verify_separation
 
@@ -39,7 +41,9 @@ class DesignReport:
     the verifier's worst margin (m) against the plain separation. margin_before: the same with
     Ubar held (the encounter undesigned). model_error: the full-bound measurement; the design
     used separation + model_error.value when it was within tolerance (design_separation).
-    q (N, m) nominal controls in the level's units, alpha (N,). timings (s).
+    q (N, m) nominal controls in the level's units, alpha (N,). timings (s). static: the
+    independent check of the designed tube against the static constraints (None without any;
+    a face or obstacle it finds violated makes the status 'unsafe' like an intruder).
     """
 
     scenario: Scenario
@@ -53,10 +57,11 @@ class DesignReport:
     timings: dict
     model_error: ModelError | None = None
     design_separation: float | None = None
+    static: StaticReport | None = None
 
     @property
     def status(self) -> str:
-        if not self.after.safe:
+        if not self.after.safe or (self.static is not None and not self.static.safe):
             return "unsafe"
         if self.model_error is not None and not self.model_error.within_tolerance:
             return "model_error"
@@ -68,7 +73,11 @@ class DesignReport:
         """One line: why the status is what it is."""
         sep = self.scenario.settings.separation
         if self.status == "unsafe":
-            return f"the best design comes closer than {sep:g} m to an intruder tube"
+            parts = [] if self.after.safe else [f"the best design comes closer than {sep:g} m to an intruder tube"]
+            if self.static is not None and not self.static.safe:
+                parts.append(f"the best design leaves a static constraint: {self.static.worst_name} by "
+                             f"{-self.static.worst_margin:.3f} m at t = {self.static.worst_time:.2f} s")
+            return "; ".join(parts)
         exc = 0.0 if self.nonlinear is None else self.nonlinear.max_excursion
         if self.model_error is not None and not self.model_error.within_tolerance:
             return f"{self.model_error.describe()}: the linear model does not hold for this bound"
@@ -126,6 +135,9 @@ class DesignReport:
             "direction_starts": d.starts,
             "nonlinear_max_excursion_m": None if self.nonlinear is None else self.nonlinear.max_excursion,
             "timings_s": dict(self.timings),
+            "static_margin_m": None if self.static is None else self.static.worst_margin,
+            "static_worst": None if self.static is None else self.static.worst_name,
+            "static_worst_time_s": None if self.static is None else self.static.worst_time,
         }
 
 
@@ -172,13 +184,15 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
     t_pred = time.perf_counter()
     designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
     t_build = time.perf_counter()
-    result = designer.design(scenario.ego_initial, intruders)
+    statics = scenario.design_statics
+    result = designer.design(scenario.ego_initial, intruders, statics=statics)
     t_design = time.perf_counter()
     sep = scenario.settings.separation
     ego = ReachTube(scenario.model, scenario.ego_initial, result.controls, scenario.settings.nodes)
     bound = ReachTube(scenario.model, scenario.ego_initial, designer.bound_tube(), scenario.settings.nodes)
     after = verify_separation(ego, intruders, sep, samples_per_step)
     t_verify = time.perf_counter()
+    static = verify_static(ego, statics, samples_per_step)
     before = verify_separation(bound, intruders, sep, samples_per_step)
     nl = check_nonlinear(scenario.vehicle, ego, nonlinear_samples) if nonlinear_samples > 0 else None
     t_nl = time.perf_counter()
@@ -194,4 +208,4 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
         "total": t_nl - t0,
     }
     return DesignReport(scenario, result, ego, bound, tuple(intruders), before, after, nl, timings, error,
-                        settings.separation)
+                        settings.separation, static)

@@ -54,7 +54,7 @@ import scipy.sparse as sp
 from .errors import InvalidInput, SolverFailure
 
 __all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS", "Layout", "RowBlock",
-           "assemble"]
+           "assemble", "static_rows"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
@@ -77,6 +77,7 @@ class ProgramSolution:
     objective: float
     status: str
     solve_time: float
+    static: tuple | None = None     # filled by the designer: (planned margins, directions) of static rows
 
 
 class ControlSetProgram:
@@ -275,6 +276,34 @@ def separation_rows(lay: Layout) -> RowBlock:
     return e.block("nonneg", (lay.slack.size,),
                    entries={"ell": (ell_rows.ravel(), ell_cols.ravel()), "spread": (c_rows.ravel(), c_cols.ravel())},
                    slots={"b": np.arange(lay.slack.size)})
+
+
+def static_rows(count: int):
+    """The family of `count` static rows per constraint time (core.static: geofence faces,
+    altitude limits, obstacles), a function Layout -> RowBlock for `extra_rows`:
+
+        ell_frk' y_fr + sum_{i<=r} c_frki a_i - t <= b_frk      (nonnegative cone)
+
+    row f N K + k N + r. They share the worst shortfall t with the separation rows, so a static
+    constraint that cannot be met shows as shortfall like an intruder's. Parametric: 'static_ell'
+    (values in (f, k, r, p) order), 'static_spread' ((f, k, tri) order, tri as Layout.tri) and
+    the right-hand sides 'static_b' ((f, k, r) order)."""
+
+    def build(lay: Layout) -> RowBlock:
+        tri_r, tri_i = lay.tri
+        n = lay.phases * count * lay.steps
+        rows = np.arange(n).reshape(lay.phases, count, lay.steps)          # (F, K, N)
+        ell_rows = np.repeat(rows, lay.p, axis=-1)
+        ell_cols = np.broadcast_to(lay.y.reshape(lay.phases, 1, -1), ell_rows.shape)
+        c_rows = rows[:, :, tri_r]
+        c_cols = np.broadcast_to(lay.a[tri_i], c_rows.shape)
+        e = _Entries().put(np.arange(n), np.full(n, lay.t), -1.0)
+        return e.block("nonneg", (n,),
+                       entries={"static_ell": (ell_rows.ravel(), ell_cols.ravel()),
+                                "static_spread": (c_rows.ravel(), c_cols.ravel())},
+                       slots={"static_b": np.arange(n)})
+
+    return build
 
 
 def shortfall_rows(lay: Layout) -> RowBlock:

@@ -19,6 +19,7 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
            constraint_phases, penalty}
   simulation: {duration, rate, position_noise, velocity_noise, seed, wind}   (sim node and closed loop)
   validity: {tolerance, speeds, samples, wind, inflate, sigmas}   the model-error guard (core.validity)
+  static: {geofence, altitude, obstacles, clearance}   static constraints, world frame (core.static)
   campaign: {...}                the encounter distribution when this file is a campaign's base
                                  (reach_ca.campaign.sampling.distribution_of; ignored here)
 
@@ -42,6 +43,7 @@ from .intruder import PredictionSettings, confidence_scale
 from .levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track,
                      trim_attitude)
 from .models import LinearModel, Vehicle
+from .static import NO_STATICS, StaticConstraints, statics_from_dict
 from .tracks import PREDICTION_MODELS, EgoEstimate, Track
 from .validity import Validity
 
@@ -72,7 +74,8 @@ class Scenario:
     `control_bound` are at the trim of the ego's initial velocity, and `design_tracks` are the
     tracks rotated into H. bound_center, bound_semi_axes: the control_bound as written (level
     units). validity: the model-error guard. cruise_speed (m/s): the speed the downstream MPC
-    flies toward the goal (0: straight regulation to the goal, the paper's setting).
+    flies toward the goal (0: straight regulation to the goal, the paper's setting). statics: the
+    geofence, altitude limits and obstacles (world frame; `design_statics` in the design frame).
     """
 
     name: str
@@ -92,6 +95,12 @@ class Scenario:
     bound_semi_axes: tuple = ()
     validity: Validity = Validity()
     cruise_speed: float = 0.0
+    statics: StaticConstraints = NO_STATICS
+
+    @property
+    def design_statics(self) -> StaticConstraints:
+        """The static constraints in the design frame."""
+        return self.statics.in_frame(self.yaw)
 
     @property
     def level(self) -> str:
@@ -169,7 +178,7 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
         raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
     known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
              "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
-             "campaign"}
+             "campaign", "static"}
     unknown = set(data) - known
     if unknown:
         raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
@@ -256,7 +265,8 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
                     ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source,
                     estimate, tuple(center), tuple(semi), validity,
-                    as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True))
+                    as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True),
+                    statics_from_dict(data.get("static"), "static"))
 
 
 def _read_yaml(path: Path) -> dict:
