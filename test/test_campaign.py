@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.stats import binomtest, norm
 
 from reach_ca import campaign as cm
+from reach_ca.core.alerts import ALERT_LEVELS
 from reach_ca.core.closed_loop import FlightSettings, fly
 
 R = cm.RANGES
@@ -200,11 +201,20 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
         # The start-range rule holds against the path the ego really flew.
         assert min(float(x) for x in r["start_distances"].split(";")) >= R["start_range_separations"]
     assert js["nominal_violations"]["count"] == sum(r["nominal_violation"] for r in rows)
+    for r in rows:
+        # The alert columns: a loss time exactly when separation was lost, leads only with a loss.
+        assert (r["loss_time"] != "") == bool(r["mitigated_violation"])
+        assert r["max_alert"] in ALERT_LEVELS
+        for lv in ALERT_LEVELS[1:]:
+            assert r[f"{lv}_lead_s"] == "" or (r["loss_time"] != "" and 0 <= r[f"{lv}_lead_s"] <= r["loss_time"])
+        assert r["warning_raises"] <= r["corrective_raises"] <= r["preventive_raises"]
+        assert (r["preventive_raises"] > 0) == (r["max_alert"] != "none")
+    assert js["alerts"]["encounters"] == 4 and "nuisance" in cm.format_summary(summary)
     assert (tmp_path / "summary.png").stat().st_size > 10_000
     assert "timing" in cm.format_summary(summary)
     # The summary rebuilt from the CSV alone (an interrupted run) gives the same counts.
     again = cm.resummarise(tmp_path / "encounters.csv", tmp_path / "again", s, 1)
-    for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance"):
+    for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance", "alerts"):
         assert again[key] == js[key]
     # An extension of the same seed (--first) merges with it into the same prefix.
     rows2, _ = cm.campaign(1, 11, 0, tmp_path / "ext", s, progress=False, first=4)

@@ -1,5 +1,6 @@
 """One encounter flown twice on the core's closed loop, nominal and mitigated, and measured:
-closest approach over the piecewise-linear path, plans classified, one CSV row."""
+closest approach over the piecewise-linear path, plans classified, the graded alerts (how far
+ahead of a loss of separation each level was shown, how often each was raised), one CSV row."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..core.alerts import ALERT_LEVELS
 from ..core.nonlinear_check import MAX_PHYSICS_DT
 from .sampling import (
     EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
@@ -18,15 +20,21 @@ from .sampling import (
 from .settings import CampaignSettings
 
 
-def segment_min_distance(rel: np.ndarray) -> tuple[float, int]:
-    """Minimum of |r(t)| over the piecewise-linear path through rel (T, 3) and the index of the
-    sample that starts the segment where it is reached."""
+def segment_distances(rel: np.ndarray) -> np.ndarray:
+    """Per segment of the piecewise-linear path through rel (T, 3), the minimum of |r(t)| on it
+    (T - 1,)."""
     a, b = rel[:-1], rel[1:]
     d = b - a
     dd = np.einsum("ij,ij->i", d, d)
     s = np.clip(-np.einsum("ij,ij->i", a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
     s = np.where(dd > 0, s, 0.0)
-    dist = np.linalg.norm(a + s[:, None] * d, axis=1)
+    return np.linalg.norm(a + s[:, None] * d, axis=1)
+
+
+def segment_min_distance(rel: np.ndarray) -> tuple[float, int]:
+    """Minimum of |r(t)| over the piecewise-linear path through rel (T, 3) and the index of the
+    sample that starts the segment where it is reached."""
+    dist = segment_distances(rel)
     if dist.size == 0:
         return float(np.linalg.norm(rel[0])), 0
     k = int(np.argmin(dist))
@@ -145,7 +153,7 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         p = inner(now)
         plans.append({"t": now, "level": p.level, "source": p.source, "margin": p.verified_margin,
                       "solve": p.design.solve_time if p.design else 0.0, "update": p.update_time,
-                      "message": p.message})
+                      "message": p.message, "alerts": p.alerts})
         return p
 
     avoider.plan = plan
@@ -194,9 +202,57 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         "first_unsafe_message": in_advance[0]["message"] if in_advance else "",
         "worst_message": _worst_message(plans),
     })
+    out.update(alert_columns(plans, times, ego, intr, ids, sep))
     if keep_logs:
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "mitigated": (times, ego, intr),
                        "plans": plans, "intruders": intruders, "scenario": scenario}
+    return out
+
+
+ALERT_COLUMNS = (["loss_time", "loss_intruder", "max_alert"]
+                 + [f"{lv}_lead_s" for lv in ALERT_LEVELS[1:]] + [f"{lv}_raises" for lv in ALERT_LEVELS[1:]])
+
+
+def alert_columns(plans: list, times: np.ndarray, ego: np.ndarray, intr: np.ndarray, ids: list, sep: float) -> dict:
+    """The alert columns of a mitigated flight (ALERT_COLUMNS). plans: per plan {'t', 'alerts':
+    tuple of core.alerts.Alert}; times (T,), ego (T, 3), intr (J, T, 3) the true positions.
+
+    loss_time: the start of the first segment of the piecewise-linear true paths on which the
+    distance to an intruder drops below the separation ('' when never: the same test as
+    mitigated_violation), loss_intruder its id; <level>_lead_s: how long before that time the lost
+    track's shown alert first reached at least that level ('' when it never did before the loss,
+    or there was no loss); max_alert: the highest level shown over the flight; <level>_raises:
+    how many times a track's shown level rose to at least that level (the nuisance count of an
+    encounter that never came near)."""
+    if len(times) > 1:
+        dist = np.stack([segment_distances(intr[j] - ego) for j in range(intr.shape[0])])    # (J, T - 1)
+    else:
+        dist = np.linalg.norm(intr - ego[None], axis=2)
+    lost = np.flatnonzero(dist.min(axis=0) < sep)
+    out = {"loss_time": "", "loss_intruder": ""}
+    t_loss = lost_id = None
+    if lost.size:
+        t_loss = float(times[lost[0]])
+        lost_id = ids[int(np.argmin(dist[:, lost[0]]))]
+        out.update(loss_time=t_loss, loss_intruder=lost_id)
+    first = {}
+    raises = dict.fromkeys(ALERT_LEVELS[1:], 0)
+    shown: dict = {}
+    top = 0
+    for p in plans:
+        for a in p.get("alerts", ()):
+            rank, before = a.rank, shown.get(a.track_id, 0)
+            top = max(top, rank)
+            for r in range(before + 1, rank + 1):
+                raises[ALERT_LEVELS[r]] += 1
+            shown[a.track_id] = rank
+            if a.track_id == lost_id and p["t"] <= t_loss:
+                for r in range(1, rank + 1):
+                    first.setdefault(ALERT_LEVELS[r], p["t"])
+    out["max_alert"] = ALERT_LEVELS[top]
+    for lv in ALERT_LEVELS[1:]:
+        out[f"{lv}_lead_s"] = t_loss - first[lv] if lv in first else ""
+        out[f"{lv}_raises"] = raises[lv]
     return out
 
 

@@ -109,6 +109,52 @@ def _realised(rows: list[dict]) -> dict:
             "crossing_angle_quantiles": np.quantile(cross, q).tolist() if cross else None}
 
 
+NEAR_FACTOR = 2.0   # an encounter "comes near" when its nominal closest approach is below this many separations
+WARNING_LEAD = 1.0  # s: the target lead of a warning before a loss of separation
+ALERTED = ("preventive", "corrective", "warning")
+
+
+def _num(value):
+    return None if value in ("", None) else float(value)
+
+
+def alert_summary(rows: list[dict]) -> dict:
+    """How far ahead of each loss of separation each alert level came, and the nuisance alerts.
+
+    losses: the encounters whose mitigated flight lost separation, with the lead (s) of each
+    level (None: that level was never shown for the lost track before the loss); warned_ahead:
+    those whose warning came at least WARNING_LEAD s ahead, not_warned_ahead: the others, listed.
+    lead_s: per level, the quantiles of the leads over the losses that had one. nuisance: in
+    the encounters that never came near (nominal closest approach at least NEAR_FACTOR
+    separations), the alerts raised per level, and the encounters with any."""
+    rows = [r for r in rows if "max_alert" in r and r.get("max_alert", "") != ""]
+    losses = [r for r in rows if r.get("loss_time", "") != ""]
+    detail = [{"index": r["index"], "seed": r["seed"], "loss_time": _num(r["loss_time"]),
+               "loss_intruder": r["loss_intruder"], "max_alert": r["max_alert"],
+               **{f"{lv}_lead_s": _num(r[f"{lv}_lead_s"]) for lv in ALERTED}} for r in losses]
+    ahead = [d for d in detail if d["warning_lead_s"] is not None and d["warning_lead_s"] >= WARNING_LEAD - 1e-9]
+    lead = {}
+    for lv in ALERTED:
+        vals = [d[f"{lv}_lead_s"] for d in detail if d[f"{lv}_lead_s"] is not None]
+        lead[lv] = {"losses_with_it": len(vals),
+                    "min": min(vals) if vals else None, "median": float(np.median(vals)) if vals else None,
+                    "max": max(vals) if vals else None}
+    far = [r for r in rows if float(r["nominal_min_distance"]) >= NEAR_FACTOR * float(r["separation"])]
+    nuisance = {lv: sum(int(r[f"{lv}_raises"]) for r in far) for lv in ALERTED}
+    return {
+        "encounters": len(rows),
+        "losses": len(losses),
+        "warned_ahead": len(ahead), "warning_lead_target_s": WARNING_LEAD,
+        "not_warned_ahead": [d for d in detail if d not in ahead][:50],
+        "loss_details": detail[:50],
+        "lead_s": lead,
+        "never_near": {"encounters": len(far), "near_factor": NEAR_FACTOR,
+                       "alerts_raised": nuisance,
+                       "encounters_with_alert": {lv: sum(int(r[f"{lv}_raises"]) > 0 for r in far) for lv in ALERTED}},
+        "max_alert": {lv: sum(r["max_alert"] == lv for r in rows) for lv in ("none",) + ALERTED},
+    }
+
+
 def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
               args: dict | None = None, timed_rows: int | None = None) -> dict:
     """The summary.json content (see README.md, "The encounter campaign"). wall: s of wall time
@@ -165,6 +211,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                                "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
                                "first_unsafe_message", "worst_message")}
             for r in ok if int(r["mitigated_violation"])][:50],
+        "alerts": alert_summary(ok),
         "by_kind": by_kind, "by_intruder_count": by_j,
         "realised": _realised(ok),
         "targets": {

@@ -50,7 +50,8 @@ class FlightLog:
     """times (T,) s; ego (T, 3) and intruders (J, T, 3) true positions (m); distance (J, T) m.
     plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
     the inputs flown at the vehicle's input level; tubes: (start, ControlTube, Plan) per published
-    plan. model_error: what the avoider measured and added to its separation (None: not measured)."""
+    plan. model_error: what the avoider measured and added to its separation (None: not measured).
+    alerts: (time, tuple of core.alerts.Alert) per plan, the graded alerts shown per track."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -61,6 +62,7 @@ class FlightLog:
     tubes: list
     intruder_ids: tuple
     model_error: ModelError | None = None
+    alerts: list = field(default_factory=list)
 
     @property
     def min_distance(self) -> float:
@@ -78,15 +80,19 @@ class FlightLog:
 def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrides) -> RecedingHorizonAvoider:
     """The scenario's avoider. With `measure_model` (default: every level but the paper's
     torque reproduction) the model error is measured first and the separation inflated by it;
-    ModelInvalid when it is beyond the scenario's tolerance."""
+    ModelInvalid when it is beyond the scenario's tolerance. The scenario's static constraints
+    (geofence, altitude limits, obstacles) become the avoider's."""
     design = scenario.settings
     if measure_model if measure_model is not None else scenario.level != "torque":
         design = inflated(design, model_error_of(scenario), scenario.validity)
     settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
     if scenario.level == "torque" and scenario.yaw == 0.0:
-        return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
-    return RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
-                                              settings, scenario.trim_velocity)
+        avoider = RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+    else:
+        avoider = RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center,
+                                                     scenario.bound_semi_axes, settings, scenario.trim_velocity)
+    avoider.statics = scenario.statics
+    return avoider
 
 
 def level_controller(scenario: Scenario, settings: MPCSettings = MPCSettings()) -> ControlSetMPC:
@@ -133,7 +139,7 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     u = np.zeros(scenario.model.m)
     estimate, next_mpc = None, 0
     in_flight: list = []                       # (tick due, Track) for delayed tracks
-    times, ego, intr, cmds, plans, tubes = [], [], [], [], [], []
+    times, ego, intr, cmds, plans, tubes, alerts = [], [], [], [], [], [], []
     for i in range(int(round(duration / dt)) + 1):
         t = i * dt
         if on_step is not None:
@@ -156,6 +162,7 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
                 plan: Plan = avoider.plan(t)
                 plans.append((t, plan.level, plan.source, plan.verified_margin,
                               plan.design.solve_time if plan.design else 0.0))
+                alerts.append((t, plan.alerts))
                 if plan.tube is not None:
                     tube, start_tick = plan.tube, int(round(plan.start / dt))
                     tubes.append((plan.start, tube, plan))
@@ -180,4 +187,4 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     if settings.avoid and scenario.level != "torque":
         model_error = model_error_of(scenario)
     return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders),
-                     model_error)
+                     model_error, alerts)

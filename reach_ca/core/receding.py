@@ -19,6 +19,12 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
    the verifier's margin against every intruder; an unsafe design is returned flagged (ERROR),
    with its worst margin, the intruder and time that bind.
 
+Static constraints (core.static, `statics`, world frame) are rows of every design and part of
+every tube check, like the intruders; with no intruder in range the full bound is checked against
+them. Every plan carries graded alerts per track (core.alerts): the full-bound tube checked
+against the tracks' tubes and the designed tube's check give the raw levels, hysteresis and
+persistence (AvoiderSettings.alerts) the ones shown.
+
 The fallback is hover-hold: nominal hover inputs (dF = 0, zero torque) with the smallest set
 (alpha = 0), i.e. the downstream controller is told to fly exactly hover thrust, level. At the
 attitude level that is hover thrust and a level attitude (drag brakes the vehicle), at the
@@ -40,6 +46,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .alerts import AlertFilter, AlertSettings, assess
 from .checks import as_positive
 from .control_tube import ControlTube
 from .designer import ControlSetDesigner, Design, DesignSettings
@@ -50,6 +57,7 @@ from .levels import (bias_index, control_bound, frame_yaw, heading_rotation, lev
                      trim_point)
 from .models import LinearModel, Vehicle
 from .reach import ReachTube
+from .static import NO_STATICS, StaticConstraints, StaticReport, verify_static
 from .tracks import EgoEstimate, Track
 from .verify import SeparationReport, verify_separation
 
@@ -71,7 +79,8 @@ class AvoiderSettings:
     previous design to start from (the first update uses the design settings' rounds): such an
     update starts from the directions its tube check found for the previous tube (step 5 of the
     module docstring), so the alternation of docs/math.md section 7 goes on across updates at one
-    solve and one search each; a solve that then falls short of its rows gets one round anyway."""
+    solve and one search each; a solve that then falls short of its rows gets one round anyway.
+    alerts: the graded alerts' settings (core.alerts)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
@@ -83,6 +92,7 @@ class AvoiderSettings:
     max_track_range: float = 150.0
     warm_refine_iterations: int = 0
     trim_resolution: float = 1.0
+    alerts: AlertSettings = field(default_factory=AlertSettings)
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
@@ -98,11 +108,13 @@ class AvoiderSettings:
 @dataclass(frozen=True)
 class TubeCheck:
     """What the independent check of a tube found: finite numbers, containment in Ubar (largest
-    ||z_k|| + a_k, <= 1 inside), and the verifier's report (None when there was no intruder)."""
+    ||z_k|| + a_k, <= 1 inside), the verifier's report (None when there was no intruder) and the
+    static constraints' (None when there is none)."""
 
     finite: bool
     containment: float
     separation: SeparationReport | None
+    static: StaticReport | None = None
 
     @property
     def inside_bound(self) -> bool:
@@ -111,7 +123,8 @@ class TubeCheck:
     @property
     def safe(self) -> bool:
         sep_ok = self.separation is None or self.separation.safe
-        return self.finite and self.inside_bound and sep_ok
+        static_ok = self.static is None or self.static.safe
+        return self.finite and self.inside_bound and sep_ok and static_ok
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,7 +134,8 @@ class Plan:
     LEVELS, message: one line an operator can act on. check: the independent TubeCheck.
     tracks_used: ids designed against; tracks_dropped: id -> reason. design: the Design when
     one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s).
-    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9)."""
+    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
+    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence."""
 
     start: float
     tube: ControlTube | None
@@ -137,6 +151,7 @@ class Plan:
     update_time: float = 0.0
     yaw: float = 0.0
     settings: AvoiderSettings | None = None
+    alerts: tuple = ()
 
     @property
     def verified_margin(self) -> float | None:
@@ -165,6 +180,8 @@ class RecedingHorizonAvoider:
         self.last: Plan | None = None
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
+        self.statics: StaticConstraints = NO_STATICS  # geofence, altitude limits, obstacles (world frame)
+        self.alert_filter = AlertFilter(settings.alerts)
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -223,6 +240,7 @@ class RecedingHorizonAvoider:
         t0 = time.perf_counter()
         settings = self.settings
         plan = self._plan(now, settings)
+        plan = replace(plan, alerts=self._alerts(plan, now, settings))
         plan = _with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
@@ -246,9 +264,9 @@ class RecedingHorizonAvoider:
         active = self._in_range(s, start, dropped)
         if not active:
             tube = self.designer.bound_tube()
-            check = self.check(tube, ego_initial, [], settings=s)
+            check = self.check(tube, ego_initial, [], settings=s, statics=self.statics.in_frame(psi))
             level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
-                ("ERROR", "the control bound itself failed the tube check")
+                ("ERROR", "the control bound itself failed the tube check" + _static_note(check))
             return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
                         ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi)
         try:
@@ -260,14 +278,15 @@ class RecedingHorizonAvoider:
             # refinement searches against the new tube.
             warm = None if searched else self._warm_tube(s, start)
             rounds = None if directions is None else s.warm_refine_iterations
+            statics = self.statics.in_frame(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
-                                          refine_iterations=rounds, refine_when_short=searched)
+                                          refine_iterations=rounds, refine_when_short=searched, statics=statics)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
-        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s)
+        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s, statics=statics)
         self._last_design = (start, tuple(active), design, self._row_directions(check))
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
@@ -275,6 +294,9 @@ class RecedingHorizonAvoider:
         worst = intruders[sep.worst_intruder].track_id
         if check.safe:
             level, msg = "OK", f"safe: verified margin {sep.worst_margin:+.3f} m (closest {worst} at t+{sep.worst_time:.2f} s)"
+        elif sep.safe:
+            level = "ERROR"
+            msg = f"UNSAFE: the best tube keeps every intruder clear but{_static_note(check)}"
         else:
             level = "ERROR"
             msg = (f"UNSAFE: no tube keeps {s.design.separation:.2f} m; best worst margin {sep.worst_margin:+.3f} m "
@@ -285,21 +307,39 @@ class RecedingHorizonAvoider:
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
               ego_tube: ReachTube | None = None, hints: dict | None = None,
-              settings: AvoiderSettings | None = None) -> TubeCheck:
+              settings: AvoiderSettings | None = None, statics: StaticConstraints | None = None) -> TubeCheck:
         """The independent check of a tube before it goes out (hints: starting directions for the
         verifier's search, e.g. the program's; they cannot make a margin larger than it is).
-        settings: the plan's snapshot (default: the current `self.settings`)."""
+        settings: the plan's snapshot (default: the current `self.settings`). statics: static
+        constraints in the design frame to check the tube against (core.static)."""
         s = self.settings if settings is None else settings
         finite = bool(np.all(np.isfinite(tube.centers)) and np.all(np.isfinite(tube.alpha)))
         if not finite:
             return TubeCheck(False, float("inf"), None)
         z = np.linalg.solve(np.linalg.cholesky(self.ubar.shape), (tube.centers - self.ubar.center).T).T
         containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a))
+        static = None
+        if statics:
+            ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+            static = verify_static(ego_tube, statics, s.verify_samples)
         if not intruders:
-            return TubeCheck(True, containment, None)
+            return TubeCheck(True, containment, None, static)
         ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
         sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints)
-        return TubeCheck(True, containment, sep)
+        return TubeCheck(True, containment, sep, static)
+
+    def _alerts(self, plan: Plan, now: float, s: AvoiderSettings) -> tuple:
+        """The graded alerts of `plan` (core.alerts): the full-bound tube from the plan's ego
+        set checked against its intruders' tubes, and the designed tube's check."""
+        self.alert_filter.settings = s.alerts
+        assessed = {}
+        if plan.intruder_tubes and plan.ego_tube is not None:
+            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes)
+            before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples)
+            after = plan.check.separation if plan.check is not None else None
+            alpha = float(plan.tube.alpha.min()) if plan.design is not None else None
+            assessed = assess([it.track_id for it in plan.intruder_tubes], before, after, alpha, s.alerts)
+        return self.alert_filter.update(now, assessed, self.tracks)
 
     # -- pieces ----------------------------------------------------------------------------
     def _drop_stale(self, s: AvoiderSettings, now: float) -> dict:
@@ -400,6 +440,14 @@ class RecedingHorizonAvoider:
 
 def _with_time(plan: Plan, seconds: float, settings: AvoiderSettings) -> Plan:
     return replace(plan, update_time=seconds, settings=settings)
+
+
+def _static_note(check: TubeCheck) -> str:
+    st = check.static
+    if st is None or st.safe:
+        return ""
+    return (f" leaves the static constraint {st.worst_name} by {-st.worst_margin:.3f} m at "
+            f"t+{st.worst_time:.2f} s")
 
 
 def _dropped_note(msg: str, dropped: dict) -> str:
