@@ -53,3 +53,8 @@ avoider:
     model_error_tolerance: 0.5      # m: the start-up model error up to this is added to the separation; beyond, exit 2
     model_error_speeds: [0.0]       # m/s along the heading, where the start-up measurement flies
     trim_resolution: 1.0            # m/s: the attitude level's trim follows the speed in these steps
+    static_file: ''                 # static constraints YAML (geofence, altitude, obstacles); '' = the scenario's (read-only)
+    alerts:                         # graded alerts per track on /diagnostics (changeable at run time)
+      corrective_fraction: 0.5      # smallest alpha_k below this: corrective instead of preventive
+      hysteresis: 1.0               # s the computed level must stay lower before the shown one drops
+      persistence: 0.0              # s a higher computed level must last before it is shown

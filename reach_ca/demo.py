@@ -153,12 +153,41 @@ def summarise(record, scenario, nominal=None) -> dict:
         "rejected_messages": {t: int(float(last.get(f"rejected {t}", 0) or 0)) for t in ("odom", "intruders")},
         "levels": levels,
         "first_message_per_level": notes,
+        "alerts": alert_summary(getattr(record, "alerts", []), record.start_time),
         "exit_codes": record.exit_codes,
     }
     if nominal is not None:
         out["nominal"] = {"closest_approach_m": nominal.min_distance, "closest_time_s": nominal.closest_time,
                           "separation_kept": bool(nominal.min_distance >= sep),
                           "how": "the same MPC inside the plain bound Ubar, no avoider (core closed loop)"}
+    return out
+
+
+def alert_series(alert_statuses, start_time: float) -> list:
+    """[(t s from the flight's start, track id, level)] from the avoider's per-track alert
+    statuses on /diagnostics (FlightRecord.alerts)."""
+    return [(d["stamp"] - start_time, d["values"].get("track id", d["name"]), d["values"].get("alert level", "none"))
+            for d in alert_statuses]
+
+
+def alert_summary(alert_statuses, start_time: float) -> dict:
+    """Per track: the highest alert level shown, when each level was first shown (s from the
+    flight's start) and the time to loss of separation the avoider gave then."""
+    from reach_ca.core.alerts import ALERT_LEVELS, level_rank
+
+    out: dict = {}
+    for d in alert_statuses:
+        v = d["values"]
+        tid, level = v.get("track id", d["name"]), v.get("alert level", "none")
+        t = d["stamp"] - start_time
+        entry = out.setdefault(tid, {"highest": "none", "first_s": {}, "time_to_loss_s": {}})
+        if level_rank(level) > level_rank(entry["highest"]):
+            entry["highest"] = level
+        if level != "none" and level not in entry["first_s"]:
+            entry["first_s"][level] = t
+            entry["time_to_loss_s"][level] = _float_or_none(v.get("time to loss of separation s"))
+    for entry in out.values():
+        entry["first_s"] = {lv: entry["first_s"][lv] for lv in ALERT_LEVELS if lv in entry["first_s"]}
     return out
 
 
@@ -211,6 +240,11 @@ def format_summary(summary: dict, out_dir: Path) -> str:
     lines.append(f"  rejected inputs    odom {rej['odom']}, intruders {rej['intruders']} (validated at the boundary)")
     for lvl, msg in s["first_message_per_level"].items():
         lines.append(f"    first {lvl}: {msg}")
+    for tid, a in sorted(s.get("alerts", {}).items()):
+        firsts = ", ".join(f"{lv} from t = {t:.2f} s" + ("" if a["time_to_loss_s"].get(lv) is None else
+                                                          f" (loss of separation in {a['time_to_loss_s'][lv]:.2f} s)")
+                           for lv, t in a["first_s"].items())
+        lines.append(f"  alerts {tid:<11} highest {a['highest']}" + (f": {firsts}" if firsts else ""))
     lines.append(f"  wrote              {out_dir / 'flight.png'}, {out_dir / 'summary.json'}")
     return "\n".join(lines)
 
@@ -275,7 +309,8 @@ def run(args) -> int:
         title += f"\nwithout the avoider the same encounter comes to {nominal.min_distance:.3f} m"
     flight_figure(record.times, record.ego, record.intruders, tubes=tubes,
                   separation=scenario.settings.separation, path=out_dir / "flight.png", title=title,
-                  intruder_ids=record.ids,
+                  intruder_ids=record.ids, statics=scenario.statics,
+                  alerts=alert_series(record.alerts, record.start_time),
                   nominal=None if nominal is None else (nominal.times, nominal.ego, nominal.distance))
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     print(format_summary(summary, out_dir))

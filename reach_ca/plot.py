@@ -11,6 +11,11 @@ the Agg canvas, so importing this module changes no global backend and leaks no 
   plot_tubes(ax, report, which)   the two tubes before/after design on a 3-D (x, y, t) or a 2-D axes
   design_figure(report, path)     one PNG: tubes before, after, top view, margin, control sets
   flight_figure(...)              flown closed-loop paths over the designed tubes, and distance
+  draw_statics(ax, statics)       the geofence (its cross-section) and static obstacles, 2-D or 3-D
+
+Static constraints (core.static) are drawn in red: the geofence's cross-section at the ego's
+height as a thick line (hatched on the outside), obstacles filled grey; the graded alerts per
+track (core.alerts) as coloured bars over time under the distance panel of a flight.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from .core.intruder import IntruderTube
 from .core.reach import ReachTube
 
 __all__ = ["EGO_COLOR", "INTRUDER_COLORS", "tube_outlines", "plot_tubes", "plot_margins",
-           "plot_controls", "design_figure", "flight_figure"]
+           "plot_controls", "design_figure", "flight_figure", "draw_statics", "ALERT_COLORS"]
 
 EGO_COLOR = "#1f77b4"
 INTRUDER_COLORS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
@@ -42,6 +47,70 @@ NONLINEAR_COLOR = "#222222"
 SAFE_COLOR, UNSAFE_COLOR = "#2ca02c", "#d62728"
 OUTLINE_SAMPLES = 96
 DPI = 120
+STATIC_COLOR = "#b2182b"
+STATIC_STYLES = ("-.", ":", (0, (5, 1, 1, 1, 1, 1)))
+ALERT_COLORS = {"none": "#f0f0f0", "preventive": "#fee08b", "corrective": "#fc8d59", "warning": "#d73027"}
+
+
+def draw_statics(ax, statics, z: float = 0.0, t_range=None) -> list:
+    """Draw `statics` (core.static.StaticConstraints, in the axes' frame) over what is already
+    on `ax`, without changing its limits: the geofence's cross-section at height z (m) as a thick
+    red line with the outside hatched, the obstacles' outlines filled grey. On a 3-D (x, y, t)
+    axes the fence and the obstacles are drawn as walls over t_range (s). Returns legend handles."""
+    if statics is None or not statics:
+        return []
+    three = _is_3d(ax)
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    zl = ax.get_zlim() if three else None
+    centre = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), z])
+    half = 0.75 * max(x1 - x0, y1 - y0) + 1.0
+    handles = []
+    ts = (t_range or zl or (0.0, 1.0)) if three else None
+    # What is drawn here must not move the view: lines with scalex/scaley off, patches as artists.
+    for name, pts in statics.outlines_xy(centre, half=half):
+        fence = name == "geofence"
+        edges = list(zip(pts[:-1], pts[1:]))
+        if fence:
+            # Only the edges on a face of the fence (the section is also clipped to a square).
+            mids = np.array([0.5 * (a + b) for a, b in edges])
+            on = np.abs(statics.offsets[None] - mids @ statics.normals.T) < 1e-6 * (1 + np.abs(statics.offsets))
+            edges = [e for e, hit in zip(edges, on.any(axis=1)) if hit]
+        if three:
+            for t in ts:
+                for a, b in (edges if fence else [(pts[i], pts[i + 1]) for i in range(len(pts) - 1)]):
+                    ax.plot([a[0], b[0]], [a[1], b[1]], [t, t], color=STATIC_COLOR, lw=2.0 if fence else 1.2)
+            walls = [[(a[0], a[1], ts[0]), (b[0], b[1], ts[0]), (b[0], b[1], ts[1]), (a[0], a[1], ts[1])]
+                     for a, b in edges]
+            ax.add_collection3d(Poly3DCollection(walls, facecolor=STATIC_COLOR if fence else "0.5",
+                                                 alpha=0.06 if fence else 0.25, edgecolor="none"))
+        elif fence:
+            for a, b in edges:
+                ax.plot([a[0], b[0]], [a[1], b[1]], color=STATIC_COLOR, lw=2.5, solid_capstyle="butt",
+                        scalex=False, scaley=False)
+            big = np.array([[centre[0] - 3 * half, centre[1] - 3 * half], [centre[0] + 3 * half, centre[1] - 3 * half],
+                            [centre[0] + 3 * half, centre[1] + 3 * half], [centre[0] - 3 * half, centre[1] + 3 * half]])
+            from matplotlib.path import Path as MPath
+            from matplotlib.patches import PathPatch
+            ring = np.vstack([big, big[:1], pts[::-1, :2]])
+            codes = ([MPath.MOVETO] + [MPath.LINETO] * 3 + [MPath.CLOSEPOLY]
+                     + [MPath.MOVETO] + [MPath.LINETO] * (len(pts) - 2) + [MPath.CLOSEPOLY])
+            ax.add_artist(PathPatch(MPath(ring, codes), facecolor="none", edgecolor=STATIC_COLOR, hatch="//",
+                                    lw=0, alpha=0.35))
+        else:
+            from matplotlib.patches import Polygon
+            ax.add_artist(Polygon(pts[:, :2], closed=True, facecolor="0.55", alpha=0.6, edgecolor=STATIC_COLOR,
+                                  lw=1.2))
+            ax.annotate(name, (pts[:, 0].mean(), pts[:, 1].mean()), ha="center", va="center", fontsize=7.5)
+    if three:
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_zlim(*zl)
+    if statics.faces:
+        handles.append(Line2D([], [], color=STATIC_COLOR, lw=2.5, label="geofence (outside hatched)"))
+    if statics.obstacles:
+        handles.append(Patch(facecolor="0.55", edgecolor=STATIC_COLOR, alpha=0.6, label="static obstacles"))
+    return handles
 
 
 def _intruder_color(j: int) -> str:
@@ -190,6 +259,10 @@ def plot_tubes(ax, report, which: str = "after", nonlinear: bool | None = None, 
     if highlight_worst:
         handles += _draw_worst(ax, report, which, ego)
     _frame(ax, report)
+    statics = report.scenario.design_statics
+    if statics:
+        handles += draw_statics(ax, statics, float((report.scenario.model.C @ report.ego_tube.initial.center)[2]),
+                                (0.0, dt * steps))
     if legend:
         ax.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
     return handles
@@ -274,6 +347,15 @@ def plot_margins(ax, report):
                 label=f"before design (Ubar held), vs {intr.track_id}")
     lo = min(after.margins.min(), before.margins.min())
     hi = max(after.margins.max(), before.margins.max())
+    st = getattr(report, "static", None)
+    if st is not None:
+        # The (at most three) static constraints that come closest: their verified margins.
+        near = [k for k in np.argsort(st.margins.min(axis=0))[:3] if st.margins[:, k].min() <= hi]
+        for n, k in enumerate(near):
+            ax.plot(st.times, st.margins[:, k], color=STATIC_COLOR, lw=1.6, ls=STATIC_STYLES[n],
+                    label=f"after design, to {st.names[k]} (min {_mm(st.margins[:, k].min())})")
+            lo = min(lo, st.margins[:, k].min())
+        hi = max(hi, min(st.margins.max(), 2 * max(hi, 1e-3)))
     pad = 0.06 * (hi - lo + 1e-9)
     ax.axhspan(lo - pad, 0.0, color=UNSAFE_COLOR, alpha=0.07, lw=0)
     ax.axhline(0.0, color="k", lw=1.2, label=f"separation {report.scenario.settings.separation:g} m (margin 0)")
@@ -386,10 +468,32 @@ def _design_title(report) -> str:
     nl_txt = "no nonlinear check" if nl is None else (
         f"nonlinear excursion outside the tube {nl.max_excursion * 1e3:.1f} mm ({nl.positions.shape[0]} flights)")
     tm = report.timings
+    st = getattr(report, "static", None)
+    st_txt = "" if st is None else (f";  static constraints {'kept' if st.safe else 'LEFT'}, worst "
+                                    f"{_mm(st.worst_margin)} to {st.worst_name}")
     return (f"{s.name}: {report.status.upper()}  -  verified margin {_mm(a.worst_margin)} at t = {a.worst_time:.2f} s "
-            f"(vs {wid});  margin before design {b.worst_margin:+.2f} m (vs {bid})\n"
+            f"(vs {wid});  margin before design {b.worst_margin:+.2f} m (vs {bid}){st_txt}\n"
             f"separation {s.settings.separation:g} m, dt {s.settings.dt:g} s, N = {s.settings.steps} steps;  "
             f"{nl_txt};  design {tm.get('design', float('nan')):.2f} s, verify {tm.get('verify', float('nan')):.2f} s")
+
+
+def _draw_alerts(ax, alerts, ids, t_end: float) -> None:
+    """One row per track: the alert level shown from each plan to the next, coloured."""
+    rows = list(ids) + sorted({a[1] for a in alerts} - set(ids))
+    by_track: dict = {}
+    for t, tid, level in sorted(alerts, key=lambda a: a[0]):
+        by_track.setdefault(tid, []).append((float(t), level))
+    for r, tid in enumerate(rows):
+        seq = by_track.get(tid, [])
+        for (t0, level), nxt in zip(seq, seq[1:] + [(t_end, None)]):
+            ax.barh(r, nxt[0] - t0, left=t0, height=0.7, color=ALERT_COLORS[level], lw=0)
+    ax.set_yticks(range(len(rows)), rows, fontsize=8)
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.invert_yaxis()
+    ax.set_xlabel("t [s]")
+    ax.set_title("Graded alert shown per track (after hysteresis and persistence)", fontsize=10)
+    ax.legend(handles=[Patch(color=c, label=lv) for lv, c in ALERT_COLORS.items()], loc="upper right",
+              ncols=4, fontsize=8, framealpha=0.85)
 
 
 def _tube_entries(tubes) -> list:
@@ -408,7 +512,7 @@ def _tube_entries(tubes) -> list:
 
 def flight_figure(times, ego_positions, intruder_positions, tubes=None, separation: float = 1.0,
                   path="flight.png", title: str | None = None, max_tubes: int = 3,
-                  intruder_ids=None, nominal=None) -> Path:
+                  intruder_ids=None, nominal=None, statics=None, alerts=None) -> Path:
     """The flown closed-loop encounter over the designed tubes, and the distance between vehicles.
 
     times (T,) s; ego_positions (T, 3) m; intruder_positions (J, T, 3) m (or (T, 3) for one);
@@ -419,7 +523,10 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     path (tubes are matched by IntruderTube.track_id; without ids, by order). Panels: (x, y, t) with the tubes, a top view, and the distance
     between the ego and each intruder over time with the separation line. nominal: optionally
     the same encounter flown without the avoider, (times (T',), ego (T', 3), distance (J, T')),
-    drawn dashed in the top view and the distance panel for contrast. Returns the path.
+    drawn dashed in the top view and the distance panel for contrast. statics: the static
+    constraints (core.static, world frame) drawn in both path panels. alerts: [(t s, track id,
+    level)] the graded alert shown per track at each plan (core.alerts), drawn as coloured bars
+    per track under the distance panel. Returns the path.
     """
     t = np.asarray(times, dtype=float)
     ego = np.asarray(ego_positions, dtype=float)
@@ -437,11 +544,13 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
     def tube_color(j: int, it) -> str:
         name = getattr(it, "track_id", None)
         return _intruder_color(ids.index(name) if intruder_ids is not None and name in ids else j)
-    fig = Figure(figsize=(14, 10), layout="constrained")
-    gs = fig.add_gridspec(2, 2, height_ratios=(1.35, 1.0))
+    alerts = list(alerts or ())
+    fig = Figure(figsize=(14, 10.8 if alerts else 10), layout="constrained")
+    gs = fig.add_gridspec(3 if alerts else 2, 2, height_ratios=(1.35, 1.0, 0.28) if alerts else (1.35, 1.0))
     ax3 = fig.add_subplot(gs[0, 0], projection="3d")
     axt = fig.add_subplot(gs[0, 1])
     axd = fig.add_subplot(gs[1, :])
+    axa = fig.add_subplot(gs[2, :], sharex=axd) if alerts else None
 
     entries = _tube_entries(tubes)
     # Tubes that start late in the flight would show only a sliver: prefer those with at least
@@ -520,9 +629,14 @@ def flight_figure(times, ego_positions, intruder_positions, tubes=None, separati
                  textcoords="offset points", fontsize=8, color=col,
                  bbox=dict(boxstyle="round,pad=0.2", fc="w", ec=col, alpha=0.9))
     axd.set_xlim(t[0], t[-1])
-    axt.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.85)
+    if statics:
+        handles += draw_statics(axt, statics, float(ego[0, 2]))
+        draw_statics(ax3, statics, float(ego[0, 2]), (t[0], t[-1]))
+    if axa is not None:
+        _draw_alerts(axa, alerts, ids, t[-1])
+    axt.legend(handles=handles, loc="best" if statics else "upper left", fontsize=7.5, framealpha=0.85)
     axd.set_ylim(0.0, max(dist.max(), separation) * 1.08)
-    axd.set_xlabel("t [s]")
+    axd.set_xlabel("" if axa is not None else "t [s]")
     axd.set_ylabel("distance between vehicles [m]")
     axd.set_title("Distance between the ego and each intruder (flown)", fontsize=10)
     axd.grid(True, lw=0.4, alpha=0.5)

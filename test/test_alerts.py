@@ -1,4 +1,4 @@
-"""Graded alerts (core.alerts, docs/math.md section 12): the raw levels from the tubes, the
+"""Graded alerts (core.alerts, docs/math.md section 13): the raw levels from the tubes, the
 hysteresis and persistence filter, the avoider's alerts on real encounters and the campaign's
 lead times and nuisance counts."""
 

@@ -37,6 +37,7 @@ class Probe(Node):
         super().__init__("probe", **kwargs)
         self.tubes = []
         self.diagnostics = []
+        self.alerts = []
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(JointTrajectory, "control_set", self.tubes.append, qos)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
@@ -45,6 +46,7 @@ class Probe(Node):
 
     def _on_diag(self, msg):
         self.diagnostics += [s for s in msg.status if s.name.startswith("avoider")]
+        self.alerts += [s for s in msg.status if s.name.startswith("alert: ")]
 
     def last_values(self) -> dict:
         return {kv.key: kv.value for kv in self.diagnostics[-1].values}
@@ -269,6 +271,37 @@ def test_markers_outline_both_tubes(inprocess_loop, scenario_path):
     assert len(markers) == 1 + 2 * (steps + 1)
     pts = np.array([[p.x, p.y, p.z] for m in markers[1:] for p in m.points])
     assert np.all(np.isfinite(pts))
+
+
+def test_fenced_encounter_alerts_per_track_and_draws_the_fence(inprocess_loop, scenario_path):
+    """The scenario's geofence is in the node's designs and checks; /diagnostics carries one
+    alert status per track next to the tube status; ~/tubes outlines the fence."""
+    from visualization_msgs.msg import MarkerArray
+
+    loop = inprocess_loop(scenario_path("geofence_head_on"))
+    probe = loop.add_node(Probe(context=loop.context))
+    got = []
+    probe.create_subscription(MarkerArray, "/avoider/tubes", got.append, 10)
+    loop.spin_until(lambda: loop.avoider.count_subscribers("/avoider/tubes") > 0, "the marker subscription")
+    for _ in range(3):
+        loop.step()
+    loop.spin_until(lambda: probe.alerts and any(len(m.markers) > 1 for m in got), "an alert status and markers")
+    plan = loop.avoider.last_plan
+    assert loop.avoider.core.statics.names[:6] == ("fence +x", "fence +y", "fence +z", "fence -x", "fence -y",
+                                                   "fence -z")
+    assert plan.check.static is not None and plan.check.static.safe and plan.check.safe
+    status = probe.alerts[-1]
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.name == "alert: intruder_1 (avoider)" and values["track id"] == "intruder_1"
+    # Held at Ubar the ego's tube meets the intruder's: at least preventive, with a time to loss.
+    assert values["alert level"] in ("preventive", "corrective")
+    assert status.level == (DiagnosticStatus.WARN if values["alert level"] == "corrective" else DiagnosticStatus.OK)
+    assert 0 < float(values["time to loss of separation s"]) <= 5.0
+    markers = [m for m in got if len(m.markers) > 1][-1].markers
+    fence = [m for m in markers if m.ns == "static/geofence"]
+    assert len(fence) == 1
+    ys = [p.y for p in fence[0].points]
+    assert max(ys) == pytest.approx(2.5)                 # the wall of the scenario file
 
 
 def test_explicit_defaults_describe_the_head_on_vehicle(scenario_path):

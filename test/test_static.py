@@ -1,4 +1,4 @@
-"""Static constraints (core.static, docs/math.md section 11): the geofence, altitude limits and
+"""Static constraints (core.static, docs/math.md section 12): the geofence, altitude limits and
 obstacles as rows of the program, checked by the independent verifier.
 
 References independent of the rows and of the verifier: flights of the linear model (matrix
@@ -205,3 +205,21 @@ def test_faces_and_altitude_parse_to_unit_normals_in_the_design_frame():
     np.testing.assert_allclose(turned.face_margins(np.array([[2.5, 0.0, 10.0]])), [[0.0, 9.0, 20.0]], atol=1e-12)
     ob = Obstacle("o", "ellipsoid", np.array([0.0, 3.0, 0.0]), shape=np.diag([1.0, 4.0, 9.0]))
     assert np.allclose(ob.rotated(np.eye(3)).center, ob.center)
+
+
+def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
+    params = pytest.importorskip("reach_ca.nodes.params", reason="rclpy is not importable")
+    values = {s.name: s.default for s in params.AVOIDER}
+    values["static_file"] = str(ROOT / "config" / "static" / "example.yaml")
+    cfg = params.avoider_config(values)
+    assert cfg.statics.names == ("fence +x", "fence +y", "fence +z", "fence -x", "fence -y", "fence -z",
+                                 "altitude floor", "altitude ceiling", "mast", "tree")
+    assert cfg.statics.clearance == 0.5
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("geofence: {box: {min: [0, 0, 0], max: [1, 1]}}\n")
+    values["static_file"] = str(bad)
+    with pytest.raises(InvalidInput, match=r"bad\.yaml\.geofence\.box\.max"):
+        params.avoider_config(values)
+    values["static_file"] = str(tmp_path / "missing.yaml")
+    with pytest.raises(InvalidInput, match="not found"):
+        params.avoider_config(values)

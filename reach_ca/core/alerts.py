@@ -1,4 +1,4 @@
-"""Graded alerts per track, from the tubes the avoider already has (docs/math.md section 12).
+"""Graded alerts per track, from the tubes the avoider already has (docs/math.md section 13).
 
 Levels, lowest first (ALERT_LEVELS), for one track at one plan:
 

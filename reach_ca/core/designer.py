@@ -265,7 +265,7 @@ class ControlSetDesigner:
 
         `statics`: core.static.StaticConstraints in the design frame (geofence faces, altitude
         limits, obstacles), rows of every constraint time sharing the shortfall with the
-        separation rows (docs/math.md section 11); the obstacles' directions are searched for
+        separation rows (docs/math.md section 12); the obstacles' directions are searched for
         the tube each solve starts from (the warm tube, the previous solve's, or Ubar held)."""
         if statics is not None and statics.obstacles and self.settings.backend == "cvxpy":
             raise InvalidInput("design: static constraints need the assembled backend ('auto' or 'clarabel')")

@@ -1,4 +1,4 @@
-"""Static constraints: a geofence, altitude limits and static obstacles (docs/math.md section 11).
+"""Static constraints: a geofence, altitude limits and static obstacles (docs/math.md section 12).
 
 All of them are constraints on the support function of the ego's position tube, so they enter
 the control-set program as rows of the same form as the separation rows (core.program,
@@ -31,8 +31,8 @@ import numpy as np
 from .checks import as_positive, as_vector
 from .errors import InvalidInput
 
-__all__ = ["Obstacle", "StaticConstraints", "statics_from_dict", "StaticReport", "verify_static", "BOX_EPS",
-           "NO_STATICS"]
+__all__ = ["Obstacle", "StaticConstraints", "statics_from_dict", "load_statics", "StaticReport", "verify_static",
+           "BOX_EPS", "NO_STATICS"]
 
 BOX_EPS = 1e-3  # m: the widening of a box's edge segments (see the module docstring)
 
@@ -146,24 +146,52 @@ class StaticConstraints:
         """g_k - n_k'p - clearance for points (T, 3): (T, K) (m, < 0: outside)."""
         return self.offsets - np.asarray(points) @ self.normals.T - self.clearance
 
-    def corners(self, lo: float = -1e4, hi: float = 1e4) -> np.ndarray | None:
-        """The polytope's vertices (V, 3) clipped to the cube [lo, hi]^3, for drawing (None when
-        there is no face). Brute force over triples of faces: the fences are small."""
+    def section(self, z: float, center_xy, half: float) -> np.ndarray | None:
+        """The fence's horizontal cross-section at height z (m), clipped to the square of
+        half-size `half` (m) about center_xy: its corners (V, 2), counter-clockwise, for drawing
+        (None without faces, (0, 2) when empty at that height, e.g. outside the altitude limits).
+        Brute force over pairs of edges: fences have few faces."""
         if not self.faces:
             return None
-        n = np.concatenate([self.normals, np.eye(3), -np.eye(3)])
-        g = np.concatenate([self.offsets, np.full(3, hi), np.full(3, -lo)])
-        out = []
+        cx, cy = (float(v) for v in np.asarray(center_xy, dtype=float)[:2])
+        n = np.concatenate([self.normals[:, :2], np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1]])])
+        g = np.concatenate([self.offsets - self.normals[:, 2] * z, [cx + half, half - cx, cy + half, half - cy]])
+        flat = np.linalg.norm(n, axis=1) < 1e-12
+        if np.any(g[flat] < 0):
+            return np.zeros((0, 2))
+        n, g = n[~flat], g[~flat]
+        pts = []
         for i in range(len(n)):
             for j in range(i + 1, len(n)):
-                for k in range(j + 1, len(n)):
-                    a = n[[i, j, k]]
-                    if abs(np.linalg.det(a)) < 1e-9:
-                        continue
-                    x = np.linalg.solve(a, g[[i, j, k]])
-                    if np.all(n @ x <= g + 1e-7):
-                        out.append(x)
-        return np.unique(np.round(np.array(out), 9), axis=0) if out else np.zeros((0, 3))
+                a = n[[i, j]]
+                if abs(np.linalg.det(a)) < 1e-12:
+                    continue
+                x = np.linalg.solve(a, g[[i, j]])
+                if np.all(n @ x <= g + 1e-7 * (1 + np.abs(g))):
+                    pts.append(x)
+        if len(pts) < 3:
+            return np.zeros((0, 2))
+        pts = np.unique(np.round(np.array(pts), 9), axis=0)
+        mid = pts.mean(axis=0)
+        return pts[np.argsort(np.arctan2(pts[:, 1] - mid[1], pts[:, 0] - mid[0]))]
+
+    def outlines_xy(self, around, half: float = 100.0, samples: int = 48) -> list:
+        """What to draw from above (world frame when the constraints are): [(name, points (k, 3))],
+        the fence's cross-section at the height of `around` (3,) clipped to `half` m about it, as
+        a closed outline, and each obstacle's horizontal outline at its centre's height."""
+        from .ellipsoid import EllipsoidSum
+
+        around = np.asarray(around, dtype=float)
+        out = []
+        sec = self.section(float(around[2]), around[:2], half)
+        if sec is not None and len(sec):
+            closed = np.vstack([sec, sec[:1]])
+            out.append(("geofence", np.column_stack([closed, np.full(len(closed), around[2])])))
+        for ob in self.obstacles:
+            q, w = ob.terms()
+            xy = EllipsoidSum(ob.center, q, w).project(np.eye(3)[:2]).outline_2d(samples)
+            out.append((ob.name, np.column_stack([xy, np.full(len(xy), ob.center[2])])))
+        return out
 
 
 NO_STATICS = StaticConstraints()
@@ -275,6 +303,28 @@ def statics_from_dict(data, where: str = "static") -> StaticConstraints:
     if not out:
         raise InvalidInput(f"{where}: expected at least one of geofence, altitude or obstacles, got {sorted(data)}")
     return out
+
+
+def load_statics(path) -> StaticConstraints:
+    """Static constraints from a YAML file (the avoider's `static_file`): either the `static`
+    mapping itself or a mapping with a `static` key (a scenario file serves as is)."""
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except FileNotFoundError as exc:
+        raise InvalidInput(f"static file not found: {path}") from exc
+    except OSError as exc:
+        raise InvalidInput(f"static file {path}: cannot read it ({exc.strerror or exc})") from exc
+    except yaml.YAMLError as exc:
+        raise InvalidInput(f"static file {path}: not valid YAML ({exc})") from exc
+    if isinstance(data, dict) and "static" in data:
+        data = data["static"]
+    if not data:
+        raise InvalidInput(f"static file {path}: expected a mapping with some of geofence, altitude, obstacles, "
+                           "clearance (or a `static` key holding one), got nothing")
+    return statics_from_dict(data, f"{path}")
 
 
 # -- the independent check -----------------------------------------------------------------------

@@ -10,8 +10,14 @@ Topics (relative names, so a namespace per vehicle works):
   sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
-  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
-  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them
+  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes,
+                                                            the geofence and the static obstacles
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them,
+                                                            and one status per track: its graded alert
+
+Static constraints (`static_file`, or the scenario's): rows of every design and part of every
+tube check (core.static); graded alerts (core.alerts): none / preventive / corrective / warning
+per track with the time to loss of separation, hysteresis and persistence as parameters.
 
 Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
 (core.levels); control_set's joint_names name that level's inputs (interface.LEVEL_JOINTS). At
@@ -85,6 +91,9 @@ from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declar
 __all__ = ["AvoiderNode", "main"]
 
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
+_ALERT_LEVEL = {"none": DiagnosticStatus.OK, "preventive": DiagnosticStatus.OK, "corrective": DiagnosticStatus.WARN,
+                "warning": DiagnosticStatus.ERROR}
+_STATIC_COLOR = (0.9, 0.1, 0.1)
 _EGO_COLOR = (0.12, 0.47, 0.71)
 _INTRUDER_COLOR = (0.84, 0.15, 0.16)
 
@@ -115,6 +124,7 @@ class AvoiderNode(Node):
         self.config = cfg = replace(cfg, settings=settings)
         # Builds the grid geometry and the one-intruder program before any message is taken.
         self.core = RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity)
+        self.core.statics = cfg.statics
         self.model = self.core.model
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
@@ -132,6 +142,7 @@ class AvoiderNode(Node):
         self.last_plan: Plan | None = None
         self.last_tube_msg: JointTrajectory | None = None
         self.last_diagnostics: DiagnosticStatus | None = None
+        self.last_alert_statuses: list = []        # one DiagnosticStatus per track (graded alerts)
         self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
         self._last_ego_stamp: float | None = None
         self._last_request = -math.inf
@@ -201,7 +212,7 @@ class AvoiderNode(Node):
     def _apply(self, cfg: AvoiderConfig) -> None:
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
         # The start-up model error stays in the separation (the design parameters are read-only).
-        cfg = replace(cfg, settings=replace(cfg.settings, design=self.core.settings.design))
+        cfg = replace(cfg, settings=replace(cfg.settings, design=self.core.settings.design), statics=self.config.statics)
         self.config = cfg
         # One reference assignment of a frozen AvoiderSettings: the planner thread may be inside
         # core.plan, which reads `settings` once at its start, so that plan finishes on the old
@@ -419,7 +430,20 @@ class AvoiderNode(Node):
         level = _LEVEL[plan.level] if published or plan.tube is None else DiagnosticStatus.ERROR
         status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame, level,
                                    plan.message, self.diagnostic_values(plan, now, published))
-        self._send_status(status, now)
+        self.last_alert_statuses = [self.alert_status(a) for a in plan.alerts]
+        self._send_status(status, now, self.last_alert_statuses)
+
+    def alert_status(self, alert) -> DiagnosticStatus:
+        """The /diagnostics status of one track's graded alert (core.alerts): OK for none and
+        preventive, WARN for corrective, ERROR for warning; published in the same message as
+        the tube status, after it."""
+        values = {"alert level": alert.level, "computed level": alert.computed,
+                  "time to loss of separation s": "" if alert.time_to_loss is None else alert.time_to_loss,
+                  "level since s": alert.since, "track id": alert.track_id}
+        # Named "alert: <track> (<node>)", not "<node>: ...", so whoever reads the node's one
+        # tube status by its name's prefix keeps reading that one.
+        return diagnostic_status(f"alert: {alert.track_id} ({self.get_name()})", self.config.body_frame,
+                                 _ALERT_LEVEL[alert.level], alert.describe(), values)
 
     def _publish_fault(self, exc: Exception) -> None:
         status = diagnostic_status(f"{self.get_name()}: control-set tube", self.config.body_frame,
@@ -427,10 +451,10 @@ class AvoiderNode(Node):
                                    {"status": "planner fault", "planner faults": self.stats["planner_faults"]})
         self._send_status(status, self.now())
 
-    def _send_status(self, status: DiagnosticStatus, now: float) -> None:
+    def _send_status(self, status: DiagnosticStatus, now: float, more=()) -> None:
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status]
+        msg.status = [status, *more]
         self.last_diagnostics = status
         self._diag_pub.publish(msg)
 
@@ -454,6 +478,12 @@ class AvoiderNode(Node):
                     pts = np.column_stack([xy, np.full(len(xy), world.center[2])])
                     fade = 1.0 - 0.7 * k / max(steps, 1)
                     outlines.append((ns, int(k), pts, (*rgb, fade)))
+        statics = self.core.statics
+        if statics:
+            # The geofence's cross-section at the ego's height and the obstacles, world frame.
+            around = self.core.ego.state[:3] if self.core.ego is not None else np.zeros(3)
+            for i, (name, pts) in enumerate(statics.outlines_xy(around, samples=samples)):
+                outlines.append((f"static/{name}", i, pts, (*_STATIC_COLOR, 1.0)))
         return outline_markers(outlines, self.config.world_frame, plan.start)
 
     # ------------------------------------------------------------------ teardown

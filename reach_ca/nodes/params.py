@@ -36,6 +36,7 @@ from typing import Callable
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 
+from reach_ca.core.alerts import AlertSettings
 from reach_ca.core.designer import DIRECTION_MODES, DesignSettings
 from reach_ca.core.ellipsoid import Ellipsoid
 from reach_ca.core.errors import InvalidInput
@@ -44,6 +45,7 @@ from reach_ca.core.mpc import MPCSettings
 from reach_ca.core.program import CONTAINMENT_FORMS
 from reach_ca.core.receding import AvoiderSettings
 from reach_ca.core.scenario import Scenario, load_scenario
+from reach_ca.core.static import NO_STATICS, StaticConstraints, load_statics
 from reach_ca.core.tracks import PREDICTION_MODELS
 
 __all__ = [
@@ -204,6 +206,15 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        "the nonlinear vehicle under the full bound", low=0.0, high=100.0, read_only=True),
     _s("trim_resolution", 1.0, "the attitude level re-linearises about the speed along the heading rounded to "
        "this step (m/s)", low=0.01, high=100.0, read_only=True),
+    _s("static_file", "", "YAML file of static constraints (geofence, altitude, obstacles, clearance; world "
+       "frame, docs/scenarios.md): rows of every design and part of every tube check. '' = the scenario's, if any",
+       read_only=True),
+    _s("alerts.corrective_fraction", 0.5, "a plan whose smallest alpha_k is below this makes the alert of a "
+       "track its full-bound tube meets corrective (instead of preventive)", low=1e-6, high=1.0),
+    _s("alerts.hysteresis", 1.0, "a track's shown alert level is lowered only after the computed one stayed "
+       "below it this long (s)", low=0.0, high=60.0),
+    _s("alerts.persistence", 0.0, "a higher computed alert level is shown once it lasted this long (s; 0: at "
+       "once)", low=0.0, high=60.0),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
@@ -475,6 +486,7 @@ class AvoiderConfig:
     bound: tuple = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
     validity: object = None
     trim_velocity: tuple = (0.0, 0.0, 0.0)
+    statics: StaticConstraints = NO_STATICS
 
     def track_class(self, track_id: str) -> tuple[str, float, float]:
         """(model, accel_sigma, beta) for a track: the scenario's for an intruder it names (so the
@@ -516,7 +528,10 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                                warm_refine_iterations=int(values["warm_refine_iterations"]),
                                verify_samples=int(values["verify_samples"]),
                                max_track_range=float(values["max_track_range"]),
-                               trim_resolution=float(values["trim_resolution"]))
+                               trim_resolution=float(values["trim_resolution"]),
+                               alerts=AlertSettings(float(values["alerts.corrective_fraction"]),
+                                                    float(values["alerts.hysteresis"]),
+                                                    float(values["alerts.persistence"])))
     if values["track_model"] not in PREDICTION_MODELS:
         raise InvalidInput(f"track_model: expected one of {PREDICTION_MODELS}, got {values['track_model']!r}")
     if int(values["min_previous_steps"]) > design.steps:
@@ -526,13 +541,15 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
     if not plan_period > 0:
         raise InvalidInput(f"plan_period: expected > 0 s, got {plan_period}")
     _validator_check(values)
+    statics = (load_statics(values["static_file"]) if values["static_file"] else
+               scenario.statics if scenario is not None else NO_STATICS)
     return AvoiderConfig(values["world_frame"], values["body_frame"], vehicle, ubar, settings,
                          validator_kwargs(values), values["track_model"], float(values["track_accel_sigma"]),
                          float(values["track_beta"]), plan_period, bool(values["markers"]),
                          int(values["marker_samples"]), values["scenario"] or "parameters", scenario,
                          {} if scenario is None else {t.track_id: (t.model, t.accel_sigma, t.beta)
                                                       for t in scenario.tracks},
-                         bound, validity, trim_velocity)
+                         bound, validity, trim_velocity, statics)
 
 
 def _validator_check(values: dict) -> None:

@@ -359,6 +359,10 @@ class Recorder(Node):
     def avoider_diagnostics(self, prefix: str = "avoider") -> list[dict]:
         return [d for d in self.diagnostics if d["name"].startswith(prefix)]
 
+    def alert_diagnostics(self) -> list[dict]:
+        """The avoider's per-track alert statuses ("alert: <track> (<node>)")."""
+        return [d for d in self.diagnostics if d["name"].startswith("alert: ")]
+
 
 @dataclass
 class FlightRecord:
@@ -381,6 +385,7 @@ class FlightRecord:
     start_time: float = 0.0
     logs: dict = field(repr=False, default_factory=dict)
     exit_codes: dict = field(default_factory=dict)
+    alerts: list = field(default_factory=list)      # the per-track alert statuses, as dicts
 
     @property
     def distance(self) -> np.ndarray:
@@ -461,6 +466,7 @@ def fly_processes(scenario: str, *, avoid: bool = True, domain_id: int, log_dir,
         finally:
             codes = procs.stop()
     record.exit_codes = codes
+    record.alerts = rec.alert_diagnostics()
     record.logs = {name: procs.log_tail(name, 200) for name in procs.procs}
     return record
 
