@@ -53,15 +53,16 @@ def pushed_flights(tube: ReachTube, normals: np.ndarray, rng, extra: int = 8) ->
     root = np.linalg.cholesky(ctl.shape)
     x0_root = np.linalg.cholesky(tube.initial.shape + 1e-18 * np.eye(n))
     plans = []
+    push = [m.B.T @ expm(m.A.T * (d + 0.5) * dt) @ c.T for d in range(steps)]     # input pushing at lag d
+    whole = [expm(m.A.T * k * dt) @ c.T for k in range(steps + 1)]
     for nrm in normals:
         for final in range(1, steps + 1):
             us = []
             for k in range(steps):
-                lag = max(final - k - 0.5, 0.0) * dt
-                w = m.B.T @ expm(m.A.T * lag) @ c.T @ nrm if k < final else rng.normal(size=m.m)
+                w = push[final - k - 1] @ nrm if k < final else rng.normal(size=m.m)
                 v = root.T @ w
                 us.append(v / max(np.linalg.norm(v), 1e-300))
-            x_dir = expm(m.A.T * final * dt) @ c.T @ nrm
+            x_dir = whole[final] @ nrm
             v0 = x0_root.T @ x_dir
             plans.append((np.array(us), v0 / max(np.linalg.norm(v0), 1e-300)))
     for _ in range(extra):
@@ -223,3 +224,36 @@ def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
     values["static_file"] = str(tmp_path / "missing.yaml")
     with pytest.raises(InvalidInput, match="not found"):
         params.avoider_config(values)
+
+
+# -- the receding-horizon avoider ----------------------------------------------------------------
+
+def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():
+    from reach_ca.core.closed_loop import FlightSettings, fly
+
+    sc = load_scenario(FENCED)
+    log = fly(sc, FlightSettings(duration=6.0))
+    assert log.min_distance >= sc.settings.separation
+    assert sc.statics.face_margins(log.ego).min() >= 0.0
+    levels = [p[1] for p in log.plans]
+    assert levels.count("OK") == len(levels), [p for p in log.plans if p[1] != "OK"][:3]
+    assert all(pl.check.static is not None and pl.check.static.safe for _, _, pl in log.tubes)
+
+
+def test_with_no_intruder_in_range_the_sets_are_designed_inside_the_fence():
+    from reach_ca.core.closed_loop import avoider_for
+
+    sc = load_scenario(FENCED)
+    tight = statics_from_dict({"geofence": {"box": {"min": [-20, -20, -10], "max": [20, 0.9, 10]}}})
+    av = avoider_for(dataclasses.replace(sc, statics=tight), deadline=5.0, max_track_range=0.5)
+    av.update_ego(sc.ego)
+    for tr in sc.design_tracks:
+        av.update_track(tr)
+    plan = av.plan(0.0)
+    assert plan.tracks_used == () and "out of range" in plan.tracks_dropped["intruder_1"]
+    # The full bound would cross the +y face by metres; the sets are designed inside it instead.
+    bound = ReachTube(sc.model, sc.ego_initial, av.designer.bound_tube(), sc.settings.nodes)
+    assert verify_static(bound, tight).worst_margin < -1.0
+    assert plan.source == "designed" and plan.level == "OK" and plan.check.static.safe, plan.message
+    flights = pushed_flights(plan.ego_tube, tight.normals, np.random.default_rng(3))
+    assert tight.face_margins(flights.reshape(-1, 3)).min() >= -1e-6

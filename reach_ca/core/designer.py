@@ -31,7 +31,8 @@ from .errors import InvalidInput, SolverFailure
 from .intruder import IntruderTube
 from .models import LinearModel
 from .program import BACKENDS, CONTAINMENT_FORMS, ControlSetProgram, ProgramSolution, static_rows
-from .reach import DEFAULT_NODES, ReachTube, affine_support, grid_centers, grid_geometry, grid_sum_parts
+from .reach import (DEFAULT_NODES, AffineSupport, ReachTube, affine_support, grid_centers, grid_geometry,
+                    grid_sum_parts)
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "as_intruder"]
 
@@ -266,15 +267,47 @@ class ControlSetDesigner:
         `statics`: core.static.StaticConstraints in the design frame (geofence faces, altitude
         limits, obstacles), rows of every constraint time sharing the shortfall with the
         separation rows (docs/math.md section 12); the obstacles' directions are searched for
-        the tube each solve starts from (the warm tube, the previous solve's, or Ubar held)."""
-        if statics is not None and statics.obstacles and self.settings.backend == "cvxpy":
-            raise InvalidInput("design: static constraints need the assembled backend ('auto' or 'clarabel')")
+        the tube each solve starts from (the warm tube, the previous solve's, or Ubar held). With
+        static constraints and no intruder, the sets are designed against the static constraints
+        alone (`binding` then names intruder -1)."""
         self._statics = statics if statics else None
         try:
+            if not intruders and self._statics is not None:
+                return self._design_static_only(ego_initial, warm, deadline)
             return self._design(ego_initial, intruders, directions, warm, deadline, refine_iterations,
                                 refine_when_short)
         finally:
             self._statics = None
+
+    def _design_static_only(self, ego_initial: Ellipsoid, warm: ControlTube | None, deadline) -> Design:
+        """No intruder, only static rows: one solve (from `warm` or Ubar held), and with
+        obstacles one more from its own tube (their directions searched again), the better kept."""
+        s = self.settings
+        if ego_initial.dim != self.model.n:
+            raise InvalidInput(f"design: ego initial set has dimension {ego_initial.dim}, expected {self.model.n}")
+        self.program(0, self._statics.rows)
+        started = time.perf_counter()
+        shape = (len(s.phases), s.steps, 0)
+        empty = np.zeros(shape + (3,))
+        warm_za = None if warm is None else self._normalised(warm)
+        sol, margins = self._solve(ego_initial, [], empty, warm_za, deadline)
+        history, solves, solve_time = [sol.objective], 1, sol.solve_time
+        if self._statics.obstacles:
+            left = None if deadline is None else deadline - (time.perf_counter() - started)
+            if left is None or left > 2 * sol.solve_time:
+                try:
+                    again, _ = self._solve(ego_initial, [], empty, (sol.z, sol.a), left)
+                    solves, solve_time = 2, solve_time + again.solve_time
+                    history.append(again.objective)
+                    if again.objective >= sol.objective - 1e-7 * max(1.0, abs(sol.objective)):
+                        sol = again
+                except SolverFailure:
+                    pass
+        planned, dirs = sol.static
+        f, r, _ = np.unravel_index(np.argmin(planned), planned.shape)
+        return Design(self.controls_from(sol.z, sol.a), empty, margins, sol.shortfall,
+                      (float(self.row_times()[f, r]), -1), history[0], sol.objective, tuple(history), solve_time,
+                      0.0, solves, 1, planned, dirs)
 
     def _design(self, ego_initial, intruders, directions, warm, deadline, refine_iterations, refine_when_short):
         self.program(len(intruders), 0 if self._statics is None else self._statics.rows)
@@ -399,6 +432,11 @@ class ControlSetDesigner:
         nearest point along them, -rho(-ell | intruder), (F, N, J) (m)."""
         egos, nears = [], []
         for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks)):
+            if not intruders:           # static rows only: no separation row
+                t, n, m = len(ks), self.settings.steps, self.model.m
+                egos.append(AffineSupport(ks, np.zeros((t, 0)), np.zeros((t, 0, n, m)), np.zeros((t, 0, n))))
+                nears.append(np.zeros((t, 0)))
+                continue
             egos.append(affine_support(g, ego_initial, self.ubar.shape, ells[f] @ self.C, ks))
             nears.append(np.stack([-support_along(t, -ells[f, :, j], g.phase, ks)
                                    for j, t in enumerate(intruders)], axis=1))

@@ -101,8 +101,9 @@ class ControlSetProgram:
         if backend == "clarabel" and containment != "soc":
             raise InvalidInput("backend 'clarabel' assembles the SOC form only; the LMI form needs backend 'cvxpy'")
         steps = lifts[0].shape[1] // m
-        if steps < 1 or intruders < 1:
-            raise InvalidInput(f"ControlSetProgram: expected steps, intruders >= 1, got {steps}, {intruders}")
+        if steps < 1 or intruders < (0 if extra_rows else 1):
+            raise InvalidInput(f"ControlSetProgram: expected steps >= 1 and intruders >= 1 (>= 0 with extra rows), "
+                               f"got {steps}, {intruders}")
         self.steps, self.m, self.intruders, self.containment = steps, int(m), int(intruders), containment
         self.phases = len(lifts)
         self.backend = "clarabel" if backend == "auto" and containment == "soc" else \
@@ -430,7 +431,7 @@ class _SocClarabel:
         asm = assemble(lay.size, blocks)
         self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
         self.q = np.zeros(lay.size)
-        self.q[lay.slack.ravel()] = penalty * 1e-3 / lay.slack.size
+        self.q[lay.slack.ravel()] = penalty * 1e-3 / max(lay.slack.size, 1)
         self.q[lay.t] = penalty
         self.P = sp.csc_matrix((lay.size, lay.size))
         self.settings = clarabel.DefaultSettings()

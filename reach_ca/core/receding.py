@@ -264,7 +264,10 @@ class RecedingHorizonAvoider:
         active = self._in_range(s, start, dropped)
         if not active:
             tube = self.designer.bound_tube()
-            check = self.check(tube, ego_initial, [], settings=s, statics=self.statics.in_frame(psi))
+            statics = self.statics.in_frame(psi)
+            check = self.check(tube, ego_initial, [], settings=s, statics=statics)
+            if statics and check.finite and check.inside_bound and not check.safe:
+                return self._static_plan(s, now, start, ego_initial, statics, dropped, psi)
             level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
                 ("ERROR", "the control bound itself failed the tube check" + _static_note(check))
             return Plan(start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
@@ -304,6 +307,29 @@ class RecedingHorizonAvoider:
                    f"on {intruders[design.binding[1]].track_id})")
         return Plan(start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active),
                     dropped, design, ego_tube, tuple(intruders), yaw=psi)
+
+    def _static_plan(self, s: AvoiderSettings, now: float, start: float, ego_initial: Ellipsoid, statics,
+                     dropped: dict, psi: float) -> Plan:
+        """No intruder in range, but the full bound leaves a static constraint: design the sets
+        against the static constraints alone, and check them."""
+        try:
+            design = self.designer.design(ego_initial, [], warm=self._warm_tube(s, start), deadline=s.deadline,
+                                          statics=statics)
+        except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return self._previous_or_fallback(s, now, start, f"static-only design failed: {exc}", dropped)
+        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        check = self.check(design.controls, ego_initial, [], ego_tube, settings=s, statics=statics)
+        self._last_design = (start, (), design, None)
+        if not (check.finite and check.inside_bound):
+            return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
+        st = check.static
+        if check.safe:
+            level, msg = "OK", (f"no intruder in range; sets designed inside the static constraints: margin "
+                                f"{st.worst_margin:+.3f} m to {st.worst_name} at t+{st.worst_time:.2f} s")
+        else:
+            level, msg = "ERROR", f"UNSAFE: no intruder in range, but the best tube{_static_note(check)}"
+        return Plan(start, design.controls, "designed", level, _dropped_note(msg, dropped), check, (), dropped,
+                    design, ego_tube, (), yaw=psi)
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
               ego_tube: ReachTube | None = None, hints: dict | None = None,
