@@ -361,7 +361,10 @@ class RecedingHorizonAvoider:
         assessed = {}
         if plan.intruder_tubes and plan.ego_tube is not None:
             bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes)
-            before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples)
+            # Whether and when the full bound loses separation is all the levels need: no overlap
+            # restarts (an overlap's depth does not matter here; a positive margin is proven).
+            before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
+                                       overlap_starts=False)
             after = plan.check.separation if plan.check is not None else None
             alpha = float(plan.tube.alpha.min()) if plan.design is not None else None
             assessed = assess([it.track_id for it in plan.intruder_tubes], before, after, alpha, s.alerts)

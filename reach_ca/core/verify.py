@@ -47,10 +47,15 @@ class SeparationReport:
 
 def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation: float,
                       samples_per_step: int = 8, tolerance: float = 1e-6,
-                      horizon_steps: int | None = None, hints: dict | None = None) -> SeparationReport:
+                      horizon_steps: int | None = None, hints: dict | None = None,
+                      overlap_starts: bool = True) -> SeparationReport:
     """Worst margin of `ego` against every intruder over [0, horizon], `samples_per_step` times
     per step (the step ends included). `hints`: {phase (s): (ks (T,), directions (T, J, 3))}
-    extra starting directions at times k dt + phase."""
+    extra starting directions at times k dt + phase. overlap_starts False skips the axis
+    restarts where the search found no direction with a positive gap: a positive margin is still
+    proven by its direction, but a negative one may be deeper (or, rarely, not negative) than
+    reported, so the report can only err towards a loss of separation; enough for the alerts'
+    full-bound check (whether and when separation is lost), not for the tube check."""
     dt = ego.controls.dt
     steps = ego.controls.steps if horizon_steps is None else int(horizon_steps)
     rows = ego.model.C
@@ -72,7 +77,7 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     batch = SetBatch.join(batches)
     starts = np.stack([np.concatenate(toward), np.concatenate(hinted)])
     ell, f = maximise_margin_batch(batch, starts if hints else starts[:1])
-    overlap = np.flatnonzero(f <= 0)
+    overlap = np.flatnonzero(f <= 0) if overlap_starts else np.zeros(0, dtype=int)
     if overlap.size:
         more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
         ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more)
