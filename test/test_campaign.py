@@ -237,6 +237,27 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
         cm.resummarise([tmp_path / "encounters.csv", tmp_path / "changed.csv"], tmp_path / "dup2", s, 1)
 
 
+def test_shadow_alerts_grade_the_nominal_flight(tmp_path):
+    """With shadow_alerts the avoider also plans on the nominal flight without flying its tubes:
+    its alert columns measure the nominal losses of separation (which most encounters have)."""
+    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8,
+                            shadow_alerts=True)
+    rows, summary = cm.campaign(2, 11, 0, tmp_path, s, progress=False)
+    for r in rows:
+        assert r["error"] == ""
+        assert (r["nominal_loss_time"] != "") == bool(r["nominal_violation"])
+        assert r["nominal_max_alert"] in ALERT_LEVELS
+        if r["nominal_violation"]:
+            # The avoider saw the conflict coming: at least preventive before the nominal loss.
+            assert r["nominal_preventive_lead_s"] != "" and r["nominal_preventive_lead_s"] > 0
+        for lv in ALERT_LEVELS[1:]:
+            lead = r[f"nominal_{lv}_lead_s"]
+            assert lead == "" or 0 <= lead <= r["nominal_loss_time"]
+    shadow = summary["alerts_nominal_shadow"]
+    assert shadow["encounters"] == 2 and shadow["losses"] == sum(r["nominal_violation"] for r in rows)
+    assert "alerts, nominal" in cm.format_summary(summary)
+
+
 def test_replay_prints_every_plan():
     import io
     s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6)

@@ -23,7 +23,7 @@ HELP = "Monte Carlo encounters, nominal vs mitigated, on the closed loop without
 # value is used). The documented defaults are these.
 _DEFAULTS = {"encounters": 100, "seed": 0, "first": 0}
 _SETTING_OPTIONS = ("rate", "refine_iterations", "verify_samples", "deadline", "cpa_min", "cpa_max", "tail",
-                    "extra", "base")
+                    "extra", "base", "shadow_alerts")
 
 
 def _nonnegative_float(text: str) -> float:
@@ -84,6 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="base scenario for everything not drawn, and with a campaign: section the distribution "
                              "(default config/scenarios/realistic_head_on.yaml; the paper's: "
                              "config/scenarios/head_on.yaml)")
+    parser.add_argument("--shadow-alerts", action="store_const", const=True, default=None,
+                        help="also run the avoider on every nominal flight without flying its tubes, and report "
+                             "how far ahead of the nominal losses of separation its alerts came (nominal_* columns; "
+                             "about half again the time per encounter)")
     parser.add_argument("--time-limit", type=float, default=0.0, metavar="SEC",
                         help="stop starting encounters after SEC s of wall time and report the finished "
                              "prefix first..k-1 (default 0: no limit)")

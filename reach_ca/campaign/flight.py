@@ -203,6 +203,19 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         "worst_message": _worst_message(plans),
     })
     out.update(alert_columns(plans, times, ego, intr, ids, sep))
+    if settings.shadow_alerts:
+        # The nominal flight again, with the avoider planning on it but not flown: the alerts an
+        # unmitigated encounter raises, against its own losses of separation.
+        t0 = time.perf_counter()
+        nominal_scenario = scenario_for(spec, intruders, base_data, base_dir, duration, settings)
+        shadow_avoider = avoider_for(nominal_scenario, verify_samples=settings.verify_samples,
+                                     deadline=settings.deadline)
+        shadow = fly(nominal_scenario, replace(fs, avoid=False, shadow=True, duration=duration),
+                     avoider=shadow_avoider)
+        shadow_plans = [{"t": t, "alerts": a} for t, a in shadow.alerts]
+        cols = alert_columns(shadow_plans, shadow.times, shadow.ego, shadow.intruders, ids, sep)
+        out.update({f"nominal_{k}": v for k, v in cols.items()})
+        out["shadow_time_s"] = time.perf_counter() - t0
     if keep_logs:
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "mitigated": (times, ego, intr),
                        "plans": plans, "intruders": intruders, "scenario": scenario}
@@ -211,6 +224,9 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
 
 ALERT_COLUMNS = (["loss_time", "loss_intruder", "max_alert"]
                  + [f"{lv}_lead_s" for lv in ALERT_LEVELS[1:]] + [f"{lv}_raises" for lv in ALERT_LEVELS[1:]])
+# The same for the nominal flight with the avoider in the shadow (CampaignSettings.shadow_alerts;
+# blank without), and its wall time.
+NOMINAL_ALERT_COLUMNS = [f"nominal_{c}" for c in ALERT_COLUMNS]
 
 
 def alert_columns(plans: list, times: np.ndarray, ego: np.ndarray, intr: np.ndarray, ids: list, sep: float) -> dict:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .flight import ALERT_COLUMNS
+from .flight import ALERT_COLUMNS, NOMINAL_ALERT_COLUMNS
 from .sampling import MAX_INTRUDERS
 from .statistics import _rate
 
@@ -24,14 +24,14 @@ CSV_COLUMNS = (
        "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance",
        "first_unsafe_time", "first_unsafe_margin", "worst_verified_margin", "fallbacks", "previous_tubes",
        "all_plans_safe"]
-    + list(ALERT_COLUMNS)
+    + list(ALERT_COLUMNS) + NOMINAL_ALERT_COLUMNS
     + ["solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s", "nominal_time_s",
-       "mitigated_time_s", "wall_time_s", "first_unsafe_message", "worst_message", "error"]
+       "mitigated_time_s", "shadow_time_s", "wall_time_s", "first_unsafe_message", "worst_message", "error"]
 )
 # The columns that measure wall time: they differ between two flights of the same encounter (the
 # rest does not; reach_ca/campaign/store.py, OUTCOME_COLUMNS).
 TIMING_COLUMNS = ("solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s",
-                  "nominal_time_s", "mitigated_time_s", "wall_time_s")
+                  "nominal_time_s", "mitigated_time_s", "shadow_time_s", "wall_time_s")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
@@ -133,9 +133,9 @@ def _jsonable(v):
     return v
 
 
-def _alert_lines(al: dict | None) -> list[str]:
+def _alert_lines(al: dict | None, label: str = "alerts") -> list[str]:
     """The alert lines of the text summary (statistics.alert_summary)."""
-    if not al:
+    if not al or not al.get("encounters"):
         return []
 
     def lead(lv):
@@ -144,8 +144,7 @@ def _alert_lines(al: dict | None) -> list[str]:
             return f"{lv} never"
         return f"{lv} {d['median']:.2f} s median, {d['min']:.2f} s min ({d['losses_with_it']})"
 
-    far = al["never_near"]
-    lines = [f"alerts              {al['losses']} losses of separation; warning >= {al['warning_lead_target_s']:g} s "
+    lines = [f"{label:<20}{al['losses']} losses of separation; warning >= {al['warning_lead_target_s']:g} s "
              f"ahead in {al['warned_ahead']}"]
     if al["losses"]:
         lines.append("  lead before loss  " + "; ".join(lead(lv) for lv in ("preventive", "corrective", "warning")))
@@ -153,12 +152,14 @@ def _alert_lines(al: dict | None) -> list[str]:
         w = "no warning" if d["warning_lead_s"] is None else f"warning {d['warning_lead_s']:.2f} s ahead"
         lines.append(f"  not warned ahead  encounter {d['index']} (seed {d['seed']}): loss at {d['loss_time']:.2f} s "
                      f"vs {d['loss_intruder']}, {w}")
-    raised = far["alerts_raised"]
-    with_any = far["encounters_with_alert"]
-    lines.append(f"  nuisance          {far['encounters']} encounters never came near (nominal closest >= "
-                 f"{far['near_factor']:g} x separation): alerts raised preventive {raised['preventive']}, corrective "
-                 f"{raised['corrective']}, warning {raised['warning']} (in {with_any['preventive']}, "
-                 f"{with_any['corrective']}, {with_any['warning']} encounters)")
+    for key, what in (("never_near", "never came near (nominal closest >= {f:g} x separation)"),
+                      ("no_nominal_loss", "kept the separation nominally")):
+        far = al[key]
+        raised, with_any = far["alerts_raised"], far["encounters_with_alert"]
+        lines.append(f"  nuisance          {far['encounters']} encounters {what.format(f=far['near_factor'])}: "
+                     f"alerts raised preventive {raised['preventive']}, corrective {raised['corrective']}, warning "
+                     f"{raised['warning']} (in {with_any['preventive']}, {with_any['corrective']}, "
+                     f"{with_any['warning']} encounters)")
     return lines
 
 
@@ -189,7 +190,7 @@ def format_summary(s: dict) -> str:
         f"other               {s['other_not_all_ok']['encounters']} (a WARN/ERROR plan, but no unsafe one before the "
         f"closest approach); "
         f"{s['other_not_all_ok']['lost_separation']} lost separation",
-    ] + _alert_lines(s.get("alerts")) + [
+    ] + _alert_lines(s.get("alerts")) + _alert_lines(s.get("alerts_nominal_shadow"), "alerts, nominal") + [
         f"timing              {t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers "
         f"(per worker {t['seconds_per_encounter_worker_mean']:.2f} s); 3000 encounters ~ "
         f"{t['projection_3000_wall_h']:.2f} h",

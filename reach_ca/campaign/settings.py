@@ -23,3 +23,4 @@ class CampaignSettings:
     clear_margin: float = 1.0       # m beyond the separation for the early end of a flight
     clear_time: float = 1.0         # s the clear condition must hold
     base: str = ""                  # base scenario path ('' = the default)
+    shadow_alerts: bool = False     # also run the avoider on the nominal flight (not flown) for its alerts

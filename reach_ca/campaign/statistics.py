@@ -118,20 +118,31 @@ def _num(value):
     return None if value in ("", None) else float(value)
 
 
-def alert_summary(rows: list[dict]) -> dict:
-    """How far ahead of each loss of separation each alert level came, and the nuisance alerts.
+def _far(rows: list[dict], factor: float, prefix: str) -> dict:
+    far = [r for r in rows if float(r["nominal_min_distance"]) >= factor * float(r["separation"])]
+    return {"encounters": len(far), "near_factor": factor,
+            "alerts_raised": {lv: sum(int(r[f"{prefix}{lv}_raises"]) for r in far) for lv in ALERTED},
+            "encounters_with_alert": {lv: sum(int(r[f"{prefix}{lv}_raises"]) > 0 for r in far) for lv in ALERTED}}
 
-    losses: the encounters whose mitigated flight lost separation, with the lead (s) of each
-    level (None: that level was never shown for the lost track before the loss); warned_ahead:
-    those whose warning came at least WARNING_LEAD s ahead, not_warned_ahead: the others, listed.
-    lead_s: per level, the quantiles of the leads over the losses that had one. nuisance: in
-    the encounters that never came near (nominal closest approach at least NEAR_FACTOR
-    separations), the alerts raised per level, and the encounters with any."""
-    rows = [r for r in rows if "max_alert" in r and r.get("max_alert", "") != ""]
-    losses = [r for r in rows if r.get("loss_time", "") != ""]
-    detail = [{"index": r["index"], "seed": r["seed"], "loss_time": _num(r["loss_time"]),
-               "loss_intruder": r["loss_intruder"], "max_alert": r["max_alert"],
-               **{f"{lv}_lead_s": _num(r[f"{lv}_lead_s"]) for lv in ALERTED}} for r in losses]
+
+def alert_summary(rows: list[dict], prefix: str = "") -> dict:
+    """How far ahead of each loss of separation each alert level came, and the nuisance alerts,
+    for the mitigated flights (prefix '') or the nominal ones with the avoider in the shadow
+    (prefix 'nominal_', CampaignSettings.shadow_alerts).
+
+    losses: the encounters whose flight lost separation, with the lead (s) of each level (None:
+    that level was never shown for the lost track before the loss); warned_ahead: those whose
+    warning came at least WARNING_LEAD s ahead, not_warned_ahead: the others, listed. lead_s: per
+    level, the minimum, median and maximum of the leads over the losses that had one.
+    never_near: in the encounters that never came near (nominal closest approach at least
+    NEAR_FACTOR separations), the alerts raised per level (the nuisance alerts) and the
+    encounters with any; no_nominal_loss: the same over the encounters whose nominal flight
+    kept the separation."""
+    rows = [r for r in rows if r.get(f"{prefix}max_alert", "") != ""]
+    losses = [r for r in rows if r.get(f"{prefix}loss_time", "") != ""]
+    detail = [{"index": r["index"], "seed": r["seed"], "loss_time": _num(r[f"{prefix}loss_time"]),
+               "loss_intruder": r[f"{prefix}loss_intruder"], "max_alert": r[f"{prefix}max_alert"],
+               **{f"{lv}_lead_s": _num(r[f"{prefix}{lv}_lead_s"]) for lv in ALERTED}} for r in losses]
     ahead = [d for d in detail if d["warning_lead_s"] is not None and d["warning_lead_s"] >= WARNING_LEAD - 1e-9]
     lead = {}
     for lv in ALERTED:
@@ -139,8 +150,6 @@ def alert_summary(rows: list[dict]) -> dict:
         lead[lv] = {"losses_with_it": len(vals),
                     "min": min(vals) if vals else None, "median": float(np.median(vals)) if vals else None,
                     "max": max(vals) if vals else None}
-    far = [r for r in rows if float(r["nominal_min_distance"]) >= NEAR_FACTOR * float(r["separation"])]
-    nuisance = {lv: sum(int(r[f"{lv}_raises"]) for r in far) for lv in ALERTED}
     return {
         "encounters": len(rows),
         "losses": len(losses),
@@ -148,10 +157,9 @@ def alert_summary(rows: list[dict]) -> dict:
         "not_warned_ahead": [d for d in detail if d not in ahead][:50],
         "loss_details": detail[:50],
         "lead_s": lead,
-        "never_near": {"encounters": len(far), "near_factor": NEAR_FACTOR,
-                       "alerts_raised": nuisance,
-                       "encounters_with_alert": {lv: sum(int(r[f"{lv}_raises"]) > 0 for r in far) for lv in ALERTED}},
-        "max_alert": {lv: sum(r["max_alert"] == lv for r in rows) for lv in ("none",) + ALERTED},
+        "never_near": _far(rows, NEAR_FACTOR, prefix),
+        "no_nominal_loss": _far(rows, 1.0, prefix),
+        "max_alert": {lv: sum(r[f"{prefix}max_alert"] == lv for r in rows) for lv in ("none",) + ALERTED},
     }
 
 
@@ -212,6 +220,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                                "first_unsafe_message", "worst_message")}
             for r in ok if int(r["mitigated_violation"])][:50],
         "alerts": alert_summary(ok),
+        "alerts_nominal_shadow": alert_summary(ok, "nominal_"),
         "by_kind": by_kind, "by_intruder_count": by_j,
         "realised": _realised(ok),
         "targets": {

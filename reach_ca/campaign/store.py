@@ -40,11 +40,12 @@ INT_COLUMNS = frozenset(
     ["index", "seed", "flight_seed", "n_intruders", "nominal_violation", "mitigated_violation", "ended_early",
      "plans", "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance", "fallbacks",
      "previous_tubes", "all_plans_safe", "plans_over_0_2s", "preventive_raises", "corrective_raises",
-     "warning_raises"])
+     "warning_raises", "nominal_preventive_raises", "nominal_corrective_raises", "nominal_warning_raises"])
 TEXT_COLUMNS = frozenset(
     [c for c in CSV_COLUMNS if c.startswith("kind_")]
     + ["relative_speeds", "start_distances", "nominal_closest_intruder", "mitigated_closest_intruder",
-       "first_unsafe_message", "worst_message", "error", "loss_intruder", "max_alert"])
+       "first_unsafe_message", "worst_message", "error", "loss_intruder", "max_alert", "nominal_loss_intruder",
+       "nominal_max_alert"])
 # What identifies an encounter's result: every column but the measured wall times.
 OUTCOME_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in TIMING_COLUMNS)
 

@@ -32,7 +32,9 @@ class FlightSettings:
     scenario's), plan_every (plan on every n-th estimate tick), avoid (run the avoider), seed,
     mpc settings. Faults: drop (probability that each message, the ego estimate and every track
     independently, is lost before the avoider and MPC see it), track_delay (s: tracks arrive this
-    late, stamped when they were measured)."""
+    late, stamped when they were measured). shadow: with avoid False, an avoider runs on the
+    flight as it would (the same estimates, tracks and plan schedule) but its tubes are not flown:
+    its plans and alerts are recorded, the alerts an unmitigated encounter raises."""
 
     duration: float | None = None
     physics_dt: float = 0.01
@@ -43,6 +45,7 @@ class FlightSettings:
     mpc: MPCSettings = field(default_factory=MPCSettings)
     drop: float = 0.0
     track_delay: float = 0.0
+    shadow: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,7 +135,8 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     if mpc_settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
         mpc_settings = replace(mpc_settings, cruise_speed=scenario.cruise_speed)
     mpc = level_controller(scenario, mpc_settings)
-    if settings.avoid:
+    planning = settings.avoid or settings.shadow
+    if planning:
         avoider = avoider or avoider_for(scenario)
     bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
     tube, start_tick = (None, 0) if settings.avoid else (bound, 0)
@@ -149,12 +153,12 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
             got = world.ego_estimate(rng)
             if rng.uniform() >= settings.drop:
                 estimate = got
-                if settings.avoid:
+                if planning:
                     avoider.update_ego(got)
             if not settings.avoid:
                 start_tick = i  # the bound tube, re-anchored so it never runs out
             in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
-        if settings.avoid:
+        if planning:
             for due, tr in [x for x in in_flight if x[0] <= i]:
                 avoider.update_track(tr)
             in_flight = [x for x in in_flight if x[0] > i]
@@ -163,7 +167,7 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
                 plans.append((t, plan.level, plan.source, plan.verified_margin,
                               plan.design.solve_time if plan.design else 0.0))
                 alerts.append((t, plan.alerts))
-                if plan.tube is not None:
+                if plan.tube is not None and settings.avoid:
                     tube, start_tick = plan.tube, int(round(plan.start / dt))
                     tubes.append((plan.start, tube, plan))
         boundary = tube is not None and i >= start_tick and (i - start_tick) % step_len == 0
