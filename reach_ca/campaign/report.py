@@ -49,15 +49,16 @@ def _fmt(v):
 
 
 def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
-    """Four panels: nominal vs mitigated min distance; mitigated margins; violation rates with
-    exact 95 percent intervals; plan wall times."""
+    """Six panels: nominal vs mitigated min distance; mitigated margins; violation rates with
+    exact 95 percent intervals; plan wall times; how far ahead of each loss of separation each
+    alert level came; the alerts raised in encounters that never came near."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ok = [r for r in rows if not r.get("error")]
     sep = float(ok[0]["separation"]) if ok else 1.0
-    fig, ax = plt.subplots(2, 2, figsize=(12, 9))
+    fig, ax = plt.subplots(2, 3, figsize=(17, 9))
     groups = (("reported safe (all plans OK)", lambda r: int(r["all_plans_safe"]), "tab:green", "o"),
               ("declared unsafe in advance", lambda r: int(r["declared_unsafe_in_advance"]), "tab:red", "x"),
               ("other (WARN/ERROR, none unsafe in advance)", lambda r: not int(r["all_plans_safe"]) and
@@ -112,11 +113,70 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     a.set_ylabel("encounters")
     t = summary["timing"]
     a.set_title(f"{t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers")
+    _plot_alert_leads(ax[0, 2], ok)
+    _plot_nuisance(ax[1, 2], summary)
     fig.suptitle(f"reach-ca campaign: {summary['flown']} encounters, nominal vs mitigated", fontsize=13)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+_ALERT_BAR = {"preventive": "#fee08b", "corrective": "#fc8d59", "warning": "#d73027"}
+
+
+def _plot_alert_leads(a, rows: list[dict]) -> None:
+    """Per loss of separation (mitigated, and nominal with the avoider in the shadow when flown),
+    how long before it each alert level was first shown for the lost track."""
+    groups = [("mitigated", ""), ("nominal (shadow)", "nominal_")]
+    pos, ticks = 0, []
+    for name, prefix in groups:
+        losses = [r for r in rows if r.get(f"{prefix}loss_time", "") not in ("", None)]
+        if not losses:
+            continue
+        for lv, color in _ALERT_BAR.items():
+            leads = [float(r[f"{prefix}{lv}_lead_s"]) for r in losses if r.get(f"{prefix}{lv}_lead_s", "") != ""]
+            missing = len(losses) - len(leads)
+            if leads:
+                a.boxplot([leads], positions=[pos], widths=0.6, patch_artist=True,
+                          boxprops=dict(facecolor=color), medianprops=dict(color="k"))
+                a.scatter(np.full(len(leads), pos) + np.linspace(-0.15, 0.15, len(leads)), leads, s=8, c="k",
+                          alpha=0.5, zorder=3)
+            ticks.append((pos, f"{lv}\n{name}\n{len(leads)}/{len(losses)}" + (f", {missing} none" if missing else "")))
+            pos += 1
+        pos += 0.5
+    a.axhline(1.0, color="k", ls="--", lw=1, label="1 s: the warning target")
+    if ticks:
+        a.set_xticks([p for p, _ in ticks], [t for _, t in ticks], fontsize=7.5)
+        a.legend(fontsize=8, loc="upper right")
+    else:
+        a.text(0.5, 0.5, "no loss of separation", ha="center", va="center", transform=a.transAxes)
+        a.set_xticks([])
+    a.set_ylim(bottom=0.0)
+    a.set_ylabel("lead before the loss of separation [s]")
+    a.set_title("alert lead per loss (count with a lead / losses)")
+
+
+def _plot_nuisance(a, summary: dict) -> None:
+    """Alerts raised per level in the encounters that never came near, and in those that kept
+    the separation nominally."""
+    blocks = [("mitigated", summary.get("alerts")), ("nominal (shadow)", summary.get("alerts_nominal_shadow"))]
+    blocks = [(n, b) for n, b in blocks if b and b.get("encounters")]
+    width = 0.8 / max(len(_ALERT_BAR), 1)
+    labels = []
+    for g, (key, what) in enumerate((("never_near", "never near"), ("no_nominal_loss", "no nominal loss"))):
+        for b, (name, block) in enumerate(blocks):
+            x = g * (len(blocks) + 0.5) + b
+            far = block[key]
+            labels.append((x, f"{what}\n{name}\n({far['encounters']} enc.)"))
+            for k, (lv, color) in enumerate(_ALERT_BAR.items()):
+                a.bar(x + (k - 1) * width, far["alerts_raised"][lv], width, color=color,
+                      label=lv if (g, b) == (0, 0) else None)
+    if labels:
+        a.set_xticks([x for x, _ in labels], [t for _, t in labels], fontsize=7.5)
+        a.legend(fontsize=8)
+    a.set_ylabel("alerts raised (sum over the encounters)")
+    a.set_title("nuisance alerts (never near: nominal closest >= 2 x separation)")
 
 
 def _jsonable(v):
