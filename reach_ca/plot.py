@@ -52,6 +52,23 @@ STATIC_STYLES = ("-.", ":", (0, (5, 1, 1, 1, 1, 1)))
 ALERT_COLORS = {"none": "#f0f0f0", "preventive": "#fee08b", "corrective": "#fc8d59", "warning": "#d73027"}
 
 
+def _clip(a, b, x0, x1, y0, y1):
+    """The part of the segment a-b (x, y first) inside [x0, x1] x [y0, y1], or None (Liang-Barsky)."""
+    lo, hi = 0.0, 1.0
+    d = b - a
+    for p, q in ((-d[0], a[0] - x0), (d[0], x1 - a[0]), (-d[1], a[1] - y0), (d[1], y1 - a[1])):
+        if abs(p) < 1e-15:
+            if q < 0:
+                return None
+            continue
+        r = q / p
+        if p < 0:
+            lo = max(lo, r)
+        else:
+            hi = min(hi, r)
+    return None if lo > hi else (a + lo * d, a + hi * d)
+
+
 def draw_statics(ax, statics, z: float = 0.0, t_range=None) -> list:
     """Draw `statics` (core.static.StaticConstraints, in the axes' frame) over what is already
     on `ax`, without changing its limits: the geofence's cross-section at height z (m) as a thick
@@ -77,6 +94,8 @@ def draw_statics(ax, statics, z: float = 0.0, t_range=None) -> list:
             on = np.abs(statics.offsets[None] - mids @ statics.normals.T) < 1e-6 * (1 + np.abs(statics.offsets))
             edges = [e for e, hit in zip(edges, on.any(axis=1)) if hit]
         if three:
+            # 3-D axes do not clip: keep the part of each fence edge inside the view.
+            edges = [c for c in (_clip(a, b, x0, x1, y0, y1) for a, b in edges) if c is not None] if fence else edges
             for t in ts:
                 for a, b in (edges if fence else [(pts[i], pts[i + 1]) for i in range(len(pts) - 1)]):
                     ax.plot([a[0], b[0]], [a[1], b[1]], [t, t], color=STATIC_COLOR, lw=2.0 if fence else 1.2)
@@ -469,12 +488,13 @@ def _design_title(report) -> str:
         f"nonlinear excursion outside the tube {nl.max_excursion * 1e3:.1f} mm ({nl.positions.shape[0]} flights)")
     tm = report.timings
     st = getattr(report, "static", None)
-    st_txt = "" if st is None else (f";  static constraints {'kept' if st.safe else 'LEFT'}, worst "
-                                    f"{_mm(st.worst_margin)} to {st.worst_name}")
+    st_txt = "" if st is None else (f"\nstatic constraints {'kept' if st.safe else 'LEFT'}: worst margin "
+                                    f"{_mm(st.worst_margin)} to {st.worst_name} at t = {st.worst_time:.2f} s")
     return (f"{s.name}: {report.status.upper()}  -  verified margin {_mm(a.worst_margin)} at t = {a.worst_time:.2f} s "
-            f"(vs {wid});  margin before design {b.worst_margin:+.2f} m (vs {bid}){st_txt}\n"
+            f"(vs {wid});  margin before design {b.worst_margin:+.2f} m (vs {bid})\n"
             f"separation {s.settings.separation:g} m, dt {s.settings.dt:g} s, N = {s.settings.steps} steps;  "
-            f"{nl_txt};  design {tm.get('design', float('nan')):.2f} s, verify {tm.get('verify', float('nan')):.2f} s")
+            f"{nl_txt};  design {tm.get('design', float('nan')):.2f} s, verify {tm.get('verify', float('nan')):.2f} s"
+            f"{st_txt}")
 
 
 def _draw_alerts(ax, alerts, ids, t_end: float) -> None:
