@@ -200,6 +200,10 @@ def format_design(report) -> str:
         _model_line(report),
         f"planned shortfall  {short}",
         f"binding            t = {d.binding[0]:.2f} s vs {ids[d.binding[1]]}   (smallest planned margin)",
+        "alerts             " + "; ".join(
+            f"{tid} {a.level}" + ("" if a.time_to_loss is None else f" (loss of separation at t = {a.time_to_loss:.2f} s"
+                                  f" {'under the best design' if a.level == 'warning' else 'under Ubar'})")
+            for tid, a in report.alerts.items()),
         nl_line,
         f"refinement         objective {d.objective_fixed:.4f} (directions from the nominal paths) -> "
         f"{d.objective:.4f} (refined), gain {d.refinement_gain:+.4f}, {d.solutions} solves"

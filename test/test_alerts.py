@@ -183,3 +183,14 @@ def test_alert_summary_lists_late_warnings_and_counts_nuisance_only_far_from_con
     assert far["encounters"] == 2                                    # rows 3 and 5
     assert far["alerts_raised"] == {"preventive": 2, "corrective": 1, "warning": 0}
     assert far["encounters_with_alert"] == {"preventive": 1, "corrective": 1, "warning": 0}
+
+
+def test_a_design_report_grades_its_intruders():
+    import reach_ca
+
+    report = reach_ca.design(load_scenario(SCENARIOS / "infeasible.yaml"), nonlinear_samples=0)
+    (a,) = report.alerts.values()
+    after = report.after
+    assert report.status == "unsafe" and a.level == "warning"
+    assert a.time_to_loss == pytest.approx(after.times[np.argmax(after.margins[:, 0] < -1e-6)])
+    assert report.to_dict()["alerts"] == {"intruder_1": {"level": "warning", "time_to_loss_s": a.time_to_loss}}

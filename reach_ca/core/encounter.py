@@ -92,6 +92,14 @@ class DesignReport:
         return self.after.worst_margin
 
     @property
+    def alerts(self) -> dict:
+        """The graded alert level of every intruder for this design (core.alerts, default
+        settings): {track id: Assessment}, from the full-bound and the designed tubes' checks."""
+        from .alerts import assess
+        return assess([it.track_id for it in self.intruders], self.before, self.after,
+                      float(self.design.controls.alpha.min()))
+
+    @property
     def margin_before(self) -> float:
         return self.before.worst_margin
 
@@ -135,6 +143,7 @@ class DesignReport:
             "direction_starts": d.starts,
             "nonlinear_max_excursion_m": None if self.nonlinear is None else self.nonlinear.max_excursion,
             "timings_s": dict(self.timings),
+            "alerts": {tid: {"level": a.level, "time_to_loss_s": a.time_to_loss} for tid, a in self.alerts.items()},
             "static_margin_m": None if self.static is None else self.static.worst_margin,
             "static_worst": None if self.static is None else self.static.worst_name,
             "static_worst_time_s": None if self.static is None else self.static.worst_time,
