@@ -170,7 +170,9 @@ def as_intruder(tube, index: int = 0) -> IntruderTube:
 class ControlSetDesigner:
     """Designs U_k = E(q_k, alpha_k Mbar) inside `ubar` for the ego `model` (docs/math.md section 6)."""
 
-    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings):
+    def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: DesignSettings, families: tuple = ()):
+        """families: more constraint families for every program (functions Layout -> RowBlock,
+        see core.program), their parametric numbers set with `write`."""
         if ubar.dim != model.m:
             raise InvalidInput(f"control bound has dimension {ubar.dim}, model has {model.m} inputs")
         if np.linalg.eigvalsh(ubar.shape)[0] <= 0:
@@ -185,6 +187,8 @@ class ControlSetDesigner:
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
         self._bound: ControlTube | None = None
         self._programs: dict = {}
+        self.families = tuple(families)
+        self._written: dict[str, np.ndarray] = {}
         self._statics = None          # the static constraints of the design under way (design frame)
 
     def _lift(self, geom, ks) -> np.ndarray:
@@ -205,10 +209,20 @@ class ControlSetDesigner:
         key = intruders if not statics else (intruders, int(statics))
         if key not in self._programs:
             s = self.settings
-            extra = [static_rows(int(statics))] if statics else ()
-            self._programs[key] = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty,
-                                                    s.backend, extra_rows=extra)
+            extra = self.families + ((static_rows(int(statics)),) if statics else ())
+            prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend, extra)
+            for name, values in self._written.items():
+                prog.write(name, values)
+            self._programs[key] = prog
         return self._programs[key]
+
+    def write(self, name: str, values) -> None:
+        """Set the parametric numbers `name` of a constraint family in every program, built or
+        yet to be built (kept until written again)."""
+        values = np.asarray(values, dtype=float)
+        for prog in self._programs.values():
+            prog.write(name, values)
+        self._written[name] = values.copy()
 
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:
