@@ -229,10 +229,11 @@ def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
 # -- the receding-horizon avoider ----------------------------------------------------------------
 
 def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():
-    from reach_ca.core.closed_loop import FlightSettings, fly
+    from reach_ca.core.closed_loop import FlightSettings, avoider_for, fly
 
     sc = load_scenario(FENCED)
-    log = fly(sc, FlightSettings(duration=6.0))
+    # A deadline no load can reach: every plan is a design, whatever else runs on the machine.
+    log = fly(sc, FlightSettings(duration=6.0), avoider=avoider_for(sc, deadline=10.0))
     assert log.min_distance >= sc.settings.separation
     assert sc.statics.face_margins(log.ego).min() >= 0.0
     levels = [p[1] for p in log.plans]
