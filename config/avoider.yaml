@@ -55,6 +55,6 @@ avoider:
     trim_resolution: 1.0            # m/s: the attitude level's trim follows the speed in these steps
     static_file: ''                 # static constraints YAML (geofence, altitude, obstacles); '' = the scenario's (read-only)
     alerts:                         # graded alerts per track on /diagnostics (changeable at run time)
-      corrective_fraction: 0.5      # smallest alpha_k below this: corrective instead of preventive
+      corrective_fraction: 0.5      # mean alpha_k below this: corrective instead of preventive
       hysteresis: 1.0               # s the computed level must stay lower before the shown one drops
       persistence: 0.0              # s a higher computed level must last before it is shown

@@ -38,12 +38,12 @@ def test_assess_grades_each_track_from_its_own_margins():
     t = [0.0, 1.0, 2.0, 3.0]
     bound = report(t, [[1.0, 1.0, 1.0], [0.5, -0.1, 1.0], [-0.2, -0.3, 1.0], [-0.4, -0.5, 1.0]])
     design = report(t, [[1.0, 1.0, 1.0], [0.5, 0.2, 1.0], [0.1, -0.01, 1.0], [0.1, -0.2, 1.0]])
-    big = assess(["a", "b", "c"], bound, design, min_alpha=0.9)
+    big = assess(["a", "b", "c"], bound, design, mean_alpha=0.9)
     assert [big[k].level for k in "abc"] == ["preventive", "warning", "none"]
     assert big["a"].time_to_loss == 2.0            # the full-bound tube's first negative margin
     assert big["b"].time_to_loss == 2.0            # the best design's first negative margin
     assert big["c"].time_to_loss is None
-    small = assess(["a", "b", "c"], bound, design, min_alpha=0.2, settings=AlertSettings(corrective_fraction=0.5))
+    small = assess(["a", "b", "c"], bound, design, mean_alpha=0.2, settings=AlertSettings(corrective_fraction=0.5))
     assert [small[k].level for k in "abc"] == ["corrective", "warning", "none"]
     no_design = assess(["a", "b", "c"], bound, None, None)
     assert no_design["b"].level == "preventive" and no_design["b"].time_to_loss == 1.0
@@ -135,8 +135,8 @@ def test_avoider_grades_a_designed_encounter_and_a_far_track():
     (alert,) = plan.alerts
     assert plan.level == "OK"
     # Held at Ubar the ego's tube meets the intruder's (margin before design -3.9 m): at least
-    # preventive, and corrective exactly when the designed sets shrank below the fraction.
-    expect = "corrective" if plan.tube.alpha.min() < av.settings.alerts.corrective_fraction else "preventive"
+    # preventive, and corrective exactly when the designed sets' mean size is below the fraction.
+    expect = "corrective" if plan.tube.alpha.mean() < av.settings.alerts.corrective_fraction else "preventive"
     assert alert.level == expect and 0 < alert.time_to_loss <= 5.0
     av2, far = plan_at_start("head_on", position=np.array([30.0, 20.0, 0.0]))
     assert [a.level for a in far.alerts] == ["none"] and far.alerts[0].time_to_loss is None

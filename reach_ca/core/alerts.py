@@ -8,7 +8,10 @@ Levels, lowest first (ALERT_LEVELS), for one track at one plan:
               sets must be designed around this track (time to loss of separation: the first
               time the full-bound margin is negative);
 - corrective: as preventive, and the designed sets had to shrink below `corrective_fraction`
-              of the bound (the smallest alpha_k of the plan) to stay clear;
+              of the bound to stay clear: their mean size (1/N) sum_k alpha_k. (Not the smallest
+              alpha_k: the optimum shrinks the first steps to about 0 whenever any avoidance is
+              needed, since early inputs have the most leverage, so the smallest one would make
+              every preventive alert corrective.)
 - warning:    no safe set exists: the verified margin of the best design against this track is
               negative (time to loss of separation: the first time it is, under that design).
 
@@ -40,7 +43,7 @@ def level_rank(level: str) -> int:
 
 @dataclass(frozen=True)
 class AlertSettings:
-    """corrective_fraction in (0, 1]: a plan whose smallest alpha_k is below it counts as
+    """corrective_fraction in (0, 1]: a plan whose mean alpha_k is below it counts as
     corrective for the tracks its full-bound tube meets. hysteresis (s): how long the computed
     level must stay below the shown one before the shown one is lowered. persistence (s): how
     long a higher computed level must last before it is shown (0: at once)."""
@@ -61,14 +64,15 @@ class Assessment:
     """The raw level of one track at one plan: level (ALERT_LEVELS), time_to_loss (s from the
     plan's start to the first loss of separation the level refers to; None: none within the
     horizon), bound_margin (m, the full-bound tube's worst margin against the track), design_margin
-    (m, the designed tube's verified worst margin; None: no design), min_alpha."""
+    (m, the designed tube's verified worst margin; None: no design), mean_alpha (the designed
+    sets' mean alpha_k; None: no design)."""
 
     track_id: str
     level: str
     time_to_loss: float | None
     bound_margin: float
     design_margin: float | None
-    min_alpha: float | None
+    mean_alpha: float | None
 
 
 @dataclass(frozen=True)
@@ -100,13 +104,13 @@ def _first_negative(times: np.ndarray, margins: np.ndarray, tol: float) -> np.nd
     return np.where(below.any(axis=0), times[first], np.nan)
 
 
-def assess(track_ids, bound_report, design_report=None, min_alpha: float | None = None,
+def assess(track_ids, bound_report, design_report=None, mean_alpha: float | None = None,
            settings: AlertSettings = AlertSettings(), tolerance: float = 1e-6) -> dict:
     """The raw levels {track id: Assessment} of one plan. bound_report: the verifier's report
     (core.verify.SeparationReport) of the full-bound tube against the tracks' tubes, columns in
     the order of track_ids; design_report: the same for the designed tube (None: no design this
-    plan, e.g. a fallback, so no warning can be told from a failed design); min_alpha: the
-    designed sets' smallest alpha_k."""
+    plan, e.g. a fallback, so no warning can be told from a failed design); mean_alpha: the
+    designed sets' mean alpha_k."""
     ids = list(track_ids)
     if bound_report.margins.shape[1] != len(ids):
         raise InvalidInput(f"assess: {len(ids)} track ids for a report of {bound_report.margins.shape[1]} intruders")
@@ -122,12 +126,12 @@ def assess(track_ids, bound_report, design_report=None, min_alpha: float | None 
         if d_worst is not None and d_worst[j] < -tolerance:
             level, ttl = "warning", float(d_ttl[j])
         elif b_worst[j] < -tolerance:
-            shrunk = min_alpha is not None and min_alpha < settings.corrective_fraction
+            shrunk = mean_alpha is not None and mean_alpha < settings.corrective_fraction
             level, ttl = ("corrective" if shrunk else "preventive"), float(b_ttl[j])
         else:
             level = "none"
         out[tid] = Assessment(tid, level, ttl, float(b_worst[j]), None if d_worst is None else float(d_worst[j]),
-                              min_alpha)
+                              mean_alpha)
     return out
 
 

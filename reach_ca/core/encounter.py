@@ -97,7 +97,7 @@ class DesignReport:
         settings): {track id: Assessment}, from the full-bound and the designed tubes' checks."""
         from .alerts import assess
         return assess([it.track_id for it in self.intruders], self.before, self.after,
-                      float(self.design.controls.alpha.min()))
+                      float(self.design.controls.alpha.mean()))
 
     @property
     def margin_before(self) -> float:

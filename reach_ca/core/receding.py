@@ -391,7 +391,7 @@ class RecedingHorizonAvoider:
             before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
                                        overlap_starts=False)
             after = plan.check.separation if plan.check is not None else None
-            alpha = float(plan.tube.alpha.min()) if plan.design is not None else None
+            alpha = float(plan.tube.alpha.mean()) if plan.design is not None else None
             assessed = assess([it.track_id for it in plan.intruder_tubes], before, after, alpha, s.alerts)
         return self.alert_filter.update(now, assessed, self.tracks)
 

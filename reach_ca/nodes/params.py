@@ -209,7 +209,7 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
     _s("static_file", "", "YAML file of static constraints (geofence, altitude, obstacles, clearance; world "
        "frame, docs/scenarios.md): rows of every design and part of every tube check. '' = the scenario's, if any",
        read_only=True),
-    _s("alerts.corrective_fraction", 0.5, "a plan whose smallest alpha_k is below this makes the alert of a "
+    _s("alerts.corrective_fraction", 0.5, "a plan whose mean alpha_k is below this makes the alert of a "
        "track its full-bound tube meets corrective (instead of preventive)", low=1e-6, high=1.0),
     _s("alerts.hysteresis", 1.0, "a track's shown alert level is lowered only after the computed one stayed "
        "below it this long (s)", low=0.0, high=60.0),
