@@ -1,4 +1,4 @@
-"""Static constraints (core.static, docs/math.md section 12): the geofence, altitude limits and
+"""Static constraints (core.static, docs/math.md section 13): the geofence, altitude limits and
 obstacles as rows of the program, checked by the independent verifier.
 
 References independent of the rows and of the verifier: flights of the linear model (matrix

@@ -1,4 +1,4 @@
-"""Graded alerts per track, from the tubes the avoider already has (docs/math.md section 13).
+"""Graded alerts per track, from the tubes the avoider already has (docs/math.md section 14).
 
 Levels, lowest first (ALERT_LEVELS), for one track at one plan:
 

@@ -280,7 +280,7 @@ class ControlSetDesigner:
 
         `statics`: core.static.StaticConstraints in the design frame (geofence faces, altitude
         limits, obstacles), rows of every constraint time sharing the shortfall with the
-        separation rows (docs/math.md section 12); the obstacles' directions are searched for
+        separation rows (docs/math.md section 13); the obstacles' directions are searched for
         the tube each solve starts from (the warm tube, the previous solve's, or Ubar held). With
         static constraints and no intruder, the sets are designed against the static constraints
         alone (`binding` then names intruder -1)."""

@@ -1,4 +1,4 @@
-"""Static constraints: a geofence, altitude limits and static obstacles (docs/math.md section 12).
+"""Static constraints: a geofence, altitude limits and static obstacles (docs/math.md section 13).
 
 All of them are constraints on the support function of the ego's position tube, so they enter
 the control-set program as rows of the same form as the separation rows (core.program,
