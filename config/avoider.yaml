@@ -58,3 +58,8 @@ avoider:
       odom: 1
       intruders: 1
     cooperate: true                 # with scenario FLEET_FILE#VEHICLE_ID: exchange committed tubes (docs/fleet.md)
+    static_file: ''                 # static constraints YAML (geofence, altitude, obstacles); '' = the scenario's (read-only)
+    alerts:                         # graded alerts per track on /diagnostics (changeable at run time)
+      corrective_fraction: 0.5      # mean alpha_k below this: corrective instead of preventive
+      hysteresis: 1.0               # s the computed level must stay lower before the shown one drops
+      persistence: 0.0              # s a higher computed level must last before it is shown

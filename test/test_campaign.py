@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.stats import binomtest, norm
 
 from reach_ca import campaign as cm
+from reach_ca.core.alerts import ALERT_LEVELS
 from reach_ca.core.closed_loop import FlightSettings, fly
 
 R = cm.RANGES
@@ -200,11 +201,20 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
         # The start-range rule holds against the path the ego really flew.
         assert min(float(x) for x in r["start_distances"].split(";")) >= R["start_range_separations"]
     assert js["nominal_violations"]["count"] == sum(r["nominal_violation"] for r in rows)
+    for r in rows:
+        # The alert columns: a loss time exactly when separation was lost, leads only with a loss.
+        assert (r["loss_time"] != "") == bool(r["mitigated_violation"])
+        assert r["max_alert"] in ALERT_LEVELS
+        for lv in ALERT_LEVELS[1:]:
+            assert r[f"{lv}_lead_s"] == "" or (r["loss_time"] != "" and 0 <= r[f"{lv}_lead_s"] <= r["loss_time"])
+        assert r["warning_raises"] <= r["corrective_raises"] <= r["preventive_raises"]
+        assert (r["preventive_raises"] > 0) == (r["max_alert"] != "none")
+    assert js["alerts"]["encounters"] == 4 and "nuisance" in cm.format_summary(summary)
     assert (tmp_path / "summary.png").stat().st_size > 10_000
     assert "timing" in cm.format_summary(summary)
     # The summary rebuilt from the CSV alone (an interrupted run) gives the same counts.
     again = cm.resummarise(tmp_path / "encounters.csv", tmp_path / "again", s, 1)
-    for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance"):
+    for key in ("nominal_violations", "mitigated_violations", "reported_safe", "declared_unsafe_in_advance", "alerts"):
         assert again[key] == js[key]
     # An extension of the same seed (--first) merges with it into the same prefix.
     rows2, _ = cm.campaign(1, 11, 0, tmp_path / "ext", s, progress=False, first=4)
@@ -225,6 +235,27 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
         csv.writer(fh, lineterminator="\n").writerow(cells)
     with pytest.raises(Exception, match="different results"):
         cm.resummarise([tmp_path / "encounters.csv", tmp_path / "changed.csv"], tmp_path / "dup2", s, 1)
+
+
+def test_shadow_alerts_grade_the_nominal_flight(tmp_path):
+    """With shadow_alerts the avoider also plans on the nominal flight without flying its tubes:
+    its alert columns measure the nominal losses of separation (which most encounters have)."""
+    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8,
+                            shadow_alerts=True)
+    rows, summary = cm.campaign(2, 11, 0, tmp_path, s, progress=False)
+    for r in rows:
+        assert r["error"] == ""
+        assert (r["nominal_loss_time"] != "") == bool(r["nominal_violation"])
+        assert r["nominal_max_alert"] in ALERT_LEVELS
+        if r["nominal_violation"]:
+            # The avoider saw the conflict coming: at least preventive before the nominal loss.
+            assert r["nominal_preventive_lead_s"] != "" and r["nominal_preventive_lead_s"] > 0
+        for lv in ALERT_LEVELS[1:]:
+            lead = r[f"nominal_{lv}_lead_s"]
+            assert lead == "" or 0 <= lead <= r["nominal_loss_time"]
+    shadow = summary["alerts_nominal_shadow"]
+    assert shadow["encounters"] == 2 and shadow["losses"] == sum(r["nominal_violation"] for r in rows)
+    assert "alerts, nominal" in cm.format_summary(summary)
 
 
 def test_replay_prints_every_plan():

@@ -81,8 +81,9 @@ def test_an_exactly_symmetric_swap_neither_collides_nor_freezes():
 
 
 def _current(made: list) -> list:
-    """(from, until, commitment, checked safe, first contact) per commitment a vehicle published:
-    it is the vehicle's current one from its sending until the next is sent."""
+    """(from, until, commitment, checked safe, blind) per commitment a vehicle published (blind:
+    designed without the other vehicle); it is the vehicle's current one from its sending until
+    the next is sent."""
     out = []
     for i, (c, safe, first) in enumerate(made):
         until = made[i + 1][0].sent if i + 1 < len(made) else c.sent + 1.0
@@ -95,21 +96,22 @@ def _current(made: list) -> list:
 def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(latency, seed):
     """At every moment each vehicle is inside its current commitment. Whatever the link's delay,
     and whichever of them updated last, the two current commitments are the separation apart,
-    wherever both plans were checked safe; the exception is the declared one, two first-contact
-    commitments made before either vehicle heard the other."""
+    wherever both plans were checked safe; the exception is the declared one, first contact: two
+    commitments both designed before their vehicles heard of each other."""
     fleet = _pair(latency=latency)
     made = {vid: [] for vid in fleet.ids}
 
     def record(k, plan):
         if plan.commitment is not None:
+            other = fleet.ids[1 - k]
             made[fleet.ids[k]].append((plan.commitment, plan.check is not None and plan.check.safe,
-                                       "first contact" in plan.rules))
+                                       other not in plan.tracks_used))
 
     fly_fleet(fleet, FleetSettings(seed=seed, duration=8.0), on_plan=record)
     checked = 0
-    for a_from, a_until, a, a_safe, a_first in _current(made[fleet.ids[0]]):
-        for b_from, b_until, b, b_safe, b_first in _current(made[fleet.ids[1]]):
-            if b_from >= a_until or a_from >= b_until or (a_first and b_first) or not (a_safe and b_safe):
+    for a_from, a_until, a, a_safe, a_blind in _current(made[fleet.ids[0]]):
+        for b_from, b_until, b, b_safe, b_blind in _current(made[fleet.ids[1]]):
+            if b_from >= a_until or a_from >= b_until or (a_blind and b_blind) or not (a_safe and b_safe):
                 continue
             later, earlier = (a, b) if a.start >= b.start else (b, a)
             report = verify_separation(later.tube, [earlier.prediction(later.start, later.tube.controls.steps)],

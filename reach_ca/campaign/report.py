@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .flight import ALERT_COLUMNS, NOMINAL_ALERT_COLUMNS
 from .sampling import MAX_INTRUDERS
 from .statistics import _rate
 
@@ -22,14 +23,15 @@ CSV_COLUMNS = (
        "mitigated_violation", "mitigated_margin", "separation", "flight_time", "ended_early", "plans",
        "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance",
        "first_unsafe_time", "first_unsafe_margin", "worst_verified_margin", "fallbacks", "previous_tubes",
-       "all_plans_safe", "solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max",
-       "plans_over_0_2s", "nominal_time_s", "mitigated_time_s", "wall_time_s", "first_unsafe_message",
-       "worst_message", "error"]
+       "all_plans_safe"]
+    + list(ALERT_COLUMNS) + NOMINAL_ALERT_COLUMNS
+    + ["solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s", "nominal_time_s",
+       "mitigated_time_s", "shadow_time_s", "wall_time_s", "first_unsafe_message", "worst_message", "error"]
 )
 # The columns that measure wall time: they differ between two flights of the same encounter (the
 # rest does not; reach_ca/campaign/store.py, OUTCOME_COLUMNS).
 TIMING_COLUMNS = ("solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s",
-                  "nominal_time_s", "mitigated_time_s", "wall_time_s")
+                  "nominal_time_s", "mitigated_time_s", "shadow_time_s", "wall_time_s")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
@@ -47,15 +49,16 @@ def _fmt(v):
 
 
 def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
-    """Four panels: nominal vs mitigated min distance; mitigated margins; violation rates with
-    exact 95 percent intervals; plan wall times."""
+    """Six panels: nominal vs mitigated min distance; mitigated margins; violation rates with
+    exact 95 percent intervals; plan wall times; how far ahead of each loss of separation each
+    alert level came; the alerts raised in encounters that never came near."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ok = [r for r in rows if not r.get("error")]
     sep = float(ok[0]["separation"]) if ok else 1.0
-    fig, ax = plt.subplots(2, 2, figsize=(12, 9))
+    fig, ax = plt.subplots(2, 3, figsize=(17, 9))
     groups = (("reported safe (all plans OK)", lambda r: int(r["all_plans_safe"]), "tab:green", "o"),
               ("declared unsafe in advance", lambda r: int(r["declared_unsafe_in_advance"]), "tab:red", "x"),
               ("other (WARN/ERROR, none unsafe in advance)", lambda r: not int(r["all_plans_safe"]) and
@@ -110,11 +113,70 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     a.set_ylabel("encounters")
     t = summary["timing"]
     a.set_title(f"{t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers")
+    _plot_alert_leads(ax[0, 2], ok)
+    _plot_nuisance(ax[1, 2], summary)
     fig.suptitle(f"reach-ca campaign: {summary['flown']} encounters, nominal vs mitigated", fontsize=13)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+_ALERT_BAR = {"preventive": "#fee08b", "corrective": "#fc8d59", "warning": "#d73027"}
+
+
+def _plot_alert_leads(a, rows: list[dict]) -> None:
+    """Per loss of separation (mitigated, and nominal with the avoider in the shadow when flown),
+    how long before it each alert level was first shown for the lost track."""
+    groups = [("mitigated", ""), ("nominal (shadow)", "nominal_")]
+    pos, ticks = 0, []
+    for name, prefix in groups:
+        losses = [r for r in rows if r.get(f"{prefix}loss_time", "") not in ("", None)]
+        if not losses:
+            continue
+        for lv, color in _ALERT_BAR.items():
+            leads = [float(r[f"{prefix}{lv}_lead_s"]) for r in losses if r.get(f"{prefix}{lv}_lead_s", "") != ""]
+            missing = len(losses) - len(leads)
+            if leads:
+                a.boxplot([leads], positions=[pos], widths=0.6, patch_artist=True,
+                          boxprops=dict(facecolor=color), medianprops=dict(color="k"))
+                a.scatter(np.full(len(leads), pos) + np.linspace(-0.15, 0.15, len(leads)), leads, s=8, c="k",
+                          alpha=0.5, zorder=3)
+            ticks.append((pos, f"{lv}\n{name}\n{len(leads)}/{len(losses)}" + (f", {missing} none" if missing else "")))
+            pos += 1
+        pos += 0.5
+    a.axhline(1.0, color="k", ls="--", lw=1, label="1 s: the warning target")
+    if ticks:
+        a.set_xticks([p for p, _ in ticks], [t for _, t in ticks], fontsize=7.5)
+        a.legend(fontsize=8, loc="upper right")
+    else:
+        a.text(0.5, 0.5, "no loss of separation", ha="center", va="center", transform=a.transAxes)
+        a.set_xticks([])
+    a.set_ylim(bottom=0.0)
+    a.set_ylabel("lead before the loss of separation [s]")
+    a.set_title("alert lead per loss (count with a lead / losses)")
+
+
+def _plot_nuisance(a, summary: dict) -> None:
+    """Alerts raised per level in the encounters that never came near, and in those that kept
+    the separation nominally."""
+    blocks = [("mitigated", summary.get("alerts")), ("nominal (shadow)", summary.get("alerts_nominal_shadow"))]
+    blocks = [(n, b) for n, b in blocks if b and b.get("encounters")]
+    width = 0.8 / max(len(_ALERT_BAR), 1)
+    labels = []
+    for g, (key, what) in enumerate((("never_near", "never near"), ("no_nominal_loss", "no nominal loss"))):
+        for b, (name, block) in enumerate(blocks):
+            x = g * (len(blocks) + 0.5) + b
+            far = block[key]
+            labels.append((x, f"{what}\n{name}\n({far['encounters']} enc.)"))
+            for k, (lv, color) in enumerate(_ALERT_BAR.items()):
+                a.bar(x + (k - 1) * width, far["alerts_raised"][lv], width, color=color,
+                      label=lv if (g, b) == (0, 0) else None)
+    if labels:
+        a.set_xticks([x for x, _ in labels], [t for _, t in labels], fontsize=7.5)
+        a.legend(fontsize=8)
+    a.set_ylabel("alerts raised (sum over the encounters)")
+    a.set_title("nuisance alerts (never near: nominal closest >= 2 x separation)")
 
 
 def _jsonable(v):
@@ -129,6 +191,36 @@ def _jsonable(v):
     if isinstance(v, (np.floating, float)):
         return float(v) if math.isfinite(v) else None
     return v
+
+
+def _alert_lines(al: dict | None, label: str = "alerts") -> list[str]:
+    """The alert lines of the text summary (statistics.alert_summary)."""
+    if not al or not al.get("encounters"):
+        return []
+
+    def lead(lv):
+        d = al["lead_s"][lv]
+        if not d["losses_with_it"]:
+            return f"{lv} never"
+        return f"{lv} {d['median']:.2f} s median, {d['min']:.2f} s min ({d['losses_with_it']})"
+
+    lines = [f"{label:<20}{al['losses']} losses of separation; warning >= {al['warning_lead_target_s']:g} s "
+             f"ahead in {al['warned_ahead']}"]
+    if al["losses"]:
+        lines.append("  lead before loss  " + "; ".join(lead(lv) for lv in ("preventive", "corrective", "warning")))
+    for d in al["not_warned_ahead"][:10]:
+        w = "no warning" if d["warning_lead_s"] is None else f"warning {d['warning_lead_s']:.2f} s ahead"
+        lines.append(f"  not warned ahead  encounter {d['index']} (seed {d['seed']}): loss at {d['loss_time']:.2f} s "
+                     f"vs {d['loss_intruder']}, {w}")
+    for key, what in (("never_near", "never came near (nominal closest >= {f:g} x separation)"),
+                      ("no_nominal_loss", "kept the separation nominally")):
+        far = al[key]
+        raised, with_any = far["alerts_raised"], far["encounters_with_alert"]
+        lines.append(f"  nuisance          {far['encounters']} encounters {what.format(f=far['near_factor'])}: "
+                     f"alerts raised preventive {raised['preventive']}, corrective {raised['corrective']}, warning "
+                     f"{raised['warning']} (in {with_any['preventive']}, {with_any['corrective']}, "
+                     f"{with_any['warning']} encounters)")
+    return lines
 
 
 def format_summary(s: dict) -> str:
@@ -158,6 +250,7 @@ def format_summary(s: dict) -> str:
         f"other               {s['other_not_all_ok']['encounters']} (a WARN/ERROR plan, but no unsafe one before the "
         f"closest approach); "
         f"{s['other_not_all_ok']['lost_separation']} lost separation",
+    ] + _alert_lines(s.get("alerts")) + _alert_lines(s.get("alerts_nominal_shadow"), "alerts, nominal") + [
         f"timing              {t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers "
         f"(per worker {t['seconds_per_encounter_worker_mean']:.2f} s); 3000 encounters ~ "
         f"{t['projection_3000_wall_h']:.2f} h",

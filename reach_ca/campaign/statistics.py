@@ -109,6 +109,60 @@ def _realised(rows: list[dict]) -> dict:
             "crossing_angle_quantiles": np.quantile(cross, q).tolist() if cross else None}
 
 
+NEAR_FACTOR = 2.0   # an encounter "comes near" when its nominal closest approach is below this many separations
+WARNING_LEAD = 1.0  # s: the target lead of a warning before a loss of separation
+ALERTED = ("preventive", "corrective", "warning")
+
+
+def _num(value):
+    return None if value in ("", None) else float(value)
+
+
+def _far(rows: list[dict], factor: float, prefix: str) -> dict:
+    far = [r for r in rows if float(r["nominal_min_distance"]) >= factor * float(r["separation"])]
+    return {"encounters": len(far), "near_factor": factor,
+            "alerts_raised": {lv: sum(int(r[f"{prefix}{lv}_raises"]) for r in far) for lv in ALERTED},
+            "encounters_with_alert": {lv: sum(int(r[f"{prefix}{lv}_raises"]) > 0 for r in far) for lv in ALERTED}}
+
+
+def alert_summary(rows: list[dict], prefix: str = "") -> dict:
+    """How far ahead of each loss of separation each alert level came, and the nuisance alerts,
+    for the mitigated flights (prefix '') or the nominal ones with the avoider in the shadow
+    (prefix 'nominal_', CampaignSettings.shadow_alerts).
+
+    losses: the encounters whose flight lost separation, with the lead (s) of each level (None:
+    that level was never shown for the lost track before the loss); warned_ahead: those whose
+    warning came at least WARNING_LEAD s ahead, not_warned_ahead: the others, listed. lead_s: per
+    level, the minimum, median and maximum of the leads over the losses that had one.
+    never_near: in the encounters that never came near (nominal closest approach at least
+    NEAR_FACTOR separations), the alerts raised per level (the nuisance alerts) and the
+    encounters with any; no_nominal_loss: the same over the encounters whose nominal flight
+    kept the separation."""
+    rows = [r for r in rows if r.get(f"{prefix}max_alert", "") != ""]
+    losses = [r for r in rows if r.get(f"{prefix}loss_time", "") != ""]
+    detail = [{"index": r["index"], "seed": r["seed"], "loss_time": _num(r[f"{prefix}loss_time"]),
+               "loss_intruder": r[f"{prefix}loss_intruder"], "max_alert": r[f"{prefix}max_alert"],
+               **{f"{lv}_lead_s": _num(r[f"{prefix}{lv}_lead_s"]) for lv in ALERTED}} for r in losses]
+    ahead = [d for d in detail if d["warning_lead_s"] is not None and d["warning_lead_s"] >= WARNING_LEAD - 1e-9]
+    lead = {}
+    for lv in ALERTED:
+        vals = [d[f"{lv}_lead_s"] for d in detail if d[f"{lv}_lead_s"] is not None]
+        lead[lv] = {"losses_with_it": len(vals),
+                    "min": min(vals) if vals else None, "median": float(np.median(vals)) if vals else None,
+                    "max": max(vals) if vals else None}
+    return {
+        "encounters": len(rows),
+        "losses": len(losses),
+        "warned_ahead": len(ahead), "warning_lead_target_s": WARNING_LEAD,
+        "not_warned_ahead": [d for d in detail if d not in ahead][:50],
+        "loss_details": detail[:50],
+        "lead_s": lead,
+        "never_near": _far(rows, NEAR_FACTOR, prefix),
+        "no_nominal_loss": _far(rows, 1.0, prefix),
+        "max_alert": {lv: sum(r[f"{prefix}max_alert"] == lv for r in rows) for lv in ("none",) + ALERTED},
+    }
+
+
 def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: float,
               args: dict | None = None, timed_rows: int | None = None) -> dict:
     """The summary.json content (see README.md, "The encounter campaign"). wall: s of wall time
@@ -165,6 +219,8 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                                "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
                                "first_unsafe_message", "worst_message")}
             for r in ok if int(r["mitigated_violation"])][:50],
+        "alerts": alert_summary(ok),
+        "alerts_nominal_shadow": alert_summary(ok, "nominal_"),
         "by_kind": by_kind, "by_intruder_count": by_j,
         "realised": _realised(ok),
         "targets": {

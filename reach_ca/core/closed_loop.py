@@ -32,7 +32,9 @@ class FlightSettings:
     scenario's), plan_every (plan on every n-th estimate tick), avoid (run the avoider), seed,
     mpc settings. Faults: drop (probability that each message, the ego estimate and every track
     independently, is lost before the avoider and MPC see it), track_delay (s: tracks arrive this
-    late, stamped when they were measured)."""
+    late, stamped when they were measured). shadow: with avoid False, an avoider runs on the
+    flight as it would (the same estimates, tracks and plan schedule) but its tubes are not flown:
+    its plans and alerts are recorded, the alerts an unmitigated encounter raises."""
 
     duration: float | None = None
     physics_dt: float = 0.01
@@ -43,6 +45,7 @@ class FlightSettings:
     mpc: MPCSettings = field(default_factory=MPCSettings)
     drop: float = 0.0
     track_delay: float = 0.0
+    shadow: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +53,8 @@ class FlightLog:
     """times (T,) s; ego (T, 3) and intruders (J, T, 3) true positions (m); distance (J, T) m.
     plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
     the inputs flown at the vehicle's input level; tubes: (start, ControlTube, Plan) per published
-    plan. model_error: what the avoider measured and added to its separation (None: not measured)."""
+    plan. model_error: what the avoider measured and added to its separation (None: not measured).
+    alerts: (time, tuple of core.alerts.Alert) per plan, the graded alerts shown per track."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -61,6 +65,7 @@ class FlightLog:
     tubes: list
     intruder_ids: tuple
     model_error: ModelError | None = None
+    alerts: list = field(default_factory=list)
 
     @property
     def min_distance(self) -> float:
@@ -78,15 +83,19 @@ class FlightLog:
 def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrides) -> RecedingHorizonAvoider:
     """The scenario's avoider. With `measure_model` (default: every level but the paper's
     torque reproduction) the model error is measured first and the separation inflated by it;
-    ModelInvalid when it is beyond the scenario's tolerance."""
+    ModelInvalid when it is beyond the scenario's tolerance. The scenario's static constraints
+    (geofence, altitude limits, obstacles) become the avoider's."""
     design = scenario.settings
     if measure_model if measure_model is not None else scenario.level != "torque":
         design = inflated(design, model_error_of(scenario), scenario.validity)
     settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
     if scenario.level == "torque" and scenario.yaw == 0.0:
-        return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
-    return RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
-                                              settings, scenario.trim_velocity)
+        avoider = RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+    else:
+        avoider = RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center,
+                                                     scenario.bound_semi_axes, settings, scenario.trim_velocity)
+    avoider.statics = scenario.statics
+    return avoider
 
 
 def level_controller(scenario: Scenario, settings: MPCSettings = MPCSettings()) -> ControlSetMPC:
@@ -126,14 +135,15 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     if mpc_settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
         mpc_settings = replace(mpc_settings, cruise_speed=scenario.cruise_speed)
     mpc = level_controller(scenario, mpc_settings)
-    if settings.avoid:
+    planning = settings.avoid or settings.shadow
+    if planning:
         avoider = avoider or avoider_for(scenario)
     bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
     tube, start_tick = (None, 0) if settings.avoid else (bound, 0)
     u = np.zeros(scenario.model.m)
     estimate, next_mpc = None, 0
     in_flight: list = []                       # (tick due, Track) for delayed tracks
-    times, ego, intr, cmds, plans, tubes = [], [], [], [], [], []
+    times, ego, intr, cmds, plans, tubes, alerts = [], [], [], [], [], [], []
     for i in range(int(round(duration / dt)) + 1):
         t = i * dt
         if on_step is not None:
@@ -143,12 +153,12 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
             got = world.ego_estimate(rng)
             if rng.uniform() >= settings.drop:
                 estimate = got
-                if settings.avoid:
+                if planning:
                     avoider.update_ego(got)
             if not settings.avoid:
                 start_tick = i  # the bound tube, re-anchored so it never runs out
             in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
-        if settings.avoid:
+        if planning:
             for due, tr in [x for x in in_flight if x[0] <= i]:
                 avoider.update_track(tr)
             in_flight = [x for x in in_flight if x[0] > i]
@@ -156,7 +166,8 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
                 plan: Plan = avoider.plan(t)
                 plans.append((t, plan.level, plan.source, plan.verified_margin,
                               plan.design.solve_time if plan.design else 0.0))
-                if plan.tube is not None:
+                alerts.append((t, plan.alerts))
+                if plan.tube is not None and settings.avoid:
                     tube, start_tick = plan.tube, int(round(plan.start / dt))
                     tubes.append((plan.start, tube, plan))
         boundary = tube is not None and i >= start_tick and (i - start_tick) % step_len == 0
@@ -180,4 +191,4 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     if settings.avoid and scenario.level != "torque":
         model_error = model_error_of(scenario)
     return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders),
-                     model_error)
+                     model_error, alerts)

@@ -54,7 +54,7 @@ import scipy.sparse as sp
 from .errors import InvalidInput, SolverFailure
 
 __all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS", "Layout", "RowBlock",
-           "assemble"]
+           "assemble", "static_rows"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
@@ -77,6 +77,7 @@ class ProgramSolution:
     objective: float
     status: str
     solve_time: float
+    static: tuple | None = None     # filled by the designer: (planned margins, directions) of static rows
 
 
 class ControlSetProgram:
@@ -100,8 +101,9 @@ class ControlSetProgram:
         if backend == "clarabel" and containment != "soc":
             raise InvalidInput("backend 'clarabel' assembles the SOC form only; the LMI form needs backend 'cvxpy'")
         steps = lifts[0].shape[1] // m
-        if steps < 1 or intruders < 1:
-            raise InvalidInput(f"ControlSetProgram: expected steps, intruders >= 1, got {steps}, {intruders}")
+        if steps < 1 or intruders < (0 if extra_rows else 1):
+            raise InvalidInput(f"ControlSetProgram: expected steps >= 1 and intruders >= 1 (>= 0 with extra rows), "
+                               f"got {steps}, {intruders}")
         self.steps, self.m, self.intruders, self.containment = steps, int(m), int(intruders), containment
         self.phases = len(lifts)
         self.backend = "clarabel" if backend == "auto" and containment == "soc" else \
@@ -277,6 +279,34 @@ def separation_rows(lay: Layout) -> RowBlock:
                    slots={"b": np.arange(lay.slack.size)})
 
 
+def static_rows(count: int):
+    """The family of `count` static rows per constraint time (core.static: geofence faces,
+    altitude limits, obstacles), a function Layout -> RowBlock for `extra_rows`:
+
+        ell_frk' y_fr + sum_{i<=r} c_frki a_i - t <= b_frk      (nonnegative cone)
+
+    row f N K + k N + r. They share the worst shortfall t with the separation rows, so a static
+    constraint that cannot be met shows as shortfall like an intruder's. Parametric: 'static_ell'
+    (values in (f, k, r, p) order), 'static_spread' ((f, k, tri) order, tri as Layout.tri) and
+    the right-hand sides 'static_b' ((f, k, r) order)."""
+
+    def build(lay: Layout) -> RowBlock:
+        tri_r, tri_i = lay.tri
+        n = lay.phases * count * lay.steps
+        rows = np.arange(n).reshape(lay.phases, count, lay.steps)          # (F, K, N)
+        ell_rows = np.repeat(rows, lay.p, axis=-1)
+        ell_cols = np.broadcast_to(lay.y.reshape(lay.phases, 1, -1), ell_rows.shape)
+        c_rows = rows[:, :, tri_r]
+        c_cols = np.broadcast_to(lay.a[tri_i], c_rows.shape)
+        e = _Entries().put(np.arange(n), np.full(n, lay.t), -1.0)
+        return e.block("nonneg", (n,),
+                       entries={"static_ell": (ell_rows.ravel(), ell_cols.ravel()),
+                                "static_spread": (c_rows.ravel(), c_cols.ravel())},
+                       slots={"static_b": np.arange(n)})
+
+    return build
+
+
 def shortfall_rows(lay: Layout) -> RowBlock:
     """s - t <= 0, -s <= 0, -t <= 0 (nonnegative cone): every slack at most the worst one."""
     n, s = lay.slack.size, lay.slack.ravel()
@@ -401,7 +431,7 @@ class _SocClarabel:
         asm = assemble(lay.size, blocks)
         self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
         self.q = np.zeros(lay.size)
-        self.q[lay.slack.ravel()] = penalty * 1e-3 / lay.slack.size
+        self.q[lay.slack.ravel()] = penalty * 1e-3 / max(lay.slack.size, 1)
         self.q[lay.t] = penalty
         self.P = sp.csc_matrix((lay.size, lay.size))
         self.settings = clarabel.DefaultSettings()

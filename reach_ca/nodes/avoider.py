@@ -10,12 +10,19 @@ Topics (relative names, so a namespace per vehicle works):
   sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
-  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes
-  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them; and
-                          the number of publishers of each input (WARN when not the expected one)
+  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes,
+                                                            the geofence and the static obstacles
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them,
+                                                            one status per track (its graded alert), and
+                                                            the publishers of each input (WARN when not
+                                                            the expected number)
 A fleet member (scenario FLEET_FILE#VEHICLE_ID, `cooperate`; reach_ca.nodes.fleet_member) also:
   pub  commitment         std_msgs/Float64MultiArray        its committed tube, with every plan that commits one
   sub  peers/commitments  std_msgs/Float64MultiArray        the other vehicles' (nodes.commitment_msg)
+
+Static constraints (`static_file`, or the scenario's): rows of every design and part of every
+tube check (core.static); graded alerts (core.alerts): none / preventive / corrective / warning
+per track with the time to loss of separation, hysteresis and persistence as parameters.
 
 Lifecycle (docs/ros.md, "Lifecycle"): a rclpy lifecycle node. Configure measures the model error
 and builds the programs, activate starts planning and publishing, deactivate publishes the
@@ -100,6 +107,9 @@ TUBE_STATUS = "control-set tube"
 INPUTS_STATUS = "input publishers"
 
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
+_ALERT_LEVEL = {"none": DiagnosticStatus.OK, "preventive": DiagnosticStatus.OK, "corrective": DiagnosticStatus.WARN,
+                "warning": DiagnosticStatus.ERROR}
+_STATIC_COLOR = (0.9, 0.1, 0.1)
 _EGO_COLOR = (0.12, 0.47, 0.71)
 _INTRUDER_COLOR = (0.84, 0.15, 0.16)
 
@@ -211,6 +221,7 @@ class AvoiderNode(LifecycleNode):
         self.fleet_member = FleetMember.attach(self)
         self.core = (self.fleet_member.core if self.fleet_member is not None else
                      RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity))
+        self.core.statics = cfg.statics
         self.model = self.core.model
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
@@ -224,9 +235,11 @@ class AvoiderNode(LifecycleNode):
         self._pending_tracks: dict = {}
         self.rejected = {"odom": Counter(), "intruders": Counter()}
         self.stats = Counter()                 # odometry_accepted, odometry_superseded, plans, ...
-        self.last_plan = None
-        self.last_tube_msg = None
-        self.last_input_stamp = None
+        self.last_plan: Plan | None = None
+        self.last_tube_msg: JointTrajectory | None = None
+        self.last_diagnostics: DiagnosticStatus | None = None
+        self.last_alert_statuses: list = []        # one DiagnosticStatus per track (graded alerts)
+        self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
         self._last_ego_stamp: float | None = None
         self._last_request = -math.inf
 
@@ -332,7 +345,8 @@ class AvoiderNode(LifecycleNode):
             self.config = cfg          # unconfigured: the next configure starts from it
             self.get_logger().info("parameters updated")
             return
-        cfg = replace(cfg, settings=replace(cfg.settings, design=core.settings.design))
+        cfg = replace(cfg, settings=replace(cfg.settings, design=core.settings.design),
+                      statics=self.config.statics)
         self.config = cfg
         # One reference assignment of a frozen AvoiderSettings: the planner thread may be inside
         # core.plan, which reads `settings` once at its start, so that plan finishes on the old
@@ -577,7 +591,8 @@ class AvoiderNode(LifecycleNode):
         level = _LEVEL[plan.level] if published or plan.tube is None else DiagnosticStatus.ERROR
         status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame, level,
                                    plan.message, self.diagnostic_values(plan, now, published))
-        self._send_status(status, now, self.input_publishers_status())
+        self.last_alert_statuses = [self.alert_status(a) for a in plan.alerts]
+        self._send_status(status, now, [*self.last_alert_statuses, self.input_publishers_status()])
 
     def input_publishers_status(self) -> DiagnosticStatus:
         """How many publishers each input topic has, and which nodes they are: WARN when a count
@@ -604,16 +619,28 @@ class AvoiderNode(LifecycleNode):
         self.last_input_status = status
         return status
 
+    def alert_status(self, alert) -> DiagnosticStatus:
+        """The /diagnostics status of one track's graded alert (core.alerts): OK for none and
+        preventive, WARN for corrective, ERROR for warning; published in the same message as
+        the tube status, after it."""
+        values = {"alert level": alert.level, "computed level": alert.computed,
+                  "time to loss of separation s": "" if alert.time_to_loss is None else alert.time_to_loss,
+                  "level since s": alert.since, "track id": alert.track_id}
+        # Named "alert: <track> (<node>)", not "<node>: ...", so whoever reads the node's one
+        # tube status by its name's prefix keeps reading that one.
+        return diagnostic_status(f"alert: {alert.track_id} ({self.get_name()})", self.config.body_frame,
+                                 _ALERT_LEVEL[alert.level], alert.describe(), values)
+
     def _publish_fault(self, exc: Exception) -> None:
         status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame,
                                    DiagnosticStatus.ERROR, f"planner fault: {type(exc).__name__}: {exc}",
                                    {"status": "planner fault", "planner faults": self.stats["planner_faults"]})
         self._send_status(status, self.now())
 
-    def _send_status(self, status: DiagnosticStatus, now: float, *others: DiagnosticStatus) -> None:
+    def _send_status(self, status: DiagnosticStatus, now: float, more=()) -> None:
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status, *others]
+        msg.status = [status, *more]
         self.last_diagnostics = status
         self._diag_pub.publish(msg)
 
@@ -637,6 +664,12 @@ class AvoiderNode(LifecycleNode):
                     pts = np.column_stack([xy, np.full(len(xy), world.center[2])])
                     fade = 1.0 - 0.7 * k / max(steps, 1)
                     outlines.append((ns, int(k), pts, (*rgb, fade)))
+        statics = self.core.statics
+        if statics:
+            # The geofence's cross-section at the ego's height and the obstacles, world frame.
+            around = self.core.ego.state[:3] if self.core.ego is not None else np.zeros(3)
+            for i, (name, pts) in enumerate(statics.outlines_xy(around, samples=samples)):
+                outlines.append((f"static/{name}", i, pts, (*_STATIC_COLOR, 1.0)))
         return outline_markers(outlines, self.config.world_frame, plan.start)
 
     # ------------------------------------------------------------------ teardown

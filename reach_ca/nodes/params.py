@@ -36,6 +36,7 @@ from typing import Callable
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 
+from reach_ca.core.alerts import AlertSettings
 from reach_ca.core.designer import DIRECTION_MODES, DesignSettings
 from reach_ca.core.ellipsoid import Ellipsoid
 from reach_ca.core.errors import InvalidInput
@@ -44,6 +45,7 @@ from reach_ca.core.mpc import MPCSettings
 from reach_ca.core.program import CONTAINMENT_FORMS
 from reach_ca.core.receding import AvoiderSettings
 from reach_ca.core.scenario import Scenario, load_scenario
+from reach_ca.core.static import NO_STATICS, StaticConstraints, load_statics
 from reach_ca.core.tracks import PREDICTION_MODELS
 
 __all__ = [
@@ -215,6 +217,15 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
     _s("cooperate", True, "with a fleet member as `scenario` (FLEET_FILE#VEHICLE_ID): exchange committed tubes "
        "with the peers (commitment, peers/commitments; docs/fleet.md) if the fleet file enables cooperation; "
        "false: predict the peers from their tracks", read_only=True),
+    _s("static_file", "", "YAML file of static constraints (geofence, altitude, obstacles, clearance; world "
+       "frame, docs/scenarios.md): rows of every design and part of every tube check. '' = the scenario's, if any",
+       read_only=True),
+    _s("alerts.corrective_fraction", 0.5, "a plan whose mean alpha_k is below this makes the alert of a "
+       "track its full-bound tube meets corrective (instead of preventive)", low=1e-6, high=1.0),
+    _s("alerts.hysteresis", 1.0, "a track's shown alert level is lowered only after the computed one stayed "
+       "below it this long (s)", low=0.0, high=60.0),
+    _s("alerts.persistence", 0.0, "a higher computed alert level is shown once it lasted this long (s; 0: at "
+       "once)", low=0.0, high=60.0),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
@@ -494,6 +505,7 @@ class AvoiderConfig:
     trim_velocity: tuple = (0.0, 0.0, 0.0)
     # input topic -> the number of publishers it should have (-1: not checked)
     expected_publishers: dict = field(default_factory=lambda: {"odom": 1, "intruders": 1})
+    statics: StaticConstraints = NO_STATICS
 
     def track_class(self, track_id: str) -> tuple[str, float, float]:
         """(model, accel_sigma, beta) for a track: the scenario's for an intruder it names (so the
@@ -535,7 +547,10 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                                warm_refine_iterations=int(values["warm_refine_iterations"]),
                                verify_samples=int(values["verify_samples"]),
                                max_track_range=float(values["max_track_range"]),
-                               trim_resolution=float(values["trim_resolution"]))
+                               trim_resolution=float(values["trim_resolution"]),
+                               alerts=AlertSettings(float(values["alerts.corrective_fraction"]),
+                                                    float(values["alerts.hysteresis"]),
+                                                    float(values["alerts.persistence"])))
     if values["track_model"] not in PREDICTION_MODELS:
         raise InvalidInput(f"track_model: expected one of {PREDICTION_MODELS}, got {values['track_model']!r}")
     if int(values["min_previous_steps"]) > design.steps:
@@ -545,6 +560,8 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
     if not plan_period > 0:
         raise InvalidInput(f"plan_period: expected > 0 s, got {plan_period}")
     _validator_check(values)
+    statics = (load_statics(values["static_file"]) if values["static_file"] else
+               scenario.statics if scenario is not None else NO_STATICS)
     return AvoiderConfig(values["world_frame"], values["body_frame"], vehicle, ubar, settings,
                          validator_kwargs(values), values["track_model"], float(values["track_accel_sigma"]),
                          float(values["track_beta"]), plan_period, bool(values["markers"]),
@@ -552,7 +569,7 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                          {} if scenario is None else {t.track_id: (t.model, t.accel_sigma, t.beta)
                                                       for t in scenario.tracks},
                          bound, validity, trim_velocity,
-                         {t: int(values[f"expected_publishers.{t}"]) for t in ("odom", "intruders")})
+                         {t: int(values[f"expected_publishers.{t}"]) for t in ("odom", "intruders")}, statics)
 
 
 def _validator_check(values: dict) -> None:
