@@ -43,7 +43,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from reach_ca.core.errors import InvalidInput
-from reach_ca.core.quadrotor import rotation_from_euler_zyx, rotation_to_quat
+from reach_ca.core.quadrotor import rotation_to_quat
 from reach_ca.core.tracks import Track
 from reach_ca.core.world import IntruderState, World
 from reach_ca.nodes.convert import ego_to_odometry, msg_to_command, track_to_odometry
@@ -58,9 +58,8 @@ from reach_ca.nodes.interface import (
     TRUTH_QOS,
 )
 from reach_ca.nodes.params import SIM, declare, install_validation, sim_config
-from reach_ca.nodes.sim import SimNode
+from reach_ca.nodes.sim import SimNode, ego_odometry
 from reach_ca.nodes.stamps import stamp_to_seconds
-from reach_ca.nodes.validation import rotate_linear_block
 
 __all__ = ["FleetSimNode", "fleet_file_requested"]
 
@@ -225,7 +224,8 @@ class FleetSimNode(SimNode):
                               it.velocity + self.rng.normal(size=3) * noise.velocity, cov, it.model, it.accel_sigma,
                               it.beta)
                 v.intruders_pub.publish(track_to_odometry(track, self.config.world_frame))
-            v.odom_pub.publish(self._odometry_of(v.world, stamp))
+            v.odom_pub.publish(ego_odometry(v.world, self.rng, stamp, self.config.world_frame,
+                                            self.config.body_frame))
         self.last_measurement_stamp = stamp
         self.stats["measurements"] += 1
         return stamp
@@ -244,19 +244,6 @@ class FleetSimNode(SimNode):
                 self.link.send(stamp, r, ("track", track))
 
     # ------------------------------------------------------------------ outputs
-    def _odometry_of(self, world: World, stamp: float) -> Odometry:
-        """As SimNode._ego_odometry, for one vehicle of the fleet."""
-        noise = world.noise
-        x = world.ego_estimate(self.rng).state
-        yaw = world.yaw() + self.rng.normal() * noise.attitude
-        r = float(world.ego[17]) + self.rng.normal() * noise.rate
-        rot = rotation_from_euler_zyx(x[6], x[7], yaw)
-        pose_cov = np.diag([noise.position**2] * 3 + [noise.attitude**2] * 3)
-        twist_world = np.diag([noise.velocity**2] * 3 + [noise.rate**2] * 3)
-        return ego_to_odometry(stamp, x[0:3], x[3:6], rotation_to_quat(rot), (x[8], x[9], r), pose_cov,
-                               rotate_linear_block(twist_world, rot.T), self.config.world_frame,
-                               self.config.body_frame)
-
     def _publish_fleet_truth(self) -> None:
         stamp = self.time
         cfg = self.config

@@ -63,6 +63,21 @@ __all__ = ["SimNode", "main"]
 _MAX_CATCHUP_S = 0.1     # at most this much simulated time per timer tick; beyond, the sim falls behind
 
 
+
+def ego_odometry(world, rng, stamp: float, world_frame: str, body_frame: str) -> Odometry:
+    """A vehicle's estimate as odometry: the world's noisy hover coordinates plus yaw and yaw
+    rate, with the covariance of exactly the noise added (pose over x, y, z, roll, pitch, yaw;
+    twist in the body frame)."""
+    noise = world.noise
+    x = world.ego_estimate(rng).state
+    yaw = world.yaw() + rng.normal() * noise.attitude
+    r = float(world.ego[17]) + rng.normal() * noise.rate
+    rot = rotation_from_euler_zyx(x[6], x[7], yaw)
+    pose_cov = np.diag([noise.position**2] * 3 + [noise.attitude**2] * 3)
+    twist_world = np.diag([noise.velocity**2] * 3 + [noise.rate**2] * 3)
+    return ego_to_odometry(stamp, x[0:3], x[3:6], rotation_to_quat(rot), (x[8], x[9], r), pose_cov,
+                           rotate_linear_block(twist_world, rot.T), world_frame, body_frame)
+
 class SimNode(Node):
     """See the module docstring. kwargs go to rclpy.node.Node (context=, parameter_overrides=, ...)."""
 
@@ -206,26 +221,11 @@ class SimNode(Node):
         cfg = self.config
         for track in self.world.tracks(self.rng):
             self._intruders_pub.publish(track_to_odometry(replace(track, stamp=stamp), cfg.world_frame))
-        self._odom_pub.publish(self._ego_odometry(stamp))
+        self._odom_pub.publish(ego_odometry(self.world, self.rng, stamp, self.config.world_frame,
+                                            self.config.body_frame))
         self.last_measurement_stamp = stamp
         self.stats["measurements"] += 1
         return stamp
-
-    def _ego_odometry(self, stamp: float) -> Odometry:
-        """The ego estimate: the world's noisy hover coordinates plus yaw and yaw rate, with the
-        covariance of exactly the noise added (pose over x, y, z, roll, pitch, yaw; twist in the
-        body frame)."""
-        noise = self.world.noise
-        est = self.world.ego_estimate(self.rng)
-        x = est.state
-        yaw = self.world.yaw() + self.rng.normal() * noise.attitude
-        r = float(self.world.ego[17]) + self.rng.normal() * noise.rate
-        rot = rotation_from_euler_zyx(x[6], x[7], yaw)
-        pose_cov = np.diag([noise.position**2] * 3 + [noise.attitude**2] * 3)
-        twist_world = np.diag([noise.velocity**2] * 3 + [noise.rate**2] * 3)
-        return ego_to_odometry(stamp, x[0:3], x[3:6], rotation_to_quat(rot), (x[8], x[9], r), pose_cov,
-                               rotate_linear_block(twist_world, rot.T), self.config.world_frame,
-                               self.config.body_frame)
 
     def _publish_truth(self) -> None:
         stamp = self.time
