@@ -5,7 +5,9 @@ CSVs or from several campaign directories; and the replay of one encounter."""
 from __future__ import annotations
 
 import json
+import signal
 import sys
+import threading
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -121,10 +123,20 @@ def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, sc
     unfinished: list[int] = []
     bar = None
 
+    interrupted = False
+
     def over() -> bool:
         nonlocal stopped
         stopped = stopped or (time_limit > 0 and time.perf_counter() - t0 > time_limit)
-        return stopped
+        return stopped or interrupted
+
+    def on_sigint(signum, frame) -> None:
+        # A KeyboardInterrupt raised wherever the signal lands can be swallowed inside the
+        # engine's waits (measured: a driver told SIGINT finished its 24 encounters); a flag the
+        # loop reads after every finished encounter cannot. A second SIGINT interrupts at once.
+        nonlocal interrupted
+        interrupted = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def take(row: dict) -> None:
         if not writer.write(row):
@@ -151,7 +163,15 @@ def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, sc
                 bar = Progress(n, len(present), mode, progress_every, stream, counts)
                 note = bar.note
                 engine.note = note
-                unfinished = engine.run(seed, todo, settings, manifest.base_sha256, take, over)
+                previous = (signal.signal(signal.SIGINT, on_sigint)
+                            if threading.current_thread() is threading.main_thread() else None)
+                try:
+                    unfinished = engine.run(seed, todo, settings, manifest.base_sha256, take, over)
+                finally:
+                    if previous is not None:
+                        signal.signal(signal.SIGINT, previous)
+                if interrupted:
+                    raise KeyboardInterrupt
         except EngineError as exc:
             raise EngineError(f"{exc}; the {len(present) + session['rows']} rows on disk are kept: --resume {out}") \
                 from exc

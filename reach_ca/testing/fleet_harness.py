@@ -31,6 +31,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from reach_ca.core.fleet import FleetLog
+from reach_ca.nodes.avoider import TUBE_STATUS
 from reach_ca.nodes.fleet_link import fleet_of
 from reach_ca.nodes.fleet_member import RULE_SEPARATOR
 from reach_ca.nodes.interface import COMMITMENT_QOS
@@ -84,8 +85,10 @@ class FleetRecorder(Node):
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         stamp = stamp_to_seconds(msg.header.stamp)
         for st in msg.status:
-            name = st.name.split(":")[0]
-            if not name.startswith("avoider_"):
+            name, _, what = st.name.partition(": ")
+            # Only the tube status: the same message carries the input-publisher status and the
+            # per-track alerts.
+            if not name.startswith("avoider_") or what != TUBE_STATUS:
                 continue
             vid = name[len("avoider_"):]
             if vid in self.diagnostics:
