@@ -34,10 +34,7 @@ PATH_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
 
 
 def _rule_key(rule: str) -> str | None:
-    for key in RULE_STYLE:
-        if rule.startswith(key) or (key == "renewed" and rule.startswith("renewed")):
-            return key
-    return None
+    return next((key for key in RULE_STYLE if rule.startswith(key)), None)
 
 
 def fleet_figure(log, path, title: str = "", rules_title: str | None = None) -> Path:

@@ -18,12 +18,13 @@ from .control_tube import ControlTube
 from .encounter import model_error_of
 from .levels import heading_rotation, level_model, level_state
 from .mpc import ControlSetMPC, MPCSettings
+from .designer import DesignSettings
 from .receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 from .scenario import Scenario
 from .validity import ModelError, inflated
 from .world import World
 
-__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for", "level_controller", "mpc_state"]
+__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for", "inflated_design", "Pilot", "level_controller", "mpc_state"]
 
 
 @dataclass(frozen=True)
@@ -80,14 +81,22 @@ class FlightLog:
         return sum(1 for p in self.plans if p[3] is not None and p[3] < -1e-6)
 
 
+def inflated_design(scenario: Scenario, measure_model: bool | None = None) -> tuple[DesignSettings, ModelError | None]:
+    """The scenario's design settings and its model error. With `measure_model` (default: every
+    level but the paper's torque reproduction) the model error is measured and the separation
+    inflated by it; ModelInvalid when it is beyond the scenario's tolerance. Without, (the
+    scenario's settings, None)."""
+    if not (measure_model if measure_model is not None else scenario.level != "torque"):
+        return scenario.settings, None
+    error = model_error_of(scenario)
+    return inflated(scenario.settings, error, scenario.validity), error
+
+
 def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrides) -> RecedingHorizonAvoider:
-    """The scenario's avoider. With `measure_model` (default: every level but the paper's
-    torque reproduction) the model error is measured first and the separation inflated by it;
-    ModelInvalid when it is beyond the scenario's tolerance. The scenario's static constraints
-    (geofence, altitude limits, obstacles) become the avoider's."""
-    design = scenario.settings
-    if measure_model if measure_model is not None else scenario.level != "torque":
-        design = inflated(design, model_error_of(scenario), scenario.validity)
+    """The scenario's avoider, its separation inflated by the model error (inflated_design);
+    `overrides`: AvoiderSettings fields. The scenario's static constraints (geofence, altitude
+    limits, obstacles) become the avoider's."""
+    design, _ = inflated_design(scenario, measure_model)
     settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
     if scenario.level == "torque" and scenario.yaw == 0.0:
         avoider = RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
@@ -112,6 +121,35 @@ def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
     return x, heading_rotation(yaw).T @ scenario.goal
 
 
+class Pilot:
+    """One vehicle's MPC and the tube it flies: `command` recomputes the input on every estimate
+    tick and on every step boundary of the tube, and holds it until the next of those events, so
+    a held input never crosses into a step whose set it was not chosen for."""
+
+    def __init__(self, scenario: Scenario, settings: MPCSettings = MPCSettings()):
+        if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
+            settings = replace(settings, cruise_speed=scenario.cruise_speed)
+        self.scenario = scenario
+        self.mpc = level_controller(scenario, settings)
+        self.tube: ControlTube | None = None
+        self.start_tick = 0
+        self.u = np.zeros(scenario.model.m)
+        self.next_tick = 0
+        self.estimate = None
+
+    def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
+        """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps
+        of `step_len` ticks; `measured`: an estimate arrived at this tick)."""
+        boundary = self.tube is not None and i >= self.start_tick and (i - self.start_tick) % step_len == 0
+        if (measured or boundary or i >= self.next_tick) and self.estimate is not None:
+            to_boundary = step_len - (i - self.start_tick) % step_len if self.tube is not None else period
+            hold = min(period - i % period, to_boundary)
+            self.next_tick = i + hold
+            x, goal = mpc_state(self.scenario, self.estimate)
+            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+        return self.u
+
+
 def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
         on_step=None) -> FlightLog:
     """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection).
@@ -131,17 +169,12 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     period = max(1, int(round(1.0 / (rate * dt))))
     step_len = max(1, int(round(scenario.settings.dt / dt)))
     delay = int(round(settings.track_delay / dt))
-    mpc_settings = settings.mpc
-    if mpc_settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
-        mpc_settings = replace(mpc_settings, cruise_speed=scenario.cruise_speed)
-    mpc = level_controller(scenario, mpc_settings)
+    pilot = Pilot(scenario, settings.mpc)
     planning = settings.avoid or settings.shadow
     if planning:
         avoider = avoider or avoider_for(scenario)
-    bound = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
-    tube, start_tick = (None, 0) if settings.avoid else (bound, 0)
-    u = np.zeros(scenario.model.m)
-    estimate, next_mpc = None, 0
+    if not settings.avoid:
+        pilot.tube = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
     in_flight: list = []                       # (tick due, Track) for delayed tracks
     times, ego, intr, cmds, plans, tubes, alerts = [], [], [], [], [], [], []
     for i in range(int(round(duration / dt)) + 1):
@@ -152,11 +185,11 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
         if measure:
             got = world.ego_estimate(rng)
             if rng.uniform() >= settings.drop:
-                estimate = got
+                pilot.estimate = got
                 if planning:
                     avoider.update_ego(got)
             if not settings.avoid:
-                start_tick = i  # the bound tube, re-anchored so it never runs out
+                pilot.start_tick = i  # the bound tube, re-anchored so it never runs out
             in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
         if planning:
             for due, tr in [x for x in in_flight if x[0] <= i]:
@@ -168,16 +201,9 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
                               plan.design.solve_time if plan.design else 0.0))
                 alerts.append((t, plan.alerts))
                 if plan.tube is not None and settings.avoid:
-                    tube, start_tick = plan.tube, int(round(plan.start / dt))
-                    tubes.append((plan.start, tube, plan))
-        boundary = tube is not None and i >= start_tick and (i - start_tick) % step_len == 0
-        if (measure or boundary or i >= next_mpc) and estimate is not None:
-            to_measure = period - i % period
-            to_boundary = step_len - (i - start_tick) % step_len if tube is not None else to_measure
-            hold = min(to_measure, to_boundary)
-            next_mpc = i + hold
-            x_mpc, goal = mpc_state(scenario, estimate)
-            u = mpc.command(x_mpc, goal, tube, start_tick * dt, t, hold * dt).u
+                    pilot.tube, pilot.start_tick = plan.tube, int(round(plan.start / dt))
+                    tubes.append((plan.start, plan.tube, plan))
+        u = pilot.command(i, dt, period, step_len, measure)
         times.append(t)
         ego.append(world.ego_position)
         intr.append([it.position.copy() for it in world.intruders])

@@ -12,23 +12,20 @@ constant velocity (the comparison without commitments).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from .closed_loop import level_controller, mpc_state
-from .control_tube import ControlTube
+from .closed_loop import Pilot, avoider_for, inflated_design
 from .cooperation import RULES, CooperationSettings, CooperativeAvoider
-from .encounter import model_error_of
 from .errors import InvalidInput
 from .fleet_scenario import FleetScenario
 from .mpc import MPCSettings
 from .receding import AvoiderSettings, RecedingHorizonAvoider
 from .tracks import Track
-from .validity import inflated
 from .world import IntruderState, World
 
-__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider"]
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider", "cooperation_settings", "GoalBraking"]
 
 
 @dataclass(frozen=True)
@@ -165,48 +162,51 @@ class FleetLog:
         }
 
 
+def cooperation_settings(fleet: FleetScenario, k: int, plan_period: float, model_error: float) -> CooperationSettings:
+    """Member k's cooperation: the fleet's allowance and link timeout, and the commitment
+    generations in flight, 1 + ceil(latency / plan period) (docs/math.md section 12)."""
+    generations = 1 + int(np.ceil(fleet.link.latency / plan_period - 1e-9))
+    return CooperationSettings(fleet.members[k].vehicle_id, fleet.allowance, generations, fleet.link_timeout,
+                               float(model_error))
+
+
 def fleet_avoider(fleet: FleetScenario, k: int, cooperate: bool, plan_period: float,
                   deadline: float = 0.5) -> RecedingHorizonAvoider:
     """The avoider of member k: cooperating (core.cooperation) or not (constant-velocity peers),
     its separation inflated by its measured model error."""
-    member = fleet.members[k]
-    sc = member.scenario
-    error = model_error_of(sc) if sc.level != "torque" else None
-    design = inflated(sc.settings, error, sc.validity) if error is not None else sc.settings
-    settings = AvoiderSettings(design=design, confidence=sc.confidence, deadline=deadline,
-                               track_timeout=max(1.0, 3.0 / fleet.link.rate + fleet.link.latency))
+    sc = fleet.members[k].scenario
+    track_timeout = max(1.0, 3.0 / fleet.link.rate + fleet.link.latency)
     if not cooperate:
-        return RecedingHorizonAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings,
-                                                  sc.trim_velocity)
-    generations = 1 + int(np.ceil(fleet.link.latency / plan_period - 1e-9))
-    coop = CooperationSettings(member.vehicle_id, fleet.allowance, generations, fleet.link_timeout,
-                               0.0 if error is None else float(error.value))
-    return CooperativeAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings, coop)
+        return avoider_for(sc, deadline=deadline, track_timeout=track_timeout)
+    design, error = inflated_design(sc)
+    settings = AvoiderSettings(design=design, confidence=sc.confidence, deadline=deadline,
+                               track_timeout=track_timeout)
+    coop = cooperation_settings(fleet, k, plan_period, 0.0 if error is None else error.value)
+    avoider = CooperativeAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings, coop)
+    avoider.statics = sc.statics
+    return avoider
 
 
-class _Pilot:
-    """One vehicle's MPC and the tube it flies (as in core.closed_loop.fly)."""
+class GoalBraking:
+    """A fleet vehicle's bound is centred on its cruise input toward its goal
+    (core.fleet_scenario); once within its braking distance of the goal, the centre moves to
+    hover so it can stop there (once: the vehicle does not cruise again)."""
 
-    def __init__(self, scenario, settings: MPCSettings):
-        if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
-            settings = replace(settings, cruise_speed=scenario.cruise_speed)
-        self.scenario = scenario
-        self.mpc = level_controller(scenario, settings)
-        self.tube: ControlTube | None = None
-        self.start_tick = 0
-        self.u = np.zeros(scenario.model.m)
-        self.next_tick = 0
-        self.estimate = None
+    def __init__(self, fleet: FleetScenario, k: int):
+        sc = fleet.members[k].scenario
+        self.goal = np.asarray(sc.goal, dtype=float)
+        self.distance = fleet.braking_distance(k)
+        self.hover = np.asarray(sc.bound_center) - fleet.trim_of(k)
+        self.braking = False
 
-    def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
-        boundary = self.tube is not None and i >= self.start_tick and (i - self.start_tick) % step_len == 0
-        if (measured or boundary or i >= self.next_tick) and self.estimate is not None:
-            to_boundary = step_len - (i - self.start_tick) % step_len if self.tube is not None else period
-            hold = min(period - i % period, to_boundary)
-            self.next_tick = i + hold
-            x, goal = mpc_state(self.scenario, self.estimate)
-            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
-        return self.u
+    def update(self, avoider: RecedingHorizonAvoider, position) -> bool:
+        """Retrim `avoider` on hover the first time `position` (3,) m is within the braking
+        distance; returns whether it did now."""
+        if self.braking or np.linalg.norm(self.goal - np.asarray(position)) >= self.distance:
+            return False
+        self.braking = True
+        avoider.retrim(self.hover)
+        return True
 
 
 def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:
@@ -231,14 +231,10 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
     intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model, t.accel_sigma, t.beta)
                  for t in fleet.intruders]
     avoiders = [fleet_avoider(fleet, k, cooperate, first.settings.dt, settings.deadline) for k in range(K)]
-    pilots = [_Pilot(m.scenario, settings.mpc) for m in fleet.members]
+    pilots = [Pilot(m.scenario, settings.mpc) for m in fleet.members]
     link = fleet.link
     goals = np.array([m.scenario.goal for m in fleet.members])
-    # A vehicle's bound is centred on its cruise input (core.fleet_scenario); within its braking
-    # distance of the goal it moves the centre to hover, so it can stop there.
-    trims = [fleet.trim_of(k) for k in range(K)]
-    brake = [fleet.braking_distance(k) for k in range(K)]
-    braking = [False] * K
+    brakes = [GoalBraking(fleet, k) for k in range(K)]
     queue: list = []                       # (tick due, receiver k, kind, payload)
     duration = fleet.duration if settings.duration is None else settings.duration
     times, pos, ipos = [], [], []
@@ -276,10 +272,8 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
                 avoiders[r].update_commitment(payload)
         if i % step_len == 0:
             for k in range(K):
-                if not braking[k] and pilots[k].estimate is not None and \
-                        np.linalg.norm(goals[k] - pilots[k].estimate.state[:3]) < brake[k]:
-                    braking[k] = True
-                    avoiders[k].retrim(np.asarray(fleet.members[k].scenario.bound_center) - trims[k])
+                if pilots[k].estimate is not None:
+                    brakes[k].update(avoiders[k], pilots[k].estimate.state[:3])
                 plan = avoiders[k].plan(t)
                 plans[k].append((t, plan.level, plan.source, plan.verified_margin, plan.update_time, plan.rules))
                 if on_plan is not None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .checks import as_positive, as_vector
 from .errors import InvalidInput
-from .scenario import Scenario, _read_yaml, scenario_from_dict
+from .scenario import Scenario, _read_yaml, scenario_from_dict, vehicle_of
 
 __all__ = ["LinkSettings", "FleetMember", "FleetScenario", "load_fleet", "fleet_from_dict", "random_fleet"]
 
@@ -179,12 +179,7 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
                            "link_timeout)")
     intruders = list(data.get("intruders", []) or [])
     shared = {k: data[k] for k in SHARED if k in data}
-    probe = scenario_from_dict(dict(shared, intruders=[{"position": [1e3, 0, 0], "velocity": [0, 0, 0],
-                                                        "sigma": {"position": 1, "velocity": 1}}],
-                                    ego={"position": [0, 0, 0], "velocity": [0, 0, 0],
-                                         "sigma": {"position": 1, "velocity": 1, "attitude": 0.1, "rate": 0.1}}),
-                               base, source)
-    vehicle = probe.vehicle
+    vehicle = vehicle_of(data, base)
     starts = [as_vector(v.get("position"), f"fleet.vehicles[{i}].position", 3) for i, v in enumerate(raw)]
     goals = [as_vector(v.get("goal"), f"fleet.vehicles[{i}].goal", 3) for i, v in enumerate(raw)]
     members = []

@@ -47,7 +47,7 @@ from .static import NO_STATICS, StaticConstraints, statics_from_dict
 from .tracks import PREDICTION_MODELS, EgoEstimate, Track
 from .validity import Validity
 
-__all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dict"]
+__all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dict", "vehicle_of"]
 
 
 @dataclass(frozen=True)
@@ -173,15 +173,9 @@ def scenario_from_dict(data: dict, base: Path | None = None, source: str = "") -
                            "see the schema in README.md, 'Scenario files'") from exc
 
 
-def _parse(data: dict, base: Path | None, source: str) -> Scenario:
-    if not isinstance(data, dict):
-        raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
-    known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
-             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
-             "campaign", "static"}
-    unknown = set(data) - known
-    if unknown:
-        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+def vehicle_of(data: dict, base: Path | None = None) -> Vehicle:
+    """The vehicle of a scenario (or fleet) mapping: `vehicle_file` (relative to `base`) or an
+    inline `vehicle`, with the mapping's `input_level` if it has one."""
     if "vehicle_file" in data:
         path = Path(data["vehicle_file"])
         path = path if path.is_absolute() or base is None else base / path
@@ -192,6 +186,19 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
         from dataclasses import replace
 
         vehicle = replace(vehicle, input_level=str(data["input_level"]))
+    return vehicle
+
+
+def _parse(data: dict, base: Path | None, source: str) -> Scenario:
+    if not isinstance(data, dict):
+        raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
+    known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
+             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
+             "campaign", "static"}
+    unknown = set(data) - known
+    if unknown:
+        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    vehicle = vehicle_of(data, base)
     cb = _get(data, "control_bound", "scenario")
     if not isinstance(cb, dict):
         raise InvalidInput(f"control_bound: expected a mapping with center and semi_axes, got {cb!r}")

@@ -32,7 +32,8 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from reach_ca.core.commitment import ALIGNMENT
-from reach_ca.core.cooperation import CooperationSettings, CooperativeAvoider
+from reach_ca.core.cooperation import CooperativeAvoider
+from reach_ca.core.fleet import GoalBraking, cooperation_settings
 from reach_ca.nodes.commitment_msg import commitment_to_msg, msg_to_commitment
 from reach_ca.nodes.fleet_link import member_index
 from reach_ca.nodes.interface import COMMITMENT_QOS
@@ -55,13 +56,9 @@ class FleetMember:
         self.scenario = member.scenario
         cfg = node.config
         self.dt = cfg.settings.design.dt
-        generations = 1 + int(np.ceil(fleet.link.latency / self.dt - 1e-9))
-        coop = CooperationSettings(self.vehicle_id, fleet.allowance, generations, fleet.link_timeout,
-                                   float(node.model_error.value))
+        coop = cooperation_settings(fleet, k, self.dt, node.model_error.value)
         self.core = CooperativeAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, coop)
-        self.trim = fleet.trim_of(k)
-        self.brake = fleet.braking_distance(k)
-        self.braking = False
+        self.brake = GoalBraking(fleet, k)
         self.stats = Counter()
         self.rejected = Counter()
         self._lock = threading.Lock()
@@ -121,12 +118,9 @@ class FleetMember:
                 with self._lock:
                     self.stats["commitments_kept"] += 1
         ego = self.core.ego
-        if not self.braking and ego is not None and \
-                np.linalg.norm(np.asarray(self.scenario.goal) - ego.state[:3]) < self.brake:
-            self.braking = True
-            self.core.retrim(np.asarray(self.scenario.bound_center) - self.trim)
-            self.node.get_logger().info(f"{self.vehicle_id}: within {self.brake:.1f} m of the goal: control bound "
-                                        "centred on hover")
+        if ego is not None and self.brake.update(self.core, ego.state[:3]):
+            self.node.get_logger().info(f"{self.vehicle_id}: within {self.brake.distance:.1f} m of the goal: "
+                                        "control bound centred on hover")
 
     def after_plan(self, plan) -> None:
         """Publish the plan's commitment (None while nothing new is committed)."""
@@ -149,7 +143,7 @@ class FleetMember:
             "commitments published": stats.get("commitments_published", 0),
             "commitments received": stats.get("commitments_received", 0),
             "peers live": ", ".join(sorted(self.core.live(now))),
-            "braking": self.braking,
+            "braking": self.brake.braking,
             "goal distance m": ("" if self.core.ego is None else
                                 float(np.linalg.norm(np.asarray(self.scenario.goal) - self.core.ego.state[:3]))),
             "odometry off grid": stats.get("odometry_off_grid", 0),
