@@ -284,8 +284,20 @@ CASES = [
 
 
 def test_every_odometry_reason_has_a_case():
-    assert {reason for reason, _ in CASES} == set(ODOMETRY_REASONS)
+    assert {reason for reason, _ in CASES} | {"no_clock"} == set(ODOMETRY_REASONS)
     assert len(set(REASONS)) == len(REASONS)
+
+
+def test_an_unset_clock_is_named_not_called_a_future_stamp():
+    """On sim time before the first /clock the node's clock reads 0: every estimate is refused
+    with that reason (an operator then looks at /clock, not at the sender's stamps), and nothing
+    is stored, so the first estimate after the clock starts is accepted."""
+    v = validator()
+    with pytest.raises(Rejected) as exc:
+        v.check(good_odometry(stamp=999.5), now=0.0)
+    assert exc.value.reason == "no_clock" and "/clock" in exc.value.detail
+    assert v.last_stamps == {} and v.counts["no_clock"] == 1
+    assert v.check(good_odometry(stamp=999.5), now=NOW).stamp == pytest.approx(999.5)
 
 
 @pytest.mark.parametrize("reason,mutate", CASES, ids=[f"{r}-{i}" for i, (r, _) in enumerate(CASES)])

@@ -217,7 +217,7 @@ class Flight:
             ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
                   and rec.count_subscribers("cmd") >= 2 and rec.shape is not None
                   and rec.count_subscribers("control_set") >= 2 and rec.count_subscribers(raw) >= 2
-                  and rec.count_subscribers("intruders") >= 2)
+                  and rec.count_subscribers("intruders") >= 2 and rec.count_subscribers("/clock") >= 2)
             if relay:
                 ok = ok and (self.relay.pubs["odom"].get_subscription_count() >= 2
                              and self.relay.pubs["intruders"].get_subscription_count() >= 2
@@ -299,6 +299,25 @@ def _last(diags: list[dict], key: str, default=0) -> int:
     return max(vals) if vals else default
 
 
+def _assert_none_rejected(diags: list[dict]) -> None:
+    """No message was refused, but for `no_clock` ones before the first accepted odometry (a node
+    whose /clock subscription matched the sim's publisher later than its odometry's: the startup
+    race of every sim-time system, named as such); a failure names the reasons counted."""
+    reasons = {k: _last(diags, k) for d in diags for k in d["values"] if k.startswith("rejected ")}
+    first = next((d for d in diags if int(d["values"].get("odometry accepted", 0) or 0) > 0), None)
+    for topic in ("odom", "intruders"):
+        late = reasons.get(f"rejected {topic} no_clock", 0) - (
+            int(first["values"].get(f"rejected {topic} no_clock", 0) or 0) if first else 0)
+        assert late == 0, f"{late} {topic} rejected for no_clock after the first accepted odometry: {reasons}"
+        reasons[f"rejected {topic}"] = reasons.get(f"rejected {topic}", 0) - reasons.pop(f"rejected {topic} no_clock", 0)
+    assert not any(reasons.values()), f"the avoider rejected messages: {reasons}"
+
+
+def _startup_rejected(diags: list[dict], topic: str) -> int:
+    """Messages of `topic` refused before the avoider's clock started (see _assert_none_rejected)."""
+    return _last(diags, f"rejected {topic} no_clock")
+
+
 def _assert_replanned_through(diags: list[dict], when: float, flight: float) -> None:
     """The flight covered the encounter and the avoider kept re-planning through it: the closest
     approach (`when`, s of scenario time) lies inside the `flight` (s) with a margin, and new
@@ -336,7 +355,8 @@ def test_loss_keeps_one_tube_per_odometry_received(lossy, record_property):
     fallback, ERROR, stamped otherwise). So tubes follow the rate of the odometry that arrives,
     not the rate that was sent, and the diagnostics' counts are the messages actually received:
     about 70 percent of what the sim sent, all of what the relay forwarded that the avoider's
-    keep-last-1 queue kept. No message is rejected."""
+    keep-last-1 queue kept. No message is rejected (but for the sim-time startup race, named
+    `no_clock`, before the first accepted odometry)."""
     f = lossy
     diags = f.avoider_diagnostics()
     raw, sent = len(f.relay.raw["odom"]), len(f.relay.sent["odom"])
@@ -361,11 +381,12 @@ def test_loss_keeps_one_tube_per_odometry_received(lossy, record_property):
           f"({len(on_odometry) / duration:.1f}/s, odometry {accepted / duration:.1f}/s), {other} previous/fallback; "
           f"tracks: sim {raw_t}, forwarded {sent_t}, accepted {tracks}")
     assert 0.25 <= 1.0 - sent / raw <= 0.35 and 0.25 <= 1.0 - sent_t / raw_t <= 0.35
-    assert _last(diags, "rejected odom") == 0 and _last(diags, "rejected intruders") == 0
+    _assert_none_rejected(diags)
     # The counts are what was received: never more than forwarded (best effort, keep last 1: a
     # sample can be overwritten in the avoider's queue on a loaded machine, never invented).
     assert 0.75 * sent <= accepted <= sent < raw
-    assert tracks == sent_t                      # reliable: every forwarded track arrived
+    # Reliable: every forwarded track arrived (some perhaps before the avoider's clock started).
+    assert tracks + _startup_rejected(diags, "intruders") == sent_t
     # One tube per odometry received and planned on; the newest estimate superseded the rest.
     assert on_odometry <= odom_stamps
     assert len(on_odometry) <= accepted
@@ -497,9 +518,8 @@ def test_bursts_the_newest_estimate_wins_and_no_backlog_grows(bursty, record_pro
     assert len(on_odometry) <= 2 * len(bursts) and len(on_odometry) <= 0.6 * len(odom_stamps)
     # Every track is accepted, none refused: the last status counts those that arrived before the
     # last plan went out (a design still running at the end takes the last few with it).
-    assert _last(diags, "rejected intruders") == 0
     assert _last(diags, "tracks accepted") >= len(f.relay.sent["intruders"]) - 10
-    assert _last(diags, "rejected intruders") == 0 and _last(diags, "rejected odom") == 0
+    _assert_none_rejected(diags)
     assert _last(diags, "planner faults") == 0
     for d in diags:
         if d["level"] == 2:
@@ -552,9 +572,9 @@ def test_late_tracks_are_predicted_forward_and_never_lose_separation_silently(la
     assert not [d for d in diags if "dropped intruder_1" in d["values"]]
     # Every track is accepted, none refused: the last status counts those that arrived before the
     # last plan went out (a design still running at the end takes the last few with it).
-    assert _last(diags, "rejected intruders") == 0
     assert _last(diags, "tracks accepted") >= len(f.relay.sent["intruders"]) - 10
-    assert _last(diags, "rejected intruders") == 0 and _last(diags, "planner faults") == 0
+    _assert_none_rejected(diags)
+    assert _last(diags, "planner faults") == 0
     for d in diags:
         if d["level"] == 2:
             assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]

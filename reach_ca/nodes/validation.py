@@ -43,6 +43,7 @@ ODOMETRY_REASONS = (
     "child_frame_id",                # child_frame_id empty or equal to the world frame
     "stamp_invalid",                 # sec < 0 or nanosec >= 1e9
     "stamp_zero",                    # stamp never set
+    "no_clock",                      # the receiver's clock reads 0: on sim time, no /clock yet
     "stamp_future",                  # stamp later than now + max_future
     "stamp_backwards",               # older than the last accepted stamp of this child_frame_id
     "stamp_duplicate",               # equal to the last accepted stamp of this child_frame_id
@@ -328,6 +329,12 @@ class OdometryValidator:
 
     def _order(self, ns: int, now: float, child: str) -> None:
         t = ns / _NS
+        if now <= 0.0:
+            # A ROS clock at zero has never been set: use_sim_time with no /clock received yet.
+            # Saying so beats calling every estimate "in the future".
+            raise Rejected("no_clock", f"header.stamp of {child!r} is {t:.9f} s but this node's clock reads 0: "
+                                       "it runs on sim time (use_sim_time) and no /clock message has arrived "
+                                       "yet; expected the simulator's /clock before the estimates")
         if t - now > self.max_future:
             raise Rejected("stamp_future", f"header.stamp of {child!r} is {t:.9f} s, {t - now:.6g} s ahead of the "
                                            f"clock; expected at most {self.max_future:g} s ahead")

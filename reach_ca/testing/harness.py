@@ -175,7 +175,7 @@ class NodeProcesses:
             if code is not None:
                 raise RuntimeError(f"node process {name!r} exited with code {code}:\n{self.log_tail(name)}")
 
-    def stop(self, grace: float = 5.0, term_grace: float = 3.0) -> dict:
+    def stop(self, grace: float = 10.0, term_grace: float = 5.0) -> dict:
         """SIGINT, then SIGTERM after `grace` s, then SIGKILL after `term_grace` s; wait for each.
         Returns name -> exit code. Signals go to the processes this object started, by pid."""
         for proc in self.procs.values():
