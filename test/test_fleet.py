@@ -13,8 +13,8 @@ import yaml
 from hypothesis import given, settings, strategies as st
 
 from reach_ca.core.errors import InvalidInput
-from reach_ca.core.fleet import FleetSettings, fly_fleet
-from reach_ca.core.fleet_scenario import fleet_from_dict, load_fleet
+from reach_ca.core.fleet import FleetSettings, GoalTrim, fly_fleet
+from reach_ca.core.fleet_scenario import RANDOM_MIN_SPACING, fleet_from_dict, load_fleet, random_fleet
 from reach_ca.core.verify import verify_separation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +61,56 @@ def test_every_shipped_fleet_file_loads_with_its_vehicles_on_their_goals_apart()
         starts = np.array([m.scenario.ego.state[:3] for m in fleet.members])
         gaps = np.linalg.norm(starts[:, None] - starts[None], axis=-1) + np.eye(len(starts)) * 1e9
         assert gaps.min() > 2 * fleet.separation, path.name
+
+
+class _Recorder:
+    """Stands in for an avoider: keeps the centres it was retrimmed on."""
+
+    def __init__(self):
+        self.centres = []
+
+    def retrim(self, center, why=""):
+        self.centres.append((np.asarray(center, dtype=float), why))
+
+
+def test_the_bound_centre_follows_the_goal_bearing_and_brakes_beside_or_past_the_goal():
+    """A detour that turns the goal's bearing by more than 20 degrees re-aims the cruise input at
+    the goal (drag times the cruise velocity along the new bearing), not more often than the
+    cooldown; a vehicle that passes beside its goal (the goal behind it along the held bearing)
+    brakes on hover, as one inside its braking distance does, and then never cruises again."""
+    fleet = _pair(radius=30.0)
+    sc = fleet.members[0].scenario
+    start, goal = sc.ego.state[:3], np.asarray(sc.goal)
+    line = (goal - start) / np.linalg.norm(goal - start)
+    side = np.cross(line, [0.0, 0.0, 1.0])
+    trim, av = GoalTrim(fleet, 0), _Recorder()
+    hover = np.asarray(sc.bound_center) - fleet.trim_of(0)
+    drag_speed = np.asarray(sc.vehicle.drag) * sc.cruise_speed
+    assert trim.update(av, start + 5.0 * line + 1.0 * side, 1.0) is None        # 2 deg off: nothing
+    off = start + 20.0 * line + 15.0 * side                                      # 40 m to go, 22 deg off
+    assert trim.update(av, off, 2.0) == "re-aim"
+    bearing = (goal - off) / np.linalg.norm(goal - off)
+    np.testing.assert_allclose(av.centres[-1][0], hover + drag_speed * bearing, atol=1e-12)
+    assert "re-aimed" in av.centres[-1][1]
+    assert trim.update(av, off + 25.0 * side, 3.0) is None                        # within the cooldown
+    assert trim.update(av, off + 25.0 * side, 4.5) == "re-aim"
+    across = np.cross(trim.bearing, [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+    beside = goal + 1.0 * trim.bearing + (trim.distance + 5.0) * across          # past it, 5 m outside
+    assert trim.update(av, beside, 10.0) == "brake"
+    np.testing.assert_allclose(av.centres[-1][0], hover, atol=1e-12)
+    assert trim.update(av, start, 20.0) is None and trim.braking and trim.reaims == 2
+
+
+def test_random_fleets_keep_starts_and_goals_apart():
+    base = yaml.safe_load(SWAP.read_text())
+    for i in range(40):
+        fleet = fleet_from_dict(random_fleet(base, np.random.default_rng([3, i])), SWAP.parent, f"random{i}")
+        for key in ("position", "goal"):
+            pts = np.array([m.scenario.ego.state[:3] if key == "position" else m.scenario.goal
+                            for m in fleet.members])
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+            assert d.min() >= RANDOM_MIN_SPACING - 1e-9, (i, key)
 
 
 def test_an_exactly_symmetric_swap_neither_collides_nor_freezes():

@@ -72,6 +72,9 @@ WAIT = 30.0              # s of wall time for any one thing to happen (a loaded 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+# Every reason a message can be mutated into; no_clock is the receiver's clock, not the message.
+MUTABLE_REASONS = set(ODOMETRY_REASONS) - {"no_clock"}
+
 
 # ------------------------------------------------------------------------------------ the probe
 
@@ -306,7 +309,7 @@ def test_ten_thousand_fuzzed_messages_into_a_running_avoider(inprocess_loop, sce
     assert n_valid + n_rejected == total
     # Every reason was exercised on both topics.
     for topic in ("odom", "intruders"):
-        assert set(counted[topic]) >= set(ODOMETRY_REASONS), (topic, set(ODOMETRY_REASONS) - set(counted[topic]))
+        assert set(counted[topic]) >= MUTABLE_REASONS, (topic, MUTABLE_REASONS - set(counted[topic]))
 
 
 ABSURD = [("pose", 1e6), ("pose", 1e100), ("pose", 1e300), ("pose", 1e307), ("pose", 1e308),

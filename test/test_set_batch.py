@@ -78,3 +78,35 @@ def test_verified_margins_are_the_dense_set_distances():
         _, f = maximise_margin(c, q, w, np.stack([ic - ec]))
         at = np.searchsorted(rep.times, ks * dt + phase - 1e-12)
         np.testing.assert_allclose(rep.margins[at, 0], f - sc.settings.separation, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("exact_below", [0.1, 0.4, 0.7])
+def test_a_search_stopped_early_proves_what_it_reports(exact_below):
+    """With exact_below, margins below it are the full search's and those above it lower bounds
+    that still clear it: each is the gap along its reported direction (so it is proven), and the
+    worst margin is unchanged wherever it lies below."""
+    sc = load_scenario(HEAD_ON)
+    intr = predict_intruders(sc)
+    design = ControlSetDesigner(sc.model, sc.control_bound, sc.settings).design(sc.ego_initial, intr)
+    tube = ReachTube(sc.model, sc.ego_initial, design.controls)
+    sep = sc.settings.separation
+    full = verify_separation(tube, intr, sep, samples_per_step=2)
+    cut = verify_separation(tube, intr, sep, samples_per_step=2, exact_below=exact_below)
+    low = full.margins < exact_below
+    assert low.any() and (~low).any()                    # both kinds of times are exercised
+    np.testing.assert_allclose(cut.margins[low], full.margins[low], rtol=1e-9, atol=1e-9)
+    assert np.all(cut.margins[~low] >= exact_below) and np.all(cut.margins <= full.margins + 1e-9)
+    if full.worst_margin < exact_below:
+        assert cut.worst_margin == pytest.approx(full.worst_margin, abs=1e-9)
+    # The proof: the gap of the two sets along each reported direction is the reported margin.
+    ks = np.arange(0, tube.controls.steps + 1)
+    ec, eq, ew = tube.stacked_sets(0.0, ks, sc.model.C)
+    ic, iq, iw = intr[0].stacked_sets(0.0, ks)
+    at = np.searchsorted(cut.times, ks * tube.controls.dt - 1e-12)
+    ell = cut.directions[at, 0]
+    spread = sum(w[:, None] * np.sqrt(np.einsum("ti,tij,tj->t", ell, q, ell))[:, None]
+                 for q, w in ((eq[:, i], ew[:, i]) for i in range(eq.shape[1])))
+    spread = spread[:, 0] + sum(iw[:, i] * np.sqrt(np.einsum("ti,tij,tj->t", ell, iq[:, i], ell))
+                                for i in range(iq.shape[1]))
+    gap = np.einsum("ti,ti->t", ell, ic - ec) - spread
+    np.testing.assert_allclose(gap - sep, cut.margins[at, 0], rtol=1e-7, atol=1e-7)

@@ -5,7 +5,9 @@ description: >
   and predict it at constant velocity.
 vehicle_file: ../vehicles/small_quad.yaml
 input_level: acceleration
-# World-frame acceleration setpoints (m/s^2) about zero: 3 m/s^2 horizontally, 2 vertically.
+# World-frame acceleration setpoints (m/s^2): 1.2 m/s^2 of authority horizontally and 0.8 vertically
+# about the centre, which the fleet moves to the cruise input toward the goal (drag x cruise
+# velocity) and to hover near it.
 control_bound:
   center: [0.0, 0.0, 0.0]
   semi_axes: [1.2, 1.2, 0.8]

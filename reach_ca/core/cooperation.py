@@ -167,7 +167,8 @@ class CooperativeAvoider(RecedingHorizonAvoider):
                 if own.tube.model is not self.model:
                     mode, reason = "renew", "the model changed"
                 elif not np.allclose(own.bound.center, self.ubar.center):
-                    mode, reason = "renew", "the control bound moved"
+                    why = self.retrim_reason
+                    mode, reason = "renew", "the control bound moved" + (f" ({why})" if why else "")
         if mode != "nested":
             a_old, z_old = cone_targets(None, start, s.design.steps, self.ubar)
         self.designer.write("nest", nest_values(a_old, z_old))

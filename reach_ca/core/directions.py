@@ -193,7 +193,8 @@ def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray
     return maximise_margin_batch(SetBatch.dense(centers, shapes, weights), starts, iterations, tol)
 
 
-def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int = 40, tol: float = 1e-10):
+def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int = 40, tol: float = 1e-10,
+                          stop_above: float = np.inf):
     """max over unit ell of f(ell) = -rho(ell | D_b), for each of the B sets of `batch`.
 
     starts (S, B, d): starting directions (normalised here). Riemannian Newton on the sphere,
@@ -203,6 +204,10 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
     that region, to the one maximum there: so where the best start is already positive only that
     start is searched on, and the others only where no start is. Returns (ell (B, d) unit,
     margin (B,)).
+
+    stop_above: a row whose f reaches it stops there: its direction proves the sets at least
+    that far apart, which is all a caller that only needs "apart by more than this" asks, and the
+    reported f is then a lower bound of the maximum (the search only rises).
     """
     s_count, b_count, dim = starts.shape
     prep = _Prepared(batch)
@@ -227,7 +232,7 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
     f, g, h = _value_grad(prep, ell)
     step = 0.5 / scale
     eye = np.eye(dim)
-    idx = np.arange(len(ell))                                        # rows still moving
+    idx = np.flatnonzero(f < stop_above)                              # rows still moving
     for _ in range(iterations):
         if idx.size == 0:
             break
@@ -267,7 +272,7 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
         done = np.zeros(len(idx), dtype=bool)
         tiny = 1e-12 * (np.abs(fi) + scale[idx])
         done[~ok] = (predicted[~ok] <= tiny[~ok]) | (step[idx[~ok]] * np.linalg.norm(rg[~ok], axis=1) < 1e-9)
-        done[ok] = gain <= 1e-3 * tiny[ok]
+        done[ok] = (gain <= 1e-3 * tiny[ok]) | (ft[ok] >= stop_above)
         idx = idx[~done]
     if single:
         return ell, f

@@ -25,7 +25,7 @@ from .receding import AvoiderSettings, RecedingHorizonAvoider
 from .tracks import Track
 from .world import IntruderState, World
 
-__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider", "cooperation_settings", "GoalBraking"]
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider", "cooperation_settings", "GoalTrim"]
 
 
 @dataclass(frozen=True)
@@ -187,26 +187,51 @@ def fleet_avoider(fleet: FleetScenario, k: int, cooperate: bool, plan_period: fl
     return avoider
 
 
-class GoalBraking:
-    """A fleet vehicle's bound is centred on its cruise input toward its goal
-    (core.fleet_scenario); once within its braking distance of the goal, the centre moves to
-    hover so it can stop there (once: the vehicle does not cruise again)."""
+class GoalTrim:
+    """Where a fleet vehicle's bound is centred (docs/math.md section 12): on its cruise input
+    toward its goal (core.fleet_scenario), re-aimed when the goal's bearing has turned by more
+    than `reaim_deg` from the one the centre holds (a detour around a peer leaves the vehicle
+    off its line, and a centre still pointing along the old line flies it past its goal); on
+    hover once within the braking distance of the goal, or once the goal is behind it, for good
+    (the vehicle does not cruise again). Every move of the centre renews the commitment, so
+    re-aims are at least `cooldown` s apart."""
 
-    def __init__(self, fleet: FleetScenario, k: int):
+    def __init__(self, fleet: FleetScenario, k: int, reaim_deg: float = 20.0, cooldown: float = 2.0):
         sc = fleet.members[k].scenario
         self.goal = np.asarray(sc.goal, dtype=float)
         self.distance = fleet.braking_distance(k)
         self.hover = np.asarray(sc.bound_center) - fleet.trim_of(k)
+        self.cruise = float(np.linalg.norm(fleet.trim_of(k)))      # |D v_cruise| (m/s^2)
+        self.drag_speed = np.asarray(sc.vehicle.drag, dtype=float) * sc.cruise_speed
+        self.bearing = _unit(self.goal - np.asarray(sc.ego.state[:3], dtype=float))
+        self.cos_limit = float(np.cos(np.radians(reaim_deg)))
+        self.cooldown = float(cooldown)
         self.braking = False
+        self.reaims = 0
+        self._last = -np.inf
 
-    def update(self, avoider: RecedingHorizonAvoider, position) -> bool:
-        """Retrim `avoider` on hover the first time `position` (3,) m is within the braking
-        distance; returns whether it did now."""
-        if self.braking or np.linalg.norm(self.goal - np.asarray(position)) >= self.distance:
-            return False
-        self.braking = True
-        avoider.retrim(self.hover)
-        return True
+    def update(self, avoider: RecedingHorizonAvoider, position, now: float) -> str | None:
+        """Retrim `avoider` if the vehicle at `position` (3,) m at `now` (s) needs it; returns
+        what was done ("brake", "re-aim") or None."""
+        if self.braking:
+            return None
+        to_goal = self.goal - np.asarray(position, dtype=float)
+        if np.linalg.norm(to_goal) < self.distance or float(to_goal @ self.bearing) <= 0.0:
+            self.braking = True
+            avoider.retrim(self.hover, "braking at the goal")
+            return "brake"
+        bearing = _unit(to_goal)
+        if self.cruise == 0.0 or bearing @ self.bearing >= self.cos_limit or now - self._last < self.cooldown:
+            return None
+        self.bearing, self._last = bearing, float(now)
+        self.reaims += 1
+        avoider.retrim(self.hover + self.drag_speed * bearing, "cruise re-aimed at the goal")
+        return "re-aim"
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-9 else np.zeros_like(v)
 
 
 def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:
@@ -234,7 +259,7 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
     pilots = [Pilot(m.scenario, settings.mpc) for m in fleet.members]
     link = fleet.link
     goals = np.array([m.scenario.goal for m in fleet.members])
-    brakes = [GoalBraking(fleet, k) for k in range(K)]
+    trims = [GoalTrim(fleet, k) for k in range(K)]
     queue: list = []                       # (tick due, receiver k, kind, payload)
     duration = fleet.duration if settings.duration is None else settings.duration
     times, pos, ipos = [], [], []
@@ -273,7 +298,7 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
         if i % step_len == 0:
             for k in range(K):
                 if pilots[k].estimate is not None:
-                    brakes[k].update(avoiders[k], pilots[k].estimate.state[:3])
+                    trims[k].update(avoiders[k], pilots[k].estimate.state[:3], t)
                 plan = avoiders[k].plan(t)
                 plans[k].append((t, plan.level, plan.source, plan.verified_margin, plan.update_time, plan.rules))
                 if on_plan is not None:

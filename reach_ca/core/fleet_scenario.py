@@ -215,12 +215,24 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
         as_positive(fleet.get("goal_tolerance", 1.5), "fleet.goal_tolerance"), source)
 
 
+# Starts and goals of a random fleet at least this far apart (m): two vehicles holding goals
+# closer than the separation plus both paddings (model error, allowances, initial sets) cannot
+# both be verified there, so such a draw would measure the draw, not the method.
+RANDOM_MIN_SPACING = 10.0
+
+
+def _closest_pair(points: np.ndarray) -> float:
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    return float(np.min(d[np.triu_indices(len(points), 1)]))
+
+
 def random_fleet(base: dict, rng: np.random.Generator) -> dict:
     """A random fleet encounter on the keys of `base` (a fleet file's mapping), docs/fleet.md:
 
     K ~ U{4..8} vehicles near a circle of radius R ~ U(20, 35) m at altitude 20 m (each angle
     jittered by up to a sixth of the spacing, each height by U(-2, 2) m); each flies to the
-    opposite side, turned by U(-20, 20) deg, at a common cruise speed U(3, 5) m/s; with
+    opposite side, turned by U(-20, 20) deg, at a common cruise speed U(3, 5) m/s (angles,
+    turns and heights redrawn until starts and goals are RANDOM_MIN_SPACING apart); with
     probability 1/2 one non-cooperative drone at U(3, 6) m/s crosses the circle on a random
     course through a point within R/2 of the centre, reaching it when the fleet does. The flight
     lasts 2 R / cruise + 12 s."""
@@ -233,14 +245,19 @@ def random_fleet(base: dict, rng: np.random.Generator) -> dict:
     cruise = float(rng.uniform(3.0, 5.0))
     spacing = 2 * np.pi / count
     phase = rng.uniform(0, 2 * np.pi)
-    vehicles = []
-    for i in range(count):
-        ang = phase + i * spacing + rng.uniform(-1, 1) * spacing / 6
-        turn = np.radians(rng.uniform(-20.0, 20.0))
-        z = 20.0 + rng.uniform(-2.0, 2.0)
-        start = [radius * np.cos(ang), radius * np.sin(ang), z]
-        goal = [radius * np.cos(ang + np.pi + turn), radius * np.sin(ang + np.pi + turn), z]
-        vehicles.append({"id": f"uav{i + 1}", "position": start, "goal": goal})
+    for _ in range(1000):
+        ang = phase + np.arange(count) * spacing + rng.uniform(-1, 1, count) * spacing / 6
+        turn = np.radians(rng.uniform(-20.0, 20.0, count))
+        z = 20.0 + rng.uniform(-2.0, 2.0, count)
+        starts = np.column_stack([radius * np.cos(ang), radius * np.sin(ang), z])
+        goals = np.column_stack([radius * np.cos(ang + np.pi + turn), radius * np.sin(ang + np.pi + turn), z])
+        if min(_closest_pair(starts), _closest_pair(goals)) >= RANDOM_MIN_SPACING:
+            break
+    else:  # pragma: no cover - 8 vehicles on the smallest circle are 15 m apart before the jitter
+        raise RuntimeError(f"random_fleet: no draw of {count} vehicles on a {radius:.1f} m circle kept "
+                           f"{RANDOM_MIN_SPACING} m between starts and goals")
+    vehicles = [{"id": f"uav{i + 1}", "position": starts[i].tolist(), "goal": goals[i].tolist()}
+                for i in range(count)]
     fleet.update(vehicles=vehicles, cruise_speed=cruise)
     data["fleet"] = fleet
     sim = dict(base.get("simulation", {}))

@@ -65,6 +65,9 @@ __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LE
 
 LEVELS = ("OK", "WARN", "ERROR")
 SOURCES = ("designed", "bound", "previous", "fallback", "committed")
+# The tube check's margins are exact below this (m) and lower bounds above it: the search stops
+# once it has proven a track that far clear, which is what a fleet's far peers cost otherwise.
+CHECK_EXACT_BELOW = 1.0
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,7 @@ class RecedingHorizonAvoider:
         self.settings = settings
         self.vehicle, self.bound = vehicle, bound
         self._points: dict = {}
+        self.retrim_reason = ""
         self._use(model, ubar)
         self.designer.program(1)  # the common case is built before the first odometry arrives
         torque = vehicle is None or vehicle.input_level == "torque"
@@ -227,14 +231,16 @@ class RecedingHorizonAvoider:
         x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
         return x, cov, psi
 
-    def retrim(self, center) -> None:
+    def retrim(self, center, why: str = "") -> None:
         """Centre the control bound on `center` (the level's units: the input that holds the
-        velocity the vehicle now wants, e.g. zero to stop at its goal) from the next plan on.
-        A cooperating avoider renews its commitment then (core.cooperation): the sets committed
-        about the old centre need not fit in the moved bound."""
+        velocity the vehicle now wants, e.g. zero to stop at its goal) from the next plan on;
+        `why` says what for (named in a cooperating plan's rules). A cooperating avoider renews
+        its commitment then (core.cooperation): the sets committed about the old centre need not
+        fit in the moved bound."""
         center = np.asarray(center, dtype=float)
         if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
             raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
+        self.retrim_reason = str(why)
         self._use(self.model, Ellipsoid(center, self.ubar.shape))
 
     # -- inputs ----------------------------------------------------------------------------
@@ -386,7 +392,8 @@ class RecedingHorizonAvoider:
         if not intruders:
             return TubeCheck(True, containment, None, static)
         ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
-        sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints)
+        sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints,
+                                exact_below=CHECK_EXACT_BELOW)
         return TubeCheck(True, containment, sep, static)
 
     def _alerts(self, plan: Plan, now: float, s: AvoiderSettings) -> tuple:
@@ -399,7 +406,7 @@ class RecedingHorizonAvoider:
             # Whether and when the full bound loses separation is all the levels need: no overlap
             # restarts (an overlap's depth does not matter here; a positive margin is proven).
             before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
-                                       overlap_starts=False)
+                                       overlap_starts=False, exact_below=0.0)
             after = plan.check.separation if plan.check is not None else None
             alpha = float(plan.tube.alpha.mean()) if plan.design is not None else None
             assessed = assess([it.track_id for it in plan.intruder_tubes], before, after, alpha, s.alerts)

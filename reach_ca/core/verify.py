@@ -48,14 +48,17 @@ class SeparationReport:
 def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation: float,
                       samples_per_step: int = 8, tolerance: float = 1e-6,
                       horizon_steps: int | None = None, hints: dict | None = None,
-                      overlap_starts: bool = True) -> SeparationReport:
+                      overlap_starts: bool = True, exact_below: float = np.inf) -> SeparationReport:
     """Worst margin of `ego` against every intruder over [0, horizon], `samples_per_step` times
     per step (the step ends included). `hints`: {phase (s): (ks (T,), directions (T, J, 3))}
     extra starting directions at times k dt + phase. overlap_starts False skips the axis
     restarts where the search found no direction with a positive gap: a positive margin is still
     proven by its direction, but a negative one may be deeper (or, rarely, not negative) than
     reported, so the report can only err towards a loss of separation; enough for the alerts'
-    full-bound check (whether and when separation is lost), not for the tube check."""
+    full-bound check (whether and when separation is lost), not for the tube check.
+    exact_below (m): a margin the search has proven above this stops there, so margins above it
+    are lower bounds (each with its direction) and those below it exact; the worst margin is
+    exact whenever it is below exact_below. 0 is enough to say whether separation holds."""
     dt = ego.controls.dt
     steps = ego.controls.steps if horizon_steps is None else int(horizon_steps)
     rows = ego.model.C
@@ -76,11 +79,12 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
         times.append(ks * dt + phase)
     batch = SetBatch.join(batches)
     starts = np.stack([np.concatenate(toward), np.concatenate(hinted)])
-    ell, f = maximise_margin_batch(batch, starts if hints else starts[:1])
+    stop = separation + exact_below
+    ell, f = maximise_margin_batch(batch, starts if hints else starts[:1], stop_above=stop)
     overlap = np.flatnonzero(f <= 0) if overlap_starts else np.zeros(0, dtype=int)
     if overlap.size:
         more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
-        ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more)
+        ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more, stop_above=stop)
     margins, dirs, at = [], [], 0
     for ts in times:
         size = len(ts) * count

@@ -12,8 +12,9 @@ is true and the fleet file enables cooperation. Then `FleetMember`:
 - publishes each plan's commitment on `commitment` (nodes.commitment_msg) and feeds the peers'
   (`peers/commitments`, relayed by the fleet's sim) to `update_commitment`; a message that fails
   the contract is counted by reason and logged, never raised;
-- within its braking distance of the goal retrims the control bound on hover, once, as
-  core.fleet.fly_fleet does (the mpc keeps flying to the goal inside whatever tube it gets);
+- moves the control bound's centre as core.fleet.fly_fleet does (core.fleet.GoalTrim): the
+  cruise input re-aimed at the goal after a detour, hover within the braking distance (the mpc
+  keeps flying to the goal inside whatever tube it gets);
 - adds the rules that fired and the exchange's counters to /diagnostics.
 
 Threading: the executor's callbacks run while the planner thread designs. A peer already known
@@ -33,7 +34,7 @@ from std_msgs.msg import Float64MultiArray
 
 from reach_ca.core.commitment import ALIGNMENT
 from reach_ca.core.cooperation import CooperativeAvoider
-from reach_ca.core.fleet import GoalBraking, cooperation_settings
+from reach_ca.core.fleet import GoalTrim, cooperation_settings
 from reach_ca.nodes.commitment_msg import commitment_to_msg, msg_to_commitment
 from reach_ca.nodes.fleet_link import member_index
 from reach_ca.nodes.interface import COMMITMENT_QOS
@@ -58,7 +59,7 @@ class FleetMember:
         self.dt = cfg.settings.design.dt
         coop = cooperation_settings(fleet, k, self.dt, node.model_error.value)
         self.core = CooperativeAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, coop)
-        self.brake = GoalBraking(fleet, k)
+        self.trim = GoalTrim(fleet, k)
         self.stats = Counter()
         self.rejected = Counter()
         self._lock = threading.Lock()
@@ -110,7 +111,7 @@ class FleetMember:
     # ------------------------------------------------------------------ around a plan
     def before_plan(self) -> None:
         """In the planner thread, before core.plan: the new peers' first commitments, and the
-        retrim on hover once within the braking distance of the goal."""
+        bound's centre moved as the goal requires (GoalTrim)."""
         with self._lock:
             new, self._new_peers = self._new_peers, {}
         for c in new.values():
@@ -118,9 +119,12 @@ class FleetMember:
                 with self._lock:
                     self.stats["commitments_kept"] += 1
         ego = self.core.ego
-        if ego is not None and self.brake.update(self.core, ego.state[:3]):
-            self.node.get_logger().info(f"{self.vehicle_id}: within {self.brake.distance:.1f} m of the goal: "
-                                        "control bound centred on hover")
+        done = None if ego is None else self.trim.update(self.core, ego.state[:3], ego.stamp)
+        if done == "brake":
+            self.node.get_logger().info(f"{self.vehicle_id}: within {self.trim.distance:.1f} m of the goal or past "
+                                        "it: control bound centred on hover")
+        elif done == "re-aim":
+            self.node.get_logger().info(f"{self.vehicle_id}: the goal's bearing turned: cruise input re-aimed at it")
 
     def after_plan(self, plan) -> None:
         """Publish the plan's commitment (None while nothing new is committed)."""
@@ -143,7 +147,8 @@ class FleetMember:
             "commitments published": stats.get("commitments_published", 0),
             "commitments received": stats.get("commitments_received", 0),
             "peers live": ", ".join(sorted(self.core.live(now))),
-            "braking": self.brake.braking,
+            "braking": self.trim.braking,
+            "re-aims": self.trim.reaims,
             "goal distance m": ("" if self.core.ego is None else
                                 float(np.linalg.norm(np.asarray(self.scenario.goal) - self.core.ego.state[:3]))),
             "odometry off grid": stats.get("odometry_off_grid", 0),
