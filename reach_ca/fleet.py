@@ -3,7 +3,7 @@ and MPC, committed tubes over a simulated link (docs/fleet.md).
 
     reach-ca fleet FLEET_FILE [--out DIR] [--no-cooperation] [--seed S] [--duration SEC]
                               [--latency SEC] [--loss P]
-    reach-ca fleet FLEET_FILE --random N [--seed S] [--out DIR]   (N random fleet encounters)
+    reach-ca fleet FLEET_FILE --random N [--first I] [--seed S] [--out DIR]   (N random fleet encounters)
 
 Writes DIR/fleet.png (paths from above, the smallest distances over time, the cooperation rules
 that fired) and DIR/summary.json, and prints the summary. With --random, flies N random
@@ -21,6 +21,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from .core.errors import InvalidInput
 from .core.fleet import FleetSettings, fly_fleet
 from .core.fleet_scenario import load_fleet
 from .fleet_plot import fleet_figure
@@ -39,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency", type=float, default=None, metavar="SEC", help="override the link latency")
     p.add_argument("--loss", type=float, default=None, metavar="P", help="override the link loss probability")
     p.add_argument("--random", type=int, default=0, metavar="N", help="fly N random encounters on the file's settings")
+    p.add_argument("--first", type=int, default=0, metavar="I",
+                   help="with --random: the index of the first encounter (shards of one set: 0, then N, ...)")
 
 
 def format_summary(s: dict) -> str:
@@ -82,6 +85,9 @@ def run_random(args) -> int:
 
     from .core.fleet_scenario import fleet_from_dict, random_fleet
 
+    if args.random < 0 or args.first < 0:
+        raise InvalidInput(f"--random {args.random} --first {args.first}: expected a count and a first index >= 0")
+
     path = Path(args.fleet)
     base = yaml.safe_load(path.read_text())
     out = Path(args.out)
@@ -90,7 +96,7 @@ def run_random(args) -> int:
     with open(out / "random.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, RANDOM_COLUMNS)
         writer.writeheader()
-        for i in range(args.random):
+        for i in range(args.first, args.first + args.random):
             rng = np.random.default_rng([args.seed, i])
             fleet = fleet_from_dict(random_fleet(base, rng), path.parent, f"{path}#random{i}")
             t0 = time.perf_counter()
