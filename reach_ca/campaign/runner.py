@@ -24,8 +24,8 @@ from .sampling import _base_dict, sample_encounter
 from .settings import CampaignSettings
 from .statistics import summarise
 from .store import (
-    MANIFEST, ROWS, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest, read_rows,
-    write_manifest,
+    EARLIER_COLUMNS, MANIFEST, ROWS, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
+    read_rows, write_manifest,
 )
 
 
@@ -77,6 +77,15 @@ def _open_directory(out: Path, manifest: Manifest, resume: bool, overwrite: bool
     if resume:
         stored = read_manifest(out)
         diff = stored.differences(manifest)
+        if list(stored.columns) == list(EARLIER_COLUMNS):
+            done = {r["index"] for r in read_rows(rows_path, earlier=True).rows} if rows_path.exists() else set()
+            left = sorted(set(stored.indices()) - done)
+            what = (f"--first {left[0]} --encounters {len(left)}" if left and left[-1] - left[0] + 1 == len(left)
+                    else f"the {len(left)} encounters left, not one range: a range covering them (rows that "
+                         "are in both count once)")
+            raise InvalidInput(f"--resume {out}: written by the version before the alert columns, so rows of this "
+                               f"version cannot be appended to it; fly the rest into a new directory ({what}) and "
+                               f"merge the two with --from-csv")
         if diff:
             raise InvalidInput(f"--resume {out}: this campaign differs from the one stored in {out / MANIFEST} "
                                f"({'; '.join(diff)}); resume with the stored values (omit those options) or "
@@ -222,11 +231,14 @@ def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, sc
 def _read_csvs(paths: list[Path], what: str) -> tuple[list[tuple[str, list[dict]]], list[str]]:
     sources, notes = [], []
     for path in paths:
-        got = read_rows(path)
+        got = read_rows(path, earlier=True)
         if not got.rows:
             raise InvalidInput(f"{what} {path}: no encounter rows in it")
         if got.torn is not None:
             notes.append(f"{path}: dropped an incomplete last line (a torn write, or a campaign still writing)")
+        if got.earlier:
+            notes.append(f"{path}: written before the alert columns existed: its {len(got.rows)} rows count in "
+                         "every statistic but the alerts'")
         sources.append((str(path), got.rows))
     return sources, notes
 

@@ -48,6 +48,13 @@ TEXT_COLUMNS = frozenset(
        "nominal_max_alert"])
 # What identifies an encounter's result: every column but the measured wall times.
 OUTCOME_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in TIMING_COLUMNS)
+# The graded alerts' columns, which campaigns written before the alerts existed do not have. Such
+# a file still merges (read_rows(..., earlier=True)): its rows count in every statistic but the
+# alerts', whose columns stay blank. It cannot be resumed: appended rows would not fit its header.
+ALERT_COLUMNS = tuple(c for c in CSV_COLUMNS if c.removeprefix("nominal_") in (
+    "loss_time", "loss_intruder", "max_alert", "preventive_lead_s", "corrective_lead_s", "warning_lead_s",
+    "preventive_raises", "corrective_raises", "warning_raises")) + ("shadow_time_s",)
+EARLIER_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS)
 
 
 def base_sha256(base: str) -> str:
@@ -167,13 +174,15 @@ class RowsFile:
     rows: list
     torn: str | None
     good_bytes: int
+    earlier: bool = False           # written before the alert columns (ALERT_COLUMNS blank)
 
 
-def read_rows(path: Path) -> RowsFile:
+def read_rows(path: Path, earlier: bool = False) -> RowsFile:
     """Read an encounters.csv written by the campaign (or by write_csv). A last line without its
     newline, or with the wrong number of fields, is a torn write: reported in `torn`, not
     returned. A damaged line before the last one is an error (InvalidInput), as is a header that
-    is not CSV_COLUMNS."""
+    is not CSV_COLUMNS, or with `earlier` (merging, never appending) EARLIER_COLUMNS, whose rows
+    come back with the ALERT_COLUMNS blank."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -189,38 +198,44 @@ def read_rows(path: Path) -> RowsFile:
                                f"partial line")
         return RowsFile(path, [], None, 0)
     header = next(csv.reader([complete[0].decode("utf-8")]))
-    if header != list(CSV_COLUMNS):
+    old = earlier and header == list(EARLIER_COLUMNS)
+    if header != list(CSV_COLUMNS) and not old:
         missing = [c for c in CSV_COLUMNS if c not in header]
+        merge = (f"; a file of the version before the alert columns ({len(EARLIER_COLUMNS)} columns) merges "
+                 "with --from-csv or report, but cannot be resumed") if header == list(EARLIER_COLUMNS) else ""
         raise InvalidInput(f"{path}: expected a campaign CSV with the {len(CSV_COLUMNS)} columns of this version "
-                           f"(missing {missing[:5]}, {len(header)} columns found)")
+                           f"(missing {missing[:5]}, {len(header)} columns found){merge}")
+    columns = EARLIER_COLUMNS if old else CSV_COLUMNS
+    blank = dict.fromkeys(ALERT_COLUMNS, "") if old else {}
     rows = []
     good = len(complete[0]) + 1
     for k, raw in enumerate(complete[1:], start=2):
-        cells = _cells(raw)
+        cells = _cells(raw, columns)
         if cells is None:
             if k == len(complete) and torn is None:
                 # The last line has its newline but not all fields: a torn write too (NUL-filled tail).
                 torn = raw.decode("utf-8", "replace")
                 break
-            raise InvalidInput(f"{path}: line {k} is damaged (expected {len(CSV_COLUMNS)} fields); only the last "
+            raise InvalidInput(f"{path}: line {k} is damaged (expected {len(columns)} fields); only the last "
                                f"line can be a torn write, so this file was changed by something else")
-        rows.append({c: parse_value(c, v) for c, v in zip(CSV_COLUMNS, cells)})
+        row = {c: parse_value(c, v) for c, v in zip(columns, cells)}
+        rows.append({c: row[c] if c in row else blank[c] for c in CSV_COLUMNS})
         good += len(raw) + 1
-    return RowsFile(path, rows, torn, good)
+    return RowsFile(path, rows, torn, good, old)
 
 
-def _cells(raw: bytes) -> list | None:
+def _cells(raw: bytes, columns=CSV_COLUMNS) -> list | None:
     if b"\x00" in raw:
         return None
     try:
         cells = next(csv.reader([raw.decode("utf-8")]), [])
     except (UnicodeDecodeError, csv.Error):
         return None
-    if len(cells) != len(CSV_COLUMNS):
+    if len(cells) != len(columns):
         return None
     try:
         int(cells[0])
-        for c, v in zip(CSV_COLUMNS, cells):
+        for c, v in zip(columns, cells):
             parse_value(c, v)
     except ValueError:
         return None
