@@ -234,7 +234,8 @@ def random_fleet(base: dict, rng: np.random.Generator) -> dict:
     opposite side, turned by U(-20, 20) deg, at a common cruise speed U(3, 5) m/s (angles,
     turns and heights redrawn until starts and goals are RANDOM_MIN_SPACING apart); with
     probability 1/2 one non-cooperative drone at U(3, 6) m/s crosses the circle on a random
-    course through a point within R/2 of the centre, reaching it when the fleet does. The flight
+    course through a point within R/2 of the centre, reaching it when the fleet does (redrawn
+    until it starts RANDOM_MIN_SPACING from every vehicle). The flight
     lasts 2 R / cruise + 12 s."""
     data = {k: v for k, v in base.items() if k != "intruders"}
     fleet = dict(base["fleet"])
@@ -264,12 +265,18 @@ def random_fleet(base: dict, rng: np.random.Generator) -> dict:
     sim["duration"] = float(np.ceil(2 * radius / cruise + 12.0))
     data["simulation"] = sim
     if rng.uniform() < 0.5:
-        speed = float(rng.uniform(3.0, 6.0))
-        course = rng.uniform(0, 2 * np.pi)
-        through = rng.uniform(0, radius / 2) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0])
-        u = np.array([np.cos(course), np.sin(course), 0.0])
-        meet = radius / cruise
-        start = np.array([0.0, 0.0, 20.0]) + through - u * speed * meet
+        for _ in range(1000):
+            speed = float(rng.uniform(3.0, 6.0))
+            course = rng.uniform(0, 2 * np.pi)
+            through = rng.uniform(0, radius / 2) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0])
+            u = np.array([np.cos(course), np.sin(course), 0.0])
+            meet = radius / cruise
+            start = np.array([0.0, 0.0, 20.0]) + through - u * speed * meet
+            # Not born next to a vehicle: a loss at t = 0 cannot be declared in advance.
+            if np.min(np.linalg.norm(starts - start, axis=1)) >= RANDOM_MIN_SPACING:
+                break
+        else:  # pragma: no cover - most courses start the intruder far outside the circle
+            raise RuntimeError(f"random_fleet: no intruder course kept {RANDOM_MIN_SPACING} m from every start")
         data["intruders"] = [{"id": "intruder_1", "position": start.tolist(), "velocity": (u * speed).tolist(),
                               "sigma": {"position": 0.3, "velocity": 0.1}, "model": "constant_velocity",
                               "accel_sigma": 0.3}]
