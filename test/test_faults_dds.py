@@ -306,10 +306,10 @@ def _assert_none_rejected(diags: list[dict]) -> None:
     reasons = {k: _last(diags, k) for d in diags for k in d["values"] if k.startswith("rejected ")}
     first = next((d for d in diags if int(d["values"].get("odometry accepted", 0) or 0) > 0), None)
     for topic in ("odom", "intruders"):
-        late = reasons.get(f"rejected {topic} no_clock", 0) - (
-            int(first["values"].get(f"rejected {topic} no_clock", 0) or 0) if first else 0)
-        assert late == 0, f"{late} {topic} rejected for no_clock after the first accepted odometry: {reasons}"
-        reasons[f"rejected {topic}"] = reasons.get(f"rejected {topic}", 0) - reasons.pop(f"rejected {topic} no_clock", 0)
+        startup = reasons.pop(f"rejected {topic} no_clock", 0)
+        before = int(first["values"].get(f"rejected {topic} no_clock", 0) or 0) if first else 0
+        assert startup == before, f"{topic} rejected for no_clock after the first accepted odometry: {reasons}"
+        reasons[f"rejected {topic}"] = reasons.get(f"rejected {topic}", 0) - startup
     assert not any(reasons.values()), f"the avoider rejected messages: {reasons}"
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from .closed_loop import Pilot, avoider_for, inflated_design
 from .cooperation import RULES, CooperationSettings, CooperativeAvoider
+from .directions import unit_rows
 from .errors import InvalidInput
 from .fleet_scenario import FleetScenario
 from .mpc import MPCSettings
@@ -198,12 +199,12 @@ class GoalTrim:
 
     def __init__(self, fleet: FleetScenario, k: int, reaim_deg: float = 20.0, cooldown: float = 2.0):
         sc = fleet.members[k].scenario
+        self.fleet, self.k = fleet, k
         self.goal = np.asarray(sc.goal, dtype=float)
         self.distance = fleet.braking_distance(k)
         self.hover = np.asarray(sc.bound_center) - fleet.trim_of(k)
-        self.cruise = float(np.linalg.norm(fleet.trim_of(k)))      # |D v_cruise| (m/s^2)
-        self.drag_speed = np.asarray(sc.vehicle.drag, dtype=float) * sc.cruise_speed
-        self.bearing = _unit(self.goal - np.asarray(sc.ego.state[:3], dtype=float))
+        self.aims = bool(np.any(fleet.trim_of(k)))       # only a cruise trim has a bearing to re-aim
+        self.bearing = unit_rows(self.goal - np.asarray(sc.ego.state[:3], dtype=float))
         self.cos_limit = float(np.cos(np.radians(reaim_deg)))
         self.cooldown = float(cooldown)
         self.braking = False
@@ -220,18 +221,13 @@ class GoalTrim:
             self.braking = True
             avoider.retrim(self.hover, "braking at the goal")
             return "brake"
-        bearing = _unit(to_goal)
-        if self.cruise == 0.0 or bearing @ self.bearing >= self.cos_limit or now - self._last < self.cooldown:
+        bearing = unit_rows(to_goal)
+        if not self.aims or bearing @ self.bearing >= self.cos_limit or now - self._last < self.cooldown:
             return None
         self.bearing, self._last = bearing, float(now)
         self.reaims += 1
-        avoider.retrim(self.hover + self.drag_speed * bearing, "cruise re-aimed at the goal")
+        avoider.retrim(self.hover + self.fleet.trim_of(self.k, bearing), "cruise re-aimed at the goal")
         return "re-aim"
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v / n if n > 1e-9 else np.zeros_like(v)
 
 
 def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:

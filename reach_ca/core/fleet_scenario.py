@@ -84,13 +84,14 @@ class FleetScenario:
     def separation(self) -> float:
         return self.members[0].scenario.settings.separation
 
-    def trim_of(self, k: int) -> np.ndarray:
+    def trim_of(self, k: int, heading=None) -> np.ndarray:
         """The cruise input member k's bound is centred on (the level's units; zero but at the
-        acceleration level: drag times the cruise velocity toward the goal)."""
+        acceleration level: drag times the cruise velocity along `heading` (3,), by default
+        from its start toward its goal)."""
         sc = self.members[k].scenario
         if sc.level != "acceleration":
             return np.zeros(3)
-        heading = sc.goal - sc.ego.state[:3]
+        heading = sc.goal - sc.ego.state[:3] if heading is None else np.asarray(heading, dtype=float)
         return np.asarray(sc.vehicle.drag) * sc.cruise_speed * heading / np.linalg.norm(heading)
 
     def braking_distance(self, k: int) -> float:
