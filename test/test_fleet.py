@@ -102,7 +102,7 @@ def test_the_bound_centre_follows_the_goal_bearing_and_brakes_beside_or_past_the
     assert trim.update(av, start, 20.0) is None and trim.braking and trim.reaims == 2
 
 
-def test_random_fleets_keep_starts_and_goals_apart():
+def test_random_fleets_keep_starts_goals_and_the_intruder_apart():
     base = yaml.safe_load(SWAP.read_text())
     for i in range(40):
         fleet = fleet_from_dict(random_fleet(base, np.random.default_rng([3, i])), SWAP.parent, f"random{i}")
@@ -111,6 +111,11 @@ def test_random_fleets_keep_starts_and_goals_apart():
                             for m in fleet.members])
             d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
             assert d.min() >= RANDOM_MIN_SPACING - 1e-9, (i, key)
+        starts = np.array([m.scenario.ego.state[:3] for m in fleet.members])
+        for it in fleet.intruders:
+            assert np.linalg.norm(starts - it.position, axis=1).min() >= RANDOM_MIN_SPACING - 1e-9, i
+    assert sum(bool(fleet_from_dict(random_fleet(base, np.random.default_rng([3, i])), SWAP.parent, "r").intruders)
+               for i in range(40)) >= 10                 # the intruder case is exercised
 
 
 def test_an_exactly_symmetric_swap_neither_collides_nor_freezes():
