@@ -72,7 +72,8 @@ def format_summary(s: dict) -> str:
 
 RANDOM_COLUMNS = ("index", "seed", "vehicles", "intruders", "closest_pair_m", "losses", "losses_undeclared",
                   "closest_intruder_m", "intruder_losses", "intruder_losses_declared", "all_arrived",
-                  "time_all_arrived_s", "unsafe_plans", "plans", "update_ms_median", "wall_s")
+                  "time_all_arrived_s", "farthest_from_goal_m", "unsafe_plans", "plans", "update_ms_median",
+                  "wall_s")
 
 
 def run_random(args) -> int:
@@ -108,7 +109,8 @@ def run_random(args) -> int:
                    round(s["smallest_intruder_distance_m"], 3),
                    "intruder_losses": s["losses_to_intruders"], "intruder_losses_declared":
                    s["losses_to_intruders_declared"], "all_arrived": s["all_arrived"],
-                   "time_all_arrived_s": s["time_all_arrived_s"], "unsafe_plans": s["unsafe_plans"],
+                   "time_all_arrived_s": s["time_all_arrived_s"],
+                   "farthest_from_goal_m": max(s["goal_distance_end_m"]), "unsafe_plans": s["unsafe_plans"],
                    "plans": s["plans"], "update_ms_median": round(s["update_ms_median"] or 0.0, 1),
                    "wall_s": round(time.perf_counter() - t0, 1)}
             writer.writerow(row)

@@ -152,6 +152,9 @@ class FleetLog:
             "all_arrived": bool(np.all(np.isfinite(arrive))),
             "time_all_arrived_s": float(np.max(arrive)) if np.all(np.isfinite(arrive)) else None,
             "arrival_times_s": [None if not np.isfinite(a) else round(float(a), 2) for a in arrive],
+            # A vehicle not home in time: a few metres off is a slow arrival, tens a deadlock.
+            "goal_distance_end_m": [round(float(x), 2) for x in
+                                       np.linalg.norm(self.positions[:, -1] - self.goals, axis=1)],
             "path_length_m": [round(float(x), 2) for x in self.path_lengths()],
             "straight_line_m": [round(float(np.linalg.norm(g - p)), 2) for g, p in
                                 zip(self.goals, self.positions[:, 0])],
