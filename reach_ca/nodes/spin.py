@@ -26,15 +26,26 @@ def run_node(node_class, name: str, args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        # SIGINT shuts the context down at once; a timer callback publishing at that moment gets
-        # "context is invalid". That is the requested shutdown, not a failure; anything else is.
-        if rclpy.ok():
-            raise
     except (InvalidInput, ParameterException, ModelInvalid) as exc:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
         raise SystemExit(2)
+    except (RCLError, RuntimeError):
+        # SIGINT shuts the context down at once: a timer publishing at that moment gets "context
+        # is invalid" (RCLError), and on a loaded machine the executor taking a message then can
+        # get a RuntimeError from the binding ("Unable to convert call argument"). Once the
+        # context is down either is the requested shutdown, not a failure; before, it is one.
+        if rclpy.ok():
+            raise
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        _quietly(lambda: node is not None and node.destroy_node())
+        _quietly(rclpy.try_shutdown)
+
+
+def _quietly(step) -> None:
+    """A step of the shutdown that a late Ctrl-C must not turn into a traceback: the Python half
+    of the SIGINT that stopped spin can arrive in the middle of it (the process would then die of
+    SIGINT, exit status -2, instead of exiting 0)."""
+    try:
+        step()
+    except KeyboardInterrupt:
+        pass
