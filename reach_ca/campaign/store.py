@@ -202,11 +202,10 @@ def read_rows(path: Path, earlier: bool = False) -> RowsFile:
     if header != list(CSV_COLUMNS) and not old:
         missing = [c for c in CSV_COLUMNS if c not in header]
         merge = (f"; a file of the version before the alert columns ({len(EARLIER_COLUMNS)} columns) merges "
-                 "with --from-csv or report, but cannot be resumed") if header == list(EARLIER_COLUMNS) else ""
+                 "with --from-csv, but cannot be resumed") if header == list(EARLIER_COLUMNS) else ""
         raise InvalidInput(f"{path}: expected a campaign CSV with the {len(CSV_COLUMNS)} columns of this version "
                            f"(missing {missing[:5]}, {len(header)} columns found){merge}")
     columns = EARLIER_COLUMNS if old else CSV_COLUMNS
-    blank = dict.fromkeys(ALERT_COLUMNS, "") if old else {}
     rows = []
     good = len(complete[0]) + 1
     for k, raw in enumerate(complete[1:], start=2):
@@ -219,7 +218,7 @@ def read_rows(path: Path, earlier: bool = False) -> RowsFile:
             raise InvalidInput(f"{path}: line {k} is damaged (expected {len(columns)} fields); only the last "
                                f"line can be a torn write, so this file was changed by something else")
         row = {c: parse_value(c, v) for c, v in zip(columns, cells)}
-        rows.append({c: row[c] if c in row else blank[c] for c in CSV_COLUMNS})
+        rows.append({c: row.get(c, "") for c in CSV_COLUMNS})          # an earlier file's alerts: blank
         good += len(raw) + 1
     return RowsFile(path, rows, torn, good, old)
 
