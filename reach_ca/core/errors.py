@@ -1,6 +1,8 @@
 """The exceptions the core raises: one small hierarchy, so callers can catch by meaning."""
 
-__all__ = ["ReachCaError", "InvalidInput", "SolverFailure"]
+from contextlib import contextmanager
+
+__all__ = ["ReachCaError", "InvalidInput", "SolverFailure", "read_as_invalid_input"]
 
 
 class ReachCaError(Exception):
@@ -13,3 +15,15 @@ class InvalidInput(ReachCaError, ValueError):
 
 class SolverFailure(ReachCaError, RuntimeError):
     """The convex solver returned no usable solution (error, or a status we cannot trust)."""
+
+
+@contextmanager
+def read_as_invalid_input(what: str):
+    """Around reading a file a user named: whatever the reading raises (a missing file, bad YAML,
+    a key of the wrong type) becomes InvalidInput naming `what`, so one except clause serves."""
+    try:
+        yield
+    except InvalidInput:
+        raise
+    except (OSError, TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise InvalidInput(f"{what}: {type(exc).__name__}: {exc}") from exc

@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from reach_ca.core.errors import InvalidInput
+from reach_ca.core.errors import InvalidInput, read_as_invalid_input
 from reach_ca.core.fleet_scenario import FleetScenario, LinkSettings, load_fleet
 
 __all__ = ["split_member", "fleet_of", "member_scenario", "member_index", "Link"]
@@ -37,12 +37,8 @@ def split_member(path: str) -> tuple[str, str]:
 @lru_cache(maxsize=8)
 def fleet_of(file: str) -> FleetScenario:
     """The fleet file, loaded once per process (every failure as InvalidInput)."""
-    try:
+    with read_as_invalid_input(f"fleet file {file!r}"):
         return load_fleet(file)
-    except InvalidInput:
-        raise
-    except (OSError, TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise InvalidInput(f"fleet file {file!r}: {type(exc).__name__}: {exc}") from exc
 
 
 def member_index(path: str) -> tuple[FleetScenario, int]:

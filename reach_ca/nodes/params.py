@@ -39,7 +39,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from reach_ca.core.alerts import AlertSettings
 from reach_ca.core.designer import DIRECTION_MODES, DesignSettings
 from reach_ca.core.ellipsoid import Ellipsoid
-from reach_ca.core.errors import InvalidInput
+from reach_ca.core.errors import InvalidInput, read_as_invalid_input
 from reach_ca.core.models import Vehicle
 from reach_ca.core.mpc import MPCSettings
 from reach_ca.core.program import CONTAINMENT_FORMS
@@ -299,12 +299,8 @@ def resolve_scenario(path: str) -> Scenario:
     if "#" in path:
         from reach_ca.nodes.fleet_link import member_scenario
         return member_scenario(path)
-    try:
+    with read_as_invalid_input(f"scenario {path!r}"):
         return load_scenario(path)
-    except InvalidInput:
-        raise
-    except (OSError, TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise InvalidInput(f"scenario {path!r}: {type(exc).__name__}: {exc}") from exc
 
 
 def scenario_values(sc: Scenario) -> dict:
