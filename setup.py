@@ -54,7 +54,7 @@ setup(
             'avoider = reach_ca.nodes.avoider:main',
             'sim = reach_ca.nodes.sim:main',
             'mpc = reach_ca.nodes.mpc:main',
-            'reach-ca = reach_ca.cli:main',
+            'reach-ca = reach_ca.commands.cli:main',
         ],
     },
 )

@@ -4,7 +4,7 @@ solve, directions, the independent check, message conversion.
 
 The scenario (default config/scenarios/head_on.yaml, the torque-level head-on encounter; any
 scenario file can be given, so other input levels can be profiled the same way) is flown in
-closed loop (`reach_ca.core.closed_loop.fly`: world, avoider and MPC on one clock) and every
+closed loop (`reach_ca.core.sim.closed_loop.fly`: world, avoider and MPC on one clock) and every
 `RecedingHorizonAvoider.plan` call is one update. The pieces are timed by wrapping the core's
 functions inside this script (nothing in the core is changed for it):
 
@@ -40,10 +40,10 @@ import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
 import numpy as np
 
 from reach_ca import load_scenario
-from reach_ca.core import designer as designer_mod
-from reach_ca.core import program as program_mod
-from reach_ca.core import receding as receding_mod
-from reach_ca.core.closed_loop import FlightSettings, avoider_for, fly
+from reach_ca.core.design import designer as designer_mod
+from reach_ca.core.design import program as program_mod
+from reach_ca.core.online import receding as receding_mod
+from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
 PIECES = ("prediction", "rows", "numbers", "solve", "directions", "check", "other", "message")
 RATIO_TARGET = 1.5
@@ -102,7 +102,7 @@ def instrument(timers: Timers) -> None:
 def message_converter(scenario):
     """tube -> the node's JointTrajectory message, or None where the ROS messages are missing."""
     try:
-        from reach_ca.nodes.convert import tube_to_joint_trajectory
+        from reach_ca.interface.convert import tube_to_joint_trajectory
     except ImportError as exc:
         print(f"message conversion not timed: {exc}")
         return None

@@ -42,8 +42,8 @@ import numpy as np
 
 def _odometry_pair(t_scn: float, stamp: float):
     """(ego Odometry, intruder Odometry) of the head-on geometry at scenario time t_scn."""
-    from reach_ca.core.tracks import Track
-    from reach_ca.nodes.convert import ego_to_odometry, track_to_odometry
+    from reach_ca.core.tubes.tracks import Track
+    from reach_ca.interface.convert import ego_to_odometry, track_to_odometry
 
     ego_p = np.array([-1.0 + 0.2 * t_scn, 0.5, 0.0])
     pose = np.diag([0.01**2] * 3 + [1e-4**2] * 3)
@@ -77,9 +77,9 @@ def main() -> None:
     from rclpy.node import Node
     from trajectory_msgs.msg import JointTrajectory
 
-    from reach_ca.nodes.interface import INTRUDERS_QOS, ODOM_QOS, TUBE_QOS
-    from reach_ca.nodes.stamps import stamp_to_seconds
-    from reach_ca.testing.harness import NodeProcesses, probe_node, reserved_domain, spin_until
+    from reach_ca.interface.contract import INTRUDERS_QOS, ODOM_QOS, TUBE_QOS
+    from reach_ca.interface.stamps import stamp_to_seconds
+    from reach_ca.harness.flight import NodeProcesses, probe_node, reserved_domain, spin_until
 
     with reserved_domain() as domain, tempfile.TemporaryDirectory() as logs, NodeProcesses(domain, logs) as procs:
         procs.start("avoider", avoider_params)

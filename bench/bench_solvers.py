@@ -2,7 +2,7 @@
 """(e) Which solver for the assembled SOC program: measured on the programs the avoider solves.
 
 Instances: every shipped scenario (config/scenarios/*.yaml, infeasible.yaml among them) is flown
-in closed loop (`reach_ca.core.closed_loop.fly`), and every solve of the assembled program is
+in closed loop (`reach_ca.core.sim.closed_loop.fly`), and every solve of the assembled program is
 recorded as Clarabel's data after the numbers are written: q, A (its CSC values on the program's
 fixed pattern), b and the cones. So the set holds the feasible updates, the near-infeasible ones
 of the tight encounters and the infeasible ones (shortfall > 0) of infeasible.yaml.
@@ -43,8 +43,8 @@ import scipy.sparse as sp
 import clarabel
 
 from reach_ca import load_scenario
-from reach_ca.core import program as program_mod
-from reach_ca.core.closed_loop import FlightSettings, avoider_for, fly
+from reach_ca.core.design import program as program_mod
+from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
 SHORT = 1e-6            # m: worst shortfall above this is "shortfall"
 SCENARIOS = sorted((bl.ROOT / "config" / "scenarios").glob("*.yaml"))

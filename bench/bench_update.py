@@ -44,8 +44,8 @@ import numpy as np
 import cvxpy as cp
 
 from reach_ca import ControlSetDesigner, predict
-from reach_ca.core.designer import support_along
-from reach_ca.core.reach import affine_support
+from reach_ca.core.design.designer import support_along
+from reach_ca.core.tubes.reach import affine_support
 
 OBJ_RTOL = 1e-4
 SCS_LIMIT = 15.0  # s: SCS's own time limit for the raw-units attempt (it ran ~1-50 s here)

@@ -1,4 +1,4 @@
-# Parameters of the `avoider` node (reach_ca/nodes/params.py declares them, with ranges and
+# Parameters of the `avoider` node (reach_ca/interface/params.py declares them, with ranges and
 # descriptions: `ros2 param describe /avoider <name>`). These are the code's defaults.
 #   ros2 run reach_ca avoider --ros-args --params-file config/avoider.yaml
 # With `scenario` set, the vehicle, control_bound and design values (dt ... mu_end) come from that

@@ -1,4 +1,4 @@
-# Parameters of the `mpc` node (reach_ca/nodes/params.py). These are the code's defaults.
+# Parameters of the `mpc` node (reach_ca/interface/params.py). These are the code's defaults.
 #   ros2 run reach_ca mpc --ros-args --params-file config/mpc.yaml
 # With `scenario` set, vehicle, control_bound and dt come from that file (delete them here or keep
 # them equal), and the goal is the scenario's ego.goal unless `goal` is given.

@@ -1,4 +1,4 @@
-# Parameters of the `sim` node (reach_ca/nodes/params.py). These are the code's defaults.
+# Parameters of the `sim` node (reach_ca/interface/params.py). These are the code's defaults.
 #   ros2 run reach_ca sim --ros-args --params-file config/sim.yaml -p scenario:=config/scenarios/head_on.yaml
 sim:
   ros__parameters:

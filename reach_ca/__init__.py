@@ -21,17 +21,17 @@ if "numpy" not in sys.modules:
     for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(_var, "1")
 
-from .core.control_tube import ControlTube
-from .core.designer import ControlSetDesigner, Design, DesignSettings
-from .core.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid
-from .core.encounter import DesignReport, design, predict_intruders
-from .core.errors import InvalidInput, ReachCaError, SolverFailure
-from .core.intruder import IntruderTube, PredictionSettings, predict
-from .core.models import LinearModel, Vehicle, constant_velocity_model, discretise, quadrotor_hover_model
-from .core.reach import ReachTube
-from .core.scenario import Scenario, load_scenario
-from .core.tracks import EgoEstimate, Track
-from .core.verify import SeparationReport, verify_separation
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.design.designer import ControlSetDesigner, Design, DesignSettings
+from reach_ca.core.sets.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid
+from reach_ca.core.scenarios.encounter import DesignReport, design, predict_intruders
+from reach_ca.core.base.errors import InvalidInput, ReachCaError, SolverFailure
+from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, predict
+from reach_ca.core.dynamics.models import LinearModel, Vehicle, constant_velocity_model, discretise, quadrotor_hover_model
+from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.scenarios.scenario import Scenario, load_scenario
+from reach_ca.core.tubes.tracks import EgoEstimate, Track
+from reach_ca.core.design.verify import SeparationReport, verify_separation
 
 __version__ = "0.1.0"
 

@@ -24,7 +24,7 @@ def scenario_path():
 def ros_domain(monkeypatch):
     """A ROS domain id no other test (in this or a concurrent session) holds, with localhost-only
     discovery for everything this test starts (in process or as a process)."""
-    harness = pytest.importorskip("reach_ca.testing.harness", reason="rclpy is not importable")
+    harness = pytest.importorskip("reach_ca.harness.flight", reason="rclpy is not importable")
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
@@ -39,7 +39,7 @@ def inprocess_loop(ros_domain):
     domain, in a fresh rclpy Context. Every loop made is closed (nodes destroyed, context shut
     down) at teardown, also when the test fails. Loops made by one test share its domain, so make
     them one after another (close the first), not side by side."""
-    from reach_ca.testing.harness import InProcessLoop
+    from reach_ca.harness.flight import InProcessLoop
 
     loops = []
 
@@ -57,7 +57,7 @@ def inprocess_loop(ros_domain):
 def node_processes(ros_domain, tmp_path):
     """harness.NodeProcesses on this test's domain, logging to tmp_path; always stopped and reaped
     (SIGINT, SIGTERM, SIGKILL) at teardown."""
-    from reach_ca.testing.harness import NodeProcesses
+    from reach_ca.harness.flight import NodeProcesses
 
     procs = NodeProcesses(ros_domain, tmp_path / "logs")
     try:

@@ -1,6 +1,6 @@
 """The fuzzer's message generator for test/test_fuzz_avoider.py: valid nav_msgs/Odometry drafts
 (some extreme but valid), the mutations that each must trigger one rejection reason of
-reach_ca.nodes.convert.ODOMETRY_REASONS, and `Fuzz`, the seeded generator that knows the clock
+reach_ca.interface.convert.ODOMETRY_REASONS, and `Fuzz`, the seeded generator that knows the clock
 and the last stamp accepted per source. No ROS node here: the test publishes what this builds.
 
 Units: stamps in ns (int) or (sec, nanosec); positions m, velocities m/s, angles rad, rates

@@ -11,12 +11,12 @@ from hypothesis import given, settings, strategies as st
 
 from reach_ca.campaign.flight import alert_columns
 from reach_ca.campaign.statistics import NEAR_FACTOR, alert_summary
-from reach_ca.core.alerts import ALERT_LEVELS, Alert, AlertFilter, AlertSettings, Assessment, assess, level_rank
-from reach_ca.core.closed_loop import avoider_for
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.scenario import load_scenario
-from reach_ca.core.tracks import Track
-from reach_ca.core.verify import SeparationReport
+from reach_ca.core.online.alerts import ALERT_LEVELS, Alert, AlertFilter, AlertSettings, Assessment, assess, level_rank
+from reach_ca.core.sim.closed_loop import avoider_for
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.scenarios.scenario import load_scenario
+from reach_ca.core.tubes.tracks import Track
+from reach_ca.core.design.verify import SeparationReport
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 

@@ -10,8 +10,8 @@ from hypothesis import given, settings, strategies as st
 from scipy.stats import binomtest, norm
 
 from reach_ca import campaign as cm
-from reach_ca.core.alerts import ALERT_LEVELS
-from reach_ca.core.closed_loop import FlightSettings, fly
+from reach_ca.core.online.alerts import ALERT_LEVELS
+from reach_ca.core.sim.closed_loop import FlightSettings, fly
 
 R = cm.RANGES
 
@@ -293,7 +293,7 @@ def test_replay_prints_every_plan():
 
 
 def test_cli_registers_the_command_and_rejects_bad_options(tmp_path, capsys):
-    from reach_ca.cli import main
+    from reach_ca.commands.cli import main
     assert main(["campaign", "--encounters", "0"]) == 2
     assert main(["campaign", "--cpa-min", "5", "--cpa-max", "4", "--out", str(tmp_path)]) == 2
     assert "cpa-max" in capsys.readouterr().err

@@ -235,7 +235,7 @@ def _fake(i: int) -> dict:
 
 
 def test_resume_refuses_other_settings_and_a_damaged_file(tmp_path, capsys):
-    from reach_ca.cli import main
+    from reach_ca.commands.cli import main
     out = _campaign_dir(tmp_path, [_fake(0), _fake(1)])
     lines = (out / "encounters.csv").read_text().splitlines()
     assert len(lines) == 3, "a row with a newline in a text field must stay one line"

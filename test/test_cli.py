@@ -1,4 +1,4 @@
-"""The `reach-ca` command line (reach_ca.cli), run in-process through `main(argv)`.
+"""The `reach-ca` command line (reach_ca.commands.cli), run in-process through `main(argv)`.
 
 Covers the documented contract: exit codes (0 safe, 1 unsafe, 2 invalid input, 3 unavailable),
 the JSON keys and their types, the figure, error messages that name the key, every shipped
@@ -19,7 +19,7 @@ import pytest
 import yaml
 from matplotlib.image import imread
 
-from reach_ca import cli
+from reach_ca.commands import cli
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "config" / "scenarios"

@@ -1,6 +1,6 @@
 """The closed loop over real DDS: the installed `avoider`, `sim` and `mpc` executables as processes
 on a private ROS domain (localhost discovery only), on the sim's /clock, recorded by a node in the
-test process (reach_ca.testing.harness.fly_processes). The processes are always stopped and reaped,
+test process (reach_ca.harness.flight.fly_processes). The processes are always stopped and reaped,
 SIGINT then SIGTERM then SIGKILL, also when a test fails.
 
 The headline: on the paper's head-on encounter the avoider keeps the vehicles at least 1 m apart
@@ -13,9 +13,9 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from reach_ca.core.scenario import load_scenario  # noqa: E402
-from reach_ca.nodes.convert import joint_trajectory_to_tube  # noqa: E402
-from reach_ca.testing.harness import TOLERANT_AVOIDER, fly_processes, spin_until  # noqa: E402
+from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
+from reach_ca.interface.convert import joint_trajectory_to_tube  # noqa: E402
+from reach_ca.harness.flight import TOLERANT_AVOIDER, fly_processes, spin_until  # noqa: E402
 
 SEPARATION = 1.0
 
@@ -72,7 +72,7 @@ def test_a_bad_parameter_at_run_time_is_refused_and_the_process_keeps_running(no
                                                                               scenario_path):
     from rclpy.node import Node
 
-    from reach_ca.testing.harness import probe_node, set_remote_parameters
+    from reach_ca.harness.flight import probe_node, set_remote_parameters
 
     node_processes.start("avoider", {"scenario": scenario_path("head_on")})
     with probe_node(ros_domain, lambda ctx: Node("param_client", context=ctx)) as (node, ex):

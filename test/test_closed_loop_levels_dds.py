@@ -12,10 +12,10 @@ import yaml
 
 pytest.importorskip("rclpy")
 
-from reach_ca.core.scenario import load_scenario  # noqa: E402
-from reach_ca.nodes.convert import joint_trajectory_to_tube
-from reach_ca.nodes.interface import LEVEL_JOINTS  # noqa: E402
-from reach_ca.testing.harness import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes  # noqa: E402
+from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
+from reach_ca.interface.convert import joint_trajectory_to_tube
+from reach_ca.interface.contract import LEVEL_JOINTS  # noqa: E402
+from reach_ca.harness.flight import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes  # noqa: E402
 
 
 def _fly(path, ros_domain, tmp_path, avoid):

@@ -11,18 +11,18 @@ import yaml
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from reach_ca.core.commitment import (Commitment, cone_targets, nest_values, nesting_excess, nesting_gap, padded,
+from reach_ca.core.online.commitment import (Commitment, cone_targets, nest_values, nesting_excess, nesting_gap, padded,
                                       sphere_directions)
-from reach_ca.core.control_tube import ControlTube
-from reach_ca.core.cooperation import CooperationSettings, CooperativeAvoider, priority_key
-from reach_ca.core.designer import DesignSettings
-from reach_ca.core.ellipsoid import Ellipsoid
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.levels import control_bound, level_model
-from reach_ca.core.models import Vehicle
-from reach_ca.core.reach import ReachTube
-from reach_ca.core.receding import AvoiderSettings
-from reach_ca.core.tracks import EgoEstimate, Track
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.online.cooperation import CooperationSettings, CooperativeAvoider, priority_key
+from reach_ca.core.design.designer import DesignSettings
+from reach_ca.core.sets.ellipsoid import Ellipsoid
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.levels import control_bound, level_model
+from reach_ca.core.dynamics.models import Vehicle
+from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.online.receding import AvoiderSettings
+from reach_ca.core.tubes.tracks import EgoEstimate, Track
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = Vehicle.from_dict(yaml.safe_load((ROOT / "config/vehicles/small_quad.yaml").read_text()))
@@ -72,7 +72,7 @@ def test_a_nested_tube_from_the_committed_state_stays_inside_on_every_direction(
     assert nesting_gap(new_controls, 1.0 + k * DT, _commitment(old), UBAR) <= 1e-9
     # The committed tube's own state set at k dt, as the inner ellipsoid it contains: its initial
     # set pushed k steps ahead under the committed centres (a subset of R(k dt)).
-    from reach_ca.core.reach import grid_geometry
+    from reach_ca.core.tubes.reach import grid_geometry
     g = grid_geometry(MODEL, DT, STEPS, 0.0, 6)
     c0 = g.phi[k] @ old.initial.center + sum(g.gain[k - 1 - i] @ old.controls.centers[i] for i in range(k))
     start_set = Ellipsoid(c0, g.phi[k] @ old.initial.shape @ g.phi[k].T)

@@ -1,4 +1,4 @@
-"""The commitment message (reach_ca.nodes.commitment_msg): a Commitment goes through
+"""The commitment message (reach_ca.interface.commitment_msg): a Commitment goes through
 std_msgs/Float64MultiArray and comes back with the same numbers bit for bit, and every way a
 message can break the contract is refused with a reason and a detail saying what was expected."""
 
@@ -11,14 +11,14 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from reach_ca.core.commitment import Commitment  # noqa: E402
-from reach_ca.core.cooperation import CooperationSettings, CooperativeAvoider  # noqa: E402
-from reach_ca.core.ellipsoid import Ellipsoid  # noqa: E402
-from reach_ca.core.fleet import fleet_avoider  # noqa: E402
-from reach_ca.core.fleet_scenario import load_fleet  # noqa: E402
-from reach_ca.core.tracks import EgoEstimate  # noqa: E402
-from reach_ca.nodes.commitment_msg import FIELDS, TEXT, commitment_to_msg, msg_to_commitment  # noqa: E402
-from reach_ca.nodes.validation import Rejected  # noqa: E402
+from reach_ca.core.online.commitment import Commitment  # noqa: E402
+from reach_ca.core.online.cooperation import CooperationSettings, CooperativeAvoider  # noqa: E402
+from reach_ca.core.sets.ellipsoid import Ellipsoid  # noqa: E402
+from reach_ca.core.sim.fleet import fleet_avoider  # noqa: E402
+from reach_ca.core.scenarios.fleet_scenario import load_fleet  # noqa: E402
+from reach_ca.core.tubes.tracks import EgoEstimate  # noqa: E402
+from reach_ca.interface.commitment_msg import FIELDS, TEXT, commitment_to_msg, msg_to_commitment  # noqa: E402
+from reach_ca.interface.validation import Rejected  # noqa: E402
 
 from test_commitment import UBAR, _tube  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""Messages <-> core values (reach_ca.nodes.convert): round trips, every rejection, and a property
+"""Messages <-> core values (reach_ca.interface.convert): round trips, every rejection, and a property
 test over arbitrary Odometry contents. References are built here from first principles and
 scipy.spatial.transform, not from the module under test."""
 
@@ -18,10 +18,10 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
-from reach_ca.core.control_tube import ControlTube  # noqa: E402
-from reach_ca.core.errors import InvalidInput  # noqa: E402
-from reach_ca.core.tracks import Track  # noqa: E402
-from reach_ca.nodes.convert import (  # noqa: E402
+from reach_ca.core.tubes.control_tube import ControlTube  # noqa: E402
+from reach_ca.core.base.errors import InvalidInput  # noqa: E402
+from reach_ca.core.tubes.tracks import Track  # noqa: E402
+from reach_ca.interface.convert import (  # noqa: E402
     diagnostic_status,
     ego_to_odometry,
     hover_inputs_to_wrench,
@@ -35,9 +35,9 @@ from reach_ca.nodes.convert import (  # noqa: E402
     tube_to_joint_trajectory,
     wrench_to_hover_inputs,
 )
-from reach_ca.nodes.interface import TUBE_JOINTS
-from reach_ca.nodes.stamps import duration_to_seconds, seconds_to_duration, seconds_to_stamp, stamp_to_seconds
-from reach_ca.nodes.validation import ODOMETRY_REASONS, OdometryValidator, REASONS, Rejected  # noqa: E402
+from reach_ca.interface.contract import TUBE_JOINTS
+from reach_ca.interface.stamps import duration_to_seconds, seconds_to_duration, seconds_to_stamp, stamp_to_seconds
+from reach_ca.interface.validation import ODOMETRY_REASONS, OdometryValidator, REASONS, Rejected  # noqa: E402
 
 WORLD = "world"
 NOW = 1000.0

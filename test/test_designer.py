@@ -18,8 +18,8 @@ from scipy.spatial import cKDTree
 
 import reach_ca
 from reach_ca import ControlSetDesigner, Ellipsoid, ReachTube, load_scenario, verify_separation
-from reach_ca.core.nonlinear_check import boundary_trajectories, check_nonlinear
-from reach_ca.core.scenario import scenario_from_dict
+from reach_ca.core.design.nonlinear_check import boundary_trajectories, check_nonlinear
+from reach_ca.core.scenarios.scenario import scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from reach_ca.core.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid
-from reach_ca.core.errors import InvalidInput
+from reach_ca.core.sets.ellipsoid import Ellipsoid, EllipsoidSum, tight_external_ellipsoid
+from reach_ca.core.base.errors import InvalidInput
 
 
 def factor(m):

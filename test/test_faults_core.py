@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reach_ca.core.closed_loop import FlightSettings, avoider_for, fly
-from reach_ca.core.scenario import load_scenario
+from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
+from reach_ca.core.scenarios.scenario import load_scenario
 
 HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
 SEPARATION = 1.0

@@ -5,7 +5,7 @@ it lacks"). The core-level versions of these faults (without ROS) are in test_fa
 Every flight is the paper's head-on encounter (nominal closest approach 0.5 m, separation 1 m)
 flown by the installed executables (`sim`, `avoider`, `mpc`) as processes on a private ROS domain
 with localhost-only discovery, every node on the sim's /clock at real time, recorded by the
-harness's `Recorder` in this process (reach_ca.testing.harness). The processes are always stopped
+harness's `Recorder` in this process (reach_ca.harness.flight). The processes are always stopped
 and reaped (NodeProcesses: SIGINT, SIGTERM, SIGKILL), also when a test fails.
 
 A fault sits in a `Relay` node in this process: the sim's `odom` and `intruders` are remapped to
@@ -36,10 +36,10 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from reach_ca.core.scenario import load_scenario  # noqa: E402
-from reach_ca.nodes.convert import joint_trajectory_to_tube
-from reach_ca.nodes.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.testing.harness import (  # noqa: E402
+from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
+from reach_ca.interface.convert import joint_trajectory_to_tube
+from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
+from reach_ca.harness.flight import (  # noqa: E402
     TOLERANT_AVOIDER,
     NodeProcesses,
     Recorder,
@@ -421,9 +421,9 @@ def test_odometry_age_in_diagnostics_is_never_negative(node_processes, ros_domai
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
 
-    from reach_ca.core.tracks import Track
-    from reach_ca.nodes.convert import ego_to_odometry, track_to_odometry
-    from reach_ca.nodes.stamps import seconds_to_stamp
+    from reach_ca.core.tubes.tracks import Track
+    from reach_ca.interface.convert import ego_to_odometry, track_to_odometry
+    from reach_ca.interface.stamps import seconds_to_stamp
 
     node_processes.start("avoider", {"scenario": str(HEAD_ON), "use_sim_time": True, **TOLERANT_AVOIDER})
     with probe_node(ros_domain, lambda ctx: Node("age_probe", context=ctx)) as (node, ex):

@@ -12,10 +12,10 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.fleet import FleetSettings, GoalTrim, fly_fleet
-from reach_ca.core.fleet_scenario import RANDOM_MIN_SPACING, fleet_from_dict, load_fleet, random_fleet
-from reach_ca.core.verify import verify_separation
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.sim.fleet import FleetSettings, GoalTrim, fly_fleet
+from reach_ca.core.scenarios.fleet_scenario import RANDOM_MIN_SPACING, fleet_from_dict, load_fleet, random_fleet
+from reach_ca.core.design.verify import verify_separation
 
 ROOT = Path(__file__).resolve().parents[1]
 SWAP = ROOT / "config/fleets/swap_4.yaml"
@@ -177,7 +177,7 @@ def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(l
 
 
 def test_the_fleet_command_writes_its_figure_and_summary_and_exits_1_when_not_home(tmp_path, capsys):
-    from reach_ca.cli import main
+    from reach_ca.commands.cli import main
 
     code = main(["fleet", str(SWAP), "--duration", "1.0", "--out", str(tmp_path)])
     out = capsys.readouterr().out

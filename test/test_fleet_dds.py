@@ -1,6 +1,6 @@
 """A fleet over real DDS: the installed `sim` with a fleet file, and one `avoider` and one `mpc`
 process per vehicle in its namespace, on a reserved domain, recorded from the test process
-(reach_ca.testing.fleet_harness). The two-drone head-on swap: the avoiders exchange committed
+(reach_ca.harness.fleet_flight). The two-drone head-on swap: the avoiders exchange committed
 tubes through the sim's link and keep every pair apart while both reach their goals."""
 
 from pathlib import Path
@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from reach_ca.testing.fleet_harness import avoider_stats, fly_fleet_processes  # noqa: E402
+from reach_ca.harness.fleet_flight import avoider_stats, fly_fleet_processes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

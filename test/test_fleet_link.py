@@ -1,11 +1,11 @@
-"""The fleet's link model and member names (reach_ca.nodes.fleet_link): no ROS needed."""
+"""The fleet's link model and member names (reach_ca.interface.fleet_link): no ROS needed."""
 
 import numpy as np
 import pytest
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.fleet_scenario import LinkSettings
-from reach_ca.nodes.fleet_link import Link, member_index, member_scenario, split_member
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.scenarios.fleet_scenario import LinkSettings
+from reach_ca.interface.fleet_link import Link, member_index, member_scenario, split_member
 
 
 def test_the_link_delivers_after_its_latency_in_order():

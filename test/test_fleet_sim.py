@@ -17,11 +17,11 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from reach_ca.core.errors import InvalidInput  # noqa: E402
-from reach_ca.nodes.commitment_msg import commitment_to_msg, msg_to_commitment  # noqa: E402
+from reach_ca.core.base.errors import InvalidInput  # noqa: E402
+from reach_ca.interface.commitment_msg import commitment_to_msg, msg_to_commitment  # noqa: E402
 from reach_ca.nodes.fleet_sim import FleetSimNode  # noqa: E402
-from reach_ca.nodes.interface import COMMITMENT_QOS, INTRUDERS_QOS  # noqa: E402
-from reach_ca.testing.harness import spin_until  # noqa: E402
+from reach_ca.interface.contract import COMMITMENT_QOS, INTRUDERS_QOS  # noqa: E402
+from reach_ca.harness.flight import spin_until  # noqa: E402
 
 from test_commitment_msg import _commitment  # noqa: E402
 

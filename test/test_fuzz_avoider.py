@@ -2,7 +2,7 @@
 messages into a running avoider: zero crashes, zero non-finite outputs, every rejection counted
 with its reason").
 
-Fixture: the in-process harness (`inprocess_loop`, reach_ca.testing.harness.InProcessLoop): the real
+Fixture: the in-process harness (`inprocess_loop`, reach_ca.harness.flight.InProcessLoop): the real
 AvoiderNode in a fresh rclpy Context on this test's private domain, on a clock the test owns (the
 loop's sim and mpc are idle and taken off its executor, so that only the avoider takes the fuzz).
 A `Fuzzer` node on the same executor publishes nav_msgs/Odometry on `odom` and `intruders`
@@ -50,13 +50,13 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from reach_ca.nodes.interface import SHAPE_QOS  # noqa: E402
-from reach_ca.nodes.convert import (  # noqa: E402
+from reach_ca.interface.contract import SHAPE_QOS  # noqa: E402
+from reach_ca.interface.convert import (  # noqa: E402
     joint_trajectory_to_tube,
     multiarray_to_shape,
 )
-from reach_ca.nodes.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.nodes.validation import ODOMETRY_REASONS  # noqa: E402
+from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
+from reach_ca.interface.validation import ODOMETRY_REASONS  # noqa: E402
 
 from fuzz_mutations import NS, Fuzz  # noqa: E402  (beside this file: the messages and their mutations)
 

@@ -16,17 +16,17 @@ import numpy as np
 import pytest
 import yaml
 
-from reach_ca.core import airframe
-from reach_ca.core.control_tube import ControlTube
-from reach_ca.core.ellipsoid import Ellipsoid
-from reach_ca.core.encounter import design
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.levels import control_bound, heading_rotation, level_model, level_state, trim
-from reach_ca.core.models import Vehicle, quadrotor_hover_model
-from reach_ca.core.quadrotor import euler_zyx_from_rotation, integrate, rotation_from_euler_zyx
-from reach_ca.core.reach import ReachTube
-from reach_ca.core.scenario import load_scenario, scenario_from_dict
-from reach_ca.core.validity import ModelInvalid, Validity, measure_model_error
+from reach_ca.core.dynamics import airframe
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.sets.ellipsoid import Ellipsoid
+from reach_ca.core.scenarios.encounter import design
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.levels import control_bound, heading_rotation, level_model, level_state, trim
+from reach_ca.core.dynamics.models import Vehicle, quadrotor_hover_model
+from reach_ca.core.dynamics.quadrotor import euler_zyx_from_rotation, integrate, rotation_from_euler_zyx
+from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.scenarios.scenario import load_scenario, scenario_from_dict
+from reach_ca.core.design.validity import ModelInvalid, Validity, measure_model_error
 
 from test_reach import simulate, unit
 
@@ -284,7 +284,7 @@ def test_torque_level_is_the_papers_model_and_its_airframe_the_open_loop_rigid_b
 
 
 def test_a_design_frame_tube_seen_in_the_world_is_the_same_set_rotated():
-    from reach_ca.core.levels import world_tube
+    from reach_ca.core.dynamics.levels import world_tube
 
     model, initial, controls = level_case("attitude")
     tube = ReachTube(model, initial, controls)

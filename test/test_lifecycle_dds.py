@@ -21,7 +21,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from reach_ca.testing.harness import (  # noqa: E402
+from reach_ca.harness.flight import (  # noqa: E402
     TOLERANT_AVOIDER,
     change_lifecycle_state,
     get_lifecycle_state,

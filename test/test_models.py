@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import quad_vec, solve_ivp
 from scipy.linalg import expm
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.models import (
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.models import (
     HOVER_INPUTS,
     HOVER_STATES,
     LinearModel,

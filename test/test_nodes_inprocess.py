@@ -1,4 +1,4 @@
-"""The three nodes in one process (reach_ca.testing.harness.InProcessLoop): a fresh rclpy Context on a
+"""The three nodes in one process (reach_ca.harness.flight.InProcessLoop): a fresh rclpy Context on a
 private domain per test, all nodes on the loop's clock, stepped deterministically.
 
 What is checked: the tube message round-trips (mpc decodes what the avoider designed, to 1e-9);
@@ -23,11 +23,11 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from reach_ca.core.tracks import Track  # noqa: E402
-from reach_ca.nodes import params  # noqa: E402
-from reach_ca.nodes.convert import joint_trajectory_to_tube, track_to_odometry
-from reach_ca.nodes.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.testing.harness import set_remote_parameters  # noqa: E402
+from reach_ca.core.tubes.tracks import Track  # noqa: E402
+from reach_ca.interface import params  # noqa: E402
+from reach_ca.interface.convert import joint_trajectory_to_tube, track_to_odometry
+from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
+from reach_ca.harness.flight import set_remote_parameters  # noqa: E402
 
 
 class Probe(Node):
@@ -149,7 +149,7 @@ def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inpro
     AvoiderNode._apply swaps the core's settings) while the planner thread is inside a design.
     Expected: that plan finishes on the settings it started with, its design and its tube check
     both saw them, and the next plan uses the new values (docs/math.md section 9)."""
-    from reach_ca.core import receding
+    from reach_ca.core.online import receding
 
     loop = inprocess_loop(scenario_path("head_on"))
     loop.step()
@@ -308,7 +308,7 @@ def test_fenced_encounter_alerts_per_track_and_draws_the_fence(inprocess_loop, s
 
 def test_explicit_defaults_describe_the_head_on_vehicle(scenario_path):
     """The code's explicit defaults are the vehicle, bound and design of config/scenarios/head_on.yaml."""
-    from reach_ca.core.scenario import load_scenario
+    from reach_ca.core.scenarios.scenario import load_scenario
 
     file_values = params.scenario_values(load_scenario(scenario_path("head_on")))
     defaults = {s.name: s.default for s in params.AVOIDER}

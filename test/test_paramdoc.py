@@ -1,6 +1,6 @@
-"""One source per parameter: the ParamSpec declarations of reach_ca/nodes/params.py.
+"""One source per parameter: the ParamSpec declarations of reach_ca/interface/params.py.
 
-docs/ros.md's parameter tables are generated from them (reach_ca/paramdoc.py, `reach-ca params
+docs/ros.md's parameter tables are generated from them (reach_ca/commands/paramdoc.py, `reach-ca params
 --write docs/ros.md`) and config/<node>.yaml repeats their defaults; these tests fail, naming
 what differs, when the file, the YAML or the code has drifted. The comparisons are also checked
 to notice a drift at all (a changed description, default, range or read-only flag).
@@ -13,8 +13,9 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from reach_ca import cli, paramdoc  # noqa: E402
-from reach_ca.nodes import params  # noqa: E402
+from reach_ca.commands import cli  # noqa: E402
+from reach_ca.commands import paramdoc  # noqa: E402
+from reach_ca.interface import params  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ROS_MD = ROOT / "docs" / "ros.md"

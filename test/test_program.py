@@ -16,8 +16,8 @@ import yaml
 
 import reach_ca
 from reach_ca import ControlSetDesigner, load_scenario, predict_intruders
-from reach_ca.core.program import ControlSetProgram, RowBlock
-from reach_ca.core.scenario import scenario_from_dict
+from reach_ca.core.design.program import ControlSetProgram, RowBlock
+from reach_ca.core.scenarios.scenario import scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"

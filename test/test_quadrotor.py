@@ -12,9 +12,9 @@ from hypothesis.extra.numpy import arrays
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.models import Vehicle, discretise, quadrotor_hover_model
-from reach_ca.core.quadrotor import (
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.models import Vehicle, discretise, quadrotor_hover_model
+from reach_ca.core.dynamics.quadrotor import (
     QuadrotorState,
     derivative,
     euler_zyx_from_rotation,

@@ -1,6 +1,6 @@
 """ReachTube's support function (docs/math.md section 4) against computations that do not use it.
 
-References used here, none of them from reach_ca.core.reach:
+References used here, none of them from reach_ca.core.tubes.reach:
 - brute force: trajectories of x' = A x + B u simulated with the exact zero-order-hold step
   (scipy expm of the augmented matrix [[A, B], [0, 0]] h) on a fine sub-grid, starting on the
   boundary of X0 and with inputs on the boundary of U_k; one trajectory per direction is the
@@ -20,11 +20,11 @@ import pytest
 from scipy.integrate import quad, solve_ivp
 from scipy.linalg import expm
 
-from reach_ca.core.control_tube import ControlTube
-from reach_ca.core.ellipsoid import Ellipsoid, tight_external_ellipsoid
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.models import LinearModel, constant_velocity_model, quadrotor_hover_model
-from reach_ca.core.reach import ReachTube
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.sets.ellipsoid import Ellipsoid, tight_external_ellipsoid
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.models import LinearModel, constant_velocity_model, quadrotor_hover_model
+from reach_ca.core.tubes.reach import ReachTube
 
 DT, STEPS = 0.25, 8
 HORIZON = DT * STEPS

@@ -1,4 +1,4 @@
-"""The avoider's loop without ROS (reach_ca.core.receding): what it plans when inputs are
+"""The avoider's loop without ROS (reach_ca.core.online.receding): what it plans when inputs are
 missing, late or wrong, and when the solver fails (docs/faults.md)."""
 
 from pathlib import Path
@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reach_ca.core.closed_loop import avoider_for
-from reach_ca.core.errors import SolverFailure
-from reach_ca.core.scenario import load_scenario
-from reach_ca.core.tracks import EgoEstimate, Track
+from reach_ca.core.sim.closed_loop import avoider_for
+from reach_ca.core.base.errors import SolverFailure
+from reach_ca.core.scenarios.scenario import load_scenario
+from reach_ca.core.tubes.tracks import EgoEstimate, Track
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 
@@ -198,8 +198,8 @@ def test_a_first_design_head_on_at_zero_offset_escapes_across(scenario):
     """Centres closing head on along the nominal directions: the alternation from them stalls far
     short of the rows, so the designer starts again from the perpendicular directions and finds
     the safe design that exists (the first plan of a new track, within the node's 0.2 s deadline)."""
-    from reach_ca.core.ellipsoid import Ellipsoid
-    from reach_ca.core.intruder import predict
+    from reach_ca.core.sets.ellipsoid import Ellipsoid
+    from reach_ca.core.tubes.intruder import predict
     avoider = avoider_for(scenario, deadline=10.0)
     ego, track = ego_at(scenario, 0.3), track_at(scenario, 0.3, position=[1.0, 0.5, 0.0])
     initial = Ellipsoid(ego.state, avoider._kappa2 * ego.covariance)
@@ -241,7 +241,7 @@ def test_settings_swapped_during_a_plan_take_effect_at_the_next_plan(scenario, m
     import threading
     from dataclasses import replace
 
-    from reach_ca.core import receding
+    from reach_ca.core.online import receding
 
     avoider = avoider_for(scenario, deadline=10.0)
     first = avoider.settings

@@ -17,8 +17,8 @@ import yaml
 pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
-from reach_ca import cli  # noqa: E402
-from reach_ca.replay import DEFAULT_TOLERANCE, replay  # noqa: E402
+from reach_ca.commands import cli  # noqa: E402
+from reach_ca.commands.replay import DEFAULT_TOLERANCE, replay  # noqa: E402
 
 BAGS = Path(__file__).resolve().parent / "data" / "bags"
 REFERENCES = ("head_on", "realistic_head_on")
@@ -68,7 +68,7 @@ def test_replaying_a_reference_recording_reproduces_its_tubes(name, record_prope
 def test_a_change_that_alters_the_tubes_fails_the_replay(tmp_path, capsys):
     """The same recording replayed into an avoider that keeps 1.3 m instead of 1 m: the designs
     differ, and `reach-ca replay` says so and exits 1."""
-    src = Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
+    src = Path(cli.__file__).resolve().parents[2] / "config" / "scenarios" / "head_on.yaml"
     data = yaml.safe_load(src.read_text())
     data["separation"] = 1.3
     data["vehicle_file"] = str(src.parent / data["vehicle_file"])
@@ -90,10 +90,10 @@ def test_the_demo_records_every_topic_and_its_recording_replays(tmp_path, capsys
     """`reach-ca demo --record` over DDS: every topic of the flight is in the bag (the RViz
     outlines too: the recorder subscribing makes the avoider publish them), with what was flown
     in its metadata; the bag replays within the tolerance."""
-    from reach_ca.recording import read_bag
+    from reach_ca.commands.recording import read_bag
 
     bag = tmp_path / "flight"
-    code = cli.main(["demo", str(Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"),
+    code = cli.main(["demo", str(Path(cli.__file__).resolve().parents[2] / "config" / "scenarios" / "head_on.yaml"),
                      "--out", str(tmp_path / "out"), "--duration", "1.5", "--no-nominal",
                      "--avoider-param", "deadline=5.0", "--avoider-param", "max_future=0.5", "--record", str(bag)])
     out = capsys.readouterr().out
@@ -116,7 +116,7 @@ def test_the_demo_records_every_topic_and_its_recording_replays(tmp_path, capsys
 def test_the_demo_refuses_bad_recording_options_before_flying(tmp_path, capsys, args, says):
     (tmp_path / "EXISTING").mkdir()
     args = [str(tmp_path / a) if a in ("EXISTING", "NEW") else a for a in args]
-    scenario = Path(cli.__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
+    scenario = Path(cli.__file__).resolve().parents[2] / "config" / "scenarios" / "head_on.yaml"
     assert cli.main(["demo", str(scenario), "--out", str(tmp_path / "out"), *args]) == 2
     assert says in capsys.readouterr().err
     assert not (tmp_path / "NEW").exists()

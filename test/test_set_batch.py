@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from reach_ca import ControlSetDesigner, load_scenario, predict_intruders
-from reach_ca.core.directions import SetBatch, maximise_margin, maximise_margin_batch
-from reach_ca.core.reach import ReachTube
-from reach_ca.core.verify import verify_separation
+from reach_ca.core.design.directions import SetBatch, maximise_margin, maximise_margin_batch
+from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.design.verify import verify_separation
 
 HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
 

@@ -16,12 +16,12 @@ from hypothesis import given, settings, strategies as st
 from scipy.linalg import expm
 
 import reach_ca
-from reach_ca.core.designer import ControlSetDesigner
-from reach_ca.core.encounter import predict_intruders
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.reach import ReachTube
-from reach_ca.core.scenario import load_scenario
-from reach_ca.core.static import NO_STATICS, Obstacle, statics_from_dict, verify_static
+from reach_ca.core.design.designer import ControlSetDesigner
+from reach_ca.core.scenarios.encounter import predict_intruders
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.scenarios.scenario import load_scenario
+from reach_ca.core.design.static import NO_STATICS, Obstacle, statics_from_dict, verify_static
 
 ROOT = Path(__file__).resolve().parents[1]
 FENCED = ROOT / "config" / "scenarios" / "geofence_head_on.yaml"
@@ -209,7 +209,7 @@ def test_faces_and_altitude_parse_to_unit_normals_in_the_design_frame():
 
 
 def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
-    params = pytest.importorskip("reach_ca.nodes.params", reason="rclpy is not importable")
+    params = pytest.importorskip("reach_ca.interface.params", reason="rclpy is not importable")
     values = {s.name: s.default for s in params.AVOIDER}
     values["static_file"] = str(ROOT / "config" / "static" / "example.yaml")
     cfg = params.avoider_config(values)
@@ -229,7 +229,7 @@ def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
 # -- the receding-horizon avoider ----------------------------------------------------------------
 
 def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():
-    from reach_ca.core.closed_loop import FlightSettings, avoider_for, fly
+    from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
     sc = load_scenario(FENCED)
     # A deadline no load can reach: every plan is a design, whatever else runs on the machine.
@@ -242,7 +242,7 @@ def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():
 
 
 def test_with_no_intruder_in_range_the_sets_are_designed_inside_the_fence():
-    from reach_ca.core.closed_loop import avoider_for
+    from reach_ca.core.sim.closed_loop import avoider_for
 
     sc = load_scenario(FENCED)
     tight = statics_from_dict({"geofence": {"box": {"min": [-20, -20, -10], "max": [20, 0.9, 10]}}})

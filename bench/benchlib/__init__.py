@@ -140,7 +140,7 @@ def set_blas_threads(count: int) -> bool:
 
 def clear_geometry_cache() -> bool:
     """Empty the core's grid-geometry cache (for a 'cold' measurement); False if not found."""
-    from reach_ca.core import reach
+    from reach_ca.core.tubes import reach
 
     done = False
     for name in ("_GEOMETRY_CACHE",):
@@ -168,7 +168,7 @@ class SolverClock:
         self.total, self.calls = 0.0, 0
 
     def install(self) -> "SolverClock":
-        from reach_ca.core import program
+        from reach_ca.core.design import program
 
         clock, init = self, program._SocClarabel.__init__
 

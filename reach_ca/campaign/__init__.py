@@ -14,7 +14,7 @@ The encounters fly on Dask distributed: an embedded LocalCluster of W worker pro
 DIR/encounters.csv as encounters finish (append-only, fsync'ed, each index once) and --resume DIR
 continues a stopped or crashed campaign; docs/campaign.md says how (engine.py, store.py).
 
-Every encounter is flown twice on the core's own closed loop (reach_ca.core.closed_loop.fly: the
+Every encounter is flown twice on the core's own closed loop (reach_ca.core.sim.closed_loop.fly: the
 nonlinear quadrotor, the intruders, the avoider and the MPC on one clock, no DDS) with the same
 seed: once without the avoider (nominal: the same MPC inside the plain bound Ubar) and once with
 it (mitigated). Results go to DIR (default out/campaign): campaign.json (what the campaign is),
@@ -98,18 +98,18 @@ rows on disk stay, --resume continues).
 # engine (serial or Dask), progress (bar or lines), runner (a campaign, resume, re-summaries, report,
 # replay), command (CLI).
 
-from .command import HELP, add_arguments, run
-from .flight import run_encounter, segment_min_distance
-from .report import CSV_COLUMNS, format_summary, plot_summary, write_csv
-from .engine import DaskEngine, EngineError, SerialEngine, fly_one
-from .runner import CampaignStopped, campaign, replay, report, resummarise
-from .sampling import (
+from reach_ca.commands.campaign import HELP, add_arguments, run
+from reach_ca.campaign.flight import run_encounter, segment_min_distance
+from reach_ca.campaign.report import CSV_COLUMNS, format_summary, plot_summary, write_csv
+from reach_ca.campaign.engine import DaskEngine, EngineError, SerialEngine, fly_one
+from reach_ca.campaign.runner import CampaignStopped, campaign, replay, report, resummarise
+from reach_ca.campaign.sampling import (
     COUNT_PROBS, KIND_PROBS, KINDS, RANGES, EncounterSpec, IntruderSpec, place_intruders, sample_encounter,
     scenario_for,
 )
-from .settings import CampaignSettings
-from .store import OUTCOME_COLUMNS, merge_rows, read_manifest, read_rows
-from .statistics import clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz, summarise
+from reach_ca.campaign.settings import CampaignSettings
+from reach_ca.campaign.store import OUTCOME_COLUMNS, merge_rows, read_manifest, read_rows
+from reach_ca.campaign.statistics import clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz, summarise
 
 __all__ = [
     "HELP", "add_arguments", "run", "CampaignSettings", "IntruderSpec", "EncounterSpec", "KINDS", "KIND_PROBS",

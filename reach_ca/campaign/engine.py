@@ -21,7 +21,7 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .settings import CampaignSettings
+from reach_ca.campaign.settings import CampaignSettings
 
 RESUBMITS = 2          # submissions after a KilledWorker, per encounter
 WAIT_FOR_WORKERS_S = 120.0
@@ -39,8 +39,8 @@ def fly_one(seed: int, index: int, settings: CampaignSettings, base_sha256: str)
     CSV_COLUMNS keys, plus 'traceback' when it raised). Runs on a worker; the base scenario is
     read once per process and must have the driver's SHA-256 (else RuntimeError: a worker with a
     different base would fly a different encounter)."""
-    from .flight import run_encounter
-    from .sampling import _base_dict, _default_base, sample_encounter
+    from reach_ca.campaign.flight import run_encounter
+    from reach_ca.campaign.sampling import _base_dict, _default_base, sample_encounter
 
     cached = _BASES.get(settings.base)
     if cached is None:

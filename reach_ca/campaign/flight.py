@@ -11,13 +11,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..core.alerts import ALERT_LEVELS
-from ..core.nonlinear_check import MAX_PHYSICS_DT
-from .sampling import (
+from reach_ca.core.online.alerts import ALERT_LEVELS
+from reach_ca.core.design.nonlinear_check import MAX_PHYSICS_DT
+from reach_ca.campaign.sampling import (
     EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
     scenario_for, scenario_level
 )
-from .settings import CampaignSettings
+from reach_ca.campaign.settings import CampaignSettings
 
 
 def segment_distances(rel: np.ndarray) -> np.ndarray:
@@ -88,7 +88,7 @@ class _Recorder:
 
 def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float) -> np.ndarray:
     """The intruders' positions at `times`, stepped exactly as World.step steps them."""
-    from ..core.world import IntruderState
+    from reach_ca.core.sim.world import IntruderState
     out = []
     for it in intruders:
         st = IntruderState(it["id"], np.asarray(it["position"], float), np.asarray(it["velocity"], float))
@@ -117,7 +117,7 @@ def run_encounter(spec: EncounterSpec, settings: CampaignSettings = CampaignSett
 
 
 def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
-    from ..core.closed_loop import FlightSettings, avoider_for, fly
+    from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
     sep = float(base_data["separation"])

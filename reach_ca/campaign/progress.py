@@ -39,7 +39,7 @@ class Progress:
 
     def __init__(self, total: int, done: int, mode: str = "auto", every: int = 100, stream=None,
                  counts: Counts | None = None):
-        from ..core.errors import InvalidInput
+        from reach_ca.core.base.errors import InvalidInput
         if mode not in MODES:
             raise InvalidInput(f"--progress: expected one of {', '.join(MODES)}, got {mode!r}")
         if every < 1:

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .flight import ALERT_COLUMNS, NOMINAL_ALERT_COLUMNS
-from .sampling import MAX_INTRUDERS
-from .statistics import _rate
+from reach_ca.campaign.flight import ALERT_COLUMNS, NOMINAL_ALERT_COLUMNS
+from reach_ca.campaign.sampling import MAX_INTRUDERS
+from reach_ca.campaign.statistics import _rate
 
 
 CSV_COLUMNS = (

@@ -15,15 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import InvalidInput
-from .engine import DaskEngine, EngineError, SerialEngine
-from .flight import run_encounter
-from .progress import Counts, Progress
-from .report import _jsonable, plot_summary, write_csv
-from .sampling import _base_dict, sample_encounter
-from .settings import CampaignSettings
-from .statistics import summarise
-from .store import (
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.campaign.engine import DaskEngine, EngineError, SerialEngine
+from reach_ca.campaign.flight import run_encounter
+from reach_ca.campaign.progress import Counts, Progress
+from reach_ca.campaign.report import _jsonable, plot_summary, write_csv
+from reach_ca.campaign.sampling import _base_dict, sample_encounter
+from reach_ca.campaign.settings import CampaignSettings
+from reach_ca.campaign.statistics import summarise
+from reach_ca.campaign.store import (
     EARLIER_COLUMNS, MANIFEST, ROWS, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
     read_rows, write_manifest,
 )

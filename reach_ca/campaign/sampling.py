@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .settings import CampaignSettings
+from reach_ca.campaign.settings import CampaignSettings
 
 
 KINDS = ("head_on", "crossing", "overtaking", "vertical")
@@ -89,7 +89,7 @@ def distribution_of(base: dict) -> Distribution:
     """The paper's distribution for a base without a `campaign:` section, else the realistic one
     with that section's values (keys: those of REALISTIC_RANGES as [low, high] or a number, and
     cpa_time, accel_sigma, attitude_sigma, rate_sigma, goal_time, altitude)."""
-    from ..core.errors import InvalidInput
+    from reach_ca.core.base.errors import InvalidInput
 
     sec = base.get("campaign")
     if not sec:
@@ -299,7 +299,7 @@ def _default_base() -> Path:
 
 def _base_dict(path: str) -> tuple[dict, Path]:
     import yaml
-    from ..core.errors import InvalidInput
+    from reach_ca.core.base.errors import InvalidInput
     p = Path(path) if path else _default_base()
     try:
         with open(p, encoding="utf-8") as fh:
@@ -328,7 +328,7 @@ def scenario_level(base: dict, base_dir: Path) -> str:
 def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_dir: Path,
                  duration: float, settings: CampaignSettings):
     """The Scenario of an encounter: the base scenario with the drawn ego, noise and intruders."""
-    from ..core.scenario import scenario_from_dict
+    from reach_ca.core.scenarios.scenario import scenario_from_dict
     dist = distribution_of(base)
     d = {k: v for k, v in base.items() if k != "campaign"}
     sig_ego = dict(base.get("ego", {}).get("sigma", {}))

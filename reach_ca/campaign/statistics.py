@@ -8,8 +8,8 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, cpa_range, distribution_for
-from .settings import CampaignSettings
+from reach_ca.campaign.sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, cpa_range, distribution_for
+from reach_ca.campaign.settings import CampaignSettings
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

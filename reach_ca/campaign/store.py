@@ -25,10 +25,10 @@ import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from ..core.errors import InvalidInput
-from .report import CSV_COLUMNS, TIMING_COLUMNS, _fmt
-from .sampling import _base_dict, _default_base
-from .settings import CampaignSettings
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.campaign.report import CSV_COLUMNS, TIMING_COLUMNS, _fmt
+from reach_ca.campaign.sampling import _base_dict, _default_base
+from reach_ca.campaign.settings import CampaignSettings
 
 MANIFEST = "campaign.json"
 ROWS = "encounters.csv"

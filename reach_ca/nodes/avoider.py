@@ -1,8 +1,8 @@
 """The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
 
-A thin layer over reach_ca.core.receding.RecedingHorizonAvoider (docs/math.md section 9). All the
+A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/math.md section 9). All the
 numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube check
-live there; this node converts messages (reach_ca.nodes.convert), validates them at the boundary,
+live there; this node converts messages (reach_ca.interface.convert), validates them at the boundary,
 and publishes what the core planned.
 
 Topics (relative names, so a namespace per vehicle works):
@@ -70,15 +70,15 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from reach_ca.core.ellipsoid import Ellipsoid, EllipsoidSum
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.intruder import confidence_scale, predict
-from reach_ca.core.levels import heading_rotation, level_state
-from reach_ca.core.receding import Plan, RecedingHorizonAvoider
-from reach_ca.core.tracks import Track
-from reach_ca.core.validity import inflated, measure_model_error
+from reach_ca.core.sets.ellipsoid import Ellipsoid, EllipsoidSum
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.tubes.intruder import confidence_scale, predict
+from reach_ca.core.dynamics.levels import heading_rotation, level_state
+from reach_ca.core.online.receding import Plan, RecedingHorizonAvoider
+from reach_ca.core.tubes.tracks import Track
+from reach_ca.core.design.validity import inflated, measure_model_error
 from reach_ca.nodes.spin import run_node
-from reach_ca.nodes.interface import (
+from reach_ca.interface.contract import (
     BACKWARD_JUMP,
     DIAGNOSTICS_QOS,
     INTRUDERS_QOS,
@@ -88,7 +88,7 @@ from reach_ca.nodes.interface import (
     SHAPE_QOS,
     TUBE_QOS,
 )
-from reach_ca.nodes.convert import (
+from reach_ca.interface.convert import (
     diagnostic_status,
     odometry_to_ego,
     odometry_to_track,
@@ -97,8 +97,8 @@ from reach_ca.nodes.convert import (
     tube_to_joint_trajectory,
 )
 from reach_ca.nodes.fleet_member import FleetMember
-from reach_ca.nodes.validation import OdometryValidator, Rejected
-from reach_ca.nodes.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
+from reach_ca.interface.validation import OdometryValidator, Rejected
+from reach_ca.interface.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
 __all__ = ["AvoiderNode", "main", "TUBE_STATUS", "INPUTS_STATUS"]
 

@@ -32,13 +32,13 @@ from collections import Counter
 import numpy as np
 from std_msgs.msg import Float64MultiArray
 
-from reach_ca.core.commitment import ALIGNMENT
-from reach_ca.core.cooperation import CooperativeAvoider
-from reach_ca.core.fleet import GoalTrim, cooperation_settings
-from reach_ca.nodes.commitment_msg import commitment_to_msg, msg_to_commitment
-from reach_ca.nodes.fleet_link import member_index
-from reach_ca.nodes.interface import COMMITMENT_QOS
-from reach_ca.nodes.validation import Rejected
+from reach_ca.core.online.commitment import ALIGNMENT
+from reach_ca.core.online.cooperation import CooperativeAvoider
+from reach_ca.core.sim.fleet import GoalTrim, cooperation_settings
+from reach_ca.interface.commitment_msg import commitment_to_msg, msg_to_commitment
+from reach_ca.interface.fleet_link import member_index
+from reach_ca.interface.contract import COMMITMENT_QOS
+from reach_ca.interface.validation import Rejected
 
 __all__ = ["FleetMember", "RULE_SEPARATOR"]
 

@@ -42,13 +42,13 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.quadrotor import rotation_to_quat
-from reach_ca.core.tracks import Track
-from reach_ca.core.world import IntruderState, World
-from reach_ca.nodes.convert import ego_to_odometry, msg_to_command, track_to_odometry
-from reach_ca.nodes.fleet_link import Link, fleet_of
-from reach_ca.nodes.interface import (
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.quadrotor import rotation_to_quat
+from reach_ca.core.tubes.tracks import Track
+from reach_ca.core.sim.world import IntruderState, World
+from reach_ca.interface.convert import ego_to_odometry, msg_to_command, track_to_odometry
+from reach_ca.interface.fleet_link import Link, fleet_of
+from reach_ca.interface.contract import (
     CLOCK_QOS,
     CMD_IN_QOS,
     COMMAND_TYPES,
@@ -57,9 +57,9 @@ from reach_ca.nodes.interface import (
     ODOM_PUB_QOS,
     TRUTH_QOS,
 )
-from reach_ca.nodes.params import SIM, declare, install_validation, sim_config
+from reach_ca.interface.params import SIM, declare, install_validation, sim_config
 from reach_ca.nodes.sim import SimNode, ego_odometry
-from reach_ca.nodes.stamps import stamp_to_seconds
+from reach_ca.interface.stamps import stamp_to_seconds
 
 __all__ = ["FleetSimNode", "fleet_file_requested"]
 

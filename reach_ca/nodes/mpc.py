@@ -1,6 +1,6 @@
 """The `mpc` node: the downstream controller (the paper's step 2), flying to a goal inside U_k.
 
-A thin layer over reach_ca.core.mpc.ControlSetMPC: on a timer at `rate` (and at once when a new
+A thin layer over reach_ca.core.online.mpc.ControlSetMPC: on a timer at `rate` (and at once when a new
 tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest published tube
 (not only its box), that best steers the ego toward `goal`, and sends it as `cmd`, held 1/rate s.
 
@@ -31,18 +31,18 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from reach_ca.core.control_tube import ControlTube
-from reach_ca.core.levels import frame_yaw, heading_rotation, level_model, level_state
-from reach_ca.core.mpc import ControlSetMPC, MPCCommand
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.dynamics.levels import frame_yaw, heading_rotation, level_model, level_state
+from reach_ca.core.online.mpc import ControlSetMPC, MPCCommand
 from reach_ca.nodes.spin import run_node
-from reach_ca.nodes.convert import (
+from reach_ca.interface.convert import (
     command_to_msg,
     diagnostic_status,
     joint_trajectory_to_tube,
     multiarray_to_shape,
     odometry_to_ego,
 )
-from reach_ca.nodes.interface import (
+from reach_ca.interface.contract import (
     BACKWARD_JUMP,
     CMD_OUT_QOS,
     COMMAND_TYPES,
@@ -52,8 +52,8 @@ from reach_ca.nodes.interface import (
     SHAPE_QOS,
     TUBE_QOS,
 )
-from reach_ca.nodes.validation import OdometryValidator, Rejected
-from reach_ca.nodes.params import MPC, MpcConfig, declare_with_scenario, install_validation, mpc_config
+from reach_ca.interface.validation import OdometryValidator, Rejected
+from reach_ca.interface.params import MPC, MpcConfig, declare_with_scenario, install_validation, mpc_config
 
 __all__ = ["MpcNode", "main"]
 

@@ -1,6 +1,6 @@
 """The `sim` node: the world of a scenario file, flown on the nonlinear model.
 
-A thin layer over reach_ca.core.world.World: it integrates the ego's nonlinear quadrotor (Eq. 8)
+A thin layer over reach_ca.core.sim.world.World: it integrates the ego's nonlinear quadrotor (Eq. 8)
 and moves the intruders at `physics_rate`, applies the last `cmd` (hover until one arrives),
 and publishes what an estimator and a tracker would: the ego's odometry and one odometry per
 intruder at the scenario's rate, with the scenario's noise and the covariance that matches it
@@ -41,11 +41,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.quadrotor import rotation_from_euler_zyx, rotation_to_quat
-from reach_ca.core.world import World
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx, rotation_to_quat
+from reach_ca.core.sim.world import World
 from reach_ca.nodes.spin import run_node
-from reach_ca.nodes.interface import (
+from reach_ca.interface.contract import (
     CLOCK_QOS,
     CMD_IN_QOS,
     COMMAND_TYPES,
@@ -53,10 +53,10 @@ from reach_ca.nodes.interface import (
     ODOM_PUB_QOS,
     TRUTH_QOS,
 )
-from reach_ca.nodes.convert import ego_to_odometry, msg_to_command, track_to_odometry
-from reach_ca.nodes.stamps import seconds_to_stamp, stamp_to_seconds
-from reach_ca.nodes.validation import rotate_linear_block
-from reach_ca.nodes.params import SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario, sim_config
+from reach_ca.interface.convert import ego_to_odometry, msg_to_command, track_to_odometry
+from reach_ca.interface.stamps import seconds_to_stamp, stamp_to_seconds
+from reach_ca.interface.validation import rotate_linear_block
+from reach_ca.interface.params import SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario, sim_config
 
 __all__ = ["SimNode", "main"]
 

@@ -7,8 +7,8 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
-from reach_ca.core.errors import InvalidInput
-from reach_ca.core.validity import ModelInvalid
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.design.validity import ModelInvalid
 
 __all__ = ["run_node"]
 

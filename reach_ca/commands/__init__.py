@@ -1,0 +1,1 @@
+"""The reach-ca command line: one module per subcommand."""

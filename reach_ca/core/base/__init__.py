@@ -1,0 +1,1 @@
+"""Errors and the coercion of arrays at the core boundary: what every layer uses."""

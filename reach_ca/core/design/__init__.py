@@ -1,0 +1,1 @@
+"""Design: the convex program, separating directions, the designer, the verifier, static constraints, model validity."""

@@ -1,0 +1,584 @@
+"""The control-set program (docs/math.md section 6, paper Problem 3.3), built once and re-solved.
+
+Variables, in normalised control coordinates z = L^-1 (q - cbar) with L L' = Mbar (so Ubar is
+the unit ball and U_k = E(z_k, a_k^2 I)):  z (N, m), a (N,), slack s >= 0 per separation row,
+t >= 0 the worst shortfall, and for each constraint phase the position offsets y = Lift z that
+the designed centres give the ego's mean (a constant lower block-triangular map).
+
+  maximise   mu'a / N - w_smooth ||z_{k+1} - z_k||_F - penalty (t + 1e-3 mean(s))
+  subject to ell_rj' y_r + sum_{i<=r} c_rji a_i - s_rj <= b_rj   (separation, per phase, row r, intruder j)
+             s <= t
+             containment of U_k in Ubar      (SOC: ||z_k|| <= 1 - a_k; or the paper's LMI)
+             0 <= a_k <= 1
+
+Rows live at the grid times t_k (phase 0, the paper's constraints) and, with more constraint
+phases, also inside the steps, where the paper does not look and the tube can dip between two
+safe grid points. ell, c (the spread coefficients, lower triangular in (r, i)), b, mu and w_smooth
+are cvxpy Parameters (DPP): the problem is canonicalised once and every update pushes numbers.
+Holding y as its own variable keeps each separation row at 3 + r nonzeros instead of a dense
+row over all of z (measured: N = 20 with 80 dense rows took 18 ms in Clarabel, 3 ms with 20).
+
+The slack is an exact penalty for the worst shortfall: with the penalty above the largest
+separation multiplier the optimum has t = 0 whenever the hard program is feasible, and when it is
+not, the first thing the optimum buys is the smallest worst shortfall (the largest worst margin).
+The caller never trusts t alone: the independent verifier decides safe or unsafe.
+
+Two implementations, one program. The SOC form, the one the avoider re-solves on every update,
+is assembled here once as Clarabel's matrices (`_SocClarabel`): a `Layout` says where each
+variable lives in x, one builder per constraint family returns its rows (`RowBlock`: entries of A,
+b, cone sizes, and where its parametric numbers go) and `assemble` places them in cone order, so a
+new family (a geofence, another vehicle's committed tube) is one new builder. The sparsity pattern
+is fixed, and an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at precomputed
+positions and hands them to the same Clarabel solver object (its data update keeps the symbolic
+factorisation). The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP) and can state
+the SOC form too, which the tests use to check the assembly. Measured on the head-on update
+(bench/bench_update.py, one run): the assembled solve takes 4.0 ms, the same program through
+CVXPY 8.3 ms (its parameter update and unpacking, and Clarabel's iterative refinement, which the
+assembled backend turns on only to retry a solve that did not end Solved).
+
+In normalised coordinates ||W (q_{k+1} - q_k)||_F with W = diag(Mbar)^-1/2 is ||z_{k+1} - z_k||_F
+exactly when Mbar is diagonal (the usual case); for a general Mbar we use the normalised form,
+which weighs every direction of the input space by the bound it has.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import clarabel
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from reach_ca.core.base.errors import InvalidInput, SolverFailure
+
+__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS", "Layout", "RowBlock",
+           "assemble", "static_rows"]
+
+SOLVER = cp.CLARABEL
+CONTAINMENT_FORMS = ("soc", "lmi")
+BACKENDS = ("auto", "clarabel", "cvxpy")   # auto: assembled Clarabel for soc, CVXPY for lmi
+_TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+_CLARABEL_TRUSTED = ("Solved", "AlmostSolved")
+
+
+@dataclass(frozen=True)
+class ProgramSolution:
+    """One solve. z (N, m) normalised centres, a (N,) in [0, 1] (raw_a: as the solver returned
+    it, before clipping to [0, 1]), slack (F, N, J) >= 0 (m), worst shortfall (m), objective
+    value, solver status, solve_time (s, wall clock including pushing the numbers)."""
+
+    z: np.ndarray
+    a: np.ndarray
+    raw_a: np.ndarray
+    slack: np.ndarray
+    shortfall: float
+    objective: float
+    status: str
+    solve_time: float
+    static: tuple | None = None     # filled by the designer: (planned margins, directions) of static rows
+
+
+class ControlSetProgram:
+    """The program for `intruders` intruders and one constraint row set per entry of `lifts`.
+
+    lifts: per constraint phase, the (N p, N m) matrix mapping the normalised centres z (row-major)
+    to the position offsets of the ego's mean at that phase's N constraint times (p = 3).
+    containment: 'soc' | 'lmi'. backend: 'auto' (assembled Clarabel for soc, CVXPY for lmi),
+    'clarabel' (soc only) or 'cvxpy' (either form). Built once; `solve` pushes new numbers.
+    extra_rows: more constraint families for the assembled form (functions Layout -> RowBlock
+    or a list of them, see `separation_rows` for one with parametric entries); their parametric
+    numbers are set with `write` and kept until written again.
+    """
+
+    def __init__(self, lifts: list[np.ndarray], m: int, intruders: int, containment: str = "soc",
+                 penalty: float = 1e3, backend: str = "auto", extra_rows=()):
+        if containment not in CONTAINMENT_FORMS:
+            raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {containment!r}")
+        if backend not in BACKENDS:
+            raise InvalidInput(f"backend: expected one of {BACKENDS}, got {backend!r}")
+        if backend == "clarabel" and containment != "soc":
+            raise InvalidInput("backend 'clarabel' assembles the SOC form only; the LMI form needs backend 'cvxpy'")
+        steps = lifts[0].shape[1] // m
+        if steps < 1 or intruders < (0 if extra_rows else 1):
+            raise InvalidInput(f"ControlSetProgram: expected steps >= 1 and intruders >= 1 (>= 0 with extra rows), "
+                               f"got {steps}, {intruders}")
+        self.steps, self.m, self.intruders, self.containment = steps, int(m), int(intruders), containment
+        self.phases = len(lifts)
+        self.backend = "clarabel" if backend == "auto" and containment == "soc" else \
+            ("cvxpy" if backend == "auto" else backend)
+        if extra_rows and self.backend != "clarabel":
+            raise InvalidInput("extra_rows: constraint families are assembled for the 'clarabel' backend only")
+        if self.backend == "clarabel":
+            self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows))
+        else:
+            self._impl = _CvxpyProgram(lifts, int(m), int(intruders), containment, float(penalty))
+
+    def write(self, name: str, values) -> None:
+        """Set the parametric numbers `name` of an extra constraint family (assembled form)."""
+        if self.backend != "clarabel":
+            raise InvalidInput("write: parametric rows of extra families exist in the 'clarabel' backend only")
+        self._impl.write(name, np.asarray(values, dtype=float))
+
+    def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
+              smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
+              time_limit: float | None = None) -> ProgramSolution:
+        """Push new numbers and solve.
+
+        ells (F, N, J, 3) unit directions per phase, row and intruder; spread (F, N, J, N) with
+        spread[f, r, j, i] the coefficient of a_i in that row (only i <= r is read); b (F, N, J)
+        right-hand sides (m); mu (N,) >= 0; smooth >= 0. `warm` = (z, a) seeds the solver where it
+        supports warm starts (Clarabel, an interior-point method, does not: the assembled backend
+        ignores it); `time_limit` (s) bounds the solver's own time (past it the solve fails with
+        SolverFailure). The returned slack is (F, N, J).
+        """
+        want = (self.phases, self.steps, self.intruders)
+        ells, spread, b = (np.asarray(x, dtype=float) for x in (ells, spread, b))
+        mu = np.asarray(mu, dtype=float)
+        if ells.shape != want + (3,) or spread.shape != want + (self.steps,) or b.shape != want:
+            raise InvalidInput(f"ControlSetProgram.solve: expected ells {want + (3,)}, spread {want + (self.steps,)}, "
+                               f"b {want}; got {ells.shape}, {spread.shape}, {b.shape}")
+        if mu.shape != (self.steps,) or np.any(mu < 0) or not (np.isfinite(smooth) and smooth >= 0):
+            raise InvalidInput(f"ControlSetProgram.solve: expected mu ({self.steps},) >= 0 and smooth >= 0, "
+                               f"got mu {mu.shape}, smooth {smooth}")
+        for name, arr in (("ells", ells), ("spread", spread), ("b", b), ("mu", mu)):
+            if not np.all(np.isfinite(arr)):
+                raise InvalidInput(f"ControlSetProgram: parameter {name} has non-finite entries")
+        start = time.perf_counter()
+        z, raw_a, slack, shortfall, objective, status = self._impl.solve(ells, spread, b, mu, float(smooth), warm,
+                                                                         time_limit)
+        return ProgramSolution(
+            z=z,
+            a=np.clip(raw_a, 0.0, 1.0),
+            raw_a=raw_a,
+            slack=np.maximum(slack, 0.0).reshape(want),
+            shortfall=max(shortfall, 0.0),
+            objective=objective,
+            status=status,
+            solve_time=time.perf_counter() - start,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Where each variable lives in Clarabel's x: integer index arrays into x.
+
+    z (N, m) the normalised centres (row-major), a (N,), slack (F, N, J) one per separation row,
+    t the worst shortfall, y (F, N, p) the position offsets of each phase, r the epigraph of the
+    smoothness norm; `size` is the length of x. `tri` = (rows, steps) of the lower triangle
+    (i <= r): the spread coefficients a separation row carries.
+    """
+
+    steps: int
+    m: int
+    phases: int
+    intruders: int
+    p: int
+    z: np.ndarray
+    a: np.ndarray
+    slack: np.ndarray
+    t: int
+    y: np.ndarray
+    r: int
+    size: int
+    tri: tuple
+
+    @classmethod
+    def of(cls, steps: int, m: int, phases: int, intruders: int, p: int) -> "Layout":
+        at = 0
+
+        def take(*shape):
+            nonlocal at
+            count = int(np.prod(shape))
+            out = at + np.arange(count).reshape(shape)
+            at += count
+            return out
+
+        z, a, slack = take(steps, m), take(steps), take(phases, steps, intruders)
+        t = int(take(1)[0])
+        y = take(phases, steps, p)
+        r = int(take(1)[0])
+        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps))
+
+
+CONES = ("zero", "nonneg", "soc")
+
+
+@dataclass(frozen=True, eq=False)
+class RowBlock:
+    """Rows of one constraint family in Clarabel's form A x + s = b, s in K, numbered from 0
+    within the block.
+
+    cone: one of CONES; sizes: the cone sizes in row order ((rows,) for 'zero' and 'nonneg', one
+    entry per cone for 'soc'). rows, cols, vals (E,): the fixed entries of A (cols index x, see
+    Layout); rhs (rows,): the fixed part of b. entries: name -> (rows (K,), cols (K,)), the A
+    entries written on every solve, in the order their K values are given to `write`; slots:
+    name -> rows (K,) of b written on every solve. Names are unique over the whole program.
+    """
+
+    cone: str
+    sizes: tuple
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    rhs: np.ndarray
+    entries: dict = field(default_factory=dict)
+    slots: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return int(sum(self.sizes))
+
+
+class _Entries:
+    """Collects fixed entries (row, col, value), broadcasting a scalar row or value over cols."""
+
+    def __init__(self):
+        self.rows, self.cols, self.vals = [], [], []
+
+    def put(self, r, c, v) -> "_Entries":
+        self.rows.append(np.broadcast_to(r, np.shape(c)).ravel())
+        self.cols.append(np.asarray(c).ravel())
+        self.vals.append(np.broadcast_to(v, np.shape(c)).astype(float).ravel())
+        return self
+
+    def block(self, cone: str, sizes, rhs=None, entries=None, slots=None) -> RowBlock:
+        count = int(sum(sizes))
+        join = (lambda parts, kind: np.concatenate(parts).astype(kind) if parts else np.zeros(0, kind))
+        return RowBlock(cone, tuple(int(s) for s in sizes), join(self.rows, int), join(self.cols, int),
+                        join(self.vals, float), np.zeros(count) if rhs is None else np.asarray(rhs, dtype=float),
+                        entries or {}, slots or {})
+
+
+# -- the constraint families: each a function of the Layout (and its own data) -> RowBlock(s) ----
+
+def lift_rows(lay: Layout, lifts) -> RowBlock:
+    """y_f - Lift_f z = 0 for every phase f (zero cone, F N p rows)."""
+    e, size = _Entries(), lay.steps * lay.p
+    for f, lift in enumerate(lifts):
+        r_idx, c_idx = np.nonzero(lift)
+        e.put(f * size + r_idx, lay.z.ravel()[c_idx], -lift[r_idx, c_idx])
+        e.put(f * size + np.arange(size), lay.y[f].ravel(), 1.0)
+    return e.block("zero", (lay.phases * size,))
+
+
+def separation_rows(lay: Layout) -> RowBlock:
+    """ell_frj' y_fr + sum_{i<=r} c_frji a_i - s_frj <= b_frj, row f N J + r J + j (nonnegative
+    cone). Parametric: 'ell' (values in (f, j, r, p) order), 'spread' ((f, j, tri) order, tri as
+    Layout.tri) and the right-hand sides 'b' ((f, r, j) order)."""
+    tri_r, tri_i = lay.tri
+    sep = np.arange(lay.slack.size).reshape(lay.slack.shape).transpose(0, 2, 1)    # (F, J, N) row numbers
+    ell_rows = np.repeat(sep, lay.p, axis=-1)
+    ell_cols = np.broadcast_to(lay.y.reshape(lay.phases, 1, -1), ell_rows.shape)
+    c_rows = sep[:, :, tri_r]
+    c_cols = np.broadcast_to(lay.a[tri_i], c_rows.shape)
+    e = _Entries().put(np.arange(lay.slack.size), lay.slack.ravel(), -1.0)
+    return e.block("nonneg", (lay.slack.size,),
+                   entries={"ell": (ell_rows.ravel(), ell_cols.ravel()), "spread": (c_rows.ravel(), c_cols.ravel())},
+                   slots={"b": np.arange(lay.slack.size)})
+
+
+def static_rows(count: int):
+    """The family of `count` static rows per constraint time (core.static: geofence faces,
+    altitude limits, obstacles), a function Layout -> RowBlock for `extra_rows`:
+
+        ell_frk' y_fr + sum_{i<=r} c_frki a_i - t <= b_frk      (nonnegative cone)
+
+    row f N K + k N + r. They share the worst shortfall t with the separation rows, so a static
+    constraint that cannot be met shows as shortfall like an intruder's. Parametric: 'static_ell'
+    (values in (f, k, r, p) order), 'static_spread' ((f, k, tri) order, tri as Layout.tri) and
+    the right-hand sides 'static_b' ((f, k, r) order)."""
+
+    def build(lay: Layout) -> RowBlock:
+        tri_r, tri_i = lay.tri
+        n = lay.phases * count * lay.steps
+        rows = np.arange(n).reshape(lay.phases, count, lay.steps)          # (F, K, N)
+        ell_rows = np.repeat(rows, lay.p, axis=-1)
+        ell_cols = np.broadcast_to(lay.y.reshape(lay.phases, 1, -1), ell_rows.shape)
+        c_rows = rows[:, :, tri_r]
+        c_cols = np.broadcast_to(lay.a[tri_i], c_rows.shape)
+        e = _Entries().put(np.arange(n), np.full(n, lay.t), -1.0)
+        return e.block("nonneg", (n,),
+                       entries={"static_ell": (ell_rows.ravel(), ell_cols.ravel()),
+                                "static_spread": (c_rows.ravel(), c_cols.ravel())},
+                       slots={"static_b": np.arange(n)})
+
+    return build
+
+
+def shortfall_rows(lay: Layout) -> RowBlock:
+    """s - t <= 0, -s <= 0, -t <= 0 (nonnegative cone): every slack at most the worst one."""
+    n, s = lay.slack.size, lay.slack.ravel()
+    e = _Entries().put(np.arange(n), s, 1.0).put(np.arange(n), np.full(n, lay.t), -1.0)
+    e.put(n + np.arange(n), s, -1.0).put(2 * n, [lay.t], -1.0)
+    return e.block("nonneg", (2 * n + 1,))
+
+
+def size_bound_rows(lay: Layout) -> RowBlock:
+    """-a <= 0, a <= 1 (nonnegative cone)."""
+    n = lay.steps
+    e = _Entries().put(np.arange(n), lay.a, -1.0).put(n + np.arange(n), lay.a, 1.0)
+    return e.block("nonneg", (2 * n,), rhs=np.r_[np.zeros(n), np.ones(n)])
+
+
+def containment_rows(lay: Layout) -> RowBlock:
+    """(1 - a_k, z_k) in SOC(m + 1) for every step: U_k inside Ubar."""
+    width = lay.m + 1
+    e = _Entries()
+    e.put(width * np.arange(lay.steps), lay.a, 1.0)
+    e.put(width * np.arange(lay.steps)[:, None] + 1 + np.arange(lay.m), lay.z, -1.0)
+    rhs = np.zeros(width * lay.steps)
+    rhs[::width] = 1.0
+    return e.block("soc", (width,) * lay.steps, rhs=rhs)
+
+
+def smoothness_rows(lay: Layout) -> list[RowBlock]:
+    """-r <= 0 (nonnegative cone) and (r, z_{k+1} - z_k, k = 0..N-2) in SOC(1 + (N-1) m): r bounds
+    ||z_{k+1} - z_k||_F (no cone with a single step)."""
+    blocks = [_Entries().put(0, [lay.r], -1.0).block("nonneg", (1,))]
+    if lay.steps > 1:
+        diff = 1 + np.arange((lay.steps - 1) * lay.m)
+        e = _Entries().put(0, [lay.r], -1.0).put(diff, lay.z[1:].ravel(), -1.0).put(diff, lay.z[:-1].ravel(), 1.0)
+        blocks.append(e.block("soc", (1 + diff.size,)))
+    return blocks
+
+
+@dataclass(frozen=True, eq=False)
+class Assembled:
+    """The families' blocks placed in Clarabel's cone order (zero, nonnegative, second-order; in
+    the order given within each), adjacent zero and nonnegative cones merged into one.
+
+    A (rows, size) CSC with every parametric entry stored (explicit zeros: a fixed pattern), b
+    (rows,), cones (Clarabel cone specs), positions: name -> indices into A.data of that
+    parametric entry's values, slots: name -> rows of b."""
+
+    A: sp.csc_matrix
+    b: np.ndarray
+    cones: list
+    positions: dict
+    slots: dict
+
+
+def assemble(size: int, blocks) -> Assembled:
+    """Stack RowBlocks (or lists of them) over x of length `size` (see Assembled)."""
+    flat = []
+    for blk in blocks:
+        flat += list(blk) if isinstance(blk, (list, tuple)) else [blk]
+    bad = [b.cone for b in flat if b.cone not in CONES]
+    if bad:
+        raise InvalidInput(f"assemble: unknown cone kinds {bad}; expected one of {CONES}")
+    flat.sort(key=lambda blk: CONES.index(blk.cone))          # stable: families keep their order
+    rows, cols, vals, rhs, tags, specs = [], [], [], [], [], []
+    slots: dict = {}
+    start = 0
+    for blk in flat:
+        rows.append(start + blk.rows)
+        cols.append(blk.cols)
+        vals.append(blk.vals)
+        rhs.append(blk.rhs)
+        for name, (r, c) in blk.entries.items():
+            tags.append((name, start + np.asarray(r, dtype=int), np.asarray(c, dtype=int)))
+        for name, r in blk.slots.items():
+            if name in slots:
+                raise InvalidInput(f"assemble: right-hand side {name!r} named twice")
+            slots[name] = start + np.asarray(r, dtype=int)
+        for s in blk.sizes:
+            if blk.cone != "soc" and specs and specs[-1][0] == blk.cone:
+                specs[-1][1] += s
+            else:
+                specs.append([blk.cone, s])
+        start += blk.count
+    names = [t[0] for t in tags]
+    if len(set(names)) != len(names) or set(names) & set(slots):
+        raise InvalidInput(f"assemble: parametric entries named twice: {names} / {sorted(slots)}")
+    tag_rows = [t[1] for t in tags]
+    tag_cols = [t[2] for t in tags]
+    all_rows, all_cols = np.concatenate(rows + tag_rows), np.concatenate(cols + tag_cols)
+    fixed = sum(len(v) for v in vals)
+    values = np.concatenate(vals + [np.zeros(len(all_rows) - fixed)])
+    # Number every entry (1..nnz) to find where each lands in the CSC data.
+    order = sp.csc_matrix((np.arange(1.0, len(all_rows) + 1), (all_rows, all_cols)), shape=(start, size))
+    if order.nnz != len(all_rows):
+        raise AssertionError("control-set program assembly: two entries share a position")
+    entry = order.data.astype(int) - 1
+    A = order.copy()
+    A.data = values[entry]
+    where = np.empty(len(all_rows), dtype=int)
+    where[entry] = np.arange(len(all_rows))
+    positions, at = {}, fixed
+    for name, r, _ in tags:
+        positions[name] = where[at:at + len(r)]
+        at += len(r)
+    make = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT}
+    return Assembled(A, np.concatenate(rhs), [make[kind](s) for kind, s in specs], positions, slots)
+
+
+class _SocClarabel:
+    """The SOC form as Clarabel's  min q'x  s.t.  A x + s = b,  s in K  (see the module docstring).
+
+    x as in `Layout`; rows from one builder per constraint family (lift, separation, shortfall,
+    size bounds, containment, smoothness, then `extra`: functions Layout -> RowBlock or a list of
+    them), placed by `assemble`. A family's parametric numbers are written with `write`.
+    """
+
+    def __init__(self, lifts, m, intruders, containment, penalty, extra=()):
+        steps = lifts[0].shape[1] // m
+        lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps)
+        self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
+        blocks = [lift_rows(lay, lifts), separation_rows(lay), shortfall_rows(lay), size_bound_rows(lay),
+                  containment_rows(lay), smoothness_rows(lay)] + [family(lay) for family in extra]
+        asm = assemble(lay.size, blocks)
+        self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
+        self.q = np.zeros(lay.size)
+        self.q[lay.slack.ravel()] = penalty * 1e-3 / max(lay.slack.size, 1)
+        self.q[lay.t] = penalty
+        self.P = sp.csc_matrix((lay.size, lay.size))
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.presolve_enable = False      # data updates need the problem as given
+        self.settings.input_sparse_dropzeros = False
+        # Iterative refinement of the KKT solves is off for speed (measured on the head-on
+        # update: 4.4 ms with it, 2.7 ms without, same iterations, optimum equal to 3e-10) and on
+        # again for one retry when a solve ends in anything but Solved / AlmostSolved.
+        self.settings.iterative_refinement_enable = False
+        self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
+
+    def write(self, name: str, values: np.ndarray) -> None:
+        """Store a parametric entry's values (A entries or b rows, in its RowBlock's order) for
+        the next solve."""
+        if name in self._positions:
+            self.A.data[self._positions[name]] = values
+        elif name in self._slots:
+            self.b[self._slots[name]] = values
+        else:
+            raise InvalidInput(f"control-set program: no parametric entry {name!r}")
+
+    def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
+        started = time.perf_counter()
+        lay = self.layout
+        tri_r, tri_i = lay.tri
+        self.write("ell", ells.transpose(0, 2, 1, 3).ravel())                       # (f, j, r, p)
+        self.write("spread", spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel())  # (f, j, tri)
+        self.write("b", b.ravel())
+        self.q[lay.a] = -mu / self.steps
+        self.q[lay.r] = smooth
+        self.solver.update(q=self.q, A=self.A.data, b=self.b, settings=self._with(time_limit, refine=False))
+        result = self.solver.solve()
+        status = str(result.status)
+        if status not in _CLARABEL_TRUSTED:
+            left = None if time_limit is None else time_limit - (time.perf_counter() - started)
+            if left is not None and left <= 0:
+                raise SolverFailure(f"Clarabel returned status {status!r} (expected Solved) and no time is left "
+                                    "for a retry")
+            self.solver.update(settings=self._with(left, refine=True))
+            result = self.solver.solve()
+            retried = str(result.status)
+            if retried not in _CLARABEL_TRUSTED:
+                raise SolverFailure(f"Clarabel returned status {status!r}, and {retried!r} when retried with "
+                                    "iterative refinement (expected Solved)")
+            status = f"{retried} (retried with iterative refinement after {status})"
+        x = np.asarray(result.x)
+        return (x[lay.z], x[lay.a], x[lay.slack.ravel()], float(x[lay.t]), -float(result.obj_val), status)
+
+    def _with(self, time_limit, refine: bool):
+        self.settings.time_limit = float("inf") if time_limit is None else float(time_limit)
+        self.settings.iterative_refinement_enable = refine
+        return self.settings
+
+
+class _CvxpyProgram:
+    """The program stated in CVXPY with Parameters (DPP): canonicalised once, re-solved with new
+    parameter values. Either containment form."""
+
+    def __init__(self, lifts, m, intruders, containment, penalty):
+        steps = lifts[0].shape[1] // m
+        p = lifts[0].shape[0] // steps
+        self.steps, self.m, self.intruders, self.containment = steps, m, intruders, containment
+        self.phases = len(lifts)
+        tri_k, tri_i = np.tril_indices(steps)
+        self._tri = (tri_k, tri_i)
+        select = np.zeros((tri_k.size, steps))
+        select[np.arange(tri_k.size), tri_i] = 1.0
+        total = np.zeros((steps, tri_k.size))
+        total[tri_k, np.arange(tri_k.size)] = 1.0
+
+        self.ell = [[cp.Parameter((steps, p), name=f"ell_{f}_{j}") for j in range(intruders)] for f in range(self.phases)]
+        self.c = [[cp.Parameter(tri_k.size, name=f"c_{f}_{j}") for j in range(intruders)] for f in range(self.phases)]
+        self.b = [cp.Parameter((steps, intruders), name=f"b_{f}") for f in range(self.phases)]
+        self.mu = cp.Parameter(steps, nonneg=True, name="mu")
+        self.smooth = cp.Parameter(nonneg=True, name="w_smooth")
+        self.z = cp.Variable((steps, m), name="z")
+        self.a = cp.Variable(steps, name="a")
+        self.s = cp.Variable((self.phases * steps, intruders), nonneg=True, name="slack")
+        self.t = cp.Variable(nonneg=True, name="shortfall")
+        zvec = cp.vec(self.z, order="C")
+        a_low = select @ self.a
+        cons = [self.a >= 0, self.a <= 1, self.s <= self.t]
+        for f, lift in enumerate(lifts):
+            y = cp.Variable((steps, p), name=f"position_offset_{f}")
+            cons.append(cp.vec(y, order="C") == lift @ zvec)
+            for j in range(intruders):
+                mean = cp.sum(cp.multiply(self.ell[f][j], y), axis=1)
+                spread = total @ cp.multiply(self.c[f][j], a_low)
+                cons.append(mean + spread - self.s[f * steps:(f + 1) * steps, j] <= self.b[f][:, j])
+        cons += self._containment()
+        smooth = cp.norm(self.z[1:] - self.z[:-1], "fro") if steps > 1 else 0
+        # The worst shortfall t first (exact penalty); the mean slack, weighted 1000 times less, only
+        # decides among designs with the same worst shortfall (s <= t, so it is 0 whenever t is).
+        objective = (self.mu @ self.a / steps - self.smooth * smooth
+                     - penalty * (self.t + 1e-3 * cp.sum(self.s) / (self.phases * steps * intruders)))
+        self.problem = cp.Problem(cp.Maximize(objective), cons)
+        if not self.problem.is_dcp(dpp=True):
+            raise AssertionError("control-set program must be DPP")
+        self._compile()
+
+    def _compile(self) -> None:
+        """Canonicalise now (cvxpy caches the DPP reduction), so the first real update costs a
+        re-solve like every later one instead of the compilation (~0.1 s)."""
+        for param in self.problem.parameters():
+            param.value = np.zeros(param.shape)
+        self.problem.get_problem_data(SOLVER)
+
+    def _containment(self) -> list:
+        if self.containment == "soc":
+            return [cp.norm(self.z, 2, axis=1) <= 1 - self.a]
+        # The paper's S-procedure LMI in normalised coordinates (Mbar = I):
+        # [[1 - lam, 0, z'], [0, lam I, a I], [z, a I, I]] >= 0, lam >= 0; a >= 0 is kept above
+        # because the LMI sees a only through a I and would admit a < 0.
+        m = self.m
+        lam = cp.Variable(self.steps, nonneg=True, name="lambda")
+        eye = np.eye(m)
+        cons = []
+        for k in range(self.steps):
+            zk = cp.reshape(self.z[k], (m, 1), order="C")
+            block = cp.bmat([
+                [cp.reshape(1 - lam[k], (1, 1), order="C"), np.zeros((1, m)), zk.T],
+                [np.zeros((m, 1)), lam[k] * eye, self.a[k] * eye],
+                [zk, self.a[k] * eye, eye],
+            ])
+            cons.append(0.5 * (block + block.T) >> 0)
+        return cons
+
+    def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
+        tri_k, tri_i = self._tri
+        for f in range(self.phases):
+            for j in range(self.intruders):
+                self.ell[f][j].value = ells[f, :, j]
+                self.c[f][j].value = spread[f, tri_k, j, tri_i]
+            self.b[f].value = b[f]
+        self.mu.value = mu
+        self.smooth.value = smooth
+        if warm is not None:
+            self.z.value = np.asarray(warm[0], dtype=float)
+            self.a.value = np.clip(np.asarray(warm[1], dtype=float), 0, 1)
+        try:
+            opts = {} if time_limit is None else {"time_limit": float(time_limit)}
+            self.problem.solve(solver=SOLVER, warm_start=warm is not None, **opts)
+        except cp.error.SolverError as exc:
+            raise SolverFailure(f"{SOLVER} failed: {exc}") from exc
+        status = self.problem.status
+        if status not in _TRUSTED or self.z.value is None:
+            raise SolverFailure(f"{SOLVER} returned status {status!r} (expected optimal)")
+        return (np.array(self.z.value), np.array(self.a.value, dtype=float), np.asarray(self.s.value).ravel(),
+                float(self.t.value), float(self.problem.value), status)

@@ -1,0 +1,1 @@
+"""Dynamics: linear models, the nonlinear quadrotor and its flight controller, input levels."""

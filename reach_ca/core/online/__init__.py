@@ -1,0 +1,1 @@
+"""Online: the receding-horizon avoider, the MPC, alerts, committed tubes and cooperation."""

@@ -1,0 +1,1 @@
+"""Scenarios as data: scenario and fleet files, and the offline design of one scenario."""

@@ -1,0 +1,1 @@
+"""Sets: ellipsoids and sums of ellipsoids, by their support functions."""

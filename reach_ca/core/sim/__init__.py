@@ -1,0 +1,1 @@
+"""Simulation without ROS: the world and the closed loop on one clock."""

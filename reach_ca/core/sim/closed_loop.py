@@ -1,0 +1,220 @@
+"""The closed loop without ROS: world, avoider and MPC stepped on one clock.
+
+The same three pieces the nodes run (`World`, `RecedingHorizonAvoider`, `ControlSetMPC`), wired
+directly, so thousands of encounters fit in minutes (the campaign) and the loop's logic is tested
+deterministically. Events on a fixed physics step: estimates at `rate`, a plan on each estimate
+(or every `plan_every` estimates), an MPC command on each estimate and at each tube step boundary,
+held until the next event. `avoid=False` flies the same MPC inside the plain bound Ubar: the
+nominal encounter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.scenarios.encounter import model_error_of
+from reach_ca.core.dynamics.levels import heading_rotation, level_model, level_state
+from reach_ca.core.online.mpc import ControlSetMPC, MPCSettings
+from reach_ca.core.design.designer import DesignSettings
+from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
+from reach_ca.core.scenarios.scenario import Scenario
+from reach_ca.core.design.validity import ModelError, inflated
+from reach_ca.core.sim.world import World
+
+__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for", "inflated_design", "Pilot", "level_controller", "mpc_state"]
+
+
+@dataclass(frozen=True)
+class FlightSettings:
+    """duration (s, default: the scenario's), physics_dt (s), rate (Hz of estimates, default: the
+    scenario's), plan_every (plan on every n-th estimate tick), avoid (run the avoider), seed,
+    mpc settings. Faults: drop (probability that each message, the ego estimate and every track
+    independently, is lost before the avoider and MPC see it), track_delay (s: tracks arrive this
+    late, stamped when they were measured). shadow: with avoid False, an avoider runs on the
+    flight as it would (the same estimates, tracks and plan schedule) but its tubes are not flown:
+    its plans and alerts are recorded, the alerts an unmitigated encounter raises."""
+
+    duration: float | None = None
+    physics_dt: float = 0.01
+    rate: float | None = None
+    plan_every: int = 1
+    avoid: bool = True
+    seed: int = 0
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    drop: float = 0.0
+    track_delay: float = 0.0
+    shadow: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class FlightLog:
+    """times (T,) s; ego (T, 3) and intruders (J, T, 3) true positions (m); distance (J, T) m.
+    plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
+    the inputs flown at the vehicle's input level; tubes: (start, ControlTube, Plan) per published
+    plan. model_error: what the avoider measured and added to its separation (None: not measured).
+    alerts: (time, tuple of core.alerts.Alert) per plan, the graded alerts shown per track."""
+
+    times: np.ndarray
+    ego: np.ndarray
+    intruders: np.ndarray
+    distance: np.ndarray
+    plans: list
+    commands: np.ndarray
+    tubes: list
+    intruder_ids: tuple
+    model_error: ModelError | None = None
+    alerts: list = field(default_factory=list)
+
+    @property
+    def min_distance(self) -> float:
+        return float(self.distance.min())
+
+    @property
+    def closest_time(self) -> float:
+        return float(self.times[np.unravel_index(np.argmin(self.distance), self.distance.shape)[1]])
+
+    @property
+    def unsafe_plans(self) -> int:
+        return sum(1 for p in self.plans if p[3] is not None and p[3] < -1e-6)
+
+
+def inflated_design(scenario: Scenario, measure_model: bool | None = None) -> tuple[DesignSettings, ModelError | None]:
+    """The scenario's design settings and its model error. With `measure_model` (default: every
+    level but the paper's torque reproduction) the model error is measured and the separation
+    inflated by it; ModelInvalid when it is beyond the scenario's tolerance. Without, (the
+    scenario's settings, None)."""
+    if not (measure_model if measure_model is not None else scenario.level != "torque"):
+        return scenario.settings, None
+    error = model_error_of(scenario)
+    return inflated(scenario.settings, error, scenario.validity), error
+
+
+def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrides) -> RecedingHorizonAvoider:
+    """The scenario's avoider, its separation inflated by the model error (inflated_design);
+    `overrides`: AvoiderSettings fields. The scenario's static constraints (geofence, altitude
+    limits, obstacles) become the avoider's."""
+    design, _ = inflated_design(scenario, measure_model)
+    settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
+    if scenario.level == "torque" and scenario.yaw == 0.0:
+        avoider = RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings)
+    else:
+        avoider = RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center,
+                                                     scenario.bound_semi_axes, settings, scenario.trim_velocity)
+    avoider.statics = scenario.statics
+    return avoider
+
+
+def level_controller(scenario: Scenario, settings: MPCSettings = MPCSettings()) -> ControlSetMPC:
+    """The downstream MPC on the level's model at hover (see core.mpc)."""
+    return ControlSetMPC(level_model(scenario.vehicle), scenario.control_bound, scenario.settings.dt, settings)
+
+
+def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
+    """The MPC's state (n,) and the goal (3,), both in the heading frame at the estimate's yaw
+    (the world for the acceleration level)."""
+    model = level_model(scenario.vehicle)
+    x, _ = level_state(scenario.vehicle, model, estimate.state, estimate.covariance, estimate.yaw)
+    yaw = 0.0 if scenario.level == "acceleration" else estimate.yaw
+    return x, heading_rotation(yaw).T @ scenario.goal
+
+
+class Pilot:
+    """One vehicle's MPC and the tube it flies: `command` recomputes the input on every estimate
+    tick and on every step boundary of the tube, and holds it until the next of those events, so
+    a held input never crosses into a step whose set it was not chosen for."""
+
+    def __init__(self, scenario: Scenario, settings: MPCSettings = MPCSettings()):
+        if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
+            settings = replace(settings, cruise_speed=scenario.cruise_speed)
+        self.scenario = scenario
+        self.mpc = level_controller(scenario, settings)
+        self.tube: ControlTube | None = None
+        self.start_tick = 0
+        self.u = np.zeros(scenario.model.m)
+        self.next_tick = 0
+        self.estimate = None
+
+    def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
+        """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps
+        of `step_len` ticks; `measured`: an estimate arrived at this tick)."""
+        boundary = self.tube is not None and i >= self.start_tick and (i - self.start_tick) % step_len == 0
+        if (measured or boundary or i >= self.next_tick) and self.estimate is not None:
+            to_boundary = step_len - (i - self.start_tick) % step_len if self.tube is not None else period
+            hold = min(period - i % period, to_boundary)
+            self.next_tick = i + hold
+            x, goal = mpc_state(self.scenario, self.estimate)
+            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+        return self.u
+
+
+def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
+        on_step=None) -> FlightLog:
+    """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection).
+
+    Clock in integer ticks of physics_dt. On an estimate tick the world measures the ego and the
+    tracks; each message survives with probability 1 - drop, tracks after track_delay. The
+    avoider plans on every plan_every-th estimate tick (its timer: also when the ego estimate was
+    lost, so timeouts show). The MPC recomputes on every estimate tick and on every step boundary
+    of the tube it flies, and its input is held until the next of those events, so a held input
+    never crosses into a step whose set it was not chosen for.
+    """
+    rng = np.random.default_rng(settings.seed)
+    world = World(scenario)
+    dt = settings.physics_dt
+    duration = scenario.simulation.duration if settings.duration is None else settings.duration
+    rate = scenario.simulation.rate if settings.rate is None else settings.rate
+    period = max(1, int(round(1.0 / (rate * dt))))
+    step_len = max(1, int(round(scenario.settings.dt / dt)))
+    delay = int(round(settings.track_delay / dt))
+    pilot = Pilot(scenario, settings.mpc)
+    planning = settings.avoid or settings.shadow
+    if planning:
+        avoider = avoider or avoider_for(scenario)
+    if not settings.avoid:
+        pilot.tube = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
+    in_flight: list = []                       # (tick due, Track) for delayed tracks
+    times, ego, intr, cmds, plans, tubes, alerts = [], [], [], [], [], [], []
+    for i in range(int(round(duration / dt)) + 1):
+        t = i * dt
+        if on_step is not None:
+            on_step(world, t)
+        measure = i % period == 0
+        if measure:
+            got = world.ego_estimate(rng)
+            if rng.uniform() >= settings.drop:
+                pilot.estimate = got
+                if planning:
+                    avoider.update_ego(got)
+            if not settings.avoid:
+                pilot.start_tick = i  # the bound tube, re-anchored so it never runs out
+            in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
+        if planning:
+            for due, tr in [x for x in in_flight if x[0] <= i]:
+                avoider.update_track(tr)
+            in_flight = [x for x in in_flight if x[0] > i]
+            if measure and (i // period) % settings.plan_every == 0:
+                plan: Plan = avoider.plan(t)
+                plans.append((t, plan.level, plan.source, plan.verified_margin,
+                              plan.design.solve_time if plan.design else 0.0))
+                alerts.append((t, plan.alerts))
+                if plan.tube is not None and settings.avoid:
+                    pilot.tube, pilot.start_tick = plan.tube, int(round(plan.start / dt))
+                    tubes.append((plan.start, plan.tube, plan))
+        u = pilot.command(i, dt, period, step_len, measure)
+        times.append(t)
+        ego.append(world.ego_position)
+        intr.append([it.position.copy() for it in world.intruders])
+        cmds.append(u.copy())
+        world.step(dt, u)
+    times = np.array(times)
+    ego = np.array(ego)
+    intr = np.array(intr).transpose(1, 0, 2)
+    dist = np.linalg.norm(intr - ego[None], axis=2)
+    model_error = None
+    if settings.avoid and scenario.level != "torque":
+        model_error = model_error_of(scenario)
+    return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders),
+                     model_error, alerts)

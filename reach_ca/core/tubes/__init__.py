@@ -1,0 +1,1 @@
+"""Tubes: control tubes, reachable tubes and their support functions, tracks and intruder prediction."""

@@ -1,0 +1,1 @@
+"""The ROS message boundary: QoS and message contract, conversion, validation, stamps, parameters."""
