@@ -31,7 +31,7 @@ setup(
         'matplotlib',
     ],
     extras_require={
-        'test': ['pytest', 'hypothesis'],
+        'test': ['pytest', 'hypothesis', 'ruff'],
         'bench': ['ellipsoidal-toolbox', 'qoco', 'ecos', 'pyrvo'],
         # The encounter campaign's engine and progress bar (docs/campaign.md). An extra, not
         # install_requires: package.xml does not declare them (every install_requires needs its

@@ -1,12 +1,42 @@
-"""Shared fixtures. Nothing here imports rclpy at module level: the core tests run without ROS.
-The ROS test files call pytest.importorskip('rclpy') themselves; the fixtures below import the
-harness (which needs rclpy) only when a test asks for them."""
+"""Shared fixtures, and which parts of the suite this machine can run.
 
+The core tests (test/*.py) need no ROS. The ROS tests live in test/ros/ (their fixtures in
+test/ros/conftest.py); where rclpy is not importable that folder is not collected, and the
+session header says so. Tests that need an optional extra are likewise left out, by name, with
+the extra to install. Markers (setup.cfg): ros (everything under test/ros), dds (talks over
+DDS: processes or in-process nodes), slow (over about 15 s each); `pytest -m "not dds"` is the
+fast subset.
+"""
+
+import importlib.util
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+# (path below test/, modules it needs, how to get them): left out of collection when one is missing.
+OPTIONAL = (
+    ("ros", ("rclpy",), "ROS 2 Jazzy's Python side: make venv, or source a ROS 2 Jazzy install"),
+    ("ros/test_replay.py", ("rosbags",), "the record extra: pip install -e '.[record]'"),
+    ("test_campaign_dask.py", ("distributed",), "the campaign extra: pip install -e '.[campaign]'"),
+    ("test_packaging.py", ("colcon_core", "colcon_ros", "colcon_python_setup_py", "catkin_pkg"),
+     "colcon-core, colcon-ros, colcon-python-setup-py and catkin_pkg (make venv installs them)"),
+    ("test_lint.py", ("ruff",), "the test extra: pip install -e '.[test]'"),
+)
+
+
+def _missing(modules):
+    return [m for m in modules if importlib.util.find_spec(m) is None]
+
+
+LEFT_OUT = [(path, _missing(modules), how) for path, modules, how in OPTIONAL if _missing(modules)]
+collect_ignore = [path for path, _, _ in LEFT_OUT]
+
+
+def pytest_report_header(config):
+    return [f"not collected: test/{path} ({', '.join(missing)} not importable; {how})"
+            for path, missing, how in LEFT_OUT]
 SCENARIOS = REPO / "config" / "scenarios"
 
 
@@ -18,49 +48,3 @@ def scenario_path():
         assert p.is_file(), f"missing scenario file {p}"
         return str(p)
     return path
-
-
-@pytest.fixture
-def ros_domain(monkeypatch):
-    """A ROS domain id no other test (in this or a concurrent session) holds, with localhost-only
-    discovery for everything this test starts (in process or as a process)."""
-    harness = pytest.importorskip("reach_ca.harness.flight", reason="rclpy is not importable")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    with harness.reserved_domain() as dom:
-        monkeypatch.setenv("ROS_DOMAIN_ID", str(dom))
-        yield dom
-
-
-@pytest.fixture
-def inprocess_loop(ros_domain):
-    """Factory: inprocess_loop(scenario, avoid=True, ...) -> harness.InProcessLoop on this test's
-    domain, in a fresh rclpy Context. Every loop made is closed (nodes destroyed, context shut
-    down) at teardown, also when the test fails. Loops made by one test share its domain, so make
-    them one after another (close the first), not side by side."""
-    from reach_ca.harness.flight import InProcessLoop
-
-    loops = []
-
-    def make(scenario: str, **kwargs):
-        loop = InProcessLoop(scenario, ros_domain, **kwargs)
-        loops.append(loop)
-        return loop
-
-    yield make
-    for loop in loops:
-        loop.close()
-
-
-@pytest.fixture
-def node_processes(ros_domain, tmp_path):
-    """harness.NodeProcesses on this test's domain, logging to tmp_path; always stopped and reaped
-    (SIGINT, SIGTERM, SIGKILL) at teardown."""
-    from reach_ca.harness.flight import NodeProcesses
-
-    procs = NodeProcesses(ros_domain, tmp_path / "logs")
-    try:
-        yield procs
-    finally:
-        procs.stop()

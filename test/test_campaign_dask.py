@@ -26,8 +26,6 @@ from reach_ca import campaign as cm
 from reach_ca.campaign.processes import LocalDaskProcesses, stop as _stop
 from reach_ca.campaign.store import read_rows, same_outcome
 
-pytest.importorskip("distributed", reason="the Dask tests need the campaign extra: pip install -e '.[campaign]'")
-
 N = 24
 SEED = 21
 # The paper's base: its encounters are the cheapest to fly (the engine, not the vehicle, is tested).

@@ -21,13 +21,7 @@ import sys
 
 import pytest
 
-for _module in ('colcon_core', 'colcon_ros', 'colcon_python_setup_py', 'catkin_pkg'):
-    pytest.importorskip(
-        _module,
-        reason=f'{_module} is not importable: the colcon build-path tests need colcon-core, '
-               'colcon-ros, colcon-python-setup-py and catkin_pkg (make venv installs them)')
-
-from catkin_pkg.package import parse_package  # noqa: E402
+from catkin_pkg.package import parse_package
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = 'reach_ca'

@@ -208,24 +208,6 @@ def test_faces_and_altitude_parse_to_unit_normals_in_the_design_frame():
     assert np.allclose(ob.rotated(np.eye(3)).center, ob.center)
 
 
-def test_the_node_reads_a_static_file_and_names_a_bad_one(tmp_path):
-    params = pytest.importorskip("reach_ca.interface.params", reason="rclpy is not importable")
-    values = {s.name: s.default for s in params.AVOIDER}
-    values["static_file"] = str(ROOT / "config" / "static" / "example.yaml")
-    cfg = params.avoider_config(values)
-    assert cfg.statics.names == ("fence +x", "fence +y", "fence +z", "fence -x", "fence -y", "fence -z",
-                                 "altitude floor", "altitude ceiling", "mast", "tree")
-    assert cfg.statics.clearance == 0.5
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("geofence: {box: {min: [0, 0, 0], max: [1, 1]}}\n")
-    values["static_file"] = str(bad)
-    with pytest.raises(InvalidInput, match=r"bad\.yaml\.geofence\.box\.max"):
-        params.avoider_config(values)
-    values["static_file"] = str(tmp_path / "missing.yaml")
-    with pytest.raises(InvalidInput, match="not found"):
-        params.avoider_config(values)
-
-
 # -- the receding-horizon avoider ----------------------------------------------------------------
 
 def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():

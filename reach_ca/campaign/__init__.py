@@ -98,7 +98,6 @@ rows on disk stay, --resume continues).
 # engine (serial or Dask), progress (bar or lines), runner (a campaign, resume, re-summaries, report,
 # replay), command (CLI).
 
-from reach_ca.commands.campaign import HELP, add_arguments, run
 from reach_ca.campaign.flight import run_encounter, segment_min_distance
 from reach_ca.campaign.report import CSV_COLUMNS, format_summary, plot_summary, write_csv
 from reach_ca.campaign.engine import DaskEngine, EngineError, SerialEngine, fly_one
@@ -112,7 +111,7 @@ from reach_ca.campaign.store import OUTCOME_COLUMNS, merge_rows, read_manifest, 
 from reach_ca.campaign.statistics import clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz, summarise
 
 __all__ = [
-    "HELP", "add_arguments", "run", "CampaignSettings", "IntruderSpec", "EncounterSpec", "KINDS", "KIND_PROBS",
+    "CampaignSettings", "IntruderSpec", "EncounterSpec", "KINDS", "KIND_PROBS",
     "COUNT_PROBS", "sample_encounter", "place_intruders", "scenario_for", "run_encounter", "segment_min_distance",
     "clopper_pearson", "clopper_pearson_upper", "risk_ratio_katz", "paired_bootstrap_ratio", "summarise",
     "write_csv", "plot_summary", "format_summary", "campaign", "resummarise", "replay", "CSV_COLUMNS", "RANGES",

@@ -41,7 +41,7 @@ EXIT_SAFE, EXIT_UNSAFE, EXIT_INVALID, EXIT_FAILURE = 0, 1, 2, 3
 # cannot run and exits with 3, so the rest of the CLI keeps working.
 PLUGINS: tuple[tuple[str, str], ...] = (
     ("demo", "reach_ca.commands.demo"),          # closed-loop demo of one scenario (make demo)
-    ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
+    ("campaign", "reach_ca.commands.campaign"),  # random encounters, nominal and mitigated (make campaign)
     ("params", "reach_ca.commands.paramdoc"),    # the node parameter tables of docs/ros.md
     ("replay", "reach_ca.commands.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.commands.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("rclpy")
+from reach_ca.harness.fleet_flight import avoider_stats, fly_fleet_processes
 
-from reach_ca.harness.fleet_flight import avoider_stats, fly_fleet_processes  # noqa: E402
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_two_drones_swap_over_dds_exchanging_commitments(ros_domain, tmp_path, record_property):

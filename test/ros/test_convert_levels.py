@@ -3,22 +3,20 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from geometry_msgs.msg import AccelStamped, WrenchStamped
+from sensor_msgs.msg import JointState
 
-from geometry_msgs.msg import AccelStamped, WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from reach_ca.core.tubes.control_tube import ControlTube  # noqa: E402
-from reach_ca.interface.convert import (  # noqa: E402
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.interface.convert import (
     command_to_msg,
     joint_trajectory_to_tube,
     msg_to_command,
     shape_to_multiarray,
     tube_to_joint_trajectory,
 )
-from reach_ca.interface.contract import COMMAND_TYPES, LEVEL_JOINTS  # noqa: E402
-from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.interface.validation import Rejected  # noqa: E402
+from reach_ca.interface.contract import COMMAND_TYPES, LEVEL_JOINTS
+from reach_ca.interface.stamps import stamp_to_seconds
+from reach_ca.interface.validation import Rejected
 
 HOVER = 9.81
 COMMANDS = {

@@ -7,21 +7,19 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from builtin_interfaces.msg import Duration, Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
+from scipy.spatial.transform import Rotation
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker
 
-from builtin_interfaces.msg import Duration, Time  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
-from hypothesis import HealthCheck, event, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
-from visualization_msgs.msg import Marker  # noqa: E402
-
-from reach_ca.core.tubes.control_tube import ControlTube  # noqa: E402
-from reach_ca.core.base.errors import InvalidInput  # noqa: E402
-from reach_ca.core.tubes.tracks import Track  # noqa: E402
-from reach_ca.interface.convert import (  # noqa: E402
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.tubes.tracks import Track
+from reach_ca.interface.convert import (
     diagnostic_status,
     ego_to_odometry,
     hover_inputs_to_wrench,
@@ -37,7 +35,7 @@ from reach_ca.interface.convert import (  # noqa: E402
 )
 from reach_ca.interface.contract import TUBE_JOINTS
 from reach_ca.interface.stamps import duration_to_seconds, seconds_to_duration, seconds_to_stamp, stamp_to_seconds
-from reach_ca.interface.validation import ODOMETRY_REASONS, OdometryValidator, REASONS, Rejected  # noqa: E402
+from reach_ca.interface.validation import ODOMETRY_REASONS, OdometryValidator, REASONS, Rejected
 
 WORLD = "world"
 NOW = 1000.0

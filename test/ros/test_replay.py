@@ -1,6 +1,6 @@
 """Recorded flights replay as regression tests (docs/recording.md).
 
-test/data/bags/ holds two reference recordings made by `reach-ca demo --record` (3 s each of the
+test/ros/data/bags/ holds two reference recordings made by `reach-ca demo --record` (3 s each of the
 paper's head-on encounter at the torque level, and of the realistic head-on at the attitude
 level). Replaying one feeds its odometry and tracks into a fresh avoider on the recorded clock;
 every tube the avoider designed then must come out again within the stated tolerance (1e-3 of
@@ -14,11 +14,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-pytest.importorskip("rclpy")
-pytest.importorskip("rosbags")
+from reach_ca.commands import cli
+from reach_ca.commands.replay import DEFAULT_TOLERANCE, replay
 
-from reach_ca.commands import cli  # noqa: E402
-from reach_ca.commands.replay import DEFAULT_TOLERANCE, replay  # noqa: E402
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 BAGS = Path(__file__).resolve().parent / "data" / "bags"
 REFERENCES = ("head_on", "realistic_head_on")

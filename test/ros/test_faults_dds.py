@@ -30,16 +30,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-
-from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
+from reach_ca.core.scenarios.scenario import load_scenario
 from reach_ca.interface.convert import joint_trajectory_to_tube
-from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.harness.flight import (  # noqa: E402
+from reach_ca.interface.stamps import stamp_to_seconds
+from reach_ca.harness.flight import (
     TOLERANT_AVOIDER,
     NodeProcesses,
     Recorder,
@@ -49,7 +47,9 @@ from reach_ca.harness.flight import (  # noqa: E402
     spin_until,
 )
 
-HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
+
+HEAD_ON = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "head_on.yaml"
 SEPARATION = 1.0
 START = 1.0              # the sim's start_time: scenario time t is stamp START + t
 PERIOD = 0.1             # the scenario's odometry period (10 Hz)

@@ -7,25 +7,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
 
-import rclpy  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.interface.commitment_msg import commitment_to_msg, msg_to_commitment
+from reach_ca.nodes.fleet_sim import FleetSimNode
+from reach_ca.interface.contract import COMMITMENT_QOS, INTRUDERS_QOS
+from reach_ca.harness.flight import spin_until
 
-from reach_ca.core.base.errors import InvalidInput  # noqa: E402
-from reach_ca.interface.commitment_msg import commitment_to_msg, msg_to_commitment  # noqa: E402
-from reach_ca.nodes.fleet_sim import FleetSimNode  # noqa: E402
-from reach_ca.interface.contract import COMMITMENT_QOS, INTRUDERS_QOS  # noqa: E402
-from reach_ca.harness.flight import spin_until  # noqa: E402
+from test_commitment_msg import _commitment
 
-from test_commitment_msg import _commitment  # noqa: E402
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
-FLEET = str(Path(__file__).resolve().parents[1] / "config" / "fleets" / "swap_4_intruder.yaml")
+FLEET = str(Path(__file__).resolve().parents[2] / "config" / "fleets" / "swap_4_intruder.yaml")
 
 
 @pytest.fixture

@@ -40,25 +40,25 @@ from collections import Counter
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-from visualization_msgs.msg import MarkerArray  # noqa: E402
-
-from reach_ca.interface.contract import SHAPE_QOS  # noqa: E402
-from reach_ca.interface.convert import (  # noqa: E402
+from reach_ca.interface.contract import SHAPE_QOS
+from reach_ca.interface.convert import (
     joint_trajectory_to_tube,
     multiarray_to_shape,
 )
-from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.interface.validation import ODOMETRY_REASONS  # noqa: E402
+from reach_ca.interface.stamps import stamp_to_seconds
+from reach_ca.interface.validation import ODOMETRY_REASONS
 
-from fuzz_mutations import NS, Fuzz  # noqa: E402  (beside this file: the messages and their mutations)
+from fuzz_mutations import NS, Fuzz
+
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 SEED = int(os.environ.get("REACH_CA_FUZZ_SEED", "20240613"))
 TARGET = int(os.environ.get("REACH_CA_FUZZ_MESSAGES", "10200"))

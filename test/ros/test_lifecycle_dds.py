@@ -14,14 +14,12 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import JointTrajectory
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-
-from reach_ca.harness.flight import (  # noqa: E402
+from reach_ca.harness.flight import (
     TOLERANT_AVOIDER,
     change_lifecycle_state,
     get_lifecycle_state,
@@ -29,6 +27,8 @@ from reach_ca.harness.flight import (  # noqa: E402
     set_remote_parameters,
     spin_until,
 )
+
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 STARTUP = 90.0        # s of wall time for a process to come up (and to configure) on a loaded machine
 

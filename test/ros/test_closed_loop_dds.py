@@ -11,11 +11,11 @@ encounter comes closer than 1 m, so the first test has teeth.
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from reach_ca.core.scenarios.scenario import load_scenario
+from reach_ca.interface.convert import joint_trajectory_to_tube
+from reach_ca.harness.flight import TOLERANT_AVOIDER, fly_processes, spin_until
 
-from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
-from reach_ca.interface.convert import joint_trajectory_to_tube  # noqa: E402
-from reach_ca.harness.flight import TOLERANT_AVOIDER, fly_processes, spin_until  # noqa: E402
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 SEPARATION = 1.0
 

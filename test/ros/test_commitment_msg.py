@@ -9,18 +9,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from reach_ca.core.online.commitment import Commitment
+from reach_ca.core.online.cooperation import CooperationSettings, CooperativeAvoider
+from reach_ca.core.sets.ellipsoid import Ellipsoid
+from reach_ca.core.sim.fleet import fleet_avoider
+from reach_ca.core.scenarios.fleet_scenario import load_fleet
+from reach_ca.core.tubes.tracks import EgoEstimate
+from reach_ca.interface.commitment_msg import FIELDS, TEXT, commitment_to_msg, msg_to_commitment
+from reach_ca.interface.validation import Rejected
 
-from reach_ca.core.online.commitment import Commitment  # noqa: E402
-from reach_ca.core.online.cooperation import CooperationSettings, CooperativeAvoider  # noqa: E402
-from reach_ca.core.sets.ellipsoid import Ellipsoid  # noqa: E402
-from reach_ca.core.sim.fleet import fleet_avoider  # noqa: E402
-from reach_ca.core.scenarios.fleet_scenario import load_fleet  # noqa: E402
-from reach_ca.core.tubes.tracks import EgoEstimate  # noqa: E402
-from reach_ca.interface.commitment_msg import FIELDS, TEXT, commitment_to_msg, msg_to_commitment  # noqa: E402
-from reach_ca.interface.validation import Rejected  # noqa: E402
-
-from test_commitment import UBAR, _tube  # noqa: E402
+from test_commitment import UBAR, _tube
 
 
 def _commitment(seed=0, **kw) -> Commitment:

@@ -11,13 +11,11 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("rclpy")
+from reach_ca.commands import cli
+from reach_ca.commands import paramdoc
+from reach_ca.interface import params
 
-from reach_ca.commands import cli  # noqa: E402
-from reach_ca.commands import paramdoc  # noqa: E402
-from reach_ca.interface import params  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ROS_MD = ROOT / "docs" / "ros.md"
 
 

@@ -14,20 +14,20 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import JointTrajectory
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-
-from reach_ca.core.tubes.tracks import Track  # noqa: E402
-from reach_ca.interface import params  # noqa: E402
+from reach_ca.core.tubes.tracks import Track
+from reach_ca.interface import params
 from reach_ca.interface.convert import joint_trajectory_to_tube, track_to_odometry
-from reach_ca.interface.stamps import stamp_to_seconds  # noqa: E402
-from reach_ca.harness.flight import set_remote_parameters  # noqa: E402
+from reach_ca.interface.stamps import stamp_to_seconds
+from reach_ca.harness.flight import set_remote_parameters
+
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 
 class Probe(Node):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-POLICY = Path(__file__).resolve().parents[1] / "config" / "sros2" / "reach_ca.policy.xml"
+POLICY = Path(__file__).resolve().parents[2] / "config" / "sros2" / "reach_ca.policy.xml"
 NODES = ("avoider", "sim", "mpc")
 
 
@@ -58,8 +58,8 @@ def test_the_policy_gives_each_command_topic_one_publisher():
     assert rules["/reach_ca/monitor"]["publish"] <= {"/rosout", "/parameter_events"}
 
 
+@pytest.mark.dds
 def test_every_endpoint_of_the_running_nodes_is_allowed_and_nothing_else(inprocess_loop, scenario_path):
-    pytest.importorskip("rclpy")
     loop = inprocess_loop(scenario_path("head_on"))
     loop.step()
     rules = _rules()

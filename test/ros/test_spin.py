@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy", reason="rclpy is not importable")
+import rclpy
 
-from reach_ca.nodes import spin  # noqa: E402
+from reach_ca.nodes import spin
+
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 
 class _Node:

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("rclpy")
-
-from reach_ca.core.scenarios.scenario import load_scenario  # noqa: E402
+from reach_ca.core.scenarios.scenario import load_scenario
 from reach_ca.interface.convert import joint_trajectory_to_tube
-from reach_ca.interface.contract import LEVEL_JOINTS  # noqa: E402
-from reach_ca.harness.flight import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes  # noqa: E402
+from reach_ca.interface.contract import LEVEL_JOINTS
+from reach_ca.harness.flight import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes
+
+pytestmark = pytest.mark.dds  # talks over DDS: nodes in processes or in this one
 
 
 def _fly(path, ros_domain, tmp_path, avoid):
