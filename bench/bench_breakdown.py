@@ -35,7 +35,7 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 

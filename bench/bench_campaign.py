@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 
@@ -107,7 +107,7 @@ def main() -> None:
             engines = {"LocalCluster 1 worker": (local1, 1), "LocalCluster 2 workers": (local2, 2),
                        "scheduler + 2 workers": (sched, 2)}
             nxt = 10**6                                     # warm-up indices, far from the timed ones
-            for name, (eng, w) in engines.items():
+            for eng, w in engines.values():
                 fly(eng, args.seed, list(range(nxt, nxt + w)), settings, sha)
                 nxt += w
             times = {name: [] for name in engines}

@@ -106,9 +106,10 @@ def main(argv=None) -> int:
     for path in args.fleets:
         fleet = load_fleet(ROOT / path if not Path(path).is_absolute() else path)
         sep = fleet.separation
-        runs = [("committed tubes", lambda: fly_fleet(fleet, FleetSettings(seed=args.seed, cooperate=True))),
-                ("constant-velocity peers", lambda: fly_fleet(fleet, FleetSettings(seed=args.seed, cooperate=False))),
-                ("ORCA", lambda: orca_fleet(fleet, args.seed))]
+        runs = [("committed tubes", lambda fleet=fleet: fly_fleet(fleet, FleetSettings(seed=args.seed, cooperate=True))),
+                ("constant-velocity peers",
+                 lambda fleet=fleet: fly_fleet(fleet, FleetSettings(seed=args.seed, cooperate=False))),
+                ("ORCA", lambda fleet=fleet: orca_fleet(fleet, args.seed))]
         for method, fly in runs:
             t0 = time.perf_counter()
             log = fly()

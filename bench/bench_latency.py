@@ -34,7 +34,7 @@ import argparse
 import tempfile
 import time
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 
@@ -126,19 +126,19 @@ def main() -> None:
             for i in range(5):                         # warm-up, not measured
                 n = len(tubes)
                 send(i)
-                spin_until(ex, lambda: len(tubes) > n, 30.0, "a warm-up tube", check=procs.check_alive)
+                spin_until(ex, lambda n=n: len(tubes) > n, 30.0, "a warm-up tube", check=procs.check_alive)
             lat, other = [], 0
             for i in range(args.updates):
                 n = len(tubes)
                 stamp = send(i)
-                spin_until(ex, lambda: len(tubes) > n, 30.0, "the tube", check=procs.check_alive)
+                spin_until(ex, lambda n=n: len(tubes) > n, 30.0, "the tube", check=procs.check_alive)
                 arrival, tstamp, _ = tubes[-1]
                 if abs(tstamp - stamp) < 1e-6:
                     lat.append(arrival - stamp)
                 else:
                     other += 1                         # a shifted previous tube or the fallback
                 t_gap = time.monotonic() + 0.02
-                spin_until(ex, lambda: time.monotonic() > t_gap, 5.0, "a gap")
+                spin_until(ex, lambda t_gap=t_gap: time.monotonic() > t_gap, 5.0, "a gap")
             med, p95 = np.median(lat) * 1e3, np.percentile(lat, 95) * 1e3
             print(f"\n1. one update at a time, one intruder, N = 20: {len(lat)} tubes designed from the odometry sent "
                   f"({other} others: previous tube or fallback)")

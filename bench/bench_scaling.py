@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 

@@ -35,7 +35,7 @@ import argparse
 import time
 from collections import defaultdict
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 import scipy.sparse as sp

@@ -37,7 +37,7 @@ import contextlib
 import functools
 import time
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 
@@ -79,6 +79,11 @@ def toolbox_support(sysm, x0, A, L, t: float, dt: float, grid: int) -> np.ndarra
     return np.array([rs.ea_ellipsoid(-1, j).rho(L[j])[0] for j in range(L.shape[0])])
 
 
+def _row(l, A, B, t, s_):
+    """l' exp(A (t - s)) B: the input's weight at time s in the support at time t."""
+    return l @ expm(A * (t - s_)) @ B
+
+
 def adaptive_support(model, initial, controls, l, t: float) -> float:
     """An independent reference: section 4's support function with adaptive quadrature (scipy
     quad) of every step's integrals instead of ours' Gauss-Legendre nodes."""
@@ -90,9 +95,9 @@ def adaptive_support(model, initial, controls, l, t: float) -> float:
     half = np.linalg.cholesky(controls.shape)
     for i in range(int(np.ceil(t / dt - 1e-9))):
         lo, hi = i * dt, min((i + 1) * dt, t)
-        row = lambda s_: l @ expm(A * (t - s_)) @ B  # noqa: E731
-        val += quad(lambda s_: row(s_) @ controls.centers[i], lo, hi, epsabs=1e-13, epsrel=1e-11, limit=200)[0]
-        val += controls.a[i] * quad(lambda s_: np.linalg.norm(row(s_) @ half), lo, hi,
+        q = controls.centers[i]
+        val += quad(lambda s_, q=q: _row(l, A, B, t, s_) @ q, lo, hi, epsabs=1e-13, epsrel=1e-11, limit=200)[0]
+        val += controls.a[i] * quad(lambda s_: np.linalg.norm(_row(l, A, B, t, s_) @ half), lo, hi,
                                     epsabs=1e-13, epsrel=1e-11, limit=200)[0]
     return float(val)
 

@@ -36,7 +36,7 @@ import time
 import warnings
 from collections import Counter
 
-import benchlib as bl  # noqa: I001  (puts the checkout on sys.path)
+import benchlib as bl
 
 import numpy as np
 

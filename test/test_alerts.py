@@ -15,7 +15,6 @@ from reach_ca.core.online.alerts import ALERT_LEVELS, Alert, AlertFilter, AlertS
 from reach_ca.core.sim.closed_loop import avoider_for
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.scenarios.scenario import load_scenario
-from reach_ca.core.tubes.tracks import Track
 from reach_ca.core.design.verify import SeparationReport
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"

@@ -4,7 +4,6 @@ order and delay of their updates."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

@@ -9,7 +9,6 @@
 - the paper's torque level unchanged.
 """
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

@@ -265,7 +265,7 @@ def test_center_matches_ode_integration(name):
     for i in range(STEPS):
         q = controls.centers[i]
         ts = np.sort(np.r_[rng.uniform(i * DT, (i + 1) * DT, size=2), (i + 1) * DT])
-        sol = solve_ivp(lambda s, y: model.A @ y + model.B @ q, (i * DT, (i + 1) * DT), x,
+        sol = solve_ivp(lambda s, y, q=q: model.A @ y + model.B @ q, (i * DT, (i + 1) * DT), x,
                         method="DOP853", t_eval=ts, rtol=1e-12, atol=1e-14)
         for j, s in enumerate(ts):
             got.append(tube.center(s))

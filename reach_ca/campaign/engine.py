@@ -144,7 +144,7 @@ class DaskEngine:
                                   f"start some with `dask worker {self.scheduler}`") from exc
         try:
             probes = self.client.run(_worker_probe)
-        except Exception as exc:  # noqa: BLE001 - any failure here means a worker cannot fly encounters
+        except Exception as exc:
             raise EngineError(f"a Dask worker cannot import reach_ca ({type(exc).__name__}: {exc}); install this "
                               f"package (pip install -e .) in every worker's environment") from exc
         self.workers = len(probes)

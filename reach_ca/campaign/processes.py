@@ -80,9 +80,9 @@ class LocalDaskProcesses:
             except OSError:
                 if self.scheduler.poll() is not None:
                     raise RuntimeError(f"dask scheduler exited ({self.scheduler.returncode}): "
-                                       f"{(self.logs / 'scheduler.log').read_text(errors='replace')[-2000:]}")
+                                       f"{(self.logs / 'scheduler.log').read_text(errors='replace')[-2000:]}") from None
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"the dask scheduler did not listen on {self.address} within {timeout:.0f} s")
+                    raise TimeoutError(f"the dask scheduler did not listen on {self.address} within {timeout:.0f} s") from None
                 time.sleep(0.2)
 
     def start_worker(self, nanny: bool = False) -> subprocess.Popen:

@@ -46,7 +46,7 @@ class Progress:
             raise InvalidInput(f"--progress-every: expected an integer >= 1, got {every}")
         self.stream = stream or sys.stderr
         try:
-            import tqdm  # noqa: F401
+            import tqdm
             have_tqdm = True
         except ImportError:
             have_tqdm = False

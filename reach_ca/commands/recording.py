@@ -104,7 +104,7 @@ class BagRecorder:
         """Subscribe to every topic in the graph not yet recorded (nor excluded nor skipped)."""
         if self._closed:
             return
-        for topic, types in self._node.get_topic_names_and_types():
+        for topic, _types in self._node.get_topic_names_and_types():
             if topic in self._connections or topic in self.skipped:
                 continue
             if self.exclude is not None and self.exclude.search(topic):
@@ -213,7 +213,7 @@ def read_bag(path, topics=None) -> Recording:
     try:
         reader = Reader(directory)
         reader.open()
-    except Exception as exc:  # noqa: BLE001 - the library's errors name the problem
+    except Exception as exc:
         raise InvalidInput(f"{path}: cannot read the bag ({type(exc).__name__}: {exc})") from exc
     try:
         wanted = [c for c in reader.connections if topics is None or c.topic in topics]

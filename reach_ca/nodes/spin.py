@@ -28,7 +28,7 @@ def run_node(node_class, name: str, args=None) -> None:
         pass
     except (InvalidInput, ParameterException, ModelInvalid) as exc:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
-        raise SystemExit(2)
+        raise SystemExit(2) from None
     except (RCLError, RuntimeError):
         # SIGINT shuts the context down at once: a timer publishing at that moment gets "context
         # is invalid" (RCLError), and on a loaded machine the executor taking a message then can

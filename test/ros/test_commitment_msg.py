@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 from reach_ca.core.online.commitment import Commitment
-from reach_ca.core.online.cooperation import CooperationSettings, CooperativeAvoider
-from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.sim.fleet import fleet_avoider
 from reach_ca.core.scenarios.fleet_scenario import load_fleet
 from reach_ca.core.tubes.tracks import EgoEstimate

@@ -4,7 +4,6 @@ latency to every other vehicle, and a refusal of an ambiguous configuration."""
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import rclpy

@@ -81,7 +81,10 @@ class Obstacle:
         w = p @ v
         inside = np.sum(w ** 2 / np.maximum(d, 1e-300), axis=-1) <= 1
         lo, hi = np.zeros(len(w)), np.full(len(w), 1.0)
-        g = lambda lam: np.sum(w ** 2 * d / (d + lam[:, None]) ** 2, axis=-1) - 1
+
+        def g(lam):
+            return np.sum(w ** 2 * d / (d + lam[:, None]) ** 2, axis=-1) - 1
+
         while np.any(g(hi)[~inside] > 0):
             hi = np.where(g(hi) > 0, 2 * hi, hi)
         for _ in range(60):

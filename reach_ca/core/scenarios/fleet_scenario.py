@@ -134,7 +134,7 @@ def _streams(spec: dict) -> list[dict]:
     length = as_positive(spec.get("length", 60.0), "fleet.streams.length")
     angle = np.radians(float(spec.get("angle_deg", 90.0)))
     out = []
-    for s, course in enumerate((0.0, angle)):
+    for course in (0.0, angle):
         u = np.array([np.cos(course), np.sin(course), 0.0])
         for i in range(per):
             back = length / 2 + i * spacing
