@@ -179,18 +179,6 @@ def _plot_nuisance(a, summary: dict) -> None:
     a.set_title("nuisance alerts (never near: nominal closest >= 2 x separation)")
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.bool_, bool)):
-        return bool(v)
-    if isinstance(v, (np.integer, int)):
-        return int(v)
-    if isinstance(v, (np.floating, float)):
-        return float(v) if math.isfinite(v) else None
-    return v
 
 
 def _alert_lines(al: dict | None, label: str = "alerts") -> list[str]:

@@ -19,7 +19,8 @@ from reach_ca.core.base.errors import InvalidInput
 from reach_ca.campaign.engine import DaskEngine, EngineError, SerialEngine
 from reach_ca.campaign.flight import run_encounter
 from reach_ca.campaign.progress import Counts, Progress
-from reach_ca.campaign.report import _jsonable, plot_summary, write_csv
+from reach_ca.campaign.report import plot_summary, write_csv
+from reach_ca.core.base.jsonable import jsonable
 from reach_ca.campaign.sampling import _base_dict, sample_encounter
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.statistics import summarise
@@ -218,7 +219,7 @@ def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, sc
     summary["sessions"] = len(manifest.sessions)
     summary["not_finished"] = given_up
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
-        json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
+        json.dump(jsonable(summary), fh, indent=2, allow_nan=False)
     plot_summary(rows, summary, out / "summary.png")
     if given_up:
         reasons = "; ".join(f"{i}: {engine.unfinished_reason[i]}" for i in given_up[:5])
@@ -250,7 +251,7 @@ def _write_summary(rows: list[dict], out: Path, settings: CampaignSettings, work
     summary["timing"]["wall_estimated"] = True
     summary.update(extra)
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
-        json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
+        json.dump(jsonable(summary), fh, indent=2, allow_nan=False)
     plot_summary(rows, summary, out / "summary.png")
     return summary
 

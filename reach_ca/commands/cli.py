@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import sys
 import textwrap
 
@@ -27,6 +26,7 @@ import numpy as np
 
 from reach_ca.commands.argtypes import count, positive_int
 from reach_ca.core.base.errors import InvalidInput, SolverFailure
+from reach_ca.core.base.jsonable import jsonable
 
 __all__ = ["main", "build_parser", "PLUGINS", "EXIT_SAFE", "EXIT_UNSAFE", "EXIT_INVALID", "EXIT_FAILURE",
            "format_design", "format_verification", "verification_dict"]
@@ -243,25 +243,10 @@ def verification_dict(report) -> dict:
     }
 
 
-def _jsonable(value):
-    """Plain JSON types: numpy scalars and arrays converted, non-finite floats as null."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
 
 
 def _print_json(obj) -> None:
-    print(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+    print(json.dumps(jsonable(obj), indent=2, allow_nan=False))
 
 
 # --------------------------------------------------------------------------- subcommands

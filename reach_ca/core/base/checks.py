@@ -86,8 +86,13 @@ def mapping_for(cls, data, where: str, extra: tuple = ()) -> dict:
         return {}
     if not isinstance(data, dict):
         raise InvalidInput(f"{where}: expected a mapping, got {data!r}")
-    allowed = set(cls.__dataclass_fields__) | set(extra)
-    unknown = set(data) - allowed
+    check_keys(data, set(cls.__dataclass_fields__) | set(extra), where)
+    return dict(data)
+
+
+def check_keys(data, allowed, where: str) -> None:
+    """Refuse keys of the mapping `data` outside `allowed` (a typo must not pass silently):
+    InvalidInput names the unknown keys and the expected ones."""
+    unknown = set(data) - set(allowed)
     if unknown:
         raise InvalidInput(f"{where}: unknown keys {sorted(unknown)} (expected some of {sorted(allowed)})")
-    return dict(data)

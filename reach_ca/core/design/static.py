@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reach_ca.core.base.checks import as_positive, as_vector
+from reach_ca.core.base.checks import as_positive, as_vector, check_keys
 from reach_ca.core.base.errors import InvalidInput
 
 __all__ = ["Obstacle", "StaticConstraints", "statics_from_dict", "load_statics", "StaticReport", "verify_static",
@@ -205,9 +205,7 @@ NO_STATICS = StaticConstraints()
 def _mapping(value, where: str, known: tuple, required: tuple = ()) -> dict:
     if not isinstance(value, dict):
         raise InvalidInput(f"{where}: expected a mapping with keys {list(known)}, got {value!r}")
-    unknown = set(value) - set(known)
-    if unknown:
-        raise InvalidInput(f"{where}: unknown keys {sorted(unknown)} (expected some of {list(known)})")
+    check_keys(value, known, where)
     missing = [k for k in required if k not in value]
     if missing:
         raise InvalidInput(f"{where}: missing keys {missing} (expected {list(required)})")

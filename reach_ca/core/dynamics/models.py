@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from reach_ca.core.base.checks import as_matrix, as_positive, as_psd, mapping_for
+from reach_ca.core.base.checks import as_matrix, as_positive, as_psd, check_keys, mapping_for
 from reach_ca.core.base.errors import InvalidInput
 
 __all__ = [
@@ -250,9 +250,7 @@ class Vehicle:
         if not isinstance(data, dict):
             raise InvalidInput(f"vehicle: expected a mapping, got {type(data).__name__}")
         known = {"name", "mass", "inertia", "g", "input_level", "drag", "inner_loop", "flight_controller"}
-        unknown = set(data) - known
-        if unknown:
-            raise InvalidInput(f"vehicle: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+        check_keys(data, known, "vehicle")
         try:
             inertia = np.asarray(data["inertia"], dtype=float)
             mass = data["mass"]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reach_ca.core.base.checks import as_positive, as_vector
+from reach_ca.core.base.checks import as_positive, as_vector, check_keys
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.scenarios.scenario import Scenario, _read_yaml, scenario_from_dict, vehicle_of
 
@@ -149,9 +149,7 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
     if not isinstance(data, dict):
         raise InvalidInput(f"fleet file: expected a mapping at the top level, got {type(data).__name__}")
     known = set(SHARED) | {"name", "description", "fleet", "link", "intruders"}
-    unknown = set(data) - known
-    if unknown:
-        raise InvalidInput(f"fleet file: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    check_keys(data, known, "fleet file")
     fleet = data.get("fleet")
     if not isinstance(fleet, dict):
         raise InvalidInput("fleet file: expected a `fleet` mapping (vehicles, circle or streams)")
@@ -166,18 +164,12 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
     if len(set(ids)) != len(ids):
         raise InvalidInput(f"fleet.vehicles: vehicle ids must be unique, got {ids}")
     link_data = data.get("link", {}) or {}
-    unknown = set(link_data) - set(LinkSettings.__dataclass_fields__)
-    if unknown:
-        raise InvalidInput(f"link: unknown keys {sorted(unknown)} (expected some of "
-                           f"{sorted(LinkSettings.__dataclass_fields__)})")
+    check_keys(link_data, LinkSettings.__dataclass_fields__, "link")
     link = LinkSettings(**{k: float(v) for k, v in link_data.items()})
     cruise = as_positive(fleet.get("cruise_speed", 4.0), "fleet.cruise_speed")
     sigma = fleet.get("sigma", {"position": 0.1, "velocity": 0.05, "attitude": 0.01, "rate": 0.01})
     coop = fleet.get("cooperation", {}) or {}
-    unknown = set(coop) - {"enabled", "allowance", "link_timeout"}
-    if unknown:
-        raise InvalidInput(f"fleet.cooperation: unknown keys {sorted(unknown)} (expected enabled, allowance, "
-                           "link_timeout)")
+    check_keys(coop, ("enabled", "allowance", "link_timeout"), "fleet.cooperation")
     intruders = list(data.get("intruders", []) or [])
     shared = {k: data[k] for k in SHARED if k in data}
     vehicle = vehicle_of(data, base)

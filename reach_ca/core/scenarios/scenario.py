@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from reach_ca.core.base.checks import as_positive, as_vector
+from reach_ca.core.base.checks import as_positive, as_vector, check_keys
 from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
@@ -148,9 +148,7 @@ def _sigma(data: dict, where: str, keys: tuple) -> dict:
     sig = _get(data, "sigma", where)
     if not isinstance(sig, dict):
         raise InvalidInput(f"{where}.sigma: expected a mapping with keys {keys}, got {sig!r}")
-    unknown = set(sig) - set(keys)
-    if unknown:
-        raise InvalidInput(f"{where}.sigma: unknown keys {sorted(unknown)} (expected {keys})")
+    check_keys(sig, keys, f"{where}.sigma")
     return {k: as_positive(_get(sig, k, f"{where}.sigma"), f"{where}.sigma.{k}", allow_zero=True) for k in keys}
 
 
@@ -195,9 +193,7 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
              "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
              "campaign", "static"}
-    unknown = set(data) - known
-    if unknown:
-        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    check_keys(data, known, "scenario")
     vehicle = vehicle_of(data, base)
     cb = _get(data, "control_bound", "scenario")
     if not isinstance(cb, dict):
@@ -297,9 +293,7 @@ def _section(data: dict, key: str, known: tuple) -> dict:
     sec = data.get(key) or {}
     if not isinstance(sec, dict):
         raise InvalidInput(f"{key}: expected a mapping with some of {sorted(known)}, got {sec!r}")
-    unknown = set(sec) - set(known)
-    if unknown:
-        raise InvalidInput(f"{key}: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+    check_keys(sec, known, key)
     return sec
 
 
