@@ -156,7 +156,7 @@ def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(l
     fleet = _pair(latency=latency)
     made = {vid: [] for vid in fleet.ids}
 
-    def record(k, plan):
+    def record(t, k, plan):
         if plan.commitment is not None:
             other = fleet.ids[1 - k]
             made[fleet.ids[k]].append((plan.commitment, plan.check is not None and plan.check.safe,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import time
 import traceback
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from reach_ca.campaign.sampling import (
     scenario_for, scenario_level
 )
 from reach_ca.campaign.settings import CampaignSettings
+from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
 
 def segment_distances(rel: np.ndarray) -> np.ndarray:
@@ -51,27 +52,18 @@ def _min_over(times: np.ndarray, ego: np.ndarray, intr: np.ndarray) -> tuple[flo
     return best
 
 
-class _Clear(Exception):
-    """Raised by the flight's step hook to end a mitigated flight once the encounter is over."""
-
-
-class _Recorder:
-    """Step hook of the mitigated flight: records the true positions (as fly() does, before each
-    step) and ends the flight once every intruder is clear and opening for `clear_time`."""
+class _ClearWatch:
+    """Step hook of the mitigated flight: true (end the flight) once every intruder is clear and
+    opening for `clear_time`, not before `not_before` s (the last closest approach)."""
 
     def __init__(self, separation: float, not_before: float, settings: CampaignSettings):
         self.sep, self.not_before, self.s = separation, not_before, settings
-        self.times, self.ego, self.intr = [], [], []
         self.clear_since = None
         self.last = None
 
-    def __call__(self, world, t):
-        e = world.ego_position
+    def __call__(self, world, t) -> bool:
         p = np.array([it.position for it in world.intruders])
-        self.times.append(t)
-        self.ego.append(e)
-        self.intr.append(p)
-        d = np.linalg.norm(p - e, axis=1)
+        d = np.linalg.norm(p - world.ego_position, axis=1)
         opening = self.last is not None and bool(np.all(d > self.last))
         self.last = d
         clear = t >= self.not_before and opening and bool(np.all(d > self.sep + self.s.clear_margin))
@@ -80,10 +72,18 @@ class _Recorder:
         elif self.clear_since is None:
             self.clear_since = t
         elif t - self.clear_since >= self.s.clear_time:
-            raise _Clear()
+            return True
+        return False
 
-    def arrays(self):
-        return np.array(self.times), np.array(self.ego), np.array(self.intr).transpose(1, 0, 2)
+
+class _PlanRecord(list):
+    """The flight's on_plan: one dict per plan (t, level, source, margin, solve and update time s,
+    message, alerts), the campaign's view of a plan."""
+
+    def __call__(self, t: float, k: int, p) -> None:
+        self.append({"t": t, "level": p.level, "source": p.source, "margin": p.verified_margin,
+                     "solve": p.design.solve_time if p.design else 0.0, "update": p.update_time,
+                     "message": p.message, "alerts": p.alerts})
 
 
 def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float) -> np.ndarray:
@@ -116,76 +116,85 @@ def run_encounter(spec: EncounterSpec, settings: CampaignSettings = CampaignSett
     return row
 
 
-def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
-    from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
+@dataclass(frozen=True)
+class _Base:
+    """What every flight of one campaign configuration shares: the base scenario's mapping and
+    directory, the separation (m), the nominal duration (s) and the physics step (s)."""
 
+    data: dict
+    directory: object
+    separation: float
+    duration: float
+    dt: float
+
+
+@dataclass(frozen=True, eq=False)
+class _Flown:
+    """One flight as the campaign measures it: times (T,) s, ego (T, 3) and intruders (J, T, 3)
+    true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s)."""
+
+    times: np.ndarray
+    ego: np.ndarray
+    intr: np.ndarray
+    plans: list
+    ended_early: bool
+    seconds: float
+
+
+def _base_of(settings: CampaignSettings, base) -> _Base:
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
-    sep = float(base_data["separation"])
-    duration = cpa_range(settings)[1] + settings.tail
     dt = settings.physics_dt
-    level = scenario_level(base_data, base_dir)
-    if level != "torque":
+    if scenario_level(base_data, base_dir) != "torque":
         dt = min(dt, MAX_PHYSICS_DT)   # the flight controller's loop needs its rate
+    return _Base(base_data, base_dir, float(base_data["separation"]), cpa_range(settings)[1] + settings.tail, dt)
 
-    # Nominal: the ego's path does not depend on the intruders (nothing reads them without the
-    # avoider), so fly it once and place the intruders against it.
-    t0 = time.perf_counter()
-    probe = scenario_for(spec, _placeholders(len(spec.intruders)), base_data, base_dir, duration, settings)
-    fs = FlightSettings(duration=duration, physics_dt=dt, rate=settings.rate, plan_every=settings.plan_every,
+
+def _flight_settings(spec: EncounterSpec, b: _Base, settings: CampaignSettings, **changes) -> FlightSettings:
+    """The nominal flight's settings (avoider off, the nominal duration), with `changes`."""
+    fs = FlightSettings(duration=b.duration, physics_dt=b.dt, rate=settings.rate, plan_every=settings.plan_every,
                         seed=spec.flight_seed, avoid=False)
-    nominal = fly(probe, fs)
+    return replace(fs, **changes)
+
+
+def _fly_nominal(spec: EncounterSpec, b: _Base, settings: CampaignSettings):
+    """The nominal flight and the intruders placed against it: (the spec with its intruders
+    drawn, the intruders' dicts, the flight as _Flown without plans)."""
+    # The ego's path does not depend on the intruders (nothing reads them without the avoider),
+    # so fly it once and place the intruders against it.
+    t0 = time.perf_counter()
+    probe = scenario_for(spec, _placeholders(len(spec.intruders)), b.data, b.directory, b.duration, settings)
+    nominal = fly(probe, _flight_settings(spec, b, settings))
     # The intruders, drawn with the start-range rule against the path the ego really flies (the
     # ego, the count and the noise are the same draws as in `spec`).
-    spec = sample_encounter(spec.seed, spec.index, sep, settings, (nominal.times, nominal.ego))
+    spec = sample_encounter(spec.seed, spec.index, b.separation, settings, (nominal.times, nominal.ego))
     intruders = place_intruders(spec, nominal.times, nominal.ego)
-    nom_intr = _nominal_intruders(intruders, nominal.times, dt)
-    nom_min, nom_t, nom_j = _min_over(nominal.times, nominal.ego, nom_intr)
-    t_nominal = time.perf_counter() - t0
+    nom_intr = _nominal_intruders(intruders, nominal.times, b.dt)
+    flown = _Flown(nominal.times, nominal.ego, nom_intr, [], False, time.perf_counter() - t0)
+    return spec, intruders, flown
 
-    # Mitigated.
+
+def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings):
+    """The mitigated flight (avoider on, ended once every intruder is clear): (its scenario, the
+    flight as _Flown with its plans)."""
     t0 = time.perf_counter()
-    scenario = scenario_for(spec, intruders, base_data, base_dir, duration + settings.extra, settings)
+    scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration + settings.extra, settings)
     avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
-    plans = []
-    inner = avoider.plan
+    plans = _PlanRecord()
+    watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings)
+    log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
+              avoider=avoider, on_step=watch, on_plan=plans)
+    return scenario, _Flown(log.times, log.ego, log.intruders, plans, log.stopped, time.perf_counter() - t0)
 
-    def plan(now):
-        p = inner(now)
-        plans.append({"t": now, "level": p.level, "source": p.source, "margin": p.verified_margin,
-                      "solve": p.design.solve_time if p.design else 0.0, "update": p.update_time,
-                      "message": p.message, "alerts": p.alerts})
-        return p
 
-    avoider.plan = plan
-    last_cpa = max(it.cpa_time for it in spec.intruders)
-    rec = _Recorder(sep, last_cpa, settings)
-    fs = replace(fs, avoid=True, duration=duration + settings.extra)
-    ended_early = False
-    try:
-        mitigated = fly(scenario, fs, avoider=avoider, on_step=rec)
-        times, ego, intr = mitigated.times, mitigated.ego, mitigated.intruders
-    except _Clear:
-        ended_early = True
-        times, ego, intr = rec.arrays()
-    mit_min, mit_t, mit_j = _min_over(times, ego, intr)
-    t_mitigated = time.perf_counter() - t0
-
-    ids = [it["id"] for it in intruders]
+def _plan_columns(plans: list, closest_time: float) -> dict:
+    """The columns that count and classify the plans of the mitigated flight."""
     unsafe = [p for p in plans if p["level"] == "ERROR" and p["margin"] is not None and p["margin"] < -1e-6]
-    in_advance = [p for p in unsafe if p["t"] < mit_t]
+    in_advance = [p for p in unsafe if p["t"] < closest_time]
     margins = [p["margin"] for p in plans if p["margin"] is not None]
     solves = np.array([p["solve"] for p in plans if p["source"] == "designed"] or [0.0])
     updates = np.array([p["update"] for p in plans] or [0.0])
     levels = [p["level"] for p in plans]
-    out = _spec_row(spec)
-    out.update({
-        "relative_speeds": ";".join(f"{it['relative_speed']:.4f}" for it in intruders),
-        "start_distances": ";".join(f"{it['start_distance']:.4f}" for it in intruders),
-        "nominal_min_distance": nom_min, "nominal_closest_time": nom_t, "nominal_closest_intruder": ids[nom_j],
-        "nominal_violation": int(nom_min < sep),
-        "mitigated_min_distance": mit_min, "mitigated_closest_time": mit_t, "mitigated_closest_intruder": ids[mit_j],
-        "mitigated_violation": int(mit_min < sep), "mitigated_margin": mit_min - sep,
-        "separation": sep, "flight_time": float(times[-1]), "ended_early": int(ended_early),
+    return {
         "plans": len(plans), "plans_ok": levels.count("OK"), "plans_warn": levels.count("WARN"),
         "plans_error": levels.count("ERROR"), "unsafe_plans": len(unsafe),
         "declared_unsafe_in_advance": int(bool(in_advance)),
@@ -198,27 +207,59 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         "solve_time_mean": float(solves.mean()), "solve_time_max": float(solves.max()),
         "plan_time_mean": float(updates.mean()), "plan_time_max": float(updates.max()),
         "plans_over_0_2s": int(np.count_nonzero(updates > 0.2)),
-        "nominal_time_s": t_nominal, "mitigated_time_s": t_mitigated,
         "first_unsafe_message": in_advance[0]["message"] if in_advance else "",
         "worst_message": _worst_message(plans),
-    })
-    out.update(alert_columns(plans, times, ego, intr, ids, sep))
+    }
+
+
+def _distance_columns(intruders: list, nominal: _Flown, mitigated: _Flown, sep: float) -> dict:
+    """The closest approaches of both flights over their piecewise-linear paths."""
+    ids = [it["id"] for it in intruders]
+    nom_min, nom_t, nom_j = _min_over(nominal.times, nominal.ego, nominal.intr)
+    mit_min, mit_t, mit_j = _min_over(mitigated.times, mitigated.ego, mitigated.intr)
+    return {
+        "relative_speeds": ";".join(f"{it['relative_speed']:.4f}" for it in intruders),
+        "start_distances": ";".join(f"{it['start_distance']:.4f}" for it in intruders),
+        "nominal_min_distance": nom_min, "nominal_closest_time": nom_t, "nominal_closest_intruder": ids[nom_j],
+        "nominal_violation": int(nom_min < sep),
+        "mitigated_min_distance": mit_min, "mitigated_closest_time": mit_t, "mitigated_closest_intruder": ids[mit_j],
+        "mitigated_violation": int(mit_min < sep), "mitigated_margin": mit_min - sep,
+        "separation": sep, "flight_time": float(mitigated.times[-1]), "ended_early": int(mitigated.ended_early),
+    }
+
+
+def _shadow_columns(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings) -> dict:
+    """The nominal flight again, with the avoider planning on it but not flown: the alerts an
+    unmitigated encounter raises, against its own losses of separation (nominal_* columns)."""
+    t0 = time.perf_counter()
+    scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration, settings)
+    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
+    shadow = fly(scenario, _flight_settings(spec, b, settings, shadow=True), avoider=avoider)
+    plans = [{"t": t, "alerts": a} for t, a in shadow.alerts]
+    cols = alert_columns(plans, shadow.times, shadow.ego, shadow.intruders, [it["id"] for it in intruders],
+                         b.separation)
+    out = {f"nominal_{k}": v for k, v in cols.items()}
+    out["shadow_time_s"] = time.perf_counter() - t0
+    return out
+
+
+def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
+    """The measured columns of one encounter (and 'logs' when keep_logs)."""
+    b = _base_of(settings, base)
+    spec, intruders, nominal = _fly_nominal(spec, b, settings)
+    scenario, mitigated = _fly_mitigated(spec, intruders, b, settings)
+    out = _spec_row(spec)
+    out.update(_distance_columns(intruders, nominal, mitigated, b.separation))
+    out.update(_plan_columns(mitigated.plans, out["mitigated_closest_time"]))
+    out.update({"nominal_time_s": nominal.seconds, "mitigated_time_s": mitigated.seconds})
+    out.update(alert_columns(mitigated.plans, mitigated.times, mitigated.ego, mitigated.intr,
+                             [it["id"] for it in intruders], b.separation))
     if settings.shadow_alerts:
-        # The nominal flight again, with the avoider planning on it but not flown: the alerts an
-        # unmitigated encounter raises, against its own losses of separation.
-        t0 = time.perf_counter()
-        nominal_scenario = scenario_for(spec, intruders, base_data, base_dir, duration, settings)
-        shadow_avoider = avoider_for(nominal_scenario, verify_samples=settings.verify_samples,
-                                     deadline=settings.deadline)
-        shadow = fly(nominal_scenario, replace(fs, avoid=False, shadow=True, duration=duration),
-                     avoider=shadow_avoider)
-        shadow_plans = [{"t": t, "alerts": a} for t, a in shadow.alerts]
-        cols = alert_columns(shadow_plans, shadow.times, shadow.ego, shadow.intruders, ids, sep)
-        out.update({f"nominal_{k}": v for k, v in cols.items()})
-        out["shadow_time_s"] = time.perf_counter() - t0
+        out.update(_shadow_columns(spec, intruders, b, settings))
     if keep_logs:
-        out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "mitigated": (times, ego, intr),
-                       "plans": plans, "intruders": intruders, "scenario": scenario}
+        out["logs"] = {"nominal": (nominal.times, nominal.ego, nominal.intr),
+                       "mitigated": (mitigated.times, mitigated.ego, mitigated.intr),
+                       "plans": mitigated.plans, "intruders": intruders, "scenario": scenario}
     return out
 
 

@@ -4,23 +4,23 @@ A node of one vehicle of a fleet is given `scenario: FLEET_FILE#VEHICLE_ID`: the
 one-vehicle scenario (core.fleet_scenario), so the avoider and the mpc of that vehicle configure
 themselves exactly as `reach-ca fleet` does, from the same file.
 
-`Link` is the radio between the vehicles (the fleet file's `link`): what is handed to it for a
-receiver comes out `latency` s later, or never with probability `loss`, each message decided on
-its own. It holds messages, not their meaning: the sim puts the peers' tracks and their
-committed tubes (as they arrived from the senders' avoiders) through it, on the simulated clock.
-No rclpy here.
+`Link` is the radio between the vehicles (the fleet file's `link`): the core's delay line
+(core.sim.link.DelayLine, the one the core loop flies) on a clock in seconds. What is handed to
+it for a receiver comes out `latency` s later, or never with probability `loss`, each message
+decided on its own. It holds messages, not their meaning: the sim puts the peers' tracks and
+their committed tubes (as they arrived from the senders' avoiders) through it, on the simulated
+clock. No rclpy here.
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
 from functools import lru_cache
 
 import numpy as np
 
 from reach_ca.core.base.errors import InvalidInput, read_as_invalid_input
 from reach_ca.core.scenarios.fleet_scenario import FleetScenario, LinkSettings, load_fleet
+from reach_ca.core.sim.link import DelayLine
 
 __all__ = ["split_member", "fleet_of", "member_scenario", "member_index", "Link"]
 
@@ -57,38 +57,12 @@ def member_scenario(path: str):
     return fleet.members[k].scenario
 
 
-class Link:
-    """A delay line with loss, on the caller's clock (s) and random generator (a seeded run
-    repeats). `send(now, receiver, item)` queues item for `receiver` (lost with probability
-    `loss`); `due(now)` returns the (receiver, item) pairs whose time has come, oldest first
-    (ties in the order sent)."""
+class Link(DelayLine):
+    """The fleet file's link as a delay line on the caller's clock in seconds (core.sim.link):
+    `send(now, receiver, item)` queues item for `receiver`, due `settings.latency` s later, lost
+    with probability `settings.loss`; `due(now)` returns the (receiver, item) pairs whose time
+    has come, oldest first (ties in the order sent)."""
 
     def __init__(self, settings: LinkSettings, rng: np.random.Generator):
+        super().__init__(settings.latency, settings.loss, rng)
         self.settings = settings
-        self.rng = rng
-        self._queue: list = []
-        self._order = itertools.count()
-        self.sent = 0
-        self.lost = 0
-        self.delivered = 0
-
-    def send(self, now: float, receiver, item) -> bool:
-        """Queue `item` for `receiver`; returns False when the link lost it."""
-        self.sent += 1
-        if self.rng.uniform() < self.settings.loss:
-            self.lost += 1
-            return False
-        heapq.heappush(self._queue, (now + self.settings.latency, next(self._order), receiver, item))
-        return True
-
-    def due(self, now: float) -> list:
-        out = []
-        # 1 ns: a message due at exactly this step's time is delivered on this step.
-        while self._queue and self._queue[0][0] <= now + 1e-9:
-            _, _, receiver, item = heapq.heappop(self._queue)
-            out.append((receiver, item))
-        self.delivered += len(out)
-        return out
-
-    def __len__(self) -> int:
-        return len(self._queue)

@@ -1,8 +1,9 @@
-"""The closed loop without ROS: world, avoider and MPC stepped on one clock.
+"""A single-vehicle encounter in closed loop without ROS: world, avoider and MPC on one clock.
 
 The same three pieces the nodes run (`World`, `RecedingHorizonAvoider`, `ControlSetMPC`), wired
 directly, so thousands of encounters fit in minutes (the campaign) and the loop's logic is tested
-deterministically. Events on a fixed physics step: estimates at `rate`, a plan on each estimate
+deterministically. `fly` flies the scenario as a fleet of one with its intruders on the core's
+one loop (core.sim.loop, which flies fleets too). Events on a fixed physics step: estimates at `rate`, a plan on each estimate
 (or every `plan_every` estimates), an MPC command on each estimate and at each tube step boundary,
 held until the next event. `avoid=False` flies the same MPC inside the plain bound Ubar: the
 nominal encounter.
@@ -22,9 +23,10 @@ from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.design.validity import ModelError, inflated
+from reach_ca.core.sim.loop import Craft, Faults, Timing, fly_loop
 from reach_ca.core.sim.world import World
 
-__all__ = ["FlightSettings", "FlightLog", "fly", "avoider_for", "inflated_design", "Pilot", "level_controller", "mpc_state"]
+__all__ = ["FlightSettings", "FlightLog", "fly", "flight_timing", "avoider_for", "inflated_design", "Pilot", "level_controller", "mpc_state"]
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,8 @@ class FlightLog:
     plans: (time, level, source, verified margin or None, solve time s) per plan; commands (T, 3)
     the inputs flown at the vehicle's input level; tubes: (start, ControlTube, Plan) per published
     plan. model_error: what the avoider measured and added to its separation (None: not measured).
-    alerts: (time, tuple of core.alerts.Alert) per plan, the graded alerts shown per track."""
+    alerts: (time, tuple of core.alerts.Alert) per plan, the graded alerts shown per track.
+    stopped: on_step ended the flight before its duration."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -67,6 +70,7 @@ class FlightLog:
     intruder_ids: tuple
     model_error: ModelError | None = None
     alerts: list = field(default_factory=list)
+    stopped: bool = False
 
     @property
     def min_distance(self) -> float:
@@ -150,9 +154,40 @@ class Pilot:
         return self.u
 
 
+def flight_timing(scenario: Scenario, settings: FlightSettings) -> Timing:
+    """The loop's clock for a single-vehicle flight: ticks of physics_dt, estimates at the rate,
+    a plan on every plan_every-th estimate tick."""
+    dt = settings.physics_dt
+    duration = scenario.simulation.duration if settings.duration is None else settings.duration
+    rate = scenario.simulation.rate if settings.rate is None else settings.rate
+    period = max(1, int(round(1.0 / (rate * dt))))
+    step_len = max(1, int(round(scenario.settings.dt / dt)))
+    return Timing(dt, int(round(duration / dt)), period, step_len, period * settings.plan_every)
+
+
+class _FlightPlans:
+    """The loop's on_plan for a single-vehicle flight: each plan as FlightLog keeps it, then the
+    caller's own on_plan."""
+
+    def __init__(self, flown: bool, then=None):
+        self.flown, self.then = flown, then
+        self.plans, self.tubes, self.alerts = [], [], []
+
+    def __call__(self, t: float, k: int, plan: Plan) -> None:
+        self.plans.append((t, plan.level, plan.source, plan.verified_margin,
+                           plan.design.solve_time if plan.design else 0.0))
+        self.alerts.append((t, plan.alerts))
+        if plan.tube is not None and self.flown:
+            self.tubes.append((plan.start, plan.tube, plan))
+        if self.then is not None:
+            self.then(t, k, plan)
+
+
 def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider: RecedingHorizonAvoider | None = None,
-        on_step=None) -> FlightLog:
-    """Fly `scenario` in closed loop; `on_step(world, t)` may alter the world (fault injection).
+        on_step=None, on_plan=None) -> FlightLog:
+    """Fly `scenario` in closed loop, a fleet of one with its intruders on the core loop
+    (core.sim.loop.fly_loop). `on_step(world, t)` may alter the world (fault injection); a true
+    return ends the flight there (FlightLog.stopped). `on_plan(t, 0, plan)` sees every plan.
 
     Clock in integer ticks of physics_dt. On an estimate tick the world measures the ego and the
     tracks; each message survives with probability 1 - drop, tracks after track_delay. The
@@ -161,60 +196,22 @@ def fly(scenario: Scenario, settings: FlightSettings = FlightSettings(), avoider
     of the tube it flies, and its input is held until the next of those events, so a held input
     never crosses into a step whose set it was not chosen for.
     """
-    rng = np.random.default_rng(settings.seed)
     world = World(scenario)
-    dt = settings.physics_dt
-    duration = scenario.simulation.duration if settings.duration is None else settings.duration
-    rate = scenario.simulation.rate if settings.rate is None else settings.rate
-    period = max(1, int(round(1.0 / (rate * dt))))
-    step_len = max(1, int(round(scenario.settings.dt / dt)))
-    delay = int(round(settings.track_delay / dt))
+    timing = flight_timing(scenario, settings)
     pilot = Pilot(scenario, settings.mpc)
     planning = settings.avoid or settings.shadow
-    if planning:
-        avoider = avoider or avoider_for(scenario)
+    avoider = (avoider or avoider_for(scenario)) if planning else None
     if not settings.avoid:
         pilot.tube = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
-    in_flight: list = []                       # (tick due, Track) for delayed tracks
-    times, ego, intr, cmds, plans, tubes, alerts = [], [], [], [], [], [], []
-    for i in range(int(round(duration / dt)) + 1):
-        t = i * dt
-        if on_step is not None:
-            on_step(world, t)
-        measure = i % period == 0
-        if measure:
-            got = world.ego_estimate(rng)
-            if rng.uniform() >= settings.drop:
-                pilot.estimate = got
-                if planning:
-                    avoider.update_ego(got)
-            if not settings.avoid:
-                pilot.start_tick = i  # the bound tube, re-anchored so it never runs out
-            in_flight += [(i + delay, tr) for tr in world.tracks(rng) if rng.uniform() >= settings.drop]
-        if planning:
-            for due, tr in [x for x in in_flight if x[0] <= i]:
-                avoider.update_track(tr)
-            in_flight = [x for x in in_flight if x[0] > i]
-            if measure and (i // period) % settings.plan_every == 0:
-                plan: Plan = avoider.plan(t)
-                plans.append((t, plan.level, plan.source, plan.verified_margin,
-                              plan.design.solve_time if plan.design else 0.0))
-                alerts.append((t, plan.alerts))
-                if plan.tube is not None and settings.avoid:
-                    pilot.tube, pilot.start_tick = plan.tube, int(round(plan.start / dt))
-                    tubes.append((plan.start, plan.tube, plan))
-        u = pilot.command(i, dt, period, step_len, measure)
-        times.append(t)
-        ego.append(world.ego_position)
-        intr.append([it.position.copy() for it in world.intruders])
-        cmds.append(u.copy())
-        world.step(dt, u)
-    times = np.array(times)
-    ego = np.array(ego)
-    intr = np.array(intr).transpose(1, 0, 2)
-    dist = np.linalg.norm(intr - ego[None], axis=2)
+    record = _FlightPlans(settings.avoid, on_plan)
+    faults = Faults(settings.drop, int(round(settings.track_delay / settings.physics_dt)))
+    log = fly_loop([Craft(scenario.name, world, pilot, avoider, flies_plans=settings.avoid)], timing,
+                   np.random.default_rng(settings.seed), faults=faults, on_plan=record,
+                   on_step=None if on_step is None else (lambda t: on_step(world, t)))
+    ego = log.positions[0]
     model_error = None
     if settings.avoid and scenario.level != "torque":
         model_error = model_error_of(scenario)
-    return FlightLog(times, ego, intr, dist, plans, np.array(cmds), tubes, tuple(it.track_id for it in world.intruders),
-                     model_error, alerts)
+    return FlightLog(log.times, ego, log.intruders, np.linalg.norm(log.intruders - ego[None], axis=2),
+                     record.plans, log.commands[0], record.tubes, log.intruder_ids, model_error, record.alerts,
+                     log.stopped)

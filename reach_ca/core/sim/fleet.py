@@ -1,5 +1,6 @@
 """A fleet flown in closed loop without ROS: every vehicle its own airframe, avoider and MPC, the
-link between them, and non-cooperative intruders, on one clock (docs/fleet.md).
+link between them, and non-cooperative intruders, on one clock (docs/fleet.md): the core's one
+loop (core.sim.loop.fly_loop) with K vehicles and the fleet's intruders shared between them.
 
 Per physics tick: each vehicle's estimate at the scenario's rate; tracks of the peers and their
 commitments over the link (its rate, latency and loss); tracks of the non-cooperative intruders
@@ -23,10 +24,10 @@ from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.scenarios.fleet_scenario import FleetScenario
 from reach_ca.core.online.mpc import MPCSettings
 from reach_ca.core.online.receding import AvoiderSettings, RecedingHorizonAvoider
-from reach_ca.core.tubes.tracks import Track
+from reach_ca.core.sim.loop import Craft, Timing, fly_loop
 from reach_ca.core.sim.world import IntruderState, World
 
-__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider", "cooperation_settings", "GoalTrim"]
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_timing", "fleet_craft", "fleet_avoider", "cooperation_settings", "GoalTrim"]
 
 
 @dataclass(frozen=True)
@@ -233,89 +234,50 @@ class GoalTrim:
         return "re-aim"
 
 
-def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:
-    """Fly the fleet (see the module docstring). `on_plan(k, plan)` sees every plan."""
+def fleet_timing(fleet: FleetScenario, settings: FleetSettings) -> Timing:
+    """The loop's clock for a fleet: estimates at the first member's rate, a plan at the start of
+    every design step, the link's track rounds at its rate; InvalidInput when a design step is
+    not a whole number of estimate periods and of physics steps."""
     dt = settings.physics_dt
-    rng = np.random.default_rng(settings.seed)
-    cooperate = fleet.cooperate if settings.cooperate is None else settings.cooperate
     first = fleet.members[0].scenario
     step_len = int(round(first.settings.dt / dt))
     period = int(round(1.0 / (first.simulation.rate * dt)))
-    link_every = max(1, int(round(1.0 / (fleet.link.rate * dt))))
-    latency = int(round(fleet.link.latency / dt))
     if abs(step_len * dt - first.settings.dt) > 1e-9 or step_len % period:
         raise InvalidInput(f"fleet: dt = {first.settings.dt} s must be a whole number of estimate periods "
                            f"({1.0 / first.simulation.rate} s) and of physics steps ({dt} s)")
-    K = len(fleet.members)
-    worlds = []
-    for m in fleet.members:
-        w = World(m.scenario)
-        w.intruders = []
-        worlds.append(w)
+    duration = fleet.duration if settings.duration is None else settings.duration
+    return Timing(dt, int(round(duration / dt)), period, step_len, step_len,
+                  max(1, int(round(1.0 / (fleet.link.rate * dt)))))
+
+
+def fleet_craft(fleet: FleetScenario, k: int, cooperate: bool, settings: FleetSettings) -> Craft:
+    """Member k on the loop: its World without intruders (the fleet's are shared), its avoider
+    (fleet_avoider), its pilot and its GoalTrim."""
+    sc = fleet.members[k].scenario
+    world = World(sc)
+    world.intruders = []
+    # Every member plans on the first member's design step (fleet_timing), its commitments' grid.
+    avoider = fleet_avoider(fleet, k, cooperate, fleet.members[0].scenario.settings.dt, settings.deadline)
+    return Craft(fleet.ids[k], world, Pilot(sc, settings.mpc), avoider, trim=GoalTrim(fleet, k))
+
+
+def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), on_plan=None) -> FleetLog:
+    """Fly the fleet on the core loop (core.sim.loop.fly_loop; see the module docstring).
+    `on_plan(t, k, plan)` sees every plan of vehicle k."""
+    cooperate = fleet.cooperate if settings.cooperate is None else settings.cooperate
+    timing = fleet_timing(fleet, settings)
+    crafts = [fleet_craft(fleet, k, cooperate, settings) for k in range(len(fleet.members))]
     intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model, t.accel_sigma, t.beta)
                  for t in fleet.intruders]
-    avoiders = [fleet_avoider(fleet, k, cooperate, first.settings.dt, settings.deadline) for k in range(K)]
-    pilots = [Pilot(m.scenario, settings.mpc) for m in fleet.members]
-    link = fleet.link
+    plans: list = [[] for _ in crafts]
+
+    def record(t: float, k: int, plan) -> None:
+        plans[k].append((t, plan.level, plan.source, plan.verified_margin, plan.update_time, plan.rules))
+        if on_plan is not None:
+            on_plan(t, k, plan)
+
+    log = fly_loop(crafts, timing, np.random.default_rng(settings.seed), intruders=intruders, link=fleet.link,
+                   cooperate=cooperate, on_plan=record)
     goals = np.array([m.scenario.goal for m in fleet.members])
-    trims = [GoalTrim(fleet, k) for k in range(K)]
-    queue: list = []                       # (tick due, receiver k, kind, payload)
-    duration = fleet.duration if settings.duration is None else settings.duration
-    times, pos, ipos = [], [], []
-    plans: list = [[] for _ in range(K)]
-    for i in range(int(round(duration / dt)) + 1):
-        t = i * dt
-        measured = i % period == 0
-        if measured:
-            for k in range(K):
-                est = worlds[k].ego_estimate(rng)
-                pilots[k].estimate = est
-                avoiders[k].update_ego(est)
-                noise = worlds[k].noise
-                cov = np.diag([noise.position**2] * 3 + [noise.velocity**2] * 3)
-                for it in intruders:
-                    avoiders[k].update_track(Track(it.track_id, t, it.position + rng.normal(size=3) * noise.position,
-                                                   it.velocity + rng.normal(size=3) * noise.velocity, cov,
-                                                   it.model, it.accel_sigma, it.beta))
-        if i % link_every == 0:
-            cov = np.diag([link.position_noise**2] * 3 + [link.velocity_noise**2] * 3)
-            for k in range(K):
-                true = worlds[k].ego
-                for r in range(K):
-                    if r != k and rng.uniform() >= link.loss:
-                        tr = Track(fleet.ids[k], t, true[0:3] + rng.normal(size=3) * link.position_noise,
-                                   true[3:6] + rng.normal(size=3) * link.velocity_noise, cov, "constant_velocity",
-                                   link.accel_sigma, 1.0)
-                        queue.append((i + latency, r, "track", tr))
-        due = [q for q in queue if q[0] <= i]
-        queue = [q for q in queue if q[0] > i]
-        for _, r, kind, payload in due:
-            if kind == "track":
-                avoiders[r].update_track(payload)
-            elif cooperate:
-                avoiders[r].update_commitment(payload)
-        if i % step_len == 0:
-            for k in range(K):
-                if pilots[k].estimate is not None:
-                    trims[k].update(avoiders[k], pilots[k].estimate.state[:3], t)
-                plan = avoiders[k].plan(t)
-                plans[k].append((t, plan.level, plan.source, plan.verified_margin, plan.update_time, plan.rules))
-                if on_plan is not None:
-                    on_plan(k, plan)
-                if plan.tube is not None:
-                    pilots[k].tube, pilots[k].start_tick = plan.tube, int(round(plan.start / dt))
-                if cooperate and plan.commitment is not None:
-                    for r in range(K):
-                        if r != k and rng.uniform() >= link.loss:
-                            queue.append((i + latency, r, "commitment", plan.commitment))
-        times.append(t)
-        pos.append([w.ego_position for w in worlds])
-        ipos.append([it.position.copy() for it in intruders])
-        for k in range(K):
-            worlds[k].step(dt, pilots[k].command(i, dt, period, step_len, measured))
-        for it in intruders:
-            it.step(t, dt)
-    positions = np.array(pos).transpose(1, 0, 2)
-    ipos = np.array(ipos).reshape(len(times), len(intruders), 3).transpose(1, 0, 2)
-    return FleetLog(np.array(times), positions, ipos, goals, plans, fleet.separation, fleet.ids,
-                    tuple(it.track_id for it in intruders), cooperate, fleet.goal_tolerance)
+    return FleetLog(log.times, log.positions, log.intruders, goals, plans, fleet.separation, fleet.ids,
+                    log.intruder_ids, cooperate, fleet.goal_tolerance)

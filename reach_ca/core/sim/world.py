@@ -18,7 +18,7 @@ from reach_ca.core.dynamics.quadrotor import QuadrotorState, euler_zyx_from_rota
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
 
-__all__ = ["IntruderState", "World", "EstimateNoise"]
+__all__ = ["IntruderState", "World", "EstimateNoise", "intruder_tracks"]
 
 
 @dataclass
@@ -106,8 +106,17 @@ class World:
         return EgoEstimate(self.t, self.ego_hover() + rng.normal(size=10) * sig, np.diag(sig**2), self.yaw())
 
     def tracks(self, rng: np.random.Generator) -> list[Track]:
-        n = self.noise
-        cov = np.diag([n.position**2] * 3 + [n.velocity**2] * 3)
-        return [Track(it.track_id, self.t, it.position + rng.normal(size=3) * n.position,
-                      it.velocity + rng.normal(size=3) * n.velocity, cov, it.model, it.accel_sigma, it.beta)
-                for it in self.intruders if it.visible]
+        """The noisy tracks of the visible intruders, stamped now (intruder_tracks)."""
+        return intruder_tracks(self.intruders, self.t, self.noise, rng)
+
+
+def intruder_tracks(intruders, stamp: float, noise: EstimateNoise, rng: np.random.Generator) -> list[Track]:
+    """What a sensor with `noise` reports of `intruders` (IntruderState) at `stamp` (s): one track
+    per visible intruder (an invisible one is flying but lost by the tracker), its true position
+    (3,) m and velocity (3,) m/s plus noise (per intruder: position draws, then velocity), with
+    the covariance diag(sigma^2) of the noise and the intruder's own motion model. The core loop
+    (core.sim.loop) and World.tracks build intruder tracks here."""
+    cov = np.diag([noise.position**2] * 3 + [noise.velocity**2] * 3)
+    return [Track(it.track_id, stamp, it.position + rng.normal(size=3) * noise.position,
+                  it.velocity + rng.normal(size=3) * noise.velocity, cov, it.model, it.accel_sigma, it.beta)
+            for it in intruders if it.visible]
