@@ -1,6 +1,7 @@
 """Committed tubes against ORCA on the same fleets, side by side in one run (docs/fleet.md).
 
-For each fleet file: the fleet flown on the core loop with committed tubes, the same fleet with
+For each fleet file: the fleet flown on the core loop (fly_fleet: K vehicles on
+reach_ca.core.sim.loop.fly_loop) with committed tubes, the same fleet with
 cooperation off (every avoider predicts its peers from their tracks at constant velocity), and
 ORCA (RVO2 through `pyrvo`, a bench-only dependency) on the same starts, goals, cruise speed and
 sensing noise. ORCA is what it is in its own papers: planar, a velocity command per step, every

@@ -1,5 +1,6 @@
-"""Fly a fleet of cooperating vehicles on the core loop (no ROS): every vehicle its own avoider
-and MPC, committed tubes over a simulated link (docs/fleet.md).
+"""Fly a fleet of cooperating vehicles on the core loop (no ROS: core.sim.fleet.fly_fleet, K
+vehicles on core.sim.loop.fly_loop): every vehicle its own avoider and MPC, committed tubes over
+a simulated link (docs/fleet.md).
 
     reach-ca fleet FLEET_FILE [--out DIR] [--no-cooperation] [--seed S] [--duration SEC]
                               [--latency SEC] [--loss P]
