@@ -58,7 +58,8 @@ class FleetMember:
         cfg = node.config
         self.dt = cfg.settings.design.dt
         coop = cooperation_settings(fleet, k, self.dt, node.model_error.value)
-        self.core = CooperativeAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, coop)
+        self.core = CooperativeAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, coop,
+                                                 statics=cfg.statics)
         self.trim = GoalTrim(fleet, k)
         self.stats = Counter()
         self.rejected = Counter()

@@ -45,6 +45,7 @@ from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import control_bound, level_model, rotate_track
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.design.static import NO_STATICS, StaticConstraints
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 
 __all__ = ["CooperationSettings", "CooperativeAvoider", "RULES", "priority_key"]
@@ -85,7 +86,8 @@ class CooperativeAvoider(RecedingHorizonAvoider):
     while holding) and the rules that fired (Plan.rules)."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings, cooperation: CooperationSettings,
-                 vehicle: Vehicle | None = None, bound: tuple | None = None):
+                 vehicle: Vehicle | None = None, bound: tuple | None = None,
+                 statics: StaticConstraints = NO_STATICS):
         self.cooperation = cooperation
         self.commitments: dict[str, Commitment] = {}
         self.own: Commitment | None = None
@@ -96,7 +98,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         self._renew_reason = ""
         self._seen: dict = {}
         self._active_mode, self._active_reason = "first contact", ""
-        super().__init__(model, ubar, settings, vehicle, bound)
+        super().__init__(model, ubar, settings, vehicle, bound, statics)
         if vehicle is not None and vehicle.input_level not in ("acceleration", "torque"):
             # The attitude level is linearised about the current trim: a new trim is a new model,
             # and a commitment made in one model cannot be nested in by a design in another.
@@ -105,10 +107,12 @@ class CooperativeAvoider(RecedingHorizonAvoider):
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
-                    cooperation: CooperationSettings) -> "CooperativeAvoider":
-        """The cooperating avoider of `vehicle` at its input level (acceleration or torque)."""
+                    cooperation: CooperationSettings, statics: StaticConstraints = NO_STATICS
+                    ) -> "CooperativeAvoider":
+        """The cooperating avoider of `vehicle` at its input level (acceleration or torque);
+        `statics`: its static constraints (world frame, core.static)."""
         return cls(level_model(vehicle), control_bound(vehicle, center, semi_axes), settings, cooperation, vehicle,
-                   (tuple(center), tuple(semi_axes)))
+                   (tuple(center), tuple(semi_axes)), statics)
 
     # -- inputs ----------------------------------------------------------------------------
     def update_commitment(self, commitment: Commitment) -> bool:

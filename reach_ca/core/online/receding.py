@@ -42,139 +42,44 @@ tubes can be drawn in the world.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
-from reach_ca.core.online.alerts import AlertFilter, AlertSettings, assess
-from reach_ca.core.base.checks import as_positive
-from reach_ca.core.tubes.control_tube import ControlTube
-from reach_ca.core.design.designer import ControlSetDesigner, Design, DesignSettings
-from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput, ReachCaError
-from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
-from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track,
-                     trim_point)
+from reach_ca.core.design.designer import ControlSetDesigner
+from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
+from reach_ca.core.design.verify import verify_separation
+from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model,
+                                           level_state, rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
+from reach_ca.core.online.alerts import AlertFilter, assess
+# The plan's values live in core.online.plan; they are named here too, where callers look for them.
+from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
+                                       dropped_note, static_note, with_time)
+from reach_ca.core.sets.ellipsoid import Ellipsoid
+from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
 from reach_ca.core.tubes.reach import ReachTube
-from reach_ca.core.design.static import NO_STATICS, StaticConstraints, StaticReport, verify_static
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
-from reach_ca.core.design.verify import SeparationReport, verify_separation
 
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
-
-LEVELS = ("OK", "WARN", "ERROR")
-SOURCES = ("designed", "bound", "previous", "fallback", "committed")
-# The tube check's margins are exact below this (m) and lower bounds above it: the search stops
-# once it has proven a track that far clear, which is what a fleet's far peers cost otherwise.
-CHECK_EXACT_BELOW = 1.0
-
-
-@dataclass(frozen=True)
-class AvoiderSettings:
-    """design: the program's settings. confidence: mass of the ego's and tracks' initial sets.
-    track_timeout (s): a track not refreshed for this long is dropped. odom_timeout (s): with no
-    ego estimate for this long the avoider plans the fallback. deadline (s): wall-time budget of
-    one design. min_previous_steps: a previous tube is reused only while at least this many of
-    its steps are left. verify_samples: verifier samples per step for the tube check.
-    max_track_range (m): tracks farther than this from the ego are not designed against (and are
-    reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
-    previous design to start from (the first update uses the design settings' rounds): such an
-    update starts from the directions its tube check found for the previous tube (step 5 of the
-    module docstring), so the alternation of docs/math.md section 7 goes on across updates at one
-    solve and one search each; a solve that then falls short of its rows gets one round anyway.
-    alerts: the graded alerts' settings (core.alerts)."""
-
-    design: DesignSettings = field(default_factory=DesignSettings)
-    confidence: float = 0.997
-    track_timeout: float = 1.0
-    odom_timeout: float = 0.5
-    deadline: float = 0.2
-    min_previous_steps: int = 4
-    verify_samples: int = 2
-    max_track_range: float = 150.0
-    warm_refine_iterations: int = 0
-    trim_resolution: float = 1.0
-    alerts: AlertSettings = field(default_factory=AlertSettings)
-
-    def __post_init__(self):
-        for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
-            as_positive(getattr(self, name), name)
-        if not 0 < self.confidence < 1:
-            raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
-        if int(self.min_previous_steps) < 1 or int(self.verify_samples) < 1:
-            raise InvalidInput("min_previous_steps and verify_samples: expected integers >= 1")
-        if int(self.warm_refine_iterations) < 0:
-            raise InvalidInput(f"warm_refine_iterations: expected an integer >= 0, got {self.warm_refine_iterations}")
-
-
-@dataclass(frozen=True)
-class TubeCheck:
-    """What the independent check of a tube found: finite numbers, containment in Ubar (largest
-    ||z_k|| + a_k, <= 1 inside), the verifier's report (None when there was no intruder) and the
-    static constraints' (None when there is none)."""
-
-    finite: bool
-    containment: float
-    separation: SeparationReport | None
-    static: StaticReport | None = None
-
-    @property
-    def inside_bound(self) -> bool:
-        return self.containment <= 1.0 + 1e-6
-
-    @property
-    def safe(self) -> bool:
-        sep_ok = self.separation is None or self.separation.safe
-        static_ok = self.static is None or self.static.safe
-        return self.finite and self.inside_bound and sep_ok and static_ok
-
-
-@dataclass(frozen=True, eq=False)
-class Plan:
-    """One planning result. start: the tube's time origin (s, the ego estimate's stamp); tube:
-    the ControlTube to fly (None: nothing to publish). source: one of SOURCES. level: one of
-    LEVELS, message: one line an operator can act on. check: the independent TubeCheck.
-    tracks_used: ids designed against; tracks_dropped: id -> reason. design: the Design when
-    one was solved this time. ego_tube / intruder_tubes: for markers. update_time: wall time (s).
-    settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
-    commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
-    (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
-    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence."""
-
-    start: float
-    tube: ControlTube | None
-    source: str
-    level: str
-    message: str
-    check: TubeCheck | None = None
-    tracks_used: tuple = ()
-    tracks_dropped: dict = field(default_factory=dict)
-    design: Design | None = None
-    ego_tube: ReachTube | None = None
-    intruder_tubes: tuple = ()
-    update_time: float = 0.0
-    yaw: float = 0.0
-    settings: AvoiderSettings | None = None
-    commitment: object | None = None
-    rules: tuple = ()
-    alerts: tuple = ()
-
-    @property
-    def verified_margin(self) -> float | None:
-        if self.check is None or self.check.separation is None:
-            return None
-        return self.check.separation.worst_margin
 
 
 class RecedingHorizonAvoider:
     """See the module docstring. `model` and `ubar`: a fixed linear model whose state is the
     estimate's hover coordinates (the torque level at yaw 0); `for_vehicle` follows a vehicle's
-    input level instead."""
+    input level instead. `statics`: the geofence, altitude limits and obstacles (world frame,
+    core.static), rows of every design and part of every tube check."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings,
-                 vehicle: Vehicle | None = None, bound: tuple | None = None):
+                 vehicle: Vehicle | None = None, bound: tuple | None = None,
+                 statics: StaticConstraints = NO_STATICS):
+        if not isinstance(statics, StaticConstraints):
+            raise InvalidInput(f"statics: expected core.static.StaticConstraints (NO_STATICS for none), "
+                               f"got {type(statics).__name__}")
         self.settings = settings
+        self.statics = statics
         self.vehicle, self.bound = vehicle, bound
         self._points: dict = {}
         self.retrim_reason = ""
@@ -188,19 +93,19 @@ class RecedingHorizonAvoider:
         self.last: Plan | None = None
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
-        self.statics: StaticConstraints = NO_STATICS  # geofence, altitude limits, obstacles (world frame)
         self.alert_filter = AlertFilter(settings.alerts)
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
-                    trim_velocity=(0.0, 0.0, 0.0)) -> "RecedingHorizonAvoider":
+                    trim_velocity=(0.0, 0.0, 0.0), statics: StaticConstraints = NO_STATICS
+                    ) -> "RecedingHorizonAvoider":
         """The avoider of `vehicle` at its input level, with the bound (center, semi_axes) in the
         level's units (see core.levels.control_bound); built at `trim_velocity` (m/s, design frame)."""
         tv = np.asarray(trim_velocity, dtype=float)
         if vehicle.input_level == "attitude":
             tv = trim_point(tv[0], settings.trim_resolution)
         return cls(level_model(vehicle, tv), control_bound(vehicle, center, semi_axes, tv), settings, vehicle,
-                   (tuple(center), tuple(semi_axes)))
+                   (tuple(center), tuple(semi_axes)), statics)
 
     def _use(self, model: LinearModel, ubar: Ellipsoid) -> None:
         """Make (model, ubar) the operating point of the next design (its designer cached)."""
@@ -261,7 +166,7 @@ class RecedingHorizonAvoider:
         settings = self.settings
         plan = self._plan(now, settings)
         plan = replace(plan, alerts=self._alerts(plan, now, settings))
-        plan = _with_time(plan, time.perf_counter() - t0, settings)
+        plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
             if plan.source in ("designed", "bound") and plan.check is not None and plan.check.safe:
@@ -283,16 +188,27 @@ class RecedingHorizonAvoider:
             return self._fallback(s, now, f"ego estimate unusable ({exc})", dropped)
         active = self._in_range(s, start, dropped)
         if not active:
-            tube = self.designer.bound_tube()
-            statics = self.statics.in_frame(psi)
-            check = self.check(tube, ego_initial, [], settings=s, statics=statics)
-            if statics and check.finite and check.inside_bound and not check.safe:
-                return self._static_plan(s, now, start, ego_initial, statics, dropped, psi)
-            level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
-                ("ERROR", "the control bound itself failed the tube check" + _static_note(check))
-            return self._settle(s, now, ego_initial, Plan(
-                start, tube, "bound", level, _dropped_note(msg, dropped), check, (), dropped,
-                ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi))
+            return self._bound_plan(s, now, start, ego_initial, dropped, psi)
+        return self._designed_plan(s, now, start, ego_initial, active, dropped, psi)
+
+    def _bound_plan(self, s: AvoiderSettings, now: float, start: float, ego_initial: Ellipsoid, dropped: dict,
+                    psi: float) -> Plan:
+        """No intruder in range: the full bound, checked against the static constraints (and the
+        sets designed against them alone when the full bound leaves one)."""
+        tube = self.designer.bound_tube()
+        statics = self.statics.in_frame(psi)
+        check = self.check(tube, ego_initial, [], settings=s, statics=statics)
+        if statics and check.finite and check.inside_bound and not check.safe:
+            return self._static_plan(s, now, start, ego_initial, statics, dropped, psi)
+        level, msg = ("OK", "no intruder in range: the full control bound") if check.safe else \
+            ("ERROR", "the control bound itself failed the tube check" + static_note(check))
+        return self._settle(s, now, ego_initial, Plan(
+            start, tube, "bound", level, dropped_note(msg, dropped), check, (), dropped,
+            ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi))
+
+    def _designed_plan(self, s: AvoiderSettings, now: float, start: float, ego_initial: Ellipsoid, active: list,
+                       dropped: dict, psi: float) -> Plan:
+        """Design the sets against the `active` tracks (and the static constraints), then check them."""
         try:
             intruders = self._predictions(s, start, psi, active)
             self._prepare(s, start)
@@ -320,14 +236,14 @@ class RecedingHorizonAvoider:
             level, msg = "OK", f"safe: verified margin {sep.worst_margin:+.3f} m (closest {worst} at t+{sep.worst_time:.2f} s)"
         elif sep.safe:
             level = "ERROR"
-            msg = f"UNSAFE: the best tube keeps every intruder clear but{_static_note(check)}"
+            msg = f"UNSAFE: the best tube keeps every intruder clear but{static_note(check)}"
         else:
             level = "ERROR"
             msg = (f"UNSAFE: no tube keeps {s.design.separation:.2f} m; best worst margin {sep.worst_margin:+.3f} m "
                    f"against {worst} at t+{sep.worst_time:.2f} s (program binds at t+{design.binding[0]:.2f} s "
                    f"on {intruders[design.binding[1]].track_id})")
         return self._settle(s, now, ego_initial, Plan(
-            start, design.controls, "designed", level, _dropped_note(msg, dropped), check, tuple(active), dropped,
+            start, design.controls, "designed", level, dropped_note(msg, dropped), check, tuple(active), dropped,
             design, ego_tube, tuple(intruders), yaw=psi))
 
     # -- what a cooperating avoider changes (core.cooperation) ---------------------------------
@@ -367,9 +283,9 @@ class RecedingHorizonAvoider:
             level, msg = "OK", (f"no intruder in range; sets designed inside the static constraints: margin "
                                 f"{st.worst_margin:+.3f} m to {st.worst_name} at t+{st.worst_time:.2f} s")
         else:
-            level, msg = "ERROR", f"UNSAFE: no intruder in range, but the best tube{_static_note(check)}"
+            level, msg = "ERROR", f"UNSAFE: no intruder in range, but the best tube{static_note(check)}"
         return self._settle(s, now, ego_initial, Plan(start, design.controls, "designed", level,
-                                                      _dropped_note(msg, dropped), check, (), dropped, design,
+                                                      dropped_note(msg, dropped), check, (), dropped, design,
                                                       ego_tube, (), yaw=psi))
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
@@ -496,14 +412,14 @@ class RecedingHorizonAvoider:
                 tube = prev.tube.shifted(k, fill)
                 new_start = prev.start + k * s.design.dt
                 msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
-                return Plan(new_start, tube, "previous", "WARN", _dropped_note(msg, dropped), prev.check,
+                return Plan(new_start, tube, "previous", "WARN", dropped_note(msg, dropped), prev.check,
                             prev.tracks_used, dropped)
         return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
     def fallback(self, now: float, why: str) -> Plan:
         """The declared fallback (hover-hold, ERROR) at `now`, asked for by the caller (e.g. a node
         leaving its active state): `why` says who asked."""
-        return _with_time(self._fallback(self.settings, now, why), 0.0, self.settings)
+        return with_time(self._fallback(self.settings, now, why), 0.0, self.settings)
 
     def _fallback(self, s: AvoiderSettings, now: float, why: str, dropped: dict | None = None) -> Plan:
         d = s.design
@@ -512,19 +428,3 @@ class RecedingHorizonAvoider:
         tube = ControlTube(d.dt, np.tile(hover, (d.steps, 1)), np.zeros(d.steps), self.ubar.shape)
         return Plan(now, tube, "fallback", "ERROR", f"{why}: hover-hold fallback (nominal hover, smallest set)",
                     None, (), dropped or {})
-
-
-def _with_time(plan: Plan, seconds: float, settings: AvoiderSettings) -> Plan:
-    return replace(plan, update_time=seconds, settings=settings)
-
-
-def _static_note(check: TubeCheck) -> str:
-    st = check.static
-    if st is None or st.safe:
-        return ""
-    return (f" leaves the static constraint {st.worst_name} by {-st.worst_margin:.3f} m at "
-            f"t+{st.worst_time:.2f} s")
-
-
-def _dropped_note(msg: str, dropped: dict) -> str:
-    return msg if not dropped else f"{msg}; dropped {len(dropped)} track(s): " + ", ".join(sorted(dropped))
