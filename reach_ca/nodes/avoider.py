@@ -70,10 +70,10 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from reach_ca.core.sets.ellipsoid import Ellipsoid, EllipsoidSum
+from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.tubes.intruder import confidence_scale, predict
-from reach_ca.core.dynamics.levels import heading_rotation, level_state
+from reach_ca.core.dynamics.levels import level_state
 from reach_ca.core.online.receding import Plan, RecedingHorizonAvoider
 from reach_ca.core.tubes.tracks import Track
 from reach_ca.core.design.validity import inflated, measure_model_error
@@ -89,29 +89,18 @@ from reach_ca.interface.contract import (
     TUBE_QOS,
 )
 from reach_ca.interface.convert import (
-    diagnostic_status,
     odometry_to_ego,
     odometry_to_track,
-    outline_markers,
     shape_to_multiarray,
     tube_to_joint_trajectory,
 )
+from reach_ca.nodes.avoider_diagnostics import INPUTS_STATUS, TUBE_STATUS, AvoiderDiagnostics
 from reach_ca.nodes.fleet_member import FleetMember
+from reach_ca.nodes.markers import tube_markers
 from reach_ca.interface.validation import OdometryValidator, Rejected
 from reach_ca.interface.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 
 __all__ = ["AvoiderNode", "main", "TUBE_STATUS", "INPUTS_STATUS"]
-
-# The names of the statuses on /diagnostics, after "<node name>: ".
-TUBE_STATUS = "control-set tube"
-INPUTS_STATUS = "input publishers"
-
-_LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
-_ALERT_LEVEL = {"none": DiagnosticStatus.OK, "preventive": DiagnosticStatus.OK, "corrective": DiagnosticStatus.WARN,
-                "warning": DiagnosticStatus.ERROR}
-_STATIC_COLOR = (0.9, 0.1, 0.1)
-_EGO_COLOR = (0.12, 0.47, 0.71)
-_INTRUDER_COLOR = (0.84, 0.15, 0.16)
 
 
 class NonFinite(InvalidInput):
@@ -220,8 +209,9 @@ class AvoiderNode(LifecycleNode):
         # cooperating fleet member (scenario FLEET_FILE#ID) plans with its CooperativeAvoider.
         self.fleet_member = FleetMember.attach(self)
         self.core = (self.fleet_member.core if self.fleet_member is not None else
-                     RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity))
-        self.core.statics = cfg.statics
+                     RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity,
+                                                        statics=cfg.statics))
+        self.diagnostics = AvoiderDiagnostics(self)
         self.model = self.core.model
         self._warm_up()
         self._ego_validator = OdometryValidator(**cfg.validator)
@@ -513,131 +503,16 @@ class AvoiderNode(LifecycleNode):
             except InvalidInput as exc:
                 self.get_logger().warning(f"not publishing markers: {exc}", throttle_duration_sec=5.0)
 
-    def _status_text(self, plan: Plan, published: bool) -> str:
-        if plan.tube is None:
-            return "no output: waiting for valid ego odometry"
-        if not published:
-            return "no output: the tube had non-finite numbers"
-        if plan.source == "fallback":
-            return "fallback: hover-hold"
-        if plan.source == "previous":
-            return "previous tube, shifted"
-        return "safe" if plan.check is not None and plan.check.safe else "unsafe"
-
-    def diagnostic_values(self, plan: Plan, now: float, published: bool) -> dict:
-        """The KeyValues of the /diagnostics status (an ordered dict, stable keys first)."""
-        cfg = self.config
-        design = plan.design
-        with self._lock:
-            rejected = {t: dict(c) for t, c in self.rejected.items()}
-            stats = dict(self.stats)
-            ego_stamp = self._last_ego_stamp
-        margin = plan.verified_margin
-        check = plan.check
-        values = {
-            "status": self._status_text(plan, published),
-            "level": plan.level,
-            "source": plan.source,
-            "tube start s": plan.start if published else "",
-            "solve time ms": 1e3 * design.solve_time if design is not None else "",
-            "refine time ms": 1e3 * design.refine_time if design is not None else "",
-            "update time ms": 1e3 * plan.update_time,
-            "verified margin m": margin if margin is not None and math.isfinite(margin) else "",
-            "separation m": cfg.settings.design.separation,
-            "input level": self.level,
-            "model error m": self.model_error.value,
-            "model error tolerance m": self.model_error.tolerance,
-            "tube inside bound": (check.inside_bound if check is not None else ""),
-            "tube containment": (check.containment if check is not None and math.isfinite(check.containment) else ""),
-            "tracks used": len(plan.tracks_used),
-            "tracks used ids": ", ".join(plan.tracks_used),
-            "tracks dropped": len(plan.tracks_dropped),
-        }
-        for tid, reason in sorted(plan.tracks_dropped.items()):
-            values[f"dropped {tid}"] = reason
-        for it in plan.intruder_tubes:
-            # the track's age now: the tube start's age plus how much older the track was than it
-            values[f"track {it.track_id} age s"] = (now - plan.start) + it.offset
-        # Exact stamps (a float key shows 6 digits, too few for ROS time since the epoch): which
-        # odometry and which track messages this plan was made from, so a replay can feed the same.
-        if published:
-            values["tube start stamp"] = f"{plan.start:.9f}"
-        ego = self.core.ego
-        if ego is not None:
-            values["odometry stamp"] = f"{ego.stamp:.9f}"      # the estimate planned on (superseded ones are not)
-        tracks = self.core.tracks          # the planner thread's own: what this plan was made from
-        for it in plan.intruder_tubes:
-            # the track's own stamp: one newer than the ego estimate is predicted from the ego's
-            # time (offset 0), so start - offset would not name it
-            track = tracks.get(it.track_id)
-            values[f"track {it.track_id} stamp"] = f"{(track.stamp if track else plan.start - it.offset):.9f}"
-        for topic in ("odom", "intruders"):
-            values[f"rejected {topic}"] = sum(rejected[topic].values())
-            for reason, n in sorted(rejected[topic].items()):
-                values[f"rejected {topic} {reason}"] = n
-        # read the clock here: ego_stamp may be newer than the `now` the plan started with
-        values["last odometry age s"] = (self.now() - ego_stamp) if ego_stamp is not None else ""
-        values["odometry accepted"] = stats.get("odometry_accepted", 0)
-        values["odometry superseded"] = stats.get("odometry_superseded", 0)
-        values["tracks accepted"] = stats.get("tracks_accepted", 0)
-        values["plans"] = stats.get("plans", 0)
-        values["tubes published"] = stats.get("tubes_published", 0)
-        values["planner faults"] = stats.get("planner_faults", 0)
-        if self.fleet_member is not None:
-            values.update(self.fleet_member.diagnostic_values(plan))
-        return values
-
     def _publish_diagnostics(self, plan: Plan, now: float, published: bool) -> None:
-        level = _LEVEL[plan.level] if published or plan.tube is None else DiagnosticStatus.ERROR
-        status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame, level,
-                                   plan.message, self.diagnostic_values(plan, now, published))
-        self.last_alert_statuses = [self.alert_status(a) for a in plan.alerts]
-        self._send_status(status, now, [*self.last_alert_statuses, self.input_publishers_status()])
-
-    def input_publishers_status(self) -> DiagnosticStatus:
-        """How many publishers each input topic has, and which nodes they are: WARN when a count
-        differs from `expected_publishers.<topic>`. A second publisher on `intruders` may be a
-        node faking tracks (or a second tracker nobody fused), on `odom` two estimators fighting;
-        without DDS security the graph is the only place this shows."""
-        values, problems = {}, []
-        for topic, sub in (("odom", self._odom_sub), ("intruders", self._intruder_sub)):
-            infos = self.get_publishers_info_by_topic(sub.topic_name)
-            nodes = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-            expected = self.config.expected_publishers.get(topic, -1)
-            values[f"{topic} publishers"] = len(infos)
-            values[f"{topic} expected publishers"] = expected if expected >= 0 else "not checked"
-            values[f"{topic} publisher nodes"] = ", ".join(nodes)
-            if expected >= 0 and len(infos) != expected:
-                problems.append(f"{sub.topic_name} has {len(infos)} publisher(s), expected {expected}"
-                                + (f" ({', '.join(nodes)})" if nodes else ""))
-        if problems:
-            level, message = DiagnosticStatus.WARN, "; ".join(problems)
-        else:
-            level, message = DiagnosticStatus.OK, "every input topic has the expected publishers"
-        status = diagnostic_status(f"{self.get_name()}: {INPUTS_STATUS}", self.config.body_frame, level, message,
-                                   values)
-        self.last_input_status = status
-        return status
-
-    def alert_status(self, alert) -> DiagnosticStatus:
-        """The /diagnostics status of one track's graded alert (core.alerts): OK for none and
-        preventive, WARN for corrective, ERROR for warning; published in the same message as
-        the tube status, after it."""
-        values = {"alert level": alert.level, "computed level": alert.computed,
-                  "time to loss of separation s": "" if alert.time_to_loss is None else alert.time_to_loss,
-                  "level since s": alert.since, "track id": alert.track_id}
-        # Named "alert: <track> (<node>)", not "<node>: ...", so whoever reads the node's one
-        # tube status by its name's prefix keeps reading that one.
-        return diagnostic_status(f"alert: {alert.track_id} ({self.get_name()})", self.config.body_frame,
-                                 _ALERT_LEVEL[alert.level], alert.describe(), values)
+        status = self.diagnostics.tube_status(plan, now, published)
+        self.last_alert_statuses = [self.diagnostics.alert_status(a) for a in plan.alerts]
+        self.last_input_status = self.diagnostics.input_publishers_status()
+        self._send_status(status, [*self.last_alert_statuses, self.last_input_status])
 
     def _publish_fault(self, exc: Exception) -> None:
-        status = diagnostic_status(f"{self.get_name()}: {TUBE_STATUS}", self.config.body_frame,
-                                   DiagnosticStatus.ERROR, f"planner fault: {type(exc).__name__}: {exc}",
-                                   {"status": "planner fault", "planner faults": self.stats["planner_faults"]})
-        self._send_status(status, self.now())
+        self._send_status(self.diagnostics.fault_status(exc, self.stats["planner_faults"]))
 
-    def _send_status(self, status: DiagnosticStatus, now: float, more=()) -> None:
+    def _send_status(self, status: DiagnosticStatus, more=()) -> None:
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [status, *more]
@@ -645,32 +520,9 @@ class AvoiderNode(LifecycleNode):
         self._diag_pub.publish(msg)
 
     def _markers(self, plan: Plan) -> MarkerArray:
-        """x-y outlines of the ego's and every intruder's position set at t_k = k dt, k = 0..N,
-        each at the height of its set's centre, from the exact EllipsoidSum outlines."""
-        outlines = []
-        samples = self.config.marker_samples
-        if plan.ego_tube is not None:
-            steps = plan.ego_tube.controls.steps
-            ks = np.arange(steps + 1)
-            sets = [("ego", plan.ego_tube.stacked_sets(0.0, ks, plan.ego_tube.model.C), _EGO_COLOR)]
-            for it in plan.intruder_tubes:
-                sets.append((f"intruder/{it.track_id}", it.stacked_sets(0.0, ks), _INTRUDER_COLOR))
-            # The tubes are in the design frame; the markers in the world.
-            rot = heading_rotation(plan.yaw)
-            for ns, (c, q, w), rgb in sets:
-                for k in ks:
-                    world = EllipsoidSum(rot @ c[k], rot @ q[k] @ rot.T, w[k])
-                    xy = world.project(np.eye(3)[:2]).outline_2d(samples)
-                    pts = np.column_stack([xy, np.full(len(xy), world.center[2])])
-                    fade = 1.0 - 0.7 * k / max(steps, 1)
-                    outlines.append((ns, int(k), pts, (*rgb, fade)))
-        statics = self.core.statics
-        if statics:
-            # The geofence's cross-section at the ego's height and the obstacles, world frame.
-            around = self.core.ego.state[:3] if self.core.ego is not None else np.zeros(3)
-            for i, (name, pts) in enumerate(statics.outlines_xy(around, samples=samples)):
-                outlines.append((f"static/{name}", i, pts, (*_STATIC_COLOR, 1.0)))
-        return outline_markers(outlines, self.config.world_frame, plan.start)
+        ego = self.core.ego
+        return tube_markers(plan, self.core.statics, None if ego is None else ego.state, self.config.world_frame,
+                            self.config.marker_samples)
 
     # ------------------------------------------------------------------ teardown
     def destroy_node(self):
