@@ -29,10 +29,13 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from reach_ca.commands.replay_report import Comparison, ReplayReport, format_report
 
 HELP = "replay a recorded flight (rosbag2 MCAP) into a fresh avoider; compare its tubes with the recorded ones"
 
@@ -54,57 +57,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="an avoider parameter for the replay (YAML value), e.g. warm_refine_iterations=2: "
                              "what the change does to the recorded flight; repeatable")
-
-
-# ----------------------------------------------------------------------------- the result
-
-@dataclass
-class Comparison:
-    """One recorded tube and the replayed plan on the same odometry (start s)."""
-
-    start: float
-    recorded: tuple            # (level, source)
-    replayed: tuple | None     # (level, source); None: no replayed plan started there
-    dq: float = math.nan       # max |q_k - q'_k| / semi-axis
-    dalpha: float = math.nan   # max |alpha_k - alpha'_k|
-    dmargin: float | None = None
-
-    def agrees(self, tolerance: float) -> bool:
-        return self.replayed == self.recorded and self.dq <= tolerance and self.dalpha <= tolerance
-
-
-@dataclass
-class ReplayReport:
-    bag: str
-    scenario: str
-    tolerance: float
-    counts: dict                              # topic -> messages in the bag
-    odometry_fed: int = 0
-    odometry_skipped: int = 0                 # superseded in the recording: not planned on there
-    tracks_fed: int = 0
-    clock: str = "/clock"
-    comparisons: list = field(default_factory=list)
-    not_compared: list = field(default_factory=list)   # [(start, level, source, message)]
-    replayed_plans: int = 0
-    rejected: dict = field(default_factory=dict)
-    notes: list = field(default_factory=list)
-    wall_time: float = 0.0
-
-    @property
-    def max_dq(self) -> float:
-        return max((c.dq for c in self.comparisons if c.replayed is not None), default=math.nan)
-
-    @property
-    def max_dalpha(self) -> float:
-        return max((c.dalpha for c in self.comparisons if c.replayed is not None), default=math.nan)
-
-    @property
-    def disagreements(self) -> list:
-        return [c for c in self.comparisons if not c.agrees(self.tolerance)]
-
-    @property
-    def reproduced(self) -> bool:
-        return bool(self.comparisons) and not self.disagreements
 
 
 # ----------------------------------------------------------------------------- the replay
@@ -163,45 +115,34 @@ def resolve_scenario(recording, override: str | None) -> str:
                        f"{root}; give it with --scenario FILE")
 
 
-def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = None,
-           overrides: dict | None = None, timeout: float = 60.0) -> ReplayReport:
-    """Replay `bag` (see the module docstring) and return the comparison."""
-    import hashlib
+@dataclass
+class _Recorded:
+    """What the replay feeds and compares, read from the bag once (times in ns of ROS time)."""
 
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.time import Time
-    from nav_msgs.msg import Odometry
+    recording: object
+    tubes: list                 # [(received, JointTrajectory)] on /control_set
+    shapes: list                # [(received, Float64MultiArray)] on /control_set/shape
+    clocks: list                # [(received, clock ns)]
+    odometry: list              # [(received, Odometry)], by stamp
+    tracks: list                # [(received, Odometry)], by stamp; fed ones are removed
+    used: dict                  # a recorded plan's start ns -> {track id: stamp ns it was made from}
+    planned_on: set             # the stamps (ns) of the odometry the recorded avoider planned on
 
+
+def _read_recorded(bag) -> _Recorded:
+    """The bag's topics the replay needs; InvalidInput when it holds no tube to compare."""
     from reach_ca.core.base.errors import InvalidInput
-    from reach_ca.nodes.avoider import AvoiderNode
-    from reach_ca.interface.contract import INTRUDERS_PUB_QOS, ODOM_PUB_QOS
     from reach_ca.commands.recording import read_bag
-    from reach_ca.harness.flight import reserved_domain, spin_until
 
-    t_wall = time.monotonic()
     recording = read_bag(bag, topics={"/odom", "/intruders", "/clock", "/control_set", "/control_set/shape",
                                       "/diagnostics"})
     tubes = recording.on("/control_set")
     shapes = recording.on("/control_set/shape")
     if not tubes or not shapes:
         raise InvalidInput(f"{bag}: no control_set (or no control_set/shape) in the bag: nothing to compare")
-    scenario_file = resolve_scenario(recording, scenario)
-    report = ReplayReport(str(recording.path), scenario_file, float(tolerance), recording.counts)
-    digest = recording.custom.get("scenario_sha256")
-    if digest and scenario is None and hashlib.sha256(Path(scenario_file).read_bytes()).hexdigest() != digest:
-        report.notes.append(f"the scenario file {scenario_file} changed since the recording (sha256 differs)")
-    params = {**recording.custom.get("avoider_parameters", {}), "deadline": REPLAY_DEADLINE,
-              **(overrides or {}), "scenario": scenario_file, "use_sim_time": True, "markers": False,
-              "managed": False}
     clocks = [(t, _stamp_ns(m.clock)) for t, m in recording.on("/clock")]
-    if not clocks:
-        report.clock = "the messages' stamps (no /clock in the bag)"
     odometry = sorted(recording.on("/odom"), key=lambda tm: (_stamp_ns(tm[1].header.stamp), tm[0]))
-    pending = sorted(recording.on("/intruders"), key=lambda tm: (_stamp_ns(tm[1].header.stamp), tm[0]))
+    tracks = sorted(recording.on("/intruders"), key=lambda tm: (_stamp_ns(tm[1].header.stamp), tm[0]))
     # The tracks each recorded plan was made from: DDS does not order two topics, so the recorded
     # avoider sometimes planned on an odometry before that instant's track had reached it.
     statuses = _recorded_statuses(recording)
@@ -210,8 +151,58 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
     # The odometry the recorded avoider planned on: one that arrived while a design ran was
     # replaced by the next before it was planned on, and feeding it would change the warm starts.
     planned_on = {st["odometry_ns"] for st in statuses if st["odometry_ns"] is not None}
+    return _Recorded(recording, tubes, shapes, clocks, odometry, tracks, used, planned_on)
 
-    replayed: dict[int, tuple] = {}
+
+def _avoider_parameters(recorded: _Recorded, scenario_file: str, overrides: dict | None) -> dict:
+    """The replayed avoider's parameters: the recorded ones, the replay's deadline, the overrides."""
+    return {**recorded.recording.custom.get("avoider_parameters", {}), "deadline": REPLAY_DEADLINE,
+            **(overrides or {}), "scenario": scenario_file, "use_sim_time": True, "markers": False,
+            "managed": False}
+
+
+class _Player:
+    """A fresh AvoiderNode and a player node on one executor of a private context (see
+    `_in_process`): publishes recorded messages to the avoider and waits for what it does with them."""
+
+    def __init__(self, executor, avoider, pubs: dict, timeout: float):
+        self.executor, self.avoider, self.pubs, self.timeout = executor, avoider, pubs, timeout
+
+    def _taken(self, topic: str) -> int:
+        key = "odometry_accepted" if topic == "/odom" else "tracks_accepted"
+        return self.avoider.stats[key] + sum(self.avoider.rejected[topic.lstrip("/")].values())
+
+    def feed(self, topic: str, msg) -> None:
+        """Publish `msg` on `topic` (/odom or /intruders); wait until the avoider took or rejected it."""
+        from reach_ca.harness.flight import spin_until
+
+        before = self._taken(topic)
+        self.pubs[topic].publish(msg)
+        spin_until(self.executor, lambda: self._taken(topic) > before, self.timeout,
+                   f"the avoider to take {topic} of t = {_stamp_ns(msg.header.stamp) / _NS:.3f} s")
+
+    def wait_for_plan(self, stamp: float) -> None:
+        """Wait until the avoider has published its plan on the odometry of `stamp` (s)."""
+        from reach_ca.harness.flight import spin_until
+
+        spin_until(self.executor, lambda: self.avoider.last_input_stamp == stamp, self.timeout,
+                   f"the plan on the odometry of t = {stamp:.3f} s")
+
+
+@contextmanager
+def _in_process(params: dict, timeout: float):
+    """The ROS set-up of a replay: a private domain and context, a fresh AvoiderNode with
+    `params`, a player node publishing odom and intruders to it; yields the `_Player` once the
+    avoider subscribes to both, and tears everything down after."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from reach_ca.harness.flight import reserved_domain, spin_until
+    from reach_ca.interface.contract import INTRUDERS_PUB_QOS, ODOM_PUB_QOS
+
     with reserved_domain() as domain:
         ctx = Context()
         rclpy.init(args=[], context=ctx, domain_id=domain)
@@ -221,12 +212,7 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
         log_level = rclpy.logging.get_logger_effective_level("avoider")
         rclpy.logging.set_logger_level("avoider", rclpy.logging.LoggingSeverity.WARN)
         try:
-            try:
-                avoider = AvoiderNode(context=ctx,
-                                      parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-            except Exception as exc:  # noqa: BLE001 - a refused configuration is the user's input
-                raise InvalidInput(f"the avoider refused the recorded configuration: {type(exc).__name__}: {exc}") \
-                    from exc
+            avoider = _fresh_avoider(ctx, params)
             nodes.append(avoider)
             player = Node("replay_player", context=ctx)
             nodes.append(player)
@@ -237,56 +223,7 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
                 executor.add_node(node)
             spin_until(executor, lambda: player.count_subscribers("odom") >= 1
                        and player.count_subscribers("intruders") >= 1, timeout, "the avoider's subscriptions")
-            clock = avoider.get_clock()
-
-            def taken(topic: str) -> int:
-                key = "odometry_accepted" if topic == "/odom" else "tracks_accepted"
-                return avoider.stats[key] + sum(avoider.rejected[topic.lstrip("/")].values())
-
-            def feed(topic: str, msg) -> None:
-                before = taken(topic)
-                pubs[topic].publish(msg)
-                spin_until(executor, lambda: taken(topic) > before, timeout,
-                           f"the avoider to take {topic} of t = {_stamp_ns(msg.header.stamp) / _NS:.3f} s")
-
-            ci = 0
-            for received, msg in odometry:
-                s_ns = _stamp_ns(msg.header.stamp)
-                if planned_on and s_ns not in planned_on:
-                    report.odometry_skipped += 1
-                    continue
-                # The clock: the newest /clock the recording had received by then, but not behind
-                # the odometry itself: on a loaded machine the recorder's /clock lags the avoider's,
-                # and the replay must not refuse as "in the future" what the avoider accepted.
-                while ci < len(clocks) and clocks[ci][0] <= received:
-                    ci += 1
-                clock.set_ros_time_override(Time(nanoseconds=max(clocks[ci - 1][1] if ci else s_ns, s_ns)))
-                limit = used.get(s_ns) or {}
-                # Up to the stamp the recorded plan used (which may be newer than the odometry:
-                # a track that reached the avoider first), else up to the odometry's.
-                due = [(t, tr) for t, tr in pending
-                       if _stamp_ns(tr.header.stamp) <= limit.get(tr.child_frame_id, s_ns)]
-                for item in due:
-                    feed("/intruders", item[1])
-                    pending.remove(item)
-                    report.tracks_fed += 1
-                accepted = avoider.stats["odometry_accepted"]
-                feed("/odom", msg)
-                report.odometry_fed += 1
-                stamp = s_ns / _NS
-                if avoider.stats["odometry_accepted"] == accepted:
-                    continue                                   # rejected: nothing to plan on
-                spin_until(executor, lambda: avoider.last_input_stamp == stamp, timeout,
-                           f"the plan on the odometry of t = {stamp:.3f} s")
-                plan = avoider.last_plan
-                if plan.tube is not None and avoider.last_tube_msg is not None:
-                    start = _stamp_ns(avoider.last_tube_msg.header.stamp)
-                    replayed[start] = (plan, avoider.last_tube_msg)
-            report.replayed_plans = avoider.stats["plans"]
-            report.rejected = {t: dict(c) for t, c in avoider.rejected.items() if c}
-            shape = avoider.shape_msg
-            hover = avoider.hover_thrust
-            joints = avoider.joints
+            yield _Player(executor, avoider, pubs, timeout)
         finally:
             for node in nodes:
                 node.destroy_node()
@@ -294,7 +231,89 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
                 executor.shutdown(timeout_sec=1.0)
             ctx.try_shutdown()
             rclpy.logging.set_logger_level("avoider", log_level)
-    _compare(report, recording, tubes, shapes[-1][1], replayed, shape, hover, joints)
+
+
+def _fresh_avoider(ctx, params: dict):
+    """An AvoiderNode in `ctx` with `params`; InvalidInput when it refuses them."""
+    from rclpy.parameter import Parameter
+
+    from reach_ca.core.base.errors import InvalidInput
+    from reach_ca.nodes.avoider import AvoiderNode
+
+    try:
+        return AvoiderNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    except Exception as exc:  # noqa: BLE001 - a refused configuration is the user's input
+        raise InvalidInput(f"the avoider refused the recorded configuration: {type(exc).__name__}: {exc}") from exc
+
+
+def _feed(player: _Player, recorded: _Recorded, report: ReplayReport) -> dict[int, tuple]:
+    """Feed the recorded odometry (only what the recording planned on) and the tracks due before
+    each, on the recording's clock; returns tube start ns -> (plan, JointTrajectory) replayed."""
+    from rclpy.time import Time
+
+    avoider = player.avoider
+    clock = avoider.get_clock()
+    clocks, planned_on = recorded.clocks, recorded.planned_on
+    replayed: dict[int, tuple] = {}
+    ci = 0
+    for received, msg in recorded.odometry:
+        s_ns = _stamp_ns(msg.header.stamp)
+        if planned_on and s_ns not in planned_on:
+            report.odometry_skipped += 1
+            continue
+        # The clock: the newest /clock the recording had received by then, but not behind
+        # the odometry itself: on a loaded machine the recorder's /clock lags the avoider's,
+        # and the replay must not refuse as "in the future" what the avoider accepted.
+        while ci < len(clocks) and clocks[ci][0] <= received:
+            ci += 1
+        clock.set_ros_time_override(Time(nanoseconds=max(clocks[ci - 1][1] if ci else s_ns, s_ns)))
+        _feed_tracks(player, recorded, s_ns, report)
+        accepted = avoider.stats["odometry_accepted"]
+        player.feed("/odom", msg)
+        report.odometry_fed += 1
+        if avoider.stats["odometry_accepted"] == accepted:
+            continue                                   # rejected: nothing to plan on
+        player.wait_for_plan(s_ns / _NS)
+        plan = avoider.last_plan
+        if plan.tube is not None and avoider.last_tube_msg is not None:
+            replayed[_stamp_ns(avoider.last_tube_msg.header.stamp)] = (plan, avoider.last_tube_msg)
+    return replayed
+
+
+def _feed_tracks(player: _Player, recorded: _Recorded, s_ns: int, report: ReplayReport) -> None:
+    """Feed the tracks due before the odometry of `s_ns`: up to the stamp the recorded plan used
+    (which may be newer than the odometry: a track that reached the avoider first), else up to
+    the odometry's."""
+    limit = recorded.used.get(s_ns) or {}
+    due = [(t, tr) for t, tr in recorded.tracks if _stamp_ns(tr.header.stamp) <= limit.get(tr.child_frame_id, s_ns)]
+    for item in due:
+        player.feed("/intruders", item[1])
+        recorded.tracks.remove(item)
+        report.tracks_fed += 1
+
+
+def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = None,
+           overrides: dict | None = None, timeout: float = 60.0) -> ReplayReport:
+    """Replay `bag` (see the module docstring) and return the comparison."""
+    import hashlib
+
+    t_wall = time.monotonic()
+    recorded = _read_recorded(bag)
+    recording = recorded.recording
+    scenario_file = resolve_scenario(recording, scenario)
+    report = ReplayReport(str(recording.path), scenario_file, float(tolerance), recording.counts)
+    digest = recording.custom.get("scenario_sha256")
+    if digest and scenario is None and hashlib.sha256(Path(scenario_file).read_bytes()).hexdigest() != digest:
+        report.notes.append(f"the scenario file {scenario_file} changed since the recording (sha256 differs)")
+    if not recorded.clocks:
+        report.clock = "the messages' stamps (no /clock in the bag)"
+    with _in_process(_avoider_parameters(recorded, scenario_file, overrides), timeout) as player:
+        replayed = _feed(player, recorded, report)
+        avoider = player.avoider
+        report.replayed_plans = avoider.stats["plans"]
+        report.rejected = {t: dict(c) for t, c in avoider.rejected.items() if c}
+        shape, hover, joints = avoider.shape_msg, avoider.hover_thrust, avoider.joints
+    _compare(report, recording, recorded.tubes, recorded.shapes[-1][1], replayed, shape, hover, joints)
     report.wall_time = time.monotonic() - t_wall
     return report
 
@@ -336,51 +355,6 @@ def _compare(report, recording, tubes, recorded_shape, replayed, shape, hover, j
         dmargin = (abs(margin - status["margin"]) if margin is not None and math.isfinite(margin)
                    and status["margin"] is not None else None)
         report.comparisons.append(Comparison(start, recorded, (plan.level, plan.source), dq, dalpha, dmargin))
-
-
-# ----------------------------------------------------------------------------- the report
-
-def format_report(r: ReplayReport) -> str:
-    c = r.counts
-    compared = [x for x in r.comparisons if x.replayed is not None]
-    same_status = sum(x.replayed == x.recorded for x in compared)
-    margins = [x.dmargin for x in compared if x.dmargin is not None]
-    lines = [
-        f"reach-ca replay: {r.bag}",
-        f"  scenario           {r.scenario}",
-        f"  in the bag         {c.get('/odom', 0)} odometry, {c.get('/intruders', 0)} tracks, "
-        f"{c.get('/control_set', 0)} tubes, {c.get('/clock', 0)} clock",
-        f"  replayed           {r.odometry_fed} odometry and {r.tracks_fed} tracks into a fresh avoider (in process, "
-        f"its clock from {r.clock}): {r.replayed_plans} plans in {r.wall_time:.1f} s"
-        + (f"; {r.odometry_skipped} odometry not fed (superseded in the recording while a design ran)"
-           if r.odometry_skipped else ""),
-        f"  compared           {len(r.comparisons)} recorded tubes (designed or the bound); "
-        f"{len(r.not_compared)} not compared (previous tube or fallback in the recording)",
-        f"  statuses           {same_status} of {len(compared)} equal (level and source)"
-        + (f"; {len(r.comparisons) - len(compared)} recorded tubes without a replayed plan on their odometry"
-           if len(compared) < len(r.comparisons) else ""),
-    ]
-    if compared:
-        lines.append(f"  tubes              max |dq| {r.max_dq:.2e} of the bound's semi-axis, max |d alpha| "
-                     f"{r.max_dalpha:.2e}  (tolerance {r.tolerance:g})")
-    if margins:
-        lines.append(f"  verified margin    max |d| {max(margins):.2e} m (the recorded one has 6 digits)")
-    if r.rejected:
-        lines.append(f"  rejected inputs    {r.rejected}")
-    for note in r.notes:
-        lines.append(f"  note               {note}")
-    for x in r.disagreements[:10]:
-        what = ("no replayed plan on this odometry" if x.replayed is None else
-                f"recorded {x.recorded[0]}/{x.recorded[1]}, replayed {x.replayed[0]}/{x.replayed[1]}, "
-                f"|dq| {x.dq:.2e}, |d alpha| {x.dalpha:.2e}")
-        lines.append(f"    differs at t = {x.start:.3f} s: {what}")
-    if len(r.disagreements) > 10:
-        lines.append(f"    ... and {len(r.disagreements) - 10} more")
-    verdict = ("REPRODUCED: every compared tube within the tolerance, every status equal" if r.reproduced else
-               "DIFFERENT: " + (f"{len(r.disagreements)} of {len(r.comparisons)} tubes beyond the tolerance or "
-                                "with another status" if r.comparisons else "no tube could be compared"))
-    lines.append(f"  result             {verdict}")
-    return "\n".join(lines)
 
 
 def run(args) -> int:
