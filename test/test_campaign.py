@@ -224,30 +224,46 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     assert merged["flown"] == 5
     with open(tmp_path / "merged" / "encounters.csv") as fh:
         assert [int(r["index"]) for r in csv.DictReader(fh)] == [0, 1, 2, 3, 4]
-    # A file of the version before the alert columns merges: its rows count everywhere but in
-    # the alerts; it cannot be read for appending.
-    from reach_ca.campaign.store import ALERT_COLUMNS, EARLIER_COLUMNS, read_rows
+    # A file of schema 1 (before the alert columns) merges: its rows count everywhere but in the
+    # alerts; it cannot be read for appending.
+    from reach_ca.campaign.store import ALERT_COLUMNS, SCHEMA_COLUMNS, SCHEMA_VERSION, read_rows
+    assert SCHEMA_VERSION == 2 and read_rows(tmp_path / "encounters.csv").schema_version == 2
+    assert json.loads((tmp_path / "campaign.json").read_text())["schema_version"] == 2
     with open(tmp_path / "ext" / "encounters.csv") as fh, open(tmp_path / "earlier.csv", "w", newline="") as out:
-        w = csv.DictWriter(out, EARLIER_COLUMNS, extrasaction="ignore", lineterminator="\n")
+        w = csv.DictWriter(out, SCHEMA_COLUMNS[1], extrasaction="ignore", lineterminator="\n")
         w.writeheader()
         w.writerows(csv.DictReader(fh))
     mixed = cm.resummarise([tmp_path / "encounters.csv", tmp_path / "earlier.csv"], tmp_path / "mixed", s, 1)
     assert mixed["flown"] == 5 and mixed["alerts"]["encounters"] == 4
+    assert any("campaign schema 1" in n for n in mixed["notes"])
     for key in ("nominal_violations", "mitigated_violations", "reported_safe"):
         assert mixed[key] == merged[key]
-    assert all(v == "" for c, v in read_rows(tmp_path / "earlier.csv", earlier=True).rows[0].items()
-               if c in ALERT_COLUMNS)
-    with pytest.raises(Exception, match="cannot be resumed"):
+    earlier = read_rows(tmp_path / "earlier.csv", any_schema=True)
+    assert earlier.schema_version == 1
+    assert all(v == "" for c, v in earlier.rows[0].items() if c in ALERT_COLUMNS)
+    with pytest.raises(Exception, match="schema 1 merges with --from-csv, but cannot be resumed"):
         read_rows(tmp_path / "earlier.csv")
-    # Its directory, asked to resume, names the range still to fly into a new one.
+    # Its directory, asked to resume, names the range still to fly into a new one. Its manifest,
+    # written before schema_version existed ({"format": 1}), reads as schema 1.
     old_dir = tmp_path / "old"
     old_dir.mkdir()
     manifest = json.loads((tmp_path / "ext" / "campaign.json").read_text())
-    manifest.update(encounters=3, columns=list(EARLIER_COLUMNS))
+    del manifest["schema_version"]
+    manifest.update(format=1, encounters=3, columns=list(SCHEMA_COLUMNS[1]))
     (old_dir / "campaign.json").write_text(json.dumps(manifest))
     (old_dir / "encounters.csv").write_text((tmp_path / "earlier.csv").read_text())
-    with pytest.raises(Exception, match="--first 5 --encounters 2"):
+    assert cm.read_manifest(old_dir).schema_version == 1
+    with pytest.raises(Exception, match="schema 1.*--first 5 --encounters 2"):
         cm.campaign(3, 11, 0, old_dir, s, progress=False, first=4, resume=True)
+    # A manifest of that format with today's columns (written before the key) reads as schema 2;
+    # an unknown schema is refused, naming the ones this version reads.
+    manifest.update(columns=list(SCHEMA_COLUMNS[2]))
+    (old_dir / "campaign.json").write_text(json.dumps(manifest))
+    assert cm.read_manifest(old_dir).schema_version == 2
+    manifest["schema_version"] = 3
+    (old_dir / "campaign.json").write_text(json.dumps(manifest))
+    with pytest.raises(Exception, match=r"schema_version 3; this version reads schemas \[1, 2\]"):
+        cm.read_manifest(old_dir)
     # The same rows twice count once; the same encounter with another outcome is an error.
     dup = cm.resummarise([tmp_path / "encounters.csv"] * 2, tmp_path / "dup", s, 1)
     assert dup["flown"] == 4 and dup["duplicates_dropped"] == 4

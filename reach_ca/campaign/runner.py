@@ -9,7 +9,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -24,7 +24,7 @@ from reach_ca.campaign.sampling import _base_dict, sample_encounter
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.statistics import summarise
 from reach_ca.campaign.store import (
-    EARLIER_COLUMNS, MANIFEST, ROWS, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
+    MANIFEST, ROWS, SCHEMA_VERSION, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
     read_rows, write_manifest,
 )
 
@@ -36,6 +36,28 @@ class CampaignStopped(Exception):
 
 def _now() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """How one call of `campaign` runs (see its docstring for each): which encounters, where,
+    on which engine, and how it reports progress. mode: 'auto', 'bar', 'lines' or 'none'."""
+
+    n: int
+    seed: int
+    workers: int
+    out: Path
+    settings: CampaignSettings
+    mode: str = "auto"
+    args: dict | None = None
+    time_limit: float = 0.0
+    first: int = 0
+    scheduler: str | None = None
+    resume: bool = False
+    overwrite: bool = False
+    progress_every: int = 100
+    dashboard_address: str = ":8787"
+    stream: object = None
 
 
 def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSettings,
@@ -57,18 +79,27 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
     'lines', False/'none'. Returns (rows sorted by index, summary). A KeyboardInterrupt is re-raised
     after the session is recorded; encounters given up after worker deaths raise CampaignStopped
     after the summary of the rest is written."""
-    stream = stream or sys.stderr
-    mode = {True: "auto", False: "none"}.get(progress, progress)
+    run = RunSettings(n, seed, workers, out, settings, {True: "auto", False: "none"}.get(progress, progress), args,
+                      time_limit, first, scheduler, resume, overwrite, progress_every, dashboard_address,
+                      stream or sys.stderr)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InvalidInput(f"--out {out}: cannot create it ({exc.strerror or exc})") from exc
     lock = DirectoryLock(out)
     try:
-        return _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, scheduler, resume,
-                         overwrite, progress_every, dashboard_address, stream)
+        return _CampaignRun(run).run()
     finally:
         lock.release()
+
+
+def _resume_range(rows_path: Path, stored: Manifest) -> str:
+    """The options that fly the encounters of `stored` not yet in `rows_path` into a new directory."""
+    done = {r["index"] for r in read_rows(rows_path, any_schema=True).rows} if rows_path.exists() else set()
+    left = sorted(set(stored.indices()) - done)
+    return (f"--first {left[0]} --encounters {len(left)}" if left and left[-1] - left[0] + 1 == len(left)
+            else f"the {len(left)} encounters left, not one range: a range covering them (rows that "
+                 "are in both count once)")
 
 
 def _open_directory(out: Path, manifest: Manifest, resume: bool, overwrite: bool, note):
@@ -76,32 +107,17 @@ def _open_directory(out: Path, manifest: Manifest, resume: bool, overwrite: bool
     rows_path = out / ROWS
     if resume:
         stored = read_manifest(out)
+        if stored.schema_version != SCHEMA_VERSION:
+            raise InvalidInput(f"--resume {out}: written in campaign schema {stored.schema_version}, but this version "
+                               f"appends rows of schema {SCHEMA_VERSION} only; fly the rest into a new directory "
+                               f"({_resume_range(rows_path, stored)}) and merge the two with --from-csv")
         diff = stored.differences(manifest)
-        if list(stored.columns) == list(EARLIER_COLUMNS):
-            done = {r["index"] for r in read_rows(rows_path, earlier=True).rows} if rows_path.exists() else set()
-            left = sorted(set(stored.indices()) - done)
-            what = (f"--first {left[0]} --encounters {len(left)}" if left and left[-1] - left[0] + 1 == len(left)
-                    else f"the {len(left)} encounters left, not one range: a range covering them (rows that "
-                         "are in both count once)")
-            raise InvalidInput(f"--resume {out}: written by the version before the alert columns, so rows of this "
-                               f"version cannot be appended to it; fly the rest into a new directory ({what}) and "
-                               f"merge the two with --from-csv")
         if diff:
             raise InvalidInput(f"--resume {out}: this campaign differs from the one stored in {out / MANIFEST} "
                                f"({'; '.join(diff)}); resume with the stored values (omit those options) or "
                                f"start a new campaign in another --out")
         manifest.sessions = stored.sessions
-        got = read_rows(rows_path) if rows_path.exists() else None
-        rows = got.rows if got else []
-        if got and got.torn is not None:
-            note(f"{rows_path}: the last line is incomplete (a torn write: {got.torn[:40]!r}...); dropped, "
-                 f"its encounter is flown again")
-        bad = [r["index"] for r in rows if r["seed"] != manifest.seed or r["index"] not in manifest.indices()]
-        if bad:
-            raise InvalidInput(f"{rows_path}: rows {bad[:5]} are not encounters {manifest.first}.."
-                               f"{manifest.first + manifest.encounters - 1} of seed {manifest.seed} "
-                               f"(what {out / MANIFEST} says this campaign is)")
-        return rows, (got.good_bytes if got else 0)
+        return _resumed_rows(out, manifest, note)
     if not overwrite and ((out / MANIFEST).exists() or rows_path.exists()):
         raise InvalidInput(f"--out {out} already holds a campaign ({MANIFEST} or {ROWS}); continue it with "
                            f"--resume {out}, or start again with --overwrite (deletes its rows)")
@@ -110,135 +126,176 @@ def _open_directory(out: Path, manifest: Manifest, resume: bool, overwrite: bool
     return [], 0
 
 
-def _campaign(n, seed, workers, out, settings, mode, args, time_limit, first, scheduler, resume, overwrite,
-              progress_every, dashboard_address, stream):
-    manifest = Manifest(seed=seed, first=first, encounters=n, settings=settings,
-                        base_sha256=base_sha256(settings.base))
-    note = lambda text: print(text, file=stream, flush=True)  # noqa: E731 - replaced by the bar's once it runs
-    old, good_bytes = _open_directory(out, manifest, resume, overwrite, note)
-    present = {int(r["index"]) for r in old}
-    todo = [i for i in manifest.indices() if i not in present]
-    counts = Counts()
-    for r in old:
-        counts.add(r)
-    session = {"started": _now(), "engine": None, "rows": 0, "wall_s": None, "ended": "running"}
-    manifest.sessions.append(session)
-    write_manifest(out, manifest)
-    writer = RowWriter(out / ROWS, good_bytes, present)
-    engine = (DaskEngine(scheduler, workers, dashboard_address, note=note) if scheduler or workers > 0
-              else SerialEngine())
-    t0 = time.perf_counter()
-    stopped = False
-    unfinished: list[int] = []
-    bar = None
+def _resumed_rows(out: Path, manifest: Manifest, note) -> tuple[list[dict], int]:
+    """The rows of the campaign resumed in `out` and the bytes up to its last complete line."""
+    rows_path = out / ROWS
+    got = read_rows(rows_path) if rows_path.exists() else None
+    rows = got.rows if got else []
+    if got and got.torn is not None:
+        note(f"{rows_path}: the last line is incomplete (a torn write: {got.torn[:40]!r}...); dropped, "
+             f"its encounter is flown again")
+    bad = [r["index"] for r in rows if r["seed"] != manifest.seed or r["index"] not in manifest.indices()]
+    if bad:
+        raise InvalidInput(f"{rows_path}: rows {bad[:5]} are not encounters {manifest.first}.."
+                           f"{manifest.first + manifest.encounters - 1} of seed {manifest.seed} "
+                           f"(what {out / MANIFEST} says this campaign is)")
+    return rows, (got.good_bytes if got else 0)
 
-    interrupted = False
 
-    def over() -> bool:
-        nonlocal stopped
-        stopped = stopped or (time_limit > 0 and time.perf_counter() - t0 > time_limit)
-        return stopped or interrupted
+class _CampaignRun:
+    """One session of a campaign (`campaign`): opens the directory, flies what is left on the
+    engine while rows stream to disk, records the session in campaign.json and writes the summary."""
 
-    def on_sigint(signum, frame) -> None:
+    def __init__(self, run: RunSettings):
+        self.cfg = run
+        self.out = run.out
+        self.manifest = Manifest(seed=run.seed, first=run.first, encounters=run.n, settings=run.settings,
+                                 base_sha256=base_sha256(run.settings.base))
+        old, good_bytes = _open_directory(run.out, self.manifest, run.resume, run.overwrite, self.note)
+        self.present = {int(r["index"]) for r in old}
+        self.todo = [i for i in self.manifest.indices() if i not in self.present]
+        self.counts = Counts()
+        for r in old:
+            self.counts.add(r)
+        self.session = {"started": _now(), "engine": None, "rows": 0, "wall_s": None, "ended": "running"}
+        self.manifest.sessions.append(self.session)
+        write_manifest(run.out, self.manifest)
+        self.writer = RowWriter(run.out / ROWS, good_bytes, self.present)
+        self.engine = (DaskEngine(run.scheduler, run.workers, run.dashboard_address, note=self.note)
+                       if run.scheduler or run.workers > 0 else SerialEngine())
+        self.t0 = time.perf_counter()
+        self.stopped = False          # by the time limit
+        self.interrupted = False      # by SIGINT
+        self.bar: Progress | None = None
+
+    def note(self, text: str) -> None:
+        """One line for the user: printed, or through the progress bar once it runs."""
+        if self.bar is not None:
+            self.bar.note(text)
+        else:
+            print(text, file=self.cfg.stream, flush=True)
+
+    def over(self) -> bool:
+        """Whether to stop starting encounters: the time limit is spent, or SIGINT came."""
+        limit = self.cfg.time_limit
+        self.stopped = self.stopped or (limit > 0 and time.perf_counter() - self.t0 > limit)
+        return self.stopped or self.interrupted
+
+    def on_sigint(self, signum, frame) -> None:
         # A KeyboardInterrupt raised wherever the signal lands can be swallowed inside the
         # engine's waits (measured: a driver told SIGINT finished its 24 encounters); a flag the
         # loop reads after every finished encounter cannot. A second SIGINT interrupts at once.
-        nonlocal interrupted
-        interrupted = True
+        self.interrupted = True
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
-    def take(row: dict) -> None:
-        if not writer.write(row):
+    def take(self, row: dict) -> None:
+        """A finished encounter's row: appended (once), counted, shown; its traceback kept."""
+        if not self.writer.write(row):
             return
-        session["rows"] += 1
-        counts.add(row)
-        bar.update(row)
+        self.session["rows"] += 1
+        self.counts.add(row)
+        self.bar.update(row)
         if row.get("traceback"):
-            with open(out / "errors.txt", "a", encoding="utf-8") as fh:
+            with open(self.out / "errors.txt", "a", encoding="utf-8") as fh:
                 fh.write(f"encounter {row['index']}:\n{row['traceback']}\n")
 
-    try:
-        try:
-            with engine:
-                session["engine"] = engine.description
-                write_manifest(out, manifest)
-                if mode != "none":
-                    note(f"campaign: {len(todo)} of {n} encounters to fly ({len(present)} already in {out / ROWS}) "
-                         f"on {engine.description}")
-                    if isinstance(engine, DaskEngine):
-                        note(f"dask dashboard: {engine.dashboard}" if engine.dashboard else
-                             "dask dashboard: none (the scheduler serves none: bokeh is not installed there)")
-                t0 = time.perf_counter()
-                bar = Progress(n, len(present), mode, progress_every, stream, counts)
-                note = bar.note
-                engine.note = note
-                previous = (signal.signal(signal.SIGINT, on_sigint)
-                            if threading.current_thread() is threading.main_thread() else None)
-                try:
-                    unfinished = engine.run(seed, todo, settings, manifest.base_sha256, take, over)
-                finally:
-                    if previous is not None:
-                        signal.signal(signal.SIGINT, previous)
-                if interrupted:
-                    raise KeyboardInterrupt
-        except EngineError as exc:
-            raise EngineError(f"{exc}; the {len(present) + session['rows']} rows on disk are kept: --resume {out}") \
-                from exc
-        finally:
-            if bar is not None:
-                bar.close()
-            writer.close()
-            session["wall_s"] = time.perf_counter() - t0
-    except KeyboardInterrupt:
-        session["ended"] = "interrupted"
-        write_manifest(out, manifest)
-        print(f"campaign interrupted: {len(present) + session['rows']} of {n} encounters are in {out / ROWS}; "
-              f"continue with: reach-ca campaign --resume {out}", file=stream, flush=True)
-        raise
-    except BaseException:
-        session["ended"] = "failed"
-        write_manifest(out, manifest)
-        raise
-    wall = session["wall_s"]
-    given_up = [i for i in unfinished if i in getattr(engine, "unfinished_reason", {})]
-    session["ended"] = "time limit" if stopped else ("incomplete" if given_up else "finished")
-    write_manifest(out, manifest)
+    def run(self) -> tuple[list[dict], dict]:
+        """Fly, record how the session ended, summarise; see `campaign`."""
+        unfinished = self._fly_recorded()
+        given_up = [i for i in unfinished if i in getattr(self.engine, "unfinished_reason", {})]
+        self.session["ended"] = "time limit" if self.stopped else ("incomplete" if given_up else "finished")
+        write_manifest(self.out, self.manifest)
+        rows, summary = self._summarise(given_up)
+        if given_up:
+            reasons = "; ".join(f"{i}: {self.engine.unfinished_reason[i]}" for i in given_up[:5])
+            raise CampaignStopped(f"{len(given_up)} encounters were not finished, their workers died every time "
+                                  f"({reasons}); the summary covers the other {len(rows)}; --resume {self.out} "
+                                  f"flies them again")
+        return rows, summary
 
-    rows = read_rows(out / ROWS).rows
-    rows.sort(key=lambda r: int(r["index"]))
-    if stopped:
-        done = {int(r["index"]) for r in rows}
-        k = next(i for i in range(first, first + n + 1) if i not in done)
-        rows = [r for r in rows if int(r["index"]) < k]
-    summary = summarise(rows, settings, engine.workers, wall, args, timed_rows=session["rows"])
-    summary["requested"] = n
-    summary["first"] = first
-    summary["stopped_by_time_limit"] = stopped
-    summary["engine"] = engine.description
-    summary["sessions"] = len(manifest.sessions)
-    summary["not_finished"] = given_up
-    with open(out / "summary.json", "w", encoding="utf-8") as fh:
-        json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
-    plot_summary(rows, summary, out / "summary.png")
-    if given_up:
-        reasons = "; ".join(f"{i}: {engine.unfinished_reason[i]}" for i in given_up[:5])
-        raise CampaignStopped(f"{len(given_up)} encounters were not finished, their workers died every time "
-                              f"({reasons}); the summary covers the other {len(rows)}; --resume {out} flies them "
-                              f"again")
-    return rows, summary
+    def _on_disk(self) -> int:
+        return len(self.present) + self.session["rows"]
+
+    def _fly_recorded(self) -> list[int]:
+        """`_fly`, with the session's end recorded in campaign.json when it raises."""
+        try:
+            try:
+                return self._fly()
+            except EngineError as exc:
+                raise EngineError(f"{exc}; the {self._on_disk()} rows on disk are kept: --resume {self.out}") from exc
+            finally:
+                if self.bar is not None:
+                    self.bar.close()
+                self.writer.close()
+                self.session["wall_s"] = time.perf_counter() - self.t0
+        except KeyboardInterrupt:
+            self.session["ended"] = "interrupted"
+            write_manifest(self.out, self.manifest)
+            print(f"campaign interrupted: {self._on_disk()} of {self.cfg.n} encounters are in {self.out / ROWS}; "
+                  f"continue with: reach-ca campaign --resume {self.out}", file=self.cfg.stream, flush=True)
+            raise
+        except BaseException:
+            self.session["ended"] = "failed"
+            write_manifest(self.out, self.manifest)
+            raise
+
+    def _fly(self) -> list[int]:
+        """Run the encounters left on the engine; the indices it did not finish."""
+        cfg, engine = self.cfg, self.engine
+        with engine:
+            self.session["engine"] = engine.description
+            write_manifest(self.out, self.manifest)
+            if cfg.mode != "none":
+                self.note(f"campaign: {len(self.todo)} of {cfg.n} encounters to fly ({len(self.present)} already in "
+                          f"{self.out / ROWS}) on {engine.description}")
+                if isinstance(engine, DaskEngine):
+                    self.note(f"dask dashboard: {engine.dashboard}" if engine.dashboard else
+                              "dask dashboard: none (the scheduler serves none: bokeh is not installed there)")
+            self.t0 = time.perf_counter()
+            self.bar = Progress(cfg.n, len(self.present), cfg.mode, cfg.progress_every, cfg.stream, self.counts)
+            engine.note = self.bar.note
+            previous = (signal.signal(signal.SIGINT, self.on_sigint)
+                        if threading.current_thread() is threading.main_thread() else None)
+            try:
+                unfinished = engine.run(cfg.seed, self.todo, cfg.settings, self.manifest.base_sha256, self.take,
+                                        self.over)
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGINT, previous)
+            if self.interrupted:
+                raise KeyboardInterrupt
+        return unfinished
+
+    def _summarise(self, given_up: list[int]) -> tuple[list[dict], dict]:
+        """The rows on disk (the finished prefix after a time limit) and summary.json/.png of them."""
+        cfg = self.cfg
+        rows = read_rows(self.out / ROWS).rows
+        rows.sort(key=lambda r: int(r["index"]))
+        if self.stopped:
+            done = {int(r["index"]) for r in rows}
+            k = next(i for i in range(cfg.first, cfg.first + cfg.n + 1) if i not in done)
+            rows = [r for r in rows if int(r["index"]) < k]
+        summary = summarise(rows, cfg.settings, self.engine.workers, self.session["wall_s"], cfg.args,
+                            timed_rows=self.session["rows"])
+        summary.update(requested=cfg.n, first=cfg.first, stopped_by_time_limit=self.stopped,
+                       engine=self.engine.description, sessions=len(self.manifest.sessions), not_finished=given_up)
+        with open(self.out / "summary.json", "w", encoding="utf-8") as fh:
+            json.dump(_jsonable(summary), fh, indent=2, allow_nan=False)
+        plot_summary(rows, summary, self.out / "summary.png")
+        return rows, summary
 
 
 def _read_csvs(paths: list[Path], what: str) -> tuple[list[tuple[str, list[dict]]], list[str]]:
     sources, notes = [], []
     for path in paths:
-        got = read_rows(path, earlier=True)
+        got = read_rows(path, any_schema=True)
         if not got.rows:
             raise InvalidInput(f"{what} {path}: no encounter rows in it")
         if got.torn is not None:
             notes.append(f"{path}: dropped an incomplete last line (a torn write, or a campaign still writing)")
-        if got.earlier:
-            notes.append(f"{path}: written before the alert columns existed: its {len(got.rows)} rows count in "
-                         "every statistic but the alerts'")
+        if got.schema_version < SCHEMA_VERSION:
+            notes.append(f"{path}: campaign schema {got.schema_version} (no alert columns): its {len(got.rows)} rows "
+                         "count in every statistic but the alerts'")
         sources.append((str(path), got.rows))
     return sources, notes
 
@@ -332,7 +389,10 @@ def replay(seed: int, index: int, settings: CampaignSettings = CampaignSettings(
     base = _base_dict(settings.base)
     spec = sample_encounter(seed, index, float(base[0]["separation"]), settings)
     row = run_encounter(spec, settings, base, keep_logs=True)
-    p = lambda *a: print(*a, file=stream)  # noqa: E731
+
+    def p(*a) -> None:
+        print(*a, file=stream)
+
     p(f"encounter {index} of seed {seed} (flight seed {spec.flight_seed}): ego {spec.ego_speed:.3f} m/s, "
       f"noise {spec.position_noise:.4f} m / {spec.velocity_noise:.4f} m/s")
     if row.get("error"):

@@ -4,8 +4,8 @@ into one set of rows (docs/campaign.md, "Resuming" and "Merging").
 
 Layout of a campaign directory DIR:
 
-    DIR/campaign.json    seed, first index, encounter count, CampaignSettings, the base scenario's
-                         SHA-256 and the CSV columns: what a resume must match
+    DIR/campaign.json    schema_version, seed, first index, encounter count, CampaignSettings, the base
+                         scenario's SHA-256 and the CSV columns: what a resume must match
     DIR/encounters.csv   header, then one line per finished encounter in the order they finished,
                          each written with one write(), flushed and fsync'ed
     DIR/.lock            flock'ed by the driver that appends (released when it exits or dies)
@@ -13,6 +13,13 @@ Layout of a campaign directory DIR:
 A CSV record is always one physical line (text fields are written with newlines turned into
 spaces), so a record is complete exactly when its line ends in a newline and has len(CSV_COLUMNS)
 fields: a write torn by a crash can only be the last line, and it is detected and dropped.
+
+Schema versions (SCHEMA_VERSION, SCHEMA_COLUMNS): schema 1 has no graded-alert columns, schema 2
+(what this version writes) has them. campaign.json says its `schema_version`; one written before
+that key existed reads as schema 1 when its columns are schema 1's (and as 2 when they are this
+version's). An encounters.csv says its schema by its header (the columns of one schema). A schema
+1 file still merges (read_rows(..., any_schema=True)): its rows count in every statistic but the
+alerts', whose columns stay blank. It cannot be resumed: appended rows would not fit its header.
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ from reach_ca.campaign.settings import CampaignSettings
 MANIFEST = "campaign.json"
 ROWS = "encounters.csv"
 LOCK = ".lock"
-FORMAT = 1
+# campaign.json before schema_version existed said only {"format": 1}.
+_FORMAT_BEFORE_SCHEMA = 1
 
 # Columns whose values are integers; the text columns stay strings; every other one is a float.
 INT_COLUMNS = frozenset(
@@ -48,13 +56,17 @@ TEXT_COLUMNS = frozenset(
        "nominal_max_alert"])
 # What identifies an encounter's result: every column but the measured wall times.
 OUTCOME_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in TIMING_COLUMNS)
-# The graded alerts' columns, which campaigns written before the alerts existed do not have. Such
-# a file still merges (read_rows(..., earlier=True)): its rows count in every statistic but the
-# alerts', whose columns stay blank. It cannot be resumed: appended rows would not fit its header.
+# The graded alerts' columns: schema 2 added them (see the module docstring).
 ALERT_COLUMNS = tuple(c for c in CSV_COLUMNS if c.removeprefix("nominal_") in (
     "loss_time", "loss_intruder", "max_alert", "preventive_lead_s", "corrective_lead_s", "warning_lead_s",
     "preventive_raises", "corrective_raises", "warning_raises")) + ("shadow_time_s",)
-EARLIER_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS)
+SCHEMA_VERSION = 2
+SCHEMA_COLUMNS = {1: tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS), 2: tuple(CSV_COLUMNS)}
+
+
+def schema_of(columns) -> int | None:
+    """The schema version whose CSV columns are `columns` (in order), or None."""
+    return next((v for v, cols in SCHEMA_COLUMNS.items() if list(columns) == list(cols)), None)
 
 
 def base_sha256(base: str) -> str:
@@ -77,20 +89,20 @@ class Manifest:
     base_sha256: str
     columns: list = field(default_factory=lambda: list(CSV_COLUMNS))
     sessions: list = field(default_factory=list)
+    schema_version: int = SCHEMA_VERSION
 
     def indices(self) -> range:
         return range(self.first, self.first + self.encounters)
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "seed": self.seed, "first": self.first, "encounters": self.encounters,
+        return {"schema_version": self.schema_version, "seed": self.seed, "first": self.first, "encounters": self.encounters,
                 "settings": asdict(self.settings), "base_sha256": self.base_sha256, "columns": self.columns,
                 "sessions": self.sessions}
 
     @classmethod
     def from_json(cls, data: dict, where: Path) -> "Manifest":
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise InvalidInput(f"{where}: expected a campaign manifest of format {FORMAT}, "
-                               f"got {data.get('format') if isinstance(data, dict) else type(data).__name__}")
+        if not isinstance(data, dict):
+            raise InvalidInput(f"{where}: expected a campaign manifest (a JSON object), got {type(data).__name__}")
         try:
             known = {f.name for f in fields(CampaignSettings)}
             unknown = set(data["settings"]) - known
@@ -98,7 +110,8 @@ class Manifest:
                 raise InvalidInput(f"{where}: unknown settings {sorted(unknown)} (this version knows {sorted(known)})")
             return cls(seed=int(data["seed"]), first=int(data["first"]), encounters=int(data["encounters"]),
                        settings=CampaignSettings(**data["settings"]), base_sha256=str(data["base_sha256"]),
-                       columns=list(data["columns"]), sessions=list(data.get("sessions", [])))
+                       columns=list(data["columns"]), sessions=list(data.get("sessions", [])),
+                       schema_version=_manifest_schema(data, where))
         except (KeyError, TypeError, ValueError) as exc:
             raise InvalidInput(f"{where}: malformed campaign manifest ({type(exc).__name__}: {exc})") from exc
 
@@ -106,16 +119,31 @@ class Manifest:
                     skip: tuple[str, ...] = ()) -> list[str]:
         """What differs between two campaigns' identities, one 'name: labels[0] X, labels[1] Y'
         each (the names in `skip` not compared)."""
-        mine = {"seed": self.seed, "first": self.first, "encounters": self.encounters,
-                "base_sha256": self.base_sha256, "columns": len(self.columns)}
-        theirs = {"seed": other.seed, "first": other.first, "encounters": other.encounters,
-                  "base_sha256": other.base_sha256, "columns": len(other.columns)}
+        mine = {"schema_version": self.schema_version, "seed": self.seed, "first": self.first,
+                "encounters": self.encounters, "base_sha256": self.base_sha256, "columns": len(self.columns)}
+        theirs = {"schema_version": other.schema_version, "seed": other.seed, "first": other.first,
+                  "encounters": other.encounters, "base_sha256": other.base_sha256, "columns": len(other.columns)}
         if self.columns != other.columns:
             mine["columns"], theirs["columns"] = "other CSV columns", "these CSV columns"
         mine.update({f"settings.{k}": v for k, v in asdict(self.settings).items()})
         theirs.update({f"settings.{k}": v for k, v in asdict(other.settings).items()})
         return [f"{k}: {labels[0]} {mine[k]!r}, {labels[1]} {theirs[k]!r}" for k in mine
                 if k not in skip and mine[k] != theirs[k]]
+
+
+def _manifest_schema(data: dict, where: Path) -> int:
+    """The schema version of a manifest's JSON: its `schema_version`, or for one written before
+    that key (`format` 1) the schema of its columns, schema 1 when they are none of them."""
+    if "schema_version" in data:
+        version = data["schema_version"]
+        if version not in SCHEMA_COLUMNS:
+            raise InvalidInput(f"{where}: campaign schema_version {version!r}; this version reads schemas "
+                               f"{sorted(SCHEMA_COLUMNS)}")
+        return int(version)
+    if data.get("format") != _FORMAT_BEFORE_SCHEMA:
+        raise InvalidInput(f"{where}: expected a campaign manifest with a schema_version (or an earlier one of "
+                           f"format {_FORMAT_BEFORE_SCHEMA}), got format {data.get('format')!r}")
+    return schema_of(data["columns"]) or 1
 
 
 def read_manifest(directory: Path) -> Manifest:
@@ -174,15 +202,16 @@ class RowsFile:
     rows: list
     torn: str | None
     good_bytes: int
-    earlier: bool = False           # written before the alert columns (ALERT_COLUMNS blank)
+    schema_version: int = SCHEMA_VERSION    # from the header; below 2 the ALERT_COLUMNS are blank
 
 
-def read_rows(path: Path, earlier: bool = False) -> RowsFile:
+def read_rows(path: Path, any_schema: bool = False) -> RowsFile:
     """Read an encounters.csv written by the campaign (or by write_csv). A last line without its
     newline, or with the wrong number of fields, is a torn write: reported in `torn`, not
     returned. A damaged line before the last one is an error (InvalidInput), as is a header that
-    is not CSV_COLUMNS, or with `earlier` (merging, never appending) EARLIER_COLUMNS, whose rows
-    come back with the ALERT_COLUMNS blank."""
+    is not schema SCHEMA_VERSION's columns, or with `any_schema` (merging, never appending) not
+    the columns of any schema in SCHEMA_COLUMNS; an earlier schema's rows come back with the
+    columns it lacks blank."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -198,14 +227,14 @@ def read_rows(path: Path, earlier: bool = False) -> RowsFile:
                                f"partial line")
         return RowsFile(path, [], None, 0)
     header = next(csv.reader([complete[0].decode("utf-8")]))
-    old = earlier and header == list(EARLIER_COLUMNS)
-    if header != list(CSV_COLUMNS) and not old:
+    schema = schema_of(header)
+    if schema != SCHEMA_VERSION and not (any_schema and schema is not None):
         missing = [c for c in CSV_COLUMNS if c not in header]
-        merge = (f"; a file of the version before the alert columns ({len(EARLIER_COLUMNS)} columns) merges "
-                 "with --from-csv, but cannot be resumed") if header == list(EARLIER_COLUMNS) else ""
-        raise InvalidInput(f"{path}: expected a campaign CSV with the {len(CSV_COLUMNS)} columns of this version "
-                           f"(missing {missing[:5]}, {len(header)} columns found){merge}")
-    columns = EARLIER_COLUMNS if old else CSV_COLUMNS
+        merge = (f"; a file of schema {schema} merges with --from-csv, but cannot be resumed"
+                 if schema is not None else "")
+        raise InvalidInput(f"{path}: expected a campaign CSV of schema {SCHEMA_VERSION} ({len(CSV_COLUMNS)} "
+                           f"columns; missing {missing[:5]}, {len(header)} columns found){merge}")
+    columns = SCHEMA_COLUMNS[schema]
     rows = []
     good = len(complete[0]) + 1
     for k, raw in enumerate(complete[1:], start=2):
@@ -218,9 +247,9 @@ def read_rows(path: Path, earlier: bool = False) -> RowsFile:
             raise InvalidInput(f"{path}: line {k} is damaged (expected {len(columns)} fields); only the last "
                                f"line can be a torn write, so this file was changed by something else")
         row = {c: parse_value(c, v) for c, v in zip(columns, cells)}
-        rows.append({c: row.get(c, "") for c in CSV_COLUMNS})          # an earlier file's alerts: blank
+        rows.append({c: row.get(c, "") for c in CSV_COLUMNS})          # an earlier schema's alerts: blank
         good += len(raw) + 1
-    return RowsFile(path, rows, torn, good, old)
+    return RowsFile(path, rows, torn, good, schema)
 
 
 def _cells(raw: bytes, columns=CSV_COLUMNS) -> list | None:
