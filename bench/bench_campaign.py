@@ -95,7 +95,9 @@ def main() -> None:
           f"{'cheap (test)' if args.cheap else 'campaign defaults'}; {args.rounds} rounds of {args.batch} "
           f"encounters per cluster, interleaved")
 
-    quiet = lambda text: None  # noqa: E731
+    def quiet(text: str) -> None:
+        """The engines' notes are not part of the benchmark's output."""
+
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp, \
             DaskEngine(None, 1, dashboard_address=None, note=quiet) as local1, \
             DaskEngine(None, 2, dashboard_address=None, note=quiet) as local2, \

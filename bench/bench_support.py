@@ -88,9 +88,12 @@ def adaptive_support(model, initial, controls, l, t: float) -> float:
     phi = expm(A * t)
     val = l @ phi @ initial.center + np.sqrt(max(l @ phi @ initial.shape @ phi.T @ l, 0.0))
     half = np.linalg.cholesky(controls.shape)
+
+    def row(s_: float) -> np.ndarray:
+        return l @ expm(A * (t - s_)) @ B
+
     for i in range(int(np.ceil(t / dt - 1e-9))):
         lo, hi = i * dt, min((i + 1) * dt, t)
-        row = lambda s_: l @ expm(A * (t - s_)) @ B  # noqa: E731
         val += quad(lambda s_: row(s_) @ controls.centers[i], lo, hi, epsabs=1e-13, epsrel=1e-11, limit=200)[0]
         val += controls.a[i] * quad(lambda s_: np.linalg.norm(row(s_) @ half), lo, hi,
                                     epsabs=1e-13, epsrel=1e-11, limit=200)[0]

@@ -675,8 +675,11 @@ def killed(tmp_path_factory):
         f.fly_until(f.t + 1.0)
         f.mark("restarted")
         f.procs.start("avoider_restarted", f.avoider_params, program="avoider")
-        designed_after = lambda: [d for d in f.avoider_diagnostics()[f.n_avoider_diags_at_kill:]  # noqa: E731
-                                  if d["values"].get("source") == "designed"]
+
+        def designed_after() -> list:
+            return [d for d in f.avoider_diagnostics()[f.n_avoider_diags_at_kill:]
+                    if d["values"].get("source") == "designed"]
+
         f.spin_until(lambda: len(designed_after()) >= 3, 120.0, "the restarted avoider to design again")
         f.fly_until(max(f.t, load_scenario(HEAD_ON).simulation.duration))
         f.finish()

@@ -47,7 +47,10 @@ def _rules() -> dict:
 def test_the_policy_gives_each_command_topic_one_publisher():
     rules = _rules()
     assert {f"/reach_ca/{n}" for n in NODES} <= set(rules)
-    publishers = lambda topic: sorted(p for p, r in rules.items() if topic in r["publish"])  # noqa: E731
+
+    def publishers(topic: str) -> list:
+        return sorted(p for p, r in rules.items() if topic in r["publish"])
+
     assert publishers("/control_set") == ["/reach_ca/avoider"]
     assert publishers("/control_set/shape") == ["/reach_ca/avoider"]
     assert publishers("/cmd") == ["/reach_ca/mpc"]
