@@ -28,7 +28,7 @@ from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.tubes.intruder import IntruderTube
-from reach_ca.core.design.program import Layout, RowBlock, containment_rows
+from reach_ca.core.design.assembly import Layout, RowBlock, containment_rows
 from reach_ca.core.tubes.reach import ReachTube, grid_geometry
 
 __all__ = ["Commitment", "nesting_rows", "cone_targets", "nest_values", "nesting_excess", "nesting_gap", "padded",
