@@ -1,6 +1,6 @@
-"""Print, write or check the node parameter tables generated from reach_ca/interface/params.py.
+"""Print, write or check the node parameter tables generated from reach_ca/interface/param_specs.py.
 
-The `ParamSpec` declarations in reach_ca/interface/params.py are the one source of every node
+The `ParamSpec` declarations in reach_ca/interface/param_specs.py are the one source of every node
 parameter: name, default, range or choices, read-only flag and description. This module renders
 them as the Markdown tables of docs/ros.md (between marker comments, one block per node) and
 compares them with docs/ros.md and config/<node>.yaml, so neither can drift from the code
@@ -24,7 +24,7 @@ from pathlib import Path
 __all__ = ["NODES", "HELP", "begin_marker", "end_marker", "markdown_table", "markdown_tables", "replace_blocks",
            "doc_mismatches", "config_mismatches", "add_arguments", "run"]
 
-HELP = "print, write or check the node parameter tables (generated from reach_ca/interface/params.py)"
+HELP = "print, write or check the node parameter tables (generated from reach_ca/interface/param_specs.py)"
 
 # node name -> name of its ParamSpec tuple in reach_ca.interface.params
 NODES = (("avoider", "AVOIDER"), ("sim", "SIM"), ("mpc", "MPC"))
@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def begin_marker(node: str) -> str:
     return (f"<!-- BEGIN generated parameters: {node} (reach-ca params --write docs/ros.md; "
-            "edit reach_ca/interface/params.py, not this table) -->")
+            "edit reach_ca/interface/param_specs.py, not this table) -->")
 
 
 def end_marker(node: str) -> str:
@@ -127,7 +127,7 @@ def doc_mismatches(path: Path) -> list[str]:
             diff = [f"  file: {a}\n  code: {b}" for a, b in zip(have, want) if a != b]
             if len(have) != len(want):
                 diff.append(f"  {len(have) - 2} lines in the file, {len(want) - 2} in the code")
-            problems.append(f"{path}: the {node} table differs from reach_ca/interface/params.py:\n" + "\n".join(diff))
+            problems.append(f"{path}: the {node} table differs from reach_ca/interface/param_specs.py:\n" + "\n".join(diff))
     return problems
 
 
