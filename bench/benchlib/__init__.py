@@ -140,7 +140,7 @@ def set_blas_threads(count: int) -> bool:
 
 def clear_geometry_cache() -> bool:
     """Empty the core's grid-geometry cache (for a 'cold' measurement); False if not found."""
-    from reach_ca.core.tubes import reach
+    from reach_ca.core.tubes import geometry as reach
 
     done = False
     for name in ("_GEOMETRY_CACHE",):
