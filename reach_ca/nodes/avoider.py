@@ -1,68 +1,51 @@
 """The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
 
-A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/math.md section 9). All the
-numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube check
-live there; this node converts messages (reach_ca.interface.convert), validates them at the boundary,
-and publishes what the core planned.
+A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/math.md section 9):
+the numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube
+check live there. This node keeps the lifecycle, the input callbacks (validated at the boundary,
+interface.validation; converted, interface.convert), the hand-off to its planner thread and the
+publishing of what the core planned. Its pieces: nodes.avoider_startup (the model error, the
+warm-up design and the input validators configure builds), nodes.avoider_outputs (the checked
+control_set message), nodes.avoider_diagnostics (the /diagnostics statuses), nodes.markers (the
+RViz markers), nodes.fleet_member (a fleet member's commitments).
 
 Topics (relative names, so a namespace per vehicle works):
   sub  odom               nav_msgs/Odometry   ego estimate (pose in world_frame, twist in body_frame)
   sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
-  pub  ~/tubes            visualization_msgs/MarkerArray    x-y outlines of the ego and intruder tubes,
-                                                            the geofence and the static obstacles
-  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   level, message and the numbers behind them,
-                                                            one status per track (its graded alert), and
-                                                            the publishers of each input (WARN when not
-                                                            the expected number)
-A fleet member (scenario FLEET_FILE#VEHICLE_ID, `cooperate`; reach_ca.nodes.fleet_member) also:
-  pub  commitment         std_msgs/Float64MultiArray        its committed tube, with every plan that commits one
-  sub  peers/commitments  std_msgs/Float64MultiArray        the other vehicles' (nodes.commitment_msg)
+  pub  ~/tubes            visualization_msgs/MarkerArray    outlines of the tubes and static constraints
+  pub  /diagnostics       diagnostic_msgs/DiagnosticArray   the tube status, one per track (its graded
+                                                            alert), the input publishers' status
+A fleet member (scenario FLEET_FILE#VEHICLE_ID, `cooperate`) also publishes `commitment` and
+subscribes to `peers/commitments` (std_msgs/Float64MultiArray, interface.commitment_msg).
 
-Static constraints (`static_file`, or the scenario's): rows of every design and part of every
-tube check (core.static); graded alerts (core.alerts): none / preventive / corrective / warning
-per track with the time to loss of separation, hysteresis and persistence as parameters.
+Lifecycle (docs/ros.md, "Lifecycle"): configure measures the model error (within
+`model_error_tolerance` added to the separation, beyond it the node refuses to start, exit 2) and
+builds the programs; activate starts planning and publishing; deactivate publishes the declared
+fallback once and stops; cleanup and shutdown release everything. With `managed` false (the
+default) the node drives itself to active at construction, so it runs as a plain node.
 
-Lifecycle (docs/ros.md, "Lifecycle"): a rclpy lifecycle node. Configure measures the model error
-and builds the programs, activate starts planning and publishing, deactivate publishes the
-declared fallback once and stops, cleanup and shutdown release everything. With the parameter
-`managed` false (the default) the node drives itself to active at construction, so it runs as a
-plain node.
+Threading: a design takes tens of milliseconds of CPU. It runs in one planner thread owned by
+this node, so the executor keeps taking messages meanwhile: every intruder message is ingested,
+and an ego estimate that arrives during a design replaces the one waiting (dropped and counted,
+never queued). The planner always starts from the newest ego estimate and the newest message of
+every track, and, not being an executor callback, blocks no other node of the executor.
 
-Input levels: the vehicle (its file, or the scenario's) says at which level the sets are designed
-(core.levels); control_set's joint_names name that level's inputs (interface.LEVEL_JOINTS). At
-start-up the node measures the model error of its vehicle, level, bound and horizon
-(core.validity): within `model_error_tolerance` it is added to the separation (shown on
-/diagnostics); beyond it the node refuses to start (exit 2) with the number.
-
-Threading: a design takes tens of milliseconds of CPU (more on a loaded machine). It runs in one
-planner thread owned by this node, so the executor keeps taking messages while a design is
-running: every intruder message is ingested
-(none waits in a queue behind a design), and an ego estimate that arrives during a design replaces
-the one waiting (the stale work is dropped and counted, never queued). The planner always starts
-from the newest ego estimate and the newest message of every track. Because the planner is not an
-executor callback, this node also does not block other nodes that share its executor.
-
-Behaviour on bad, late or missing input (docs/faults.md):
-- every message is validated (OdometryValidator); a rejection is counted by reason, logged
-  (throttled), never raised out of a callback; the last good state is kept until it is stale;
-- before the first valid ego odometry no control_set is published (diagnostics say why);
-- with no valid ego odometry for odom_timeout the core plans its declared fallback (hover-hold,
-  ERROR), which this node publishes on the plan_period watchdog;
-- a tube is published only if every number in it is finite (checked here, at the boundary, on
-  top of the core's own check).
+Bad, late or missing input (docs/faults.md): a rejected message is counted by reason, logged
+(throttled), never raised out of a callback, and the last good state is kept until it is stale;
+before the first valid ego odometry nothing is published; with no valid ego odometry for
+odom_timeout the core plans its fallback (hover-hold, ERROR), published on the plan_period
+watchdog; a tube is published only if every number in it is finite (checked here too).
 """
 
 from __future__ import annotations
 
 import math
 import threading
-import time
 from collections import Counter
 from dataclasses import replace
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -70,47 +53,22 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
-from reach_ca.core.tubes.intruder import confidence_scale, predict
-from reach_ca.core.dynamics.levels import level_state
+from reach_ca.core.design.validity import inflated
 from reach_ca.core.online.receding import Plan, RecedingHorizonAvoider
-from reach_ca.core.tubes.tracks import Track
-from reach_ca.core.design.validity import inflated, measure_model_error
-from reach_ca.nodes.spin import run_node
-from reach_ca.interface.contract import (
-    BACKWARD_JUMP,
-    DIAGNOSTICS_QOS,
-    INTRUDERS_QOS,
-    LEVEL_JOINTS,
-    MARKERS_QOS,
-    ODOM_QOS,
-    SHAPE_QOS,
-    TUBE_QOS,
-)
-from reach_ca.interface.convert import (
-    odometry_to_ego,
-    odometry_to_track,
-    shape_to_multiarray,
-    tube_to_joint_trajectory,
-)
+from reach_ca.interface.contract import (BACKWARD_JUMP, DIAGNOSTICS_QOS, INTRUDERS_QOS, LEVEL_JOINTS, MARKERS_QOS,
+                                         ODOM_QOS, SHAPE_QOS, TUBE_QOS)
+from reach_ca.interface.convert import odometry_to_ego, odometry_to_track, shape_to_multiarray
+from reach_ca.interface.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
+from reach_ca.interface.validation import Rejected
 from reach_ca.nodes.avoider_diagnostics import INPUTS_STATUS, TUBE_STATUS, AvoiderDiagnostics
+from reach_ca.nodes.avoider_outputs import finite_or_raise, tube_message
+from reach_ca.nodes.avoider_startup import input_validators, model_error, update_validators, warm_up
 from reach_ca.nodes.fleet_member import FleetMember
 from reach_ca.nodes.markers import tube_markers
-from reach_ca.interface.validation import OdometryValidator, Rejected
-from reach_ca.interface.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
+from reach_ca.nodes.spin import run_node
 
 __all__ = ["AvoiderNode", "main", "TUBE_STATUS", "INPUTS_STATUS"]
-
-
-class NonFinite(InvalidInput):
-    """A number about to be published is not finite (never published)."""
-
-
-def _finite_or_raise(name: str, values) -> None:
-    arr = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise NonFinite(f"{name}: non-finite values; refusing to publish")
 
 
 class AvoiderNode(LifecycleNode):
@@ -202,7 +160,7 @@ class AvoiderNode(LifecycleNode):
     def _configure(self) -> None:
         cfg = self._given
         self.config = cfg
-        self.model_error = self._measure_model_error()
+        self.model_error = model_error(cfg, self.get_logger())
         settings = replace(cfg.settings, design=inflated(cfg.settings.design, self.model_error, cfg.validity))
         self.config = cfg = replace(cfg, settings=settings)
         # Builds the grid geometry and the one-intruder program before any message is taken. A
@@ -213,12 +171,8 @@ class AvoiderNode(LifecycleNode):
                                                         statics=cfg.statics))
         self.diagnostics = AvoiderDiagnostics(self)
         self.model = self.core.model
-        self._warm_up()
-        self._ego_validator = OdometryValidator(**cfg.validator)
-        # A track's attitude is not used (its prediction starts from position and velocity), so a
-        # tracker that does not know it may say so with any variance there.
-        self._track_validator = OdometryValidator(**_without_attitude_bounds(cfg.validator))
-
+        warm_up(self.core, cfg, self.get_logger())
+        self._ego_validator, self._track_validator = input_validators(cfg.validator)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._pending_ego = None
@@ -232,13 +186,24 @@ class AvoiderNode(LifecycleNode):
         self.last_input_stamp: float | None = None   # the ego stamp the last plan started from
         self._last_ego_stamp: float | None = None
         self._last_request = -math.inf
+        self._create_topics(cfg)
+        self._configured = True
+        s = cfg.settings.design
+        self.get_logger().info(
+            f"avoider configured ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
+            f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
+            f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}"
+            + ("" if self.managed else "; unmanaged: activating"))
 
+    def _create_topics(self, cfg: AvoiderConfig) -> None:
+        """The publishers, the planner thread, then the subscriptions, the watchdog and the
+        clock-jump callback: from here on messages are taken."""
         self._shape_pub = self.create_lifecycle_publisher(Float64MultiArray, "control_set/shape", SHAPE_QOS)
         self._tube_pub = self.create_lifecycle_publisher(JointTrajectory, "control_set", TUBE_QOS)
         self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "~/tubes", MARKERS_QOS)
         self._diag_pub = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.shape_msg = shape_to_multiarray(cfg.ubar.shape)
-        _finite_or_raise("control_set/shape", self.shape_msg.data)
+        finite_or_raise("control_set/shape", self.shape_msg.data)
 
         self._planner = threading.Thread(target=self._planner_loop, args=(self._wake, self._stop),
                                          name=f"{self.get_name()}_planner", daemon=True)
@@ -249,13 +214,6 @@ class AvoiderNode(LifecycleNode):
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._watchdog = self.create_timer(cfg.plan_period, self._on_watchdog)
         self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
-        self._configured = True
-        s = cfg.settings.design
-        self.get_logger().info(
-            f"avoider configured ({cfg.source}): N = {s.steps} x dt = {s.dt} s, separation {s.separation} m, "
-            f"odom_timeout {cfg.settings.odom_timeout} s, track_timeout {cfg.settings.track_timeout} s, "
-            f"world frame {cfg.world_frame!r}, body frame {cfg.body_frame!r}"
-            + ("" if self.managed else "; unmanaged: activating"))
 
     def _release(self) -> None:
         """Undo _configure: stop the planner, destroy the topics and the timer, drop the programs."""
@@ -287,44 +245,6 @@ class AvoiderNode(LifecycleNode):
         self._configured = False
         self.config = self._given
 
-    def _measure_model_error(self):
-        """The model error of this configuration (core.validity); ModelInvalid beyond tolerance."""
-        cfg = self.config
-        s = cfg.settings.design
-        t0 = time.perf_counter()
-        error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes)
-        log = self.get_logger()
-        if not error.within_tolerance:
-            log.fatal(f"refusing to start: {error.describe()}")
-            error.require()
-        log.info(f"{error.describe()}, measured in {time.perf_counter() - t0:.2f} s"
-                 + (f"; separation {s.separation:g} m -> {s.separation + error.value:g} m" if error.value > 0
-                    and cfg.validity.inflate else ""))
-        return error
-
-    def _warm_up(self) -> None:
-        """One throw-away design and tube check on made-up inputs, before any message is taken.
-
-        The core builds the one-intruder program up front, but the intruder model's and the
-        verifier's grid geometries are built (and cached) on first use, which takes longer than a
-        deadline of 0.2 s: without this the first real update would overrun and fall back."""
-        t0 = time.perf_counter()
-        s = self.config.settings
-        kappa2 = confidence_scale(s.confidence, 6) ** 2
-        x, c = level_state(self.config.vehicle, self.model, np.zeros(10), np.diag([1e-4] * 3 + [1e-5] * 3 + [1e-8] * 4))
-        ego = Ellipsoid(x, kappa2 * c)
-        cov = np.diag([1e-4] * 3 + [1e-5] * 3)
-        track = Track("warm_up", 0.0, [5.0, 0.0, 0.0], [-0.2, 0.0, 0.0], cov, self.config.track_model,
-                      self.config.track_accel_sigma, self.config.track_beta)
-        try:
-            intruder = predict(track, 0.0, s.design.dt, s.design.steps, self.core.prediction)
-            design = self.core.designer.design(ego, [intruder])
-            self.core.check(design.controls, ego, [intruder])
-        except Exception as exc:  # noqa: BLE001 - a warm-up failure is reported, not fatal
-            self.get_logger().warning(f"warm-up design failed ({type(exc).__name__}: {exc}); the first update "
-                                      "may overrun its deadline")
-        self.get_logger().debug(f"warm-up took {time.perf_counter() - t0:.2f} s")
-
     # ------------------------------------------------------------------ parameters
     def _apply(self, cfg: AvoiderConfig) -> None:
         """A validated change of the run-time parameters (the read-only ones cannot change)."""
@@ -342,11 +262,7 @@ class AvoiderNode(LifecycleNode):
         # core.plan, which reads `settings` once at its start, so that plan finishes on the old
         # snapshot and the change takes effect at the next plan (docs/math.md section 9).
         core.settings = cfg.settings
-        for v, given in ((self._ego_validator, cfg.validator),
-                         (self._track_validator, _without_attitude_bounds(cfg.validator))):
-            for key, value in given.items():
-                if key != "world_frame":
-                    setattr(v, key, value)
+        update_validators(self._ego_validator, self._track_validator, cfg.validator)
         self.get_logger().info("parameters updated")
 
     # ------------------------------------------------------------------ time
@@ -475,15 +391,9 @@ class AvoiderNode(LifecycleNode):
     def _publish(self, plan: Plan, now: float) -> None:
         published = False
         if plan.tube is not None:
-            tube = plan.tube
+            frame = self.config.world_frame if self.level == "acceleration" else self.config.body_frame
             try:
-                _finite_or_raise("tube centers", tube.centers)
-                _finite_or_raise("tube alpha", tube.alpha)
-                _finite_or_raise("tube start", [plan.start])
-                frame = self.config.world_frame if self.level == "acceleration" else self.config.body_frame
-                msg = tube_to_joint_trajectory(tube, plan.start, self.hover_thrust, frame, self.joints)
-                for p in msg.points:
-                    _finite_or_raise("control_set point", list(p.positions) + list(p.effort))
+                msg = tube_message(plan, frame, self.hover_thrust, self.joints)
             except InvalidInput as exc:
                 with self._lock:
                     self.stats["refused_non_finite"] += 1
@@ -528,10 +438,6 @@ class AvoiderNode(LifecycleNode):
     def destroy_node(self):
         self._release()
         return super().destroy_node()
-
-
-def _without_attitude_bounds(validator: dict) -> dict:
-    return {**validator, "max_sigma_angle": None, "max_sigma_rate": None}
 
 
 def main(args=None):
