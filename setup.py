@@ -20,6 +20,7 @@ setup(
         ('share/' + package_name + '/config/vehicles', sorted(glob('config/vehicles/*.yaml'))),
         ('share/' + package_name + '/config/sros2', sorted(glob('config/sros2/*.xml'))),
         ('share/' + package_name + '/config/fleets', sorted(glob('config/fleets/*.yaml'))),
+        ('share/' + package_name + '/config/static', sorted(glob('config/static/*.yaml'))),
     ],
     python_requires='>=3.10',
     install_requires=[

@@ -122,7 +122,12 @@ def test_install_tree_has_index_marker_and_manifest(prefix):
 def test_install_tree_has_config(prefix, colcon_build):
     _, _, src = colcon_build
     share = prefix / 'share' / PACKAGE
-    for sub in ('config', 'config/scenarios'):
+    # Every directory of YAML files under config/ (the docs point nodes at config/static/*.yaml,
+    # config/vehicles/*.yaml and config/fleets/*.yaml on an install too).
+    subs = ['config'] + sorted(str(d.relative_to(src)) for d in (src / 'config').iterdir()
+                               if d.is_dir() and list(d.glob('*.yaml')))
+    assert {'config/scenarios', 'config/static', 'config/vehicles', 'config/fleets'} <= set(subs)
+    for sub in subs:
         wanted = sorted(p.name for p in (src / sub).glob('*.yaml'))
         got = sorted(p.name for p in (share / sub).glob('*.yaml'))
         assert got == wanted, f'{sub}/*.yaml in the source tree vs share/{PACKAGE}/{sub}'
