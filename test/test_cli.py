@@ -238,3 +238,25 @@ def test_broken_plugin_explains_and_exits_3(tmp_path, monkeypatch):
     assert code == cli.EXIT_FAILURE
     assert "unavailable" in err and "rc_module_that_does_not_exist" in err
     assert run(["design", "--help"])[0] == 0                        # the rest still works
+
+
+def test_docs_cli_lists_every_flag_of_every_subcommand():
+    """docs/cli.md's flag reference is the parser's own (commands.clidoc): a flag added to a
+    command and not to the page, or one left on the page after it went, fails here by name."""
+    from reach_ca.commands import clidoc
+
+    parser = cli.build_parser()
+    assert not parser.unavailable, f"commands that did not import: {parser.unavailable}"
+    commands = clidoc.parser_commands(parser)
+    assert {"design", "verify", "plot", "demo", "campaign", "campaign report", "params", "replay", "fleet",
+            "fleet-demo"} <= {words for words, _ in commands}
+    text = (REPO / "docs" / "cli.md").read_text(encoding="utf-8")
+    block = text[text.index(clidoc.BEGIN.split(" (")[0]):text.index(clidoc.END)]
+    sections = {s.split("`", 2)[1].removeprefix("reach-ca "): s for s in block.split("\n### ")[1:]}
+    missing = [f"reach-ca {words} {option}" for words, sub in commands for action in sub._actions
+               for option in action.option_strings
+               if option not in ("-h", "--help") and f"`{option}" not in sections.get(words, "")]
+    assert not missing, f"flags missing from docs/cli.md: {missing}; run python -m reach_ca.commands.clidoc " \
+                        "--write docs/cli.md"
+    assert clidoc.replaced(text, clidoc.flag_reference(parser), "docs/cli.md") == text, \
+        "docs/cli.md's generated flags differ from the parser; run python -m reach_ca.commands.clidoc --write docs/cli.md"
