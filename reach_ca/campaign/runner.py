@@ -44,20 +44,20 @@ class RunSettings:
     on which engine, and how it reports progress. mode: 'auto', 'bar', 'lines' or 'none'."""
 
     n: int
-    seed: int
-    workers: int
     out: Path
     settings: CampaignSettings
-    mode: str = "auto"
-    args: dict | None = None
-    time_limit: float = 0.0
+    seed: int = 0
     first: int = 0
+    workers: int = 2
     scheduler: str | None = None
+    dashboard_address: str = ":8787"
     resume: bool = False
     overwrite: bool = False
+    time_limit: float = 0.0
+    mode: str = "auto"
     progress_every: int = 100
-    dashboard_address: str = ":8787"
     stream: object = None
+    args: dict | None = None
 
 
 def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSettings,
@@ -79,9 +79,10 @@ def campaign(n: int, seed: int, workers: int, out: Path, settings: CampaignSetti
     'lines', False/'none'. Returns (rows sorted by index, summary). A KeyboardInterrupt is re-raised
     after the session is recorded; encounters given up after worker deaths raise CampaignStopped
     after the summary of the rest is written."""
-    run = RunSettings(n, seed, workers, out, settings, {True: "auto", False: "none"}.get(progress, progress), args,
-                      time_limit, first, scheduler, resume, overwrite, progress_every, dashboard_address,
-                      stream or sys.stderr)
+    run = RunSettings(n, out, settings, seed=seed, first=first, workers=workers, scheduler=scheduler,
+                      dashboard_address=dashboard_address, resume=resume, overwrite=overwrite, time_limit=time_limit,
+                      mode={True: "auto", False: "none"}.get(progress, progress), progress_every=progress_every,
+                      stream=stream or sys.stderr, args=args)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
