@@ -227,75 +227,16 @@ def statics_from_dict(data, where: str = "static") -> StaticConstraints:
     data = _mapping(data, where, ("geofence", "altitude", "obstacles", "clearance"))
     normals, offsets, names = [], [], []
     if data.get("geofence") is not None:
-        fence = _mapping(data["geofence"], f"{where}.geofence", ("box", "faces"))
-        if ("box" in fence) == ("faces" in fence):
-            raise InvalidInput(f"{where}.geofence: expected exactly one of 'box' or 'faces', got {sorted(fence)}")
-        if "box" in fence:
-            box = _mapping(fence["box"], f"{where}.geofence.box", ("min", "max"), ("min", "max"))
-            n, g, nm = _box_faces(as_vector(box["min"], f"{where}.geofence.box.min", 3),
-                                  as_vector(box["max"], f"{where}.geofence.box.max", 3), f"{where}.geofence.box")
-        else:
-            faces = fence["faces"]
-            if not isinstance(faces, list) or not faces:
-                raise InvalidInput(f"{where}.geofence.faces: expected a non-empty list of "
-                                   f"{{normal: [x, y, z], offset: m}} (the half-space normal'p <= offset), got {faces!r}")
-            n, g, nm = [], [], []
-            for i, face in enumerate(faces):
-                fw = f"{where}.geofence.faces[{i}]"
-                face = _mapping(face, fw, ("normal", "offset", "name"), ("normal", "offset"))
-                vec = as_vector(face["normal"], f"{fw}.normal", 3)
-                size = float(np.linalg.norm(vec))
-                if size < 1e-9:
-                    raise InvalidInput(f"{fw}.normal: expected a non-zero vector, got {vec.tolist()}")
-                off = as_vector([face["offset"]], f"{fw}.offset", 1)[0]
-                n.append(vec / size)
-                g.append(off / size)
-                nm.append(str(face.get("name", f"fence face {i}")))
-            n, g = np.array(n), np.array(g)
+        n, g, nm = _geofence(data["geofence"], f"{where}.geofence")
         normals.append(n)
         offsets.append(g)
         names += list(nm)
     if data.get("altitude") is not None:
-        alt = _mapping(data["altitude"], f"{where}.altitude", ("floor", "ceiling"))
-        floor, ceiling = alt.get("floor"), alt.get("ceiling")
-        if floor is None and ceiling is None:
-            raise InvalidInput(f"{where}.altitude: expected 'floor' and/or 'ceiling' (m, world z up)")
-        if floor is not None:
-            normals.append(np.array([[0.0, 0.0, -1.0]]))
-            offsets.append(-as_vector([floor], f"{where}.altitude.floor", 1))
-            names.append("altitude floor")
-        if ceiling is not None:
-            normals.append(np.array([[0.0, 0.0, 1.0]]))
-            offsets.append(as_vector([ceiling], f"{where}.altitude.ceiling", 1))
-            names.append("altitude ceiling")
-        if floor is not None and ceiling is not None and float(ceiling) <= float(floor):
-            raise InvalidInput(f"{where}.altitude: expected floor < ceiling, got floor {floor}, ceiling {ceiling}")
-    obstacles = []
-    raw = data.get("obstacles") or []
-    if not isinstance(raw, list):
-        raise InvalidInput(f"{where}.obstacles: expected a list of {{id, box: ...}} or {{id, ellipsoid: ...}}, got {raw!r}")
-    for i, ob in enumerate(raw):
-        ow = f"{where}.obstacles[{i}]"
-        ob = _mapping(ob, ow, ("id", "box", "ellipsoid"))
-        if ("box" in ob) == ("ellipsoid" in ob):
-            raise InvalidInput(f"{ow}: expected exactly one of 'box' or 'ellipsoid', got {sorted(ob)}")
-        name = str(ob.get("id", f"obstacle_{i + 1}"))
-        if "box" in ob:
-            box = _mapping(ob["box"], f"{ow}.box", ("center", "half_size", "yaw_deg"), ("center", "half_size"))
-            half = as_vector(box["half_size"], f"{ow}.box.half_size", 3)
-            if np.any(half <= 0):
-                raise InvalidInput(f"{ow}.box.half_size: expected three lengths > 0 (m), got {half.tolist()}")
-            yaw = np.radians(as_vector([box.get("yaw_deg", 0.0)], f"{ow}.box.yaw_deg", 1)[0])
-            obstacles.append(Obstacle(name, "box", as_vector(box["center"], f"{ow}.box.center", 3), _rz(yaw), half))
-        else:
-            ell = _mapping(ob["ellipsoid"], f"{ow}.ellipsoid", ("center", "semi_axes"), ("center", "semi_axes"))
-            semi = as_vector(ell["semi_axes"], f"{ow}.ellipsoid.semi_axes", 3)
-            if np.any(semi <= 0):
-                raise InvalidInput(f"{ow}.ellipsoid.semi_axes: expected three lengths > 0 (m), got {semi.tolist()}")
-            obstacles.append(Obstacle(name, "ellipsoid", as_vector(ell["center"], f"{ow}.ellipsoid.center", 3),
-                                      shape=np.diag(semi ** 2)))
-    if len({o.name for o in obstacles}) != len(obstacles):
-        raise InvalidInput(f"{where}.obstacles: ids must be unique, got {[o.name for o in obstacles]}")
+        for n, g, nm in _altitude(data["altitude"], f"{where}.altitude"):
+            normals.append(n)
+            offsets.append(g)
+            names.append(nm)
+    obstacles = _obstacles(data.get("obstacles") or [], f"{where}.obstacles")
     clearance = as_positive(data.get("clearance", 0.0), f"{where}.clearance", allow_zero=True)
     out = StaticConstraints(np.concatenate(normals) if normals else np.zeros((0, 3)),
                             np.concatenate(offsets) if offsets else np.zeros(0), tuple(names), tuple(obstacles),
@@ -303,6 +244,80 @@ def statics_from_dict(data, where: str = "static") -> StaticConstraints:
     if not out:
         raise InvalidInput(f"{where}: expected at least one of geofence, altitude or obstacles, got {sorted(data)}")
     return out
+
+
+def _geofence(data, where: str):
+    """The geofence's faces: (normals (F, 3) unit, offsets (F,) m, names) of normal'p <= offset."""
+    fence = _mapping(data, where, ("box", "faces"))
+    if ("box" in fence) == ("faces" in fence):
+        raise InvalidInput(f"{where}: expected exactly one of 'box' or 'faces', got {sorted(fence)}")
+    if "box" in fence:
+        box = _mapping(fence["box"], f"{where}.box", ("min", "max"), ("min", "max"))
+        return _box_faces(as_vector(box["min"], f"{where}.box.min", 3), as_vector(box["max"], f"{where}.box.max", 3),
+                          f"{where}.box")
+    faces = fence["faces"]
+    if not isinstance(faces, list) or not faces:
+        raise InvalidInput(f"{where}.faces: expected a non-empty list of "
+                           f"{{normal: [x, y, z], offset: m}} (the half-space normal'p <= offset), got {faces!r}")
+    n, g, nm = [], [], []
+    for i, face in enumerate(faces):
+        fw = f"{where}.faces[{i}]"
+        face = _mapping(face, fw, ("normal", "offset", "name"), ("normal", "offset"))
+        vec = as_vector(face["normal"], f"{fw}.normal", 3)
+        size = float(np.linalg.norm(vec))
+        if size < 1e-9:
+            raise InvalidInput(f"{fw}.normal: expected a non-zero vector, got {vec.tolist()}")
+        off = as_vector([face["offset"]], f"{fw}.offset", 1)[0]
+        n.append(vec / size)
+        g.append(off / size)
+        nm.append(str(face.get("name", f"fence face {i}")))
+    return np.array(n), np.array(g), nm
+
+
+def _altitude(data, where: str) -> list:
+    """The altitude limits as half-spaces: [(normal (1, 3), offset (1,) m, name)], floor first."""
+    alt = _mapping(data, where, ("floor", "ceiling"))
+    floor, ceiling = alt.get("floor"), alt.get("ceiling")
+    if floor is None and ceiling is None:
+        raise InvalidInput(f"{where}: expected 'floor' and/or 'ceiling' (m, world z up)")
+    out = []
+    if floor is not None:
+        out.append((np.array([[0.0, 0.0, -1.0]]), -as_vector([floor], f"{where}.floor", 1), "altitude floor"))
+    if ceiling is not None:
+        out.append((np.array([[0.0, 0.0, 1.0]]), as_vector([ceiling], f"{where}.ceiling", 1), "altitude ceiling"))
+    if floor is not None and ceiling is not None and float(ceiling) <= float(floor):
+        raise InvalidInput(f"{where}: expected floor < ceiling, got floor {floor}, ceiling {ceiling}")
+    return out
+
+
+def _obstacles(raw, where: str) -> list:
+    """The obstacles (boxes and ellipsoids, world frame), their ids unique."""
+    if not isinstance(raw, list):
+        raise InvalidInput(f"{where}: expected a list of {{id, box: ...}} or {{id, ellipsoid: ...}}, got {raw!r}")
+    obstacles = [_obstacle(ob, f"{where}[{i}]", f"obstacle_{i + 1}") for i, ob in enumerate(raw)]
+    if len({o.name for o in obstacles}) != len(obstacles):
+        raise InvalidInput(f"{where}: ids must be unique, got {[o.name for o in obstacles]}")
+    return obstacles
+
+
+def _obstacle(ob, ow: str, default_id: str) -> "Obstacle":
+    """One obstacle: a box (centre, half sizes m, yaw deg) or an ellipsoid (centre, semi-axes m)."""
+    ob = _mapping(ob, ow, ("id", "box", "ellipsoid"))
+    if ("box" in ob) == ("ellipsoid" in ob):
+        raise InvalidInput(f"{ow}: expected exactly one of 'box' or 'ellipsoid', got {sorted(ob)}")
+    name = str(ob.get("id", default_id))
+    if "box" in ob:
+        box = _mapping(ob["box"], f"{ow}.box", ("center", "half_size", "yaw_deg"), ("center", "half_size"))
+        half = as_vector(box["half_size"], f"{ow}.box.half_size", 3)
+        if np.any(half <= 0):
+            raise InvalidInput(f"{ow}.box.half_size: expected three lengths > 0 (m), got {half.tolist()}")
+        yaw = np.radians(as_vector([box.get("yaw_deg", 0.0)], f"{ow}.box.yaw_deg", 1)[0])
+        return Obstacle(name, "box", as_vector(box["center"], f"{ow}.box.center", 3), _rz(yaw), half)
+    ell = _mapping(ob["ellipsoid"], f"{ow}.ellipsoid", ("center", "semi_axes"), ("center", "semi_axes"))
+    semi = as_vector(ell["semi_axes"], f"{ow}.ellipsoid.semi_axes", 3)
+    if np.any(semi <= 0):
+        raise InvalidInput(f"{ow}.ellipsoid.semi_axes: expected three lengths > 0 (m), got {semi.tolist()}")
+    return Obstacle(name, "ellipsoid", as_vector(ell["center"], f"{ow}.ellipsoid.center", 3), shape=np.diag(semi ** 2))
 
 
 def load_statics(path) -> StaticConstraints:

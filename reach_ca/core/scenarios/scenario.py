@@ -189,22 +189,43 @@ def vehicle_of(data: dict, base: Path | None = None) -> Vehicle:
     return vehicle
 
 
+_KEYS = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation", "dt",
+         "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level", "campaign", "static"}
+
+
 def _parse(data: dict, base: Path | None, source: str) -> Scenario:
+    """The Scenario of a scenario file's mapping `data` (`base`: its directory, for vehicle_file)."""
     if not isinstance(data, dict):
         raise InvalidInput(f"scenario: expected a mapping at the top level, got {type(data).__name__}")
-    known = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation",
-             "dt", "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level",
-             "campaign", "static"}
-    unknown = set(data) - known
+    unknown = set(data) - _KEYS
     if unknown:
-        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+        raise InvalidInput(f"scenario: unknown keys {sorted(unknown)} (expected some of {sorted(_KEYS)})")
     vehicle = vehicle_of(data, base)
     cb = _get(data, "control_bound", "scenario")
     if not isinstance(cb, dict):
         raise InvalidInput(f"control_bound: expected a mapping with center and semi_axes, got {cb!r}")
     center = as_vector(cb.get("center", [0.0, 0.0, 0.0]), "control_bound.center", 3)
     semi = as_vector(_get(cb, "semi_axes", "control_bound"), "control_bound.semi_axes", 3)
+    dt, steps, confidence = _grid(data)
+    ego = _get(data, "ego", "scenario")
+    estimate, ego_sigma, ubar, ego_initial = _ego_of(ego, vehicle, center, semi, confidence)
+    goal = as_vector(ego.get("goal", estimate.state[:3]), "ego.goal", 3)
+    tracks = _tracks_of(_get(data, "intruders", "scenario"))
+    settings = _design_settings(data, dt, steps, len(tracks))
+    simulation = _simulation_of(data)
+    val = dict(_section(data, "validity", tuple(Validity.__dataclass_fields__)))
+    # By default the flights start from what the odometry of the closed loop carries.
+    val.setdefault("sigmas", (simulation.position_noise, simulation.velocity_noise, ego_sigma[6], ego_sigma[8]))
+    validity = Validity.from_dict(val)
+    return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
+                    ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source,
+                    estimate, tuple(center), tuple(semi), validity,
+                    as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True),
+                    statics_from_dict(data.get("static"), "static"))
 
+
+def _grid(data: dict) -> tuple[float, int, float]:
+    """(dt s, steps, confidence) of a scenario: the horizon a multiple of dt, the mass in (0, 1)."""
     dt = as_positive(_get(data, "dt", "scenario"), "dt")
     horizon = as_positive(_get(data, "horizon", "scenario"), "horizon")
     steps = int(round(horizon / dt))
@@ -213,8 +234,12 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     confidence = _number(data, "confidence", "scenario", 0.997)
     if not 0 < confidence < 1:
         raise InvalidInput(f"confidence: expected a probability in (0, 1), got {confidence}")
+    return dt, steps, confidence
 
-    ego = _get(data, "ego", "scenario")
+
+def _ego_of(ego: dict, vehicle: Vehicle, center: np.ndarray, semi: np.ndarray, confidence: float):
+    """The ego's estimate (10 states, world), its sigmas (10,), the bound Ubar at its trim and its
+    initial set in the level's state (the design frame), from the scenario's `ego` section."""
     sig = _sigma(ego, "ego", ("position", "velocity", "attitude", "rate"))
     ego_sigma = np.array([sig["position"]] * 3 + [sig["velocity"]] * 3 + [sig["attitude"]] * 2 + [sig["rate"]] * 2)
     yaw = np.radians(_number(ego, "heading_deg", "ego", 0.0))
@@ -227,11 +252,13 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
     ubar = control_bound(vehicle, center, semi, trim_velocity)
     x0, cov0 = level_state(vehicle, model, x10, np.diag(ego_sigma**2), float(yaw))
     kappa = confidence_scale(confidence, model.n - (bias_index(model) is not None))
-    ego_initial = Ellipsoid(x0, kappa**2 * cov0)
-    goal = as_vector(ego.get("goal", x10[:3]), "ego.goal", 3)
+    return estimate, ego_sigma, ubar, Ellipsoid(x0, kappa**2 * cov0)
 
+
+def _tracks_of(intruders) -> list[Track]:
+    """The intruders' tracks at t = 0 (at least one), each with its prediction model."""
     tracks = []
-    for i, it in enumerate(_get(data, "intruders", "scenario")):
+    for i, it in enumerate(intruders):
         where = f"intruders[{i}]"
         s = _sigma(it, where, ("position", "velocity"))
         model = it.get("model", "constant_velocity")
@@ -243,12 +270,16 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
                             float(it.get("accel_sigma", 0.02)), float(it.get("beta", 1.0))))
     if not tracks:
         raise InvalidInput("scenario.intruders: expected at least one intruder")
+    return tracks
 
+
+def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> DesignSettings:
+    """The program's settings from `separation` and the `weights` and `design` sections."""
     weights = _section(data, "weights", ("mu", "smoothness"))
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
                                        "constraint_phases", "penalty"))
     defaults = DesignSettings()
-    settings = DesignSettings(
+    return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
         mu=_mu(weights, steps), smoothness=_number(weights, "smoothness", "weights", defaults.smoothness),
         containment=str(design.get("containment", defaults.containment)),
@@ -258,22 +289,17 @@ def _parse(data: dict, base: Path | None, source: str) -> Scenario:
         buffer=_number(design, "buffer", "design", defaults.buffer),
         constraint_phases=int(_number(design, "constraint_phases", "design", defaults.constraint_phases)),
         penalty=_number(design, "penalty", "design", defaults.penalty),
-        max_intruders=max(defaults.max_intruders, len(tracks)),
+        max_intruders=max(defaults.max_intruders, intruders),
     )
+
+
+def _simulation_of(data: dict) -> SimulationSettings:
+    """The `simulation` section (every value typed as its default's, wind a 3-vector)."""
     sim = dict(_section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__)))
     wind = tuple(as_vector(sim.pop("wind", [0.0, 0.0, 0.0]), "simulation.wind", 3))
     sim_defaults = SimulationSettings()
-    simulation = SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
-                                       for k in sim}, wind=wind)
-    val = dict(_section(data, "validity", tuple(Validity.__dataclass_fields__)))
-    # By default the flights start from what the odometry of the closed loop carries.
-    val.setdefault("sigmas", (simulation.position_noise, simulation.velocity_noise, ego_sigma[6], ego_sigma[8]))
-    validity = Validity.from_dict(val)
-    return Scenario(str(data.get("name", "scenario")), str(data.get("description", "")), vehicle, ubar,
-                    ego_initial, ego_sigma, goal, tuple(tracks), settings, confidence, simulation, source,
-                    estimate, tuple(center), tuple(semi), validity,
-                    as_positive(_number(ego, "cruise_speed", "ego", 0.0), "ego.cruise_speed", allow_zero=True),
-                    statics_from_dict(data.get("static"), "static"))
+    return SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
+                                 for k in sim}, wind=wind)
 
 
 def _read_yaml(path: Path) -> dict:
