@@ -98,6 +98,14 @@ def msg_to_commitment(msg: Float64MultiArray) -> Commitment:
                                             f"({', '.join(TEXT)}) then {len(FIELDS)} numeric ones")
     if msg.layout.data_offset != 0:
         raise Rejected("commitment_layout", f"data_offset {msg.layout.data_offset}; expected 0")
+    text = _text_segments(dims)
+    flat = _numeric_segments(dims[len(TEXT):], data)
+    arrays = _shaped(flat)
+    return _commitment(text, arrays, _position(arrays["model.C"]))
+
+
+def _text_segments(dims: list) -> dict:
+    """The text segments ('key=value' labels of size and stride 0), in TEXT's order."""
     text = {}
     for key, d in zip(TEXT, dims):
         name, sep, value = d.label.partition("=")
@@ -109,8 +117,13 @@ def msg_to_commitment(msg: Float64MultiArray) -> Commitment:
         raise Rejected("commitment_format", f"format {text['format']!r}; expected {FORMAT!r}")
     if not text["vehicle_id"]:
         raise Rejected("commitment_layout", "vehicle_id is empty; expected the sender's id")
+    return text
+
+
+def _numeric_segments(dims: list, data: np.ndarray) -> dict:
+    """name -> the flat numbers of each numeric segment; they tile `data` in FIELDS' order and are finite."""
     flat, offset = {}, 0
-    for (name, _), d in zip(FIELDS, dims[len(TEXT):]):
+    for (name, _), d in zip(FIELDS, dims):
         if d.label != name:
             raise Rejected("commitment_layout", f"segment {d.label!r} where {name!r} was expected (order: "
                                                 f"{', '.join(n for n, _ in FIELDS)})")
@@ -127,6 +140,12 @@ def msg_to_commitment(msg: Float64MultiArray) -> Commitment:
     if not np.all(np.isfinite(data)):
         bad = next(n for n, v in flat.items() if not np.all(np.isfinite(v)))
         raise Rejected("non_finite", f"segment {bad!r} has non-finite numbers; expected finite numbers")
+    return flat
+
+
+def _shaped(flat: dict) -> dict:
+    """Each segment in its shape (FIELDS, with n, m, p, N from _dimensions; a scalar as a float),
+    the integers checked."""
     sizes = _dimensions(flat)
     arrays = {}
     for name, shape in FIELDS:
@@ -136,7 +155,11 @@ def msg_to_commitment(msg: Float64MultiArray) -> Commitment:
                                                 f"{' x '.join(f'{s} ({sizes[s]})' for s in shape) or 'one'} "
                                                 f"= {math.prod(want)}")
         arrays[name] = flat[name].reshape(want) if shape else float(flat[name][0])
-    position = _position(arrays["model.C"])
+    return arrays
+
+
+def _commitment(text: dict, arrays: dict, position) -> Commitment:
+    """The Commitment of the checked segments; Rejected naming the part the core refused."""
     for name in ("sequence", "nodes"):
         if arrays[name] != round(arrays[name]) or arrays[name] < (0 if name == "sequence" else 1):
             raise Rejected("commitment_integer", f"{name} = {arrays[name]!r}; expected a whole number >= "

@@ -155,6 +155,33 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
     fleet = data.get("fleet")
     if not isinstance(fleet, dict):
         raise InvalidInput("fleet file: expected a `fleet` mapping (vehicles, circle or streams)")
+    raw, ids = _vehicles(fleet)
+    link_data = data.get("link", {}) or {}
+    unknown = set(link_data) - set(LinkSettings.__dataclass_fields__)
+    if unknown:
+        raise InvalidInput(f"link: unknown keys {sorted(unknown)} (expected some of "
+                           f"{sorted(LinkSettings.__dataclass_fields__)})")
+    link = LinkSettings(**{k: float(v) for k, v in link_data.items()})
+    cruise = as_positive(fleet.get("cruise_speed", 4.0), "fleet.cruise_speed")
+    coop = fleet.get("cooperation", {}) or {}
+    unknown = set(coop) - {"enabled", "allowance", "link_timeout"}
+    if unknown:
+        raise InvalidInput(f"fleet.cooperation: unknown keys {sorted(unknown)} (expected enabled, allowance, "
+                           "link_timeout)")
+    members = _members(data, fleet, raw, ids, link, cruise, base, source)
+    others = members[0].scenario.tracks[len(ids) - 1:]
+    sim = members[0].scenario.simulation
+    return FleetScenario(
+        str(data.get("name", "fleet")), str(data.get("description", "")), tuple(members), tuple(others), link,
+        as_positive(coop.get("allowance", 0.5), "fleet.cooperation.allowance", allow_zero=True),
+        as_positive(coop.get("link_timeout", 1.0), "fleet.cooperation.link_timeout"),
+        bool(coop.get("enabled", True)), float(sim.duration),
+        as_positive(fleet.get("goal_tolerance", 1.5), "fleet.goal_tolerance"), source)
+
+
+def _vehicles(fleet: dict) -> tuple[list, list[str]]:
+    """The vehicles of the `fleet` mapping's one layout (vehicles, circle or streams) and their
+    unique ids."""
     layouts = [k for k in ("vehicles", "circle", "streams") if k in fleet]
     if len(layouts) != 1:
         raise InvalidInput(f"fleet: expected exactly one of vehicles, circle, streams; got {layouts or 'none'}")
@@ -165,19 +192,14 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
     ids = [str(v.get("id", f"uav{i + 1}")) for i, v in enumerate(raw)]
     if len(set(ids)) != len(ids):
         raise InvalidInput(f"fleet.vehicles: vehicle ids must be unique, got {ids}")
-    link_data = data.get("link", {}) or {}
-    unknown = set(link_data) - set(LinkSettings.__dataclass_fields__)
-    if unknown:
-        raise InvalidInput(f"link: unknown keys {sorted(unknown)} (expected some of "
-                           f"{sorted(LinkSettings.__dataclass_fields__)})")
-    link = LinkSettings(**{k: float(v) for k, v in link_data.items()})
-    cruise = as_positive(fleet.get("cruise_speed", 4.0), "fleet.cruise_speed")
+    return raw, ids
+
+
+def _members(data: dict, fleet: dict, raw: list, ids: list[str], link: LinkSettings, cruise: float,
+             base: Path | None, source: str) -> list:
+    """One FleetMember per vehicle: its one-vehicle scenario, the peers as its intruders (at their
+    starts, with the link's noise) before the file's own intruders."""
     sigma = fleet.get("sigma", {"position": 0.1, "velocity": 0.05, "attitude": 0.01, "rate": 0.01})
-    coop = fleet.get("cooperation", {}) or {}
-    unknown = set(coop) - {"enabled", "allowance", "link_timeout"}
-    if unknown:
-        raise InvalidInput(f"fleet.cooperation: unknown keys {sorted(unknown)} (expected enabled, allowance, "
-                           "link_timeout)")
     intruders = list(data.get("intruders", []) or [])
     shared = {k: data[k] for k in SHARED if k in data}
     vehicle = vehicle_of(data, base)
@@ -206,14 +228,7 @@ def fleet_from_dict(data: dict, base: Path | None = None, source: str = "") -> F
                    ego={"position": starts[i].tolist(), "velocity": (v0 * heading / dist).tolist(), "sigma": sigma,
                         "goal": goals[i].tolist(), "cruise_speed": speed})
         members.append(FleetMember(vid, scenario_from_dict(one, base, f"{source}:{vid}")))
-    others = members[0].scenario.tracks[len(ids) - 1:]
-    sim = members[0].scenario.simulation
-    return FleetScenario(
-        str(data.get("name", "fleet")), str(data.get("description", "")), tuple(members), tuple(others), link,
-        as_positive(coop.get("allowance", 0.5), "fleet.cooperation.allowance", allow_zero=True),
-        as_positive(coop.get("link_timeout", 1.0), "fleet.cooperation.link_timeout"),
-        bool(coop.get("enabled", True)), float(sim.duration),
-        as_positive(fleet.get("goal_tolerance", 1.5), "fleet.goal_tolerance"), source)
+    return members
 
 
 # Starts and goals of a random fleet at least this far apart (m): two vehicles holding goals
