@@ -173,28 +173,8 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
     n = len(ok)
     nom, _ = _count(ok, "nominal_violation")
     mit, _ = _count(ok, "mitigated_violation")
-    adv = [r for r in ok if int(r["declared_unsafe_in_advance"])]
-    safe = [r for r in ok if int(r["all_plans_safe"])]
-    other = [r for r in ok if not int(r["all_plans_safe"]) and not int(r["declared_unsafe_in_advance"])]
     nom_flags = np.array([int(r["nominal_violation"]) for r in ok])
     mit_flags = np.array([int(r["mitigated_violation"]) for r in ok])
-    per_enc = np.array([float(r["wall_time_s"]) for r in rows]) if rows else np.zeros(1)
-    throughput = wall / max(len(rows) if timed_rows is None else timed_rows, 1)
-    plan_times = [float(r["plan_time_mean"]) for r in ok]
-    by_kind = {}
-    for kind in KINDS:
-        sel = [r for r in ok if kind in {r.get(f"kind_{j}") for j in range(1, MAX_INTRUDERS + 1)}]
-        by_kind[kind] = {"encounters": len(sel), "nominal_violations": _count(sel, "nominal_violation")[0],
-                         "mitigated_violations": _count(sel, "mitigated_violation")[0],
-                         "declared_unsafe_in_advance": _count(sel, "declared_unsafe_in_advance")[0]}
-    by_j = {}
-    for j in range(1, MAX_INTRUDERS + 1):
-        sel = [r for r in ok if int(r["n_intruders"]) == j]
-        by_j[str(j)] = {"encounters": len(sel), "nominal_violations": _count(sel, "nominal_violation")[0],
-                        "mitigated_violations": _count(sel, "mitigated_violation")[0],
-                        "declared_unsafe_in_advance": _count(sel, "declared_unsafe_in_advance")[0],
-                        "all_plans_safe": _count(sel, "all_plans_safe")[0]}
-    safe_viol = [r for r in safe if int(r["mitigated_violation"])]
     summary = {
         "encounters": len(rows), "flown": n, "errors": len(errors),
         "error_examples": [{"index": r["index"], "error": r["error"]} for r in errors[:5]],
@@ -202,6 +182,43 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
         "mitigated_violations": _rate(mit, n),
         "risk_ratio": {"katz": risk_ratio_katz(mit, n, nom, n),
                        "bootstrap": paired_bootstrap_ratio(mit_flags, nom_flags)},
+    }
+    summary.update(_by_plans(ok))
+    summary["mitigated_violation_details"] = [
+        {k: r[k] for k in ("index", "seed", "flight_seed", "n_intruders", "mitigated_min_distance",
+                           "mitigated_closest_time", "mitigated_closest_intruder", "nominal_min_distance",
+                           "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
+                           "first_unsafe_message", "worst_message")}
+        for r in ok if int(r["mitigated_violation"])][:50]
+    summary.update(alerts=alert_summary(ok), alerts_nominal_shadow=alert_summary(ok, "nominal_"),
+                   by_kind=_by_kind(ok), by_intruder_count=_by_intruder_count(ok), realised=_realised(ok))
+    safe = summary["reported_safe"]
+    summary["targets"] = {
+        "reported_safe_encounters_ge_3000": safe["encounters"] >= 3000,
+        "zero_violations_when_reported_safe": safe["violations"] == 0,
+        "upper95_le_1e-3": clopper_pearson_upper(safe["violations"], safe["encounters"]) <= 1e-3,
+        "nominal_violations_ge_half": n > 0 and nom >= 0.5 * n,
+    }
+    summary["timing"] = _timing(rows, ok, wall, workers, timed_rows)
+    summary["settings"] = asdict(settings)
+    summary["distribution"] = {"name": distribution_for(settings).name, "ranges": distribution_for(settings).ranges,
+                               "kinds": dict(zip(KINDS, KIND_PROBS)),
+                               "intruder_count": dict(zip(("1", "2", "3"), COUNT_PROBS)),
+                               "cpa_time": list(cpa_range(settings)),
+                               "doc": "reach_ca/campaign/__init__.py docstring; README.md, The encounter campaign"}
+    if args:
+        summary["command"] = args
+    return summary
+
+
+def _by_plans(ok: list[dict]) -> dict:
+    """The encounters by what their plans said: declared unsafe in advance, reported safe at
+    every plan (and how many of those lost separation), and the others."""
+    adv = [r for r in ok if int(r["declared_unsafe_in_advance"])]
+    safe = [r for r in ok if int(r["all_plans_safe"])]
+    other = [r for r in ok if not int(r["all_plans_safe"]) and not int(r["declared_unsafe_in_advance"])]
+    safe_viol = [r for r in safe if int(r["mitigated_violation"])]
+    return {
         "declared_unsafe_in_advance": {"encounters": len(adv),
                                        "lost_separation": sum(int(r["mitigated_violation"]) for r in adv),
                                        "nominal_violations": sum(int(r["nominal_violation"]) for r in adv)},
@@ -213,41 +230,45 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                              "lost_separation": sum(int(r["mitigated_violation"]) for r in other),
                              "with_fallback": sum(int(r["fallbacks"]) > 0 for r in other),
                              "with_previous_tube": sum(int(r["previous_tubes"]) > 0 for r in other)},
-        "mitigated_violation_details": [
-            {k: r[k] for k in ("index", "seed", "flight_seed", "n_intruders", "mitigated_min_distance",
-                               "mitigated_closest_time", "mitigated_closest_intruder", "nominal_min_distance",
-                               "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
-                               "first_unsafe_message", "worst_message")}
-            for r in ok if int(r["mitigated_violation"])][:50],
-        "alerts": alert_summary(ok),
-        "alerts_nominal_shadow": alert_summary(ok, "nominal_"),
-        "by_kind": by_kind, "by_intruder_count": by_j,
-        "realised": _realised(ok),
-        "targets": {
-            "reported_safe_encounters_ge_3000": len(safe) >= 3000,
-            "zero_violations_when_reported_safe": len(safe_viol) == 0,
-            "upper95_le_1e-3": clopper_pearson_upper(len(safe_viol), len(safe)) <= 1e-3,
-            "nominal_violations_ge_half": n > 0 and nom >= 0.5 * n,
-        },
-        "timing": {
-            "wall_s": wall, "workers": workers,
-            "rows_timed": len(rows) if timed_rows is None else timed_rows,
-            "seconds_per_encounter_wall": throughput,
-            "seconds_per_encounter_worker_mean": float(per_enc.mean()),
-            "seconds_per_encounter_worker_p95": float(np.quantile(per_enc, 0.95)),
-            "projection_3000_wall_s": 3000 * throughput,
-            "projection_3000_wall_h": 3000 * throughput / 3600,
-            "plan_time_mean_s": float(np.mean(plan_times)) if plan_times else None,
-            "plans_over_0_2s": sum(int(r["plans_over_0_2s"]) for r in ok),
-            "plans": sum(int(r["plans"]) for r in ok),
-        },
-        "settings": asdict(settings),
-        "distribution": {"name": distribution_for(settings).name, "ranges": distribution_for(settings).ranges,
-                         "kinds": dict(zip(KINDS, KIND_PROBS)),
-                         "intruder_count": dict(zip(("1", "2", "3"), COUNT_PROBS)),
-                         "cpa_time": list(cpa_range(settings)),
-                         "doc": "reach_ca/campaign/__init__.py docstring; README.md, The encounter campaign"},
     }
-    if args:
-        summary["command"] = args
-    return summary
+
+
+def _counts_of(sel: list[dict], *flags: str) -> dict:
+    """How many encounters `sel` holds, and how many of them have each of `flags`."""
+    return {"encounters": len(sel), **{f"{flag}s" if flag.endswith("violation") else flag: _count(sel, flag)[0]
+                                       for flag in flags}}
+
+
+def _by_kind(ok: list[dict]) -> dict:
+    """The counts per intruder kind (an encounter counts under every kind it has)."""
+    out = {}
+    for kind in KINDS:
+        sel = [r for r in ok if kind in {r.get(f"kind_{j}") for j in range(1, MAX_INTRUDERS + 1)}]
+        out[kind] = _counts_of(sel, "nominal_violation", "mitigated_violation", "declared_unsafe_in_advance")
+    return out
+
+
+def _by_intruder_count(ok: list[dict]) -> dict:
+    """The counts per number of intruders ('1', '2', ...)."""
+    return {str(j): _counts_of([r for r in ok if int(r["n_intruders"]) == j], "nominal_violation",
+                               "mitigated_violation", "declared_unsafe_in_advance", "all_plans_safe")
+            for j in range(1, MAX_INTRUDERS + 1)}
+
+
+def _timing(rows: list[dict], ok: list[dict], wall: float, workers: int, timed_rows: int | None) -> dict:
+    """Wall time (s) per encounter, its projection to 3000 encounters, and the plans' times."""
+    per_enc = np.array([float(r["wall_time_s"]) for r in rows]) if rows else np.zeros(1)
+    throughput = wall / max(len(rows) if timed_rows is None else timed_rows, 1)
+    plan_times = [float(r["plan_time_mean"]) for r in ok]
+    return {
+        "wall_s": wall, "workers": workers,
+        "rows_timed": len(rows) if timed_rows is None else timed_rows,
+        "seconds_per_encounter_wall": throughput,
+        "seconds_per_encounter_worker_mean": float(per_enc.mean()),
+        "seconds_per_encounter_worker_p95": float(np.quantile(per_enc, 0.95)),
+        "projection_3000_wall_s": 3000 * throughput,
+        "projection_3000_wall_h": 3000 * throughput / 3600,
+        "plan_time_mean_s": float(np.mean(plan_times)) if plan_times else None,
+        "plans_over_0_2s": sum(int(r["plans_over_0_2s"]) for r in ok),
+        "plans": sum(int(r["plans"]) for r in ok),
+    }
