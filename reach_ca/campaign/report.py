@@ -57,13 +57,26 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     ok = [r for r in rows if not r.get("error")]
-    sep = float(ok[0]["separation"]) if ok else 1.0
     fig, ax = plt.subplots(2, 3, figsize=(17, 9))
+    _plot_distances(ax[0, 0], ok, float(ok[0]["separation"]) if ok else 1.0)
+    _plot_margins(ax[0, 1], ok)
+    _plot_rates(ax[1, 0], summary)
+    _plot_plan_times(ax[1, 1], ok, summary["timing"])
+    _plot_alert_leads(ax[0, 2], ok)
+    _plot_nuisance(ax[1, 2], summary)
+    fig.suptitle(f"reach-ca campaign: {summary['flown']} encounters, nominal vs mitigated", fontsize=13)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _plot_distances(a, ok: list[dict], sep: float) -> None:
+    """Nominal against mitigated min distance (m) per encounter, by what its plans said."""
     groups = (("reported safe (all plans OK)", lambda r: int(r["all_plans_safe"]), "tab:green", "o"),
               ("declared unsafe in advance", lambda r: int(r["declared_unsafe_in_advance"]), "tab:red", "x"),
               ("other (WARN/ERROR, none unsafe in advance)", lambda r: not int(r["all_plans_safe"]) and
                not int(r["declared_unsafe_in_advance"]), "tab:orange", "^"))
-    a = ax[0, 0]
     for name, sel, color, marker in groups:
         pts = [(float(r["nominal_min_distance"]), float(r["mitigated_min_distance"])) for r in ok if sel(r)]
         if pts:
@@ -76,7 +89,9 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     a.set_title(f"min distance per encounter (separation {sep:g} m dashed)")
     a.legend(fontsize=8)
 
-    a = ax[0, 1]
+
+def _plot_margins(a, ok: list[dict]) -> None:
+    """The histogram of the mitigated margins (m)."""
     margins = np.array([float(r["mitigated_margin"]) for r in ok])
     if margins.size:
         a.hist(margins, bins=40, color="tab:blue", alpha=0.8)
@@ -85,7 +100,9 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     a.set_ylabel("encounters")
     a.set_title("mitigated margins (< 0: lost separation)")
 
-    a = ax[1, 0]
+
+def _plot_rates(a, summary: dict) -> None:
+    """The violation rates with their exact 95 percent intervals, and the Katz risk ratio."""
     bars = [("nominal", summary["nominal_violations"]), ("mitigated\n(all)", summary["mitigated_violations"]),
             ("mitigated\nreported safe", summary["reported_safe"]["rate"])]
     adv = summary["declared_unsafe_in_advance"]
@@ -105,21 +122,15 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
         f"{rr['ratio'] if rr['ratio'] is not None else float('nan'):.3g} [{rr['low']:.2g}, {rr['high']:.2g}]")
     a.set_title(f"separation violations; risk ratio (Katz) {rr_txt}")
 
-    a = ax[1, 1]
+
+def _plot_plan_times(a, ok: list[dict], timing: dict) -> None:
+    """The histogram of the mean plan wall time (ms) per encounter."""
     pt = np.array([float(r["plan_time_mean"]) for r in ok])
     if pt.size:
         a.hist(pt * 1e3, bins=40, color="tab:purple", alpha=0.8)
     a.set_xlabel("mean plan wall time per encounter [ms] (design + tube check)")
     a.set_ylabel("encounters")
-    t = summary["timing"]
-    a.set_title(f"{t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers")
-    _plot_alert_leads(ax[0, 2], ok)
-    _plot_nuisance(ax[1, 2], summary)
-    fig.suptitle(f"reach-ca campaign: {summary['flown']} encounters, nominal vs mitigated", fontsize=13)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    a.set_title(f"{timing['seconds_per_encounter_wall']:.2f} s per encounter on {timing['workers']} workers")
 
 
 _ALERT_BAR = {"preventive": "#fee08b", "corrective": "#fc8d59", "warning": "#d73027"}

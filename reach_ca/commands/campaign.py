@@ -45,7 +45,14 @@ def _scheduler_address(text: str) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The `reach-ca campaign` options, and its `report` subcommand."""
-    d = CampaignSettings()
+    _add_campaign_arguments(parser)
+    _add_settings_arguments(parser, CampaignSettings())
+    _add_mode_arguments(parser)
+    _add_report(parser)
+
+
+def _add_campaign_arguments(parser: argparse.ArgumentParser) -> None:
+    """Which encounters, on which engine, into which directory."""
     parser.add_argument("--encounters", type=positive_int, default=None, metavar="N",
                         help="number of encounters (default 100)")
     parser.add_argument("--seed", type=int, default=None, help="campaign seed (default 0)")
@@ -64,6 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "in DIR/encounters.csv")
     parser.add_argument("--overwrite", action="store_true",
                         help="start again in an --out that already holds a campaign (deletes its rows)")
+
+
+def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings) -> None:
+    """The flight settings (CampaignSettings; `d` gives the defaults the help names)."""
     parser.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
                         help=f"estimate and plan rate (default {d.rate:g} Hz: one plan per tube step)")
     parser.add_argument("--refine-iterations", type=count, default=None, metavar="R",
@@ -88,6 +99,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also run the avoider on every nominal flight without flying its tubes, and report "
                              "how far ahead of the nominal losses of separation its alerts came (nominal_* columns; "
                              "about half again the time per encounter)")
+
+
+def _add_mode_arguments(parser: argparse.ArgumentParser) -> None:
+    """What to do instead of (or while) flying: a time limit, a summary from CSVs, one replay, the progress."""
     parser.add_argument("--time-limit", type=float, default=0.0, metavar="SEC",
                         help="stop starting encounters after SEC s of wall time and report the finished "
                              "prefix first..k-1 (default 0: no limit)")
@@ -101,6 +116,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress-every", type=positive_int, default=100, metavar="N",
                         help="rows between two progress lines (default 100)")
     parser.add_argument("--quiet", action="store_true", help="no progress (= --progress none)")
+
+
+def _add_report(parser: argparse.ArgumentParser) -> None:
+    """The `campaign report DIR [DIR ...]` subcommand."""
     sub = parser.add_subparsers(dest="campaign_command", metavar="{report}", required=False)
     rp = sub.add_parser("report", help="one summary over several campaign directories (shards, resumed runs)",
                         description="Merge the rows of campaign directories into one summary.json and "
