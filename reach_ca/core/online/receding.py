@@ -19,9 +19,9 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
    the verifier's margin against every intruder; an unsafe design is returned flagged (ERROR),
    with its worst margin, the intruder and time that bind.
 
-Static constraints (core.static, `statics`, world frame) are rows of every design and part of
-every tube check, like the intruders; with no intruder in range the full bound is checked against
-them. Every plan carries graded alerts per track (core.alerts): the full-bound tube checked
+Static constraints (core.static, the constructor's `statics`, world frame) are rows of every
+design and part of every tube check, like the intruders; with no intruder in range the full bound
+is checked against them. Every plan carries graded alerts per track (core.alerts): the full-bound tube checked
 against the tracks' tubes and the designed tube's check give the raw levels, hysteresis and
 persistence (AvoiderSettings.alerts) the ones shown.
 
