@@ -150,6 +150,7 @@ class _CampaignRun:
     def __init__(self, run: RunSettings):
         self.cfg = run
         self.out = run.out
+        self.bar: Progress | None = None    # notes go through it once it runs (opening the directory may note)
         self.manifest = Manifest(seed=run.seed, first=run.first, encounters=run.n, settings=run.settings,
                                  base_sha256=base_sha256(run.settings.base))
         old, good_bytes = _open_directory(run.out, self.manifest, run.resume, run.overwrite, self.note)
@@ -167,7 +168,6 @@ class _CampaignRun:
         self.t0 = time.perf_counter()
         self.stopped = False          # by the time limit
         self.interrupted = False      # by SIGINT
-        self.bar: Progress | None = None
 
     def note(self, text: str) -> None:
         """One line for the user: printed, or through the progress bar once it runs."""
