@@ -187,8 +187,8 @@ def fleet_avoider(fleet: FleetScenario, k: int, cooperate: bool, plan_period: fl
     settings = AvoiderSettings(design=design, confidence=sc.confidence, deadline=deadline,
                                track_timeout=track_timeout)
     coop = cooperation_settings(fleet, k, plan_period, 0.0 if error is None else error.value)
-    avoider = CooperativeAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings, coop)
-    avoider.statics = sc.statics
+    avoider = CooperativeAvoider.for_vehicle(sc.vehicle, sc.bound_center, sc.bound_semi_axes, settings, coop,
+                                             statics=sc.statics)
     return avoider
 
 
