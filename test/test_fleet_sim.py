@@ -1,4 +1,4 @@
-"""The sim with a fleet file (reach_ca.nodes.fleet_sim), in process and stepped by hand: every
+"""The sim with a fleet file (reach_ca.nodes.sim), in process and stepped by hand: every
 vehicle in its namespace, the peers' tracks and the committed tubes relayed by the link after its
 latency to every other vehicle, and a refusal of an ambiguous configuration."""
 
@@ -19,7 +19,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from reach_ca.core.base.errors import InvalidInput  # noqa: E402
 from reach_ca.interface.commitment_msg import commitment_to_msg, msg_to_commitment  # noqa: E402
-from reach_ca.nodes.fleet_sim import FleetSimNode  # noqa: E402
+from reach_ca.nodes.sim import SimNode  # noqa: E402
 from reach_ca.interface.contract import COMMITMENT_QOS, INTRUDERS_QOS  # noqa: E402
 from reach_ca.harness.flight import spin_until  # noqa: E402
 
@@ -38,7 +38,7 @@ def context(ros_domain):
 
 def _sim(context, **extra):
     values = {"fleet_file": FLEET, "use_timer": False, "publish_clock": False, "use_sim_time": True, **extra}
-    return FleetSimNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    return SimNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
 
 
 def test_the_link_relays_tracks_and_commitments_after_its_latency(context):

@@ -595,10 +595,9 @@ class InProcessLoop:
 
     # -- stepping --------------------------------------------------------------------------------
     def _record(self) -> None:
-        w = self.sim.world
         self.times.append(self.sim.time)
-        self.ego.append(w.ego_position)
-        self.intruders.append(np.array([it.position for it in w.intruders]))
+        self.ego.append(self.sim.world.ego_position)
+        self.intruders.append(np.array([it.position for it in self.sim.intruders]))
 
     def step(self) -> None:
         """One command period: world, odometry -> plan -> tube -> command -> world."""
