@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from reach_ca.core.sim.fleet import FleetLog, FleetSettings, fly_fleet  # noqa: E402
 from reach_ca.core.scenarios.fleet_scenario import load_fleet  # noqa: E402
-from reach_ca.figures.fleet_plot import fleet_figure  # noqa: E402
+from reach_ca.figures.flight import fleet_figure  # noqa: E402
 
 DEFAULT_FLEETS = ("config/fleets/swap_4.yaml", "config/fleets/swap_8.yaml", "config/fleets/crossing_streams.yaml")
 

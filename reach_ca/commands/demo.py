@@ -371,7 +371,7 @@ def run(args) -> int:
     summary = summarise(record, scenario, nominal)
     summary["domain_id"] = domain
     tubes = designed_tubes(record, scenario)
-    from reach_ca.figures.plot import flight_figure
+    from reach_ca.figures.flight import flight_figure
     kept = "kept" if summary["separation_kept"] else "LOST"
     title = (f"{scenario.name}, closed loop over ROS 2 (avoider + sim + mpc): separation "
              f"{scenario.settings.separation:g} m {kept}, closest approach {summary['closest_approach_m']:.3f} m "

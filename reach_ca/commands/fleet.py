@@ -24,7 +24,7 @@ from pathlib import Path
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.sim.fleet import FleetSettings, fly_fleet
 from reach_ca.core.scenarios.fleet_scenario import load_fleet
-from reach_ca.figures.fleet_plot import fleet_figure
+from reach_ca.figures.flight import fleet_figure
 
 HELP = "fly a fleet with committed tubes on the core loop; figure and summary"
 __all__ = ["add_arguments", "run", "format_summary", "HELP"]

@@ -75,7 +75,7 @@ def format_dds(over: dict) -> str:
 
 def _fly_once(args, fleet, out: Path, seed: int) -> tuple[dict, bool]:
     from reach_ca.commands.fleet import format_summary
-    from reach_ca.figures.fleet_plot import fleet_figure
+    from reach_ca.figures.flight import fleet_figure
     from reach_ca.harness.fleet_flight import avoider_stats, fly_fleet_processes
     from reach_ca.harness.flight import reserved_domain
 
