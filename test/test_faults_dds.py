@@ -47,6 +47,7 @@ from reach_ca.harness.flight import (  # noqa: E402
     reserved_domain,
     set_remote_parameters,
     spin_until,
+    start_up,
 )
 
 HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
@@ -90,8 +91,14 @@ class Relay(Node):
         self.releases: dict[int, list[int]] = {}        # release stamp (ns) -> odom stamps it forwarded
         self.latest = 0
         self._held: list[tuple[int, int, int, str, Odometry]] = []
-        self.create_subscription(Odometry, "raw/odom", lambda m: self._on(m, "odom"), RELIABLE)
-        self.create_subscription(Odometry, "raw/intruders", lambda m: self._on(m, "intruders"), RELIABLE)
+        self.subs = [self.create_subscription(Odometry, "raw/odom", lambda m: self._on(m, "odom"), RELIABLE),
+                     self.create_subscription(Odometry, "raw/intruders", lambda m: self._on(m, "intruders"),
+                                              RELIABLE)]
+
+    def matched(self) -> bool:
+        """The relay's endpoints matched: the sim's raw streams in, the avoider's inputs out."""
+        return (all(sub.get_publisher_count() >= 1 for sub in self.subs)
+                and all(pub.get_subscription_count() >= 2 for pub in self.pubs.values()))
 
     def _on(self, msg: Odometry, topic: str) -> None:
         ns = _ns(msg.header.stamp)
@@ -214,20 +221,15 @@ class Flight:
         raw = "raw/odom" if relay else "odom"
 
         def ready() -> bool:
-            ok = (rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
+            ok = (rec.matched() and rec.count_publishers("truth/ego") >= 1 and rec.count_publishers("cmd") >= 1
                   and rec.count_subscribers("cmd") >= 2 and rec.shape is not None
                   and rec.count_subscribers("control_set") >= 2 and rec.count_subscribers(raw) >= 2
-                  and rec.count_subscribers("intruders") >= 2 and rec.count_subscribers("/clock") >= 2)
+                  and rec.count_subscribers("intruders") >= 2)
             if relay:
-                ok = ok and (self.relay.pubs["odom"].get_subscription_count() >= 2
-                             and self.relay.pubs["intruders"].get_subscription_count() >= 2
-                             and rec.count_publishers("raw/intruders") >= 1)
+                ok = ok and self.relay.matched() and rec.count_publishers("raw/intruders") >= 1
             return ok
 
-        self.spin_until(ready, STARTUP, "every node to come up")
-        settle = time.monotonic() + 1.0
-        self.spin_until(lambda: time.monotonic() > settle, 5.0, "settling")
-        self.set_sim({"paused": False})
+        start_up(rec, self.executor, ready, ["/avoider", "/mpc"], timeout=STARTUP, check=self.check_alive)
         self.wall_marks["unpaused"] = time.monotonic()
 
     def close(self) -> None:
@@ -267,12 +269,25 @@ class Flight:
         self.marks[name] = self.t
         self.wall_marks[name] = time.monotonic()
 
-    def finish(self, settle: float = 1.5) -> None:
-        """Pause the world and collect what is still in flight."""
+    def finish(self, since: tuple[int, int] = (0, 0), timeout: float = 60.0) -> None:
+        """Pause the world and collect what is still in flight: wait until the avoider has answered
+        the newest ego odometry it was sent (a status naming it as the estimate planned on) and
+        every tube its statuses count has arrived (reliable, in order: what it published before is
+        in too). `since`: (statuses, tubes) recorded before the running avoider process started
+        (a restarted one counts from zero). The avoider takes odometry best effort (keep last 1),
+        so the one before the newest sent may be the last it got."""
         self.set_sim({"paused": True})
         self.mark("end")
-        end = time.monotonic() + settle
-        self.spin_until(lambda: time.monotonic() > end, settle + 5.0, "the last messages")
+        sent = sorted(ns for ns, _ in self.relay.sent["odom"]) if self.relay is not None else sorted(self.rec.odom)
+        newest = sent[-min(2, len(sent))] / NS if sent else 0.0
+
+        def answered() -> bool:
+            diags = self.avoider_diagnostics()[since[0]:]
+            planned = [float(d["values"]["odometry stamp"]) for d in diags if d["values"].get("odometry stamp")]
+            return bool(planned) and max(planned) >= newest - 1e-6 and \
+                _last(diags, "tubes published") == len(self.rec.tubes) - since[1]
+
+        self.spin_until(answered, timeout, "the avoider's answer to the newest odometry")
 
     # -- what was recorded ----------------------------------------------------------------------
     def avoider_diagnostics(self) -> list[dict]:
@@ -666,12 +681,13 @@ def killed(tmp_path_factory):
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30.0)
         f.mark("killed")
-        drain = time.monotonic() + 1.0      # take what the dead process sent before it died
-        f.spin_until(lambda: time.monotonic() > drain, 10.0, "draining")
-        f.n_tubes_at_kill = len(f.rec.tubes)
-        f.n_avoider_diags_at_kill = len(f.avoider_diagnostics())
         f.spin_until(lambda: any(d["values"].get("status") == "hover" and d["stamp"] - START > f.marks["killed"]
                                  for d in f.mpc_diagnostics()), 60.0, "the mpc to hold hover")
+        # Counted once the mpc holds hover: by then everything the dead process sent before it died
+        # is in (the mpc could only run out of the tube after the last one arrived), and nothing
+        # new came while it was down.
+        f.n_tubes_at_kill = len(f.rec.tubes)
+        f.n_avoider_diags_at_kill = len(f.avoider_diagnostics())
         f.fly_until(f.t + 1.0)
         f.mark("restarted")
         f.procs.start("avoider_restarted", f.avoider_params, program="avoider")
@@ -679,7 +695,7 @@ def killed(tmp_path_factory):
                                   if d["values"].get("source") == "designed"]
         f.spin_until(lambda: len(designed_after()) >= 3, 120.0, "the restarted avoider to design again")
         f.fly_until(max(f.t, load_scenario(HEAD_ON).simulation.duration))
-        f.finish()
+        f.finish(since=(f.n_avoider_diags_at_kill, f.n_tubes_at_kill))
     yield f
 
 

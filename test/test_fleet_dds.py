@@ -1,6 +1,6 @@
 """A fleet over real DDS: the installed `sim` with a fleet file, and one `avoider` and one `mpc`
 process per vehicle in its namespace, on a reserved domain, recorded from the test process
-(reach_ca.harness.fleet_flight). The two-drone head-on swap: the avoiders exchange committed
+(reach_ca.harness.flight). The two-drone head-on swap: the avoiders exchange committed
 tubes through the sim's link and keep every pair apart while both reach their goals."""
 
 from pathlib import Path
@@ -9,14 +9,14 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from reach_ca.harness.fleet_flight import avoider_stats, fly_fleet_processes  # noqa: E402
+from reach_ca.harness.flight import avoider_stats, fly_processes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_two_drones_swap_over_dds_exchanging_commitments(ros_domain, tmp_path, record_property):
-    flight = fly_fleet_processes(ROOT / "config" / "fleets" / "swap_2.yaml", domain_id=ros_domain,
-                                 log_dir=tmp_path / "logs", real_time_factor=0.5)
+    flight = fly_processes(ROOT / "config" / "fleets" / "swap_2.yaml", domain_id=ros_domain,
+                           log_dir=tmp_path / "logs", real_time_factor=0.5)
     s = flight.log.summary()
     stats = avoider_stats(flight)
     for key in ("smallest_pair_distance_m", "time_all_arrived_s", "rules"):

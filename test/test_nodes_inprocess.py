@@ -96,7 +96,8 @@ def test_nothing_on_control_set_before_first_odometry(inprocess_loop, scenario_p
     for k in range(1, 9):
         loop.set_time(loop.now + period)
         loop.spin_until(lambda: len(probe.diagnostics) >= k, "a watchdog plan's diagnostics")
-    loop.spin_for(0.2)
+    # Nothing is waited for here: a tube published now would be received before the first tube
+    # on odometry below (reliable, in order), which is checked to be the first of all.
     assert probe.tubes == []
     assert loop.avoider.stats["tubes_published"] == 0
     assert loop.avoider.stats["plans"] >= 8
