@@ -28,7 +28,7 @@ unexport MAKEFLAGS MFLAGS MAKELEVEL
 help:
 	@echo 'make venv       create/refresh $(VENV) (tools/bootstrap.sh)'
 	@echo 'make test       run the test suite'
-	@echo 'make demo       run the head-on demo into out/demo'
+	@echo 'make demo       fly $(SCENARIO) over DDS into out/demo (a scenario or a fleet file)'
 	@echo 'make fleet-demo fly $(FLEET) over DDS into out/fleet-demo (FLEET_ARGS=...: docs/fleet.md)'
 	@echo 'make bench      run every bench/*.py'
 	@echo 'make campaign   run the encounter campaign into out/campaign (CAMPAIGN_ARGS=...: docs/campaign.md)'
@@ -52,7 +52,7 @@ demo: $(STAMP)
 FLEET ?= config/fleets/swap_4.yaml
 FLEET_ARGS ?=
 fleet-demo: $(STAMP)
-	$(VENV)/bin/reach-ca fleet-demo $(FLEET) --out out/fleet-demo $(FLEET_ARGS)
+	$(VENV)/bin/reach-ca demo $(FLEET) --out out/fleet-demo $(FLEET_ARGS)
 
 bench: $(STAMP)
 	@failed=(); \

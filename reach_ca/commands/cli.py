@@ -40,12 +40,12 @@ EXIT_SAFE, EXIT_UNSAFE, EXIT_INVALID, EXIT_FAILURE = 0, 1, 2, 3
 # exists but fails to import (say, it needs rclpy) is offered as a command that explains why it
 # cannot run and exits with 3, so the rest of the CLI keeps working.
 PLUGINS: tuple[tuple[str, str], ...] = (
-    ("demo", "reach_ca.commands.demo"),          # closed-loop demo of one scenario (make demo)
+    ("demo", "reach_ca.commands.demo"),          # a scenario or a fleet file over DDS (make demo, make fleet-demo)
     ("campaign", "reach_ca.campaign"),  # every scenario, many seeds (make campaign)
     ("params", "reach_ca.commands.paramdoc"),    # the node parameter tables of docs/ros.md
     ("replay", "reach_ca.commands.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.commands.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)
-    ("fleet-demo", "reach_ca.commands.fleet_demo"),  # the fleet over DDS, one process per node (make fleet-demo)
+    ("fleet-demo", "reach_ca.commands.fleet_demo"),  # an alias of demo
 )
 
 from reach_ca.core.dynamics.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402
