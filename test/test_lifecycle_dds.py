@@ -9,7 +9,7 @@ the topics gone after cleanup, and a process that ends cleanly after shutdown. T
 mode (the default) is what every other DDS test runs.
 """
 
-import time
+import math
 
 import numpy as np
 import pytest
@@ -17,6 +17,7 @@ import pytest
 pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
@@ -44,6 +45,12 @@ class Watcher(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(JointTrajectory, "control_set", self.tubes.append, latched)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        # The sim's clock as its true state (not `odom`: the avoider's subscribers are counted there).
+        self.sim_stamp = -math.inf          # s, the newest true state the sim published
+        self.create_subscription(Odometry, "truth/ego", self._on_truth, 10)
+
+    def _on_truth(self, msg: Odometry) -> None:
+        self.sim_stamp = max(self.sim_stamp, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         self.statuses += [s for s in msg.status if s.name == "avoider: control-set tube"]
@@ -53,9 +60,14 @@ def _source(status) -> str:
     return {kv.key: kv.value for kv in status.values}.get("source", "")
 
 
-def _wait(ex, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    spin_until(ex, lambda: time.monotonic() > end, seconds + 10.0, "a pause")
+def _odometry_for(ex, w: Watcher, seconds: float, check) -> None:
+    """Spin until the sim has gone on `seconds` of simulated time past its newest state received
+    now (after the first, if none yet), publishing odometry all along: the odometry a plan would
+    have answered, and the time it had to answer it within (more than the deadline), have come."""
+    spin_until(ex, lambda: w.sim_stamp > -math.inf, STARTUP, "the sim's state", check=check)
+    since = w.sim_stamp
+    spin_until(ex, lambda: w.sim_stamp >= since + seconds, 10.0 * seconds + 30.0,
+               f"{seconds:g} s more of the sim's time", check=check)
 
 
 def test_the_managed_avoider_publishes_only_while_active(node_processes, ros_domain, scenario_path):
@@ -77,7 +89,7 @@ def test_the_managed_avoider_publishes_only_while_active(node_processes, ros_dom
         spin_until(ex, lambda: w.count_publishers("control_set") == 1 and w.count_subscribers("odom") == 1, 30.0,
                    "the configured avoider's topics", check=check)
         # Inactive, with odometry flowing: still nothing on control_set, no plan diagnosed.
-        _wait(ex, 2.0)
+        _odometry_for(ex, w, 2.0, check)
         assert w.tubes == [] and w.statuses == []
 
         assert change_lifecycle_state(w, ex, "/avoider", "activate")
@@ -88,7 +100,9 @@ def test_the_managed_avoider_publishes_only_while_active(node_processes, ros_dom
 
         assert change_lifecycle_state(w, ex, "/avoider", "deactivate")
         assert get_lifecycle_state(w, ex, "/avoider") == "inactive"
-        _wait(ex, 1.5)              # odometry keeps coming; a plan after this point would be a bug
+        spin_until(ex, lambda: any("deactivated" in s.message for s in w.statuses), 30.0, "the fallback on deactivate",
+                   check=check)
+        _odometry_for(ex, w, 1.5, check)   # odometry keeps coming; a plan after this point would be a bug
         last = w.tubes[-1]
         values = {kv.key: kv.value for kv in w.statuses[-1].values}
         # The declared fallback, once, as the last word: hover thrust, level, the smallest set.
@@ -97,7 +111,7 @@ def test_the_managed_avoider_publishes_only_while_active(node_processes, ros_dom
         effort = np.array([p.effort for p in last.points])
         assert np.all(effort == 0.0), "the fallback is the single point of nominal hover"
         n_tubes, n_status = len(w.tubes), len(w.statuses)
-        _wait(ex, 1.0)
+        _odometry_for(ex, w, 1.0, check)
         assert (len(w.tubes), len(w.statuses)) == (n_tubes, n_status), "published while inactive"
 
         # Activate again: planning resumes on fresh odometry (the programs were kept).
