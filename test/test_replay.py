@@ -120,3 +120,20 @@ def test_the_demo_refuses_bad_recording_options_before_flying(tmp_path, capsys, 
     assert cli.main(["demo", str(scenario), "--out", str(tmp_path / "out"), *args]) == 2
     assert says in capsys.readouterr().err
     assert not (tmp_path / "NEW").exists()
+
+
+@pytest.mark.parametrize("file, args, says", [
+    ("config/vehicle.yaml", [], "neither a scenario file (an `ego` section"),
+    ("config/fleets/swap_2.yaml", ["--record", "NEW"], "--record is for one vehicle (a scenario file)"),
+    ("config/scenarios/head_on.yaml", ["--runs", "2"], "--runs 2 is for a fleet file"),
+    ("config/scenarios/head_on.yaml", ["--no-cooperation"], "--no-cooperation is for a fleet file"),
+])
+def test_the_demo_tells_a_scenario_from_a_fleet_file_and_refuses_the_other_kinds_options(tmp_path, capsys, file,
+                                                                                          args, says):
+    """`reach-ca demo FILE` decides by the file's contents; neither kind, or an option for the
+    other kind, exits 2 before anything flies, saying what was wrong and what was expected."""
+    root = Path(cli.__file__).resolve().parents[2]
+    args = [str(tmp_path / a) if a == "NEW" else a for a in args]
+    assert cli.main(["demo", str(root / file), "--out", str(tmp_path / "out"), *args]) == 2
+    assert says in capsys.readouterr().err
+    assert not (tmp_path / "NEW").exists() and not (tmp_path / "out").exists()

@@ -140,25 +140,20 @@ def run(args) -> int:
 
 
 def _run_fleet(args) -> int:
-    from reach_ca.core.base.errors import InvalidInput
-
     args.out = args.out or "out/fleet-demo"
     args.real_time_factor = args.real_time_factor or 0.5
     args.seed = 0 if args.seed is None else args.seed
     try:
         from reach_ca.commands.demo_fleet import run_fleet
         from reach_ca.interface.fleet_link import fleet_of
-        fleet = fleet_of(str(Path(args.file).resolve()))
     except ImportError as exc:
         print(f"error: the demo needs rclpy and the ROS messages ({exc}); run `make venv`", file=sys.stderr)
         return EXIT_FAILURE
-    except InvalidInput as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INVALID
     if args.runs < 1:
         print(f"error: --runs must be >= 1, got {args.runs}", file=sys.stderr)
         return EXIT_INVALID
-    return run_fleet(args, fleet)
+    # A bad fleet file raises InvalidInput: the command line reports it (exit 2).
+    return run_fleet(args, fleet_of(str(Path(args.file).resolve())))
 
 
 def _run_scenario(args) -> int:
