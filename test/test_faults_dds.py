@@ -209,7 +209,8 @@ class Flight:
         relay = self.policy is not None
         remap_sim = ["-r", "odom:=raw/odom", "-r", "intruders:=raw/intruders"] if relay else []
         self.procs.start("sim", {"scenario": str(HEAD_ON), "publish_clock": True, "paused": True,
-                                 "real_time_factor": 1.0, "start_time": START}, extra_args=remap_sim)
+                                 "real_time_factor": 1.0, "start_time": START, "start_subscribers": 2},
+                         extra_args=remap_sim)
         self.procs.start("avoider", self.avoider_params)
         self.procs.start("mpc", self.mpc_params, extra_args=["-r", "odom:=raw/odom"] if relay else [])
         self.rec, self.executor = self._probe.enter_context(

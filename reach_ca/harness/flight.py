@@ -129,7 +129,7 @@ def fly_processes(file, *, avoid: bool = True, domain_id: int, log_dir, real_tim
                flight_timeout if flight_timeout is not None else default_timeout, bool(cooperate))
     t_wall = time.monotonic()
     with NodeProcesses(domain_id, log_dir) as procs:
-        _start_processes(procs, v, run, seed, sim_params, avoider_params, mpc_params)
+        _start_processes(procs, v, run, seed, sim_params, avoider_params, mpc_params, bag)
         try:
             record = (_fly_fleet(procs, v, run, t_wall) if fleet
                       else _fly_one(procs, v, run, t_wall, bag))
@@ -143,12 +143,14 @@ def fly_processes(file, *, avoid: bool = True, domain_id: int, log_dir, real_tim
 
 
 def _start_processes(procs: NodeProcesses, v: FlightVehicles, run: _Run, seed: int, sim_params, avoider_params,
-                     mpc_params) -> None:
-    """The sim (paused) and every vehicle's avoider (with run.avoid) and mpc."""
+                     mpc_params, bag=None) -> None:
+    """The sim (paused, and held until every node on sim time, and a bag's recorder, has its /clock
+    subscription matched) and every vehicle's avoider (with run.avoid) and mpc."""
     fleet = v.fleet is not None
+    listeners = len(_clock_nodes(v, run.avoid)) + (1 if bag is not None else 0)
     procs.start("sim", {("fleet_file" if fleet else "scenario"): v.file, "publish_clock": True, "paused": True,
                         "real_time_factor": run.real_time_factor, "start_time": run.start_time, "seed": int(seed),
-                        **(sim_params or {})})
+                        "start_subscribers": listeners, **(sim_params or {})})
     # A fleet's design step lasts dt / real_time_factor of wall time: its deadline is two steps'
     # worth (at least TOLERANT_AVOIDER's), so a late design shows as plan latency, not a fallback.
     fleet_avoider = {} if not fleet else {

@@ -252,6 +252,9 @@ SIM = (
     _s("start_time", 1.0, "simulated time of the first state (s, > 0: a zero stamp means 'never set'); used "
        "with publish_clock or use_sim_time", low=1e-3, high=1e9, read_only=True),
     _s("seed", -1, "noise seed (-1 = the scenario's)", low=-1, high=2**31 - 1, read_only=True),
+    _s("start_subscribers", 0, "with publish_clock: the world starts (unpaused) only once /clock has this many "
+       "matched subscriptions, so no node on sim time misses its start (the harness sets it); 0 = at once",
+       low=0, high=10000, read_only=True),
     _s("fleet_file", "", "fleet file (config/fleets/*.yaml): fly every vehicle of the fleet, each in its "
        "namespace, and the link between them (docs/fleet.md); '' = the one-vehicle `scenario`", read_only=True),
 )

@@ -44,7 +44,9 @@ world paced at real time so the stamps stay on the receivers' clocks. `real_time
 the world against the wall clock (it needs publish_clock unless 1). With `use_timer: false` the
 world advances only when `advance(dt)` is called (the in-process test harness does that).
 `paused: true` holds the world (nothing but /clock is published); the harness unpauses it
-when every node is up.
+when every node is up. `start_subscribers: N` holds it the same way, after the unpause too,
+until the sim's /clock has N matched subscriptions (the harness's count of its nodes on sim
+time): matched on the sim's side, so every one of them receives the first step's clock.
 """
 
 from __future__ import annotations
@@ -158,6 +160,8 @@ class SimNode(Node):
         self.last_measurement_stamp: float | None = None
         self._epoch: float | None = cfg.start_time if (cfg.publish_clock or self._use_sim_time) else None
         self._published_initial = False
+        # Held (as if paused) until /clock has this many matched subscriptions; 0 once started.
+        self._start_subscribers = int(values["start_subscribers"]) if cfg.publish_clock else 0
         self._make_endpoints()
         # The pacing timer runs on the steady clock: the sim is the time source, it must not wait
         # on its own /clock.
@@ -246,10 +250,18 @@ class SimNode(Node):
                 self.link.send(now, r, ("commitment", msg))
 
     # ------------------------------------------------------------------ stepping
+    def _waiting_for_subscribers(self) -> bool:
+        """Whether the world still waits for its /clock subscriptions (see `start_subscribers`);
+        once it has them it never waits again (a node leaving later must not stop the world)."""
+        if self._start_subscribers and self._clock_pub.get_subscription_count() >= self._start_subscribers:
+            self.get_logger().info(f"/clock has {self._start_subscribers} matched subscriptions: starting")
+            self._start_subscribers = 0
+        return self._start_subscribers > 0
+
     def _on_tick(self) -> None:
         cfg = self.config
         wall = self._steady.now().nanoseconds * 1e-9
-        if cfg.paused:
+        if cfg.paused or self._waiting_for_subscribers():
             self._anchor = None
             if self._clock_pub is not None and self.stats["ticks"] % 10 == 0:
                 self._publish_clock()
