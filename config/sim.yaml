@@ -13,4 +13,5 @@ sim:
     paused: false                   # true holds the world (set it false to start)
     start_time: 1.0                 # s, sim time of the first state (publish_clock / use_sim_time)
     seed: -1                        # noise seed; -1 = the scenario's
+    start_subscribers: 0            # with publish_clock: start only once /clock has this many matched subscriptions
     fleet_file: ''                  # a fleet file: fly every vehicle in its namespace, and the link (docs/fleet.md)
