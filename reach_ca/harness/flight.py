@@ -15,7 +15,8 @@ A recorder in this process (harness.recorder: `Recorder` for one vehicle, `Fleet
 fleet) records what flows; the flight leaves a `FlightRecord` or a `FleetFlight`
 (harness.records). Every wait is on an event, with a wall-clock deadline, never a fixed sleep:
 the start-up (harness.ros.start_up) waits for the graph, the recorder's matched subscriptions and
-every node's /clock subscription, then unpauses the sim; the flight ends when the truth reaches
+every node's /clock subscription, then unpauses the sim, which steps once its /clock has matched
+them all (its `start_subscribers`, set here); the flight ends when the truth reaches
 the duration; what is still in flight (the last tubes and statuses) is collected by waiting for
 every mpc's command and every avoider's status stamped after the end. The processes are always
 stopped and reaped, the vehicles' nodes first, then the sim (harness.processes.stop_in_order).
