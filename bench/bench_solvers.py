@@ -164,7 +164,8 @@ def run_scs(pat, q, a, b):
     return str(r["info"]["status"]), np.asarray(r["x"]), float(r["info"]["pobj"]), int(r["info"]["iter"])
 
 
-SOLVERS = {"clarabel": run_clarabel, "clarabel-fresh": run_clarabel_fresh, "qoco": run_qoco, "ecos": run_ecos, "scs": run_scs}
+SOLVERS = {"clarabel": run_clarabel, "clarabel-fresh": run_clarabel_fresh, "qoco": run_qoco, "ecos": run_ecos,
+           "scs": run_scs}
 
 
 def available() -> dict:

@@ -192,7 +192,8 @@ def main() -> None:
               f"most below ours {min(below.min(), 0.0):+.2e} of the half-width")
     # An independent reference where the tight toolbox run is furthest from ours, either way.
     diff_t = tb_vals["toolbox tight"] - ours_vals
-    picks = {"largest rel difference": np.unravel_index(np.argmax(np.abs(diff_t) / np.maximum(np.abs(ours_vals), halfw)), diff_t.shape),
+    largest_rel = np.argmax(np.abs(diff_t) / np.maximum(np.abs(ours_vals), halfw))
+    picks = {"largest rel difference": np.unravel_index(largest_rel, diff_t.shape),
              "toolbox most below ours": np.unravel_index(np.argmin(diff_t / halfw), diff_t.shape)}
     ref_err = 0.0
     for label, (ti, li) in picks.items():

@@ -229,7 +229,8 @@ def main() -> None:
         fixed, refine = res["ours fixed"], res["ours refine"]
         if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
-        if "ours fixed 1T" in res and abs(res["ours fixed 1T"].objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
+        one_thread = res.get("ours fixed 1T")
+        if one_thread is not None and abs(one_thread.objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
         obj_b, a_b, tb = res["baseline"]
         rel = abs(obj_b - fixed.objective) / max(1.0, abs(fixed.objective))

@@ -147,12 +147,14 @@ def test_no_import_cycle():
 
 
 def _named_kernels() -> set[str]:
-    """The `module.function` names listed under docs/architecture.md's 'Numerical kernels'."""
+    """The kernels docs/architecture.md names: rows `| `core/x/y.py` `function` | ... |` of the
+    table under its '## Sizes', as 'core.x.y.function'."""
     text = ARCHITECTURE.read_text()
-    section = text.split("## Numerical kernels", 1)
-    assert len(section) == 2, f"{ARCHITECTURE} has no '## Numerical kernels' section"
+    section = text.split("## Sizes", 1)
+    assert len(section) == 2, f"{ARCHITECTURE} has no '## Sizes' section"
     body = section[1].split("\n## ", 1)[0]
-    return set(re.findall(r"^- `([\w.]+)`", body, flags=re.M))
+    return {f"{path[:-3].replace('/', '.')}.{name}"
+            for path, name in re.findall(r"^\| `([\w/]+\.py)` `(\w+)` \|", body, flags=re.M)}
 
 
 def test_no_module_over_450_lines():

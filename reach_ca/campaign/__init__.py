@@ -108,7 +108,8 @@ from reach_ca.campaign.sampling import (
 )
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.store import OUTCOME_COLUMNS, merge_rows, read_manifest, read_rows
-from reach_ca.campaign.statistics import clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz, summarise
+from reach_ca.campaign.statistics import (clopper_pearson, clopper_pearson_upper, paired_bootstrap_ratio, risk_ratio_katz,
+                                          summarise)
 
 __all__ = [
     "CampaignSettings", "IntruderSpec", "EncounterSpec", "KINDS", "KIND_PROBS",

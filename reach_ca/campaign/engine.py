@@ -118,7 +118,8 @@ class DaskEngine:
                 self.cluster = LocalCluster(n_workers=self.n_workers, processes=True, threads_per_worker=1,
                                             dashboard_address=self.dashboard_address)
                 self.client = Client(self.cluster)
-                self.description = f"Dask LocalCluster of {self.n_workers} worker processes ({self.cluster.scheduler_address})"
+                self.description = (f"Dask LocalCluster of {self.n_workers} worker processes "
+                                    f"({self.cluster.scheduler_address})")
             else:
                 try:
                     self.client = Client(self.scheduler, timeout=30)

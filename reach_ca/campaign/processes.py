@@ -82,7 +82,8 @@ class LocalDaskProcesses:
                     raise RuntimeError(f"dask scheduler exited ({self.scheduler.returncode}): "
                                        f"{(self.logs / 'scheduler.log').read_text(errors='replace')[-2000:]}") from None
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"the dask scheduler did not listen on {self.address} within {timeout:.0f} s") from None
+                    raise TimeoutError(f"the dask scheduler did not listen on {self.address} "
+                                       f"within {timeout:.0f} s") from None
                 time.sleep(0.2)
 
     def start_worker(self, nanny: bool = False) -> subprocess.Popen:

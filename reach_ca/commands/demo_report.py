@@ -73,7 +73,7 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
         start, msg, ns = usable[i]
         _, tube = joint_trajectory_to_tube(msg, record.shape, hover, joints=LEVEL_JOINTS[scenario.level])
 
-        def check(odom):
+        def check(odom, start=start):
             v = OdometryValidator(odom.header.frame_id, 1e9, 1e6, 1e6, 0.5)
             return v.check(odom, start)
 

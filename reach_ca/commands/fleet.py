@@ -50,7 +50,8 @@ def format_summary(s: dict) -> str:
     arrived = (f"all {s['vehicles']} at their goals by {s['time_all_arrived_s']:.1f} s" if s["all_arrived"] else
                f"{sum(a is not None for a in s['arrival_times_s'])} of {s['vehicles']} reached their goals")
     lines = [
-        f"vehicles            {s['vehicles']} ({'cooperating: committed tubes' if s['cooperate'] else 'not cooperating: constant-velocity peers'}), "
+        f"vehicles            {s['vehicles']} "
+        f"({'cooperating: committed tubes' if s['cooperate'] else 'not cooperating: constant-velocity peers'}), "
         f"{s['intruders']} non-cooperative intruder(s)",
         f"closest two         {s['smallest_pair_distance_m']:.2f} m (separation {s['separation_m']:g} m); "
         f"{s['losses_of_separation']} pair(s) lost separation",
@@ -63,7 +64,7 @@ def format_summary(s: dict) -> str:
         f"path length         {', '.join(f'{x:.1f}' for x in s['path_length_m'])} m (straight: "
         f"{', '.join(f'{x:.1f}' for x in s['straight_line_m'])} m)",
         f"plans               {s['plans']}, {s['unsafe_plans']} unsafe (ERROR)",
-        f"rules fired         " + (", ".join(f"{k} {v}" for k, v in sorted(s["rules"].items())) or "none"),
+        "rules fired         " + (", ".join(f"{k} {v}" for k, v in sorted(s["rules"].items())) or "none"),
     ]
     if s["update_ms_median"] is not None:
         lines.append(f"update time         median {s['update_ms_median']:.1f} ms, p95 {s['update_ms_p95']:.1f} ms "

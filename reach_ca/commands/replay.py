@@ -242,7 +242,7 @@ def _fresh_avoider(ctx, params: dict):
 
     try:
         return AvoiderNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    except Exception as exc:  # noqa: BLE001 - a refused configuration is the user's input
+    except Exception as exc:
         raise InvalidInput(f"the avoider refused the recorded configuration: {type(exc).__name__}: {exc}") from exc
 
 

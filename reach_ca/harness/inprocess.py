@@ -104,14 +104,14 @@ class InProcessLoop:
         self._record()
         for s in stamps:
             if self.avoider is not None:
-                self.spin_until(lambda: self.avoider.last_input_stamp is not None
+                self.spin_until(lambda s=s: self.avoider.last_input_stamp is not None
                                 and abs(self.avoider.last_input_stamp - s) < 1e-9, f"the avoider to plan on t = {s}")
                 plan = self.avoider.last_plan
                 if plan.tube is not None and self.avoider.last_tube_msg is not None:
                     start = stamp_to_seconds(self.avoider.last_tube_msg.header.stamp)
-                    self.spin_until(lambda: self.mpc.tube_start is not None
+                    self.spin_until(lambda start=start: self.mpc.tube_start is not None
                                     and abs(self.mpc.tube_start - start) < 1e-9, "the mpc to receive the tube")
-            self.spin_until(lambda: self.mpc.estimate is not None and abs(self.mpc.estimate.stamp - s) < 1e-9,
+            self.spin_until(lambda s=s: self.mpc.estimate is not None and abs(self.mpc.estimate.stamp - s) < 1e-9,
                             "the mpc to receive the odometry")
         sent = self.mpc.stats["commands"] + 1
         self.mpc.step()

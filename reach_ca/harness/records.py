@@ -88,7 +88,7 @@ def plans_of(diags: list, start_time: float) -> list:
     Statuses without a tube (before the first odometry: the sim is paused until every node is
     up) are not plans of the flight; the core loop has none of them either."""
     out = []
-    for stamp, _, v in diags:
+    for _stamp, _, v in diags:
         start = _float(v.get("tube start s"))
         if start is None:
             continue

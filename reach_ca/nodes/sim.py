@@ -81,7 +81,8 @@ from reach_ca.interface.convert import ego_to_odometry, msg_to_command, track_to
 from reach_ca.interface.fleet_link import Link, fleet_of
 from reach_ca.interface.stamps import seconds_to_stamp, stamp_to_seconds
 from reach_ca.interface.validation import rotate_linear_block
-from reach_ca.interface.params import SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario, sim_config
+from reach_ca.interface.params import (SIM, SimConfig, declare, default_scenario_path, install_validation, resolve_scenario,
+                                      sim_config)
 
 __all__ = ["SimNode", "SimVehicle", "main"]
 

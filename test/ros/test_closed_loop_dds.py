@@ -44,7 +44,7 @@ def test_head_on_keeps_separation_with_the_avoider(scenario_path, ros_domain, tm
     # Tubes flowed and every one decodes against the published Mbar, inside the bound.
     assert record.shape is not None and len(record.tubes) > 0
     hover = load_scenario(scenario_path("head_on")).vehicle.hover_thrust
-    for start, msg in record.tubes:
+    for _start, msg in record.tubes:
         _, tube = joint_trajectory_to_tube(msg, record.shape, hover)
         assert np.all(tube.alpha <= 1.0)
     # No plan was declared unsafe, and the nodes shut down cleanly on SIGINT.

@@ -475,7 +475,7 @@ def test_odometry_age_in_diagnostics_is_never_negative(node_processes, ros_domai
             pause(0.02)
             odom_pub.publish(ego(t + 0.2))                 # and this one arrives while it runs
             n = 2 * (k + 1)
-            spin_until(ex, lambda: any(int(d.get("odometry accepted", 0)) + int(d.get("rejected odom", 0)) >= n
+            spin_until(ex, lambda n=n: any(int(d.get("odometry accepted", 0)) + int(d.get("rejected odom", 0)) >= n
                                        for d in diags), 60.0, "the plans", check=node_processes.check_alive)
             pause(0.3)
             t += 1.0

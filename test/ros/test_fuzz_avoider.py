@@ -6,8 +6,8 @@ Fixture: the in-process harness (`inprocess_loop`, reach_ca.harness.flight.InPro
 AvoiderNode in a fresh rclpy Context on this test's private domain, on a clock the test owns (the
 loop's sim and mpc are idle and taken off its executor, so that only the avoider takes the fuzz).
 A `Fuzzer` node on the same executor publishes nav_msgs/Odometry on `odom` and `intruders`
-through DDS exactly as an outside estimator and tracker would, and listens on `control_set`, `control_set/shape`, `~/tubes` (the markers, so that path runs too)
-and `/diagnostics`.
+through DDS exactly as an outside estimator and tracker would, and listens on `control_set`,
+`control_set/shape`, `~/tubes` (the markers, so that path runs too) and `/diagnostics`.
 
 The messages come from a seeded generator (REACH_CA_FUZZ_SEED, default below). Each one is a
 valid message with zero or more mutations, and each mutation knows the reason it must trigger:
@@ -237,12 +237,13 @@ def test_ten_thousand_fuzzed_messages_into_a_running_avoider(inprocess_loop, sce
             # is waited for, so designs never pile up behind the fuzz).
             valid_odom += 1
             faults = av.stats["planner_faults"]
-            loop.spin_until(lambda: (av.last_input_stamp is not None and abs(av.last_input_stamp - stamp) < 1e-9)
+            loop.spin_until(lambda stamp=stamp, faults=faults: (av.last_input_stamp is not None
+                                                                and abs(av.last_input_stamp - stamp) < 1e-9)
                             or av.stats["planner_faults"] > faults, f"a plan on the valid odometry stamped {stamp}")
             assert av.stats["planner_faults"] == faults, (
                 f"planner fault after the valid odometry of round {rnd}: {av.last_diagnostics.message}")
             plans = av.stats["plans"]
-            loop.spin_until(lambda: fz.tubes >= av.stats["tubes_published"] and fz.diagnostics
+            loop.spin_until(lambda plans=plans: fz.tubes >= av.stats["tubes_published"] and fz.diagnostics
                             and int(fz.diagnostics[-1]["values"].get("plans", -1)) >= plans,
                             "the plan's tube and diagnostics to arrive")
             values = fz.diagnostics[-1]["values"]
@@ -336,11 +337,12 @@ def test_absurd_attitude_and_rate_covariances_are_rejected_with_their_reason(inp
         before = _counters(av, "odom")
         faults = av.stats["planner_faults"]
         fz.odom_pub.publish(d.message())
-        loop.spin_until(lambda: _processed(_counters(av, "odom")) > _processed(before), "the avoider to take it")
+        loop.spin_until(lambda before=before: _processed(_counters(av, "odom")) > _processed(before),
+                        "the avoider to take it")
         (got,) = (_counters(av, "odom") - before).elements()
         if got == "accepted":
-            loop.spin_until(lambda: av.stats["plans"] > 0 and (av.last_input_stamp == d.ns / NS
-                                                               or av.stats["planner_faults"] > faults), "a plan")
+            loop.spin_until(lambda d=d, faults=faults: av.stats["plans"] > 0 and (
+                av.last_input_stamp == d.ns / NS or av.stats["planner_faults"] > faults), "a plan")
             fuzz.accept(d)
         outcomes.append((block, variance, got, av.stats["planner_faults"] - faults))
     assert all(got == "covariance_too_large" and faults == 0 for _, _, got, faults in outcomes), \

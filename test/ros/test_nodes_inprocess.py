@@ -95,7 +95,7 @@ def test_nothing_on_control_set_before_first_odometry(inprocess_loop, scenario_p
     # Time passes (the watchdog plans), but the sim publishes nothing: no odometry at all.
     for k in range(1, 9):
         loop.set_time(loop.now + period)
-        loop.spin_until(lambda: len(probe.diagnostics) >= k, "a watchdog plan's diagnostics")
+        loop.spin_until(lambda k=k: len(probe.diagnostics) >= k, "a watchdog plan's diagnostics")
     # Nothing is waited for here: a tube published now would be received before the first tube
     # on odometry below (reliable, in order), which is checked to be the first of all.
     assert probe.tubes == []
@@ -164,7 +164,8 @@ def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inpro
     def design(*args, deadline, **kwargs):
         given.append({"deadline": deadline})
         if len(given) == 1:
-            results = avoider.set_parameters([Parameter("deadline", value=new_deadline), Parameter("verify_samples", value=4)])
+            results = avoider.set_parameters([Parameter("deadline", value=new_deadline),
+                                              Parameter("verify_samples", value=4)])
             assert all(r.successful for r in results), [r.reason for r in results]
             assert avoider.core.settings is not old        # swapped while this design runs
         return real_design(*args, deadline=deadline, **kwargs)

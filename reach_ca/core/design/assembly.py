@@ -107,7 +107,10 @@ class _Entries:
 
     def block(self, cone: str, sizes, rhs=None, entries=None, slots=None) -> RowBlock:
         count = int(sum(sizes))
-        join = (lambda parts, kind: np.concatenate(parts).astype(kind) if parts else np.zeros(0, kind))
+
+        def join(parts, kind):
+            return np.concatenate(parts).astype(kind) if parts else np.zeros(0, kind)
+
         return RowBlock(cone, tuple(int(s) for s in sizes), join(self.rows, int), join(self.cols, int),
                         join(self.vals, float), np.zeros(count) if rhs is None else np.asarray(rhs, dtype=float),
                         entries or {}, slots or {})

@@ -38,7 +38,8 @@ from reach_ca.core.dynamics.models import HOVER_STATES, LinearModel, Vehicle, qu
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
 
 __all__ = [
-    "LEVELS", "Trim", "level_model", "trim", "trim_attitude", "trim_point", "control_bound", "heading_rotation", "level_state",
+    "LEVELS", "Trim", "level_model", "trim", "trim_attitude", "trim_point", "control_bound", "heading_rotation",
+    "level_state",
     "input_units", "UNIT_OF_INPUT", "bias_index", "world_tube", "rotate_track", "tilt_of", "envelope_problem",
 ]
 

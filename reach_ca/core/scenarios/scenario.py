@@ -40,8 +40,8 @@ from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.tubes.intruder import PredictionSettings, confidence_scale
-from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state, rotate_track,
-                     trim_attitude)
+from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model, level_state,
+                                           rotate_track, trim_attitude)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, statics_from_dict
 from reach_ca.core.tubes.tracks import PREDICTION_MODELS, EgoEstimate, Track

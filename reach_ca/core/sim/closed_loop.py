@@ -3,7 +3,8 @@
 The same three pieces the nodes run (`World`, `RecedingHorizonAvoider`, `ControlSetMPC`), wired
 directly, so thousands of encounters fit in minutes (the campaign) and the loop's logic is tested
 deterministically. `fly` flies the scenario as a fleet of one with its intruders on the core's
-one loop (core.sim.loop, which flies fleets too). Events on a fixed physics step: estimates at `rate`, a plan on each estimate
+one loop (core.sim.loop, which flies fleets too). Events on a fixed physics step: estimates at
+`rate`, a plan on each estimate
 (or every `plan_every` estimates), an MPC command on each estimate and at each tube step boundary,
 held until the next event. `avoid=False` flies the same MPC inside the plain bound Ubar: the
 nominal encounter.
@@ -26,7 +27,8 @@ from reach_ca.core.design.validity import ModelError, inflated
 from reach_ca.core.sim.loop import Craft, Faults, Timing, fly_loop
 from reach_ca.core.sim.world import World
 
-__all__ = ["FlightSettings", "FlightLog", "fly", "flight_timing", "avoider_for", "inflated_design", "Pilot", "level_controller", "mpc_state"]
+__all__ = ["FlightSettings", "FlightLog", "fly", "flight_timing", "avoider_for", "inflated_design", "Pilot",
+           "level_controller", "mpc_state"]
 
 
 @dataclass(frozen=True)

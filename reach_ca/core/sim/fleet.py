@@ -27,7 +27,8 @@ from reach_ca.core.online.receding import AvoiderSettings, RecedingHorizonAvoide
 from reach_ca.core.sim.loop import Craft, Timing, fly_loop
 from reach_ca.core.sim.world import IntruderState, World
 
-__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_timing", "fleet_craft", "fleet_avoider", "cooperation_settings", "GoalTrim"]
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_timing", "fleet_craft", "fleet_avoider",
+           "cooperation_settings", "GoalTrim"]
 
 
 @dataclass(frozen=True)
