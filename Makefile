@@ -23,11 +23,12 @@ export MPLBACKEND
 # Children (pip builds, colcon, the tests) must not inherit make's job server or flags.
 unexport MAKEFLAGS MFLAGS MAKELEVEL
 
-.PHONY: help venv test demo fleet-demo bench campaign clean distclean
+.PHONY: help venv test test-fast demo fleet-demo bench campaign clean distclean
 
 help:
 	@echo 'make venv       create/refresh $(VENV) (tools/bootstrap.sh)'
 	@echo 'make test       run the test suite'
+	@echo 'make test-fast  the fast subset: no DDS, nothing slow (-m "not dds and not slow")'
 	@echo 'make demo       fly $(SCENARIO) over DDS into out/demo (a scenario or a fleet file)'
 	@echo 'make fleet-demo fly $(FLEET) over DDS into out/fleet-demo (FLEET_ARGS=...: docs/fleet.md)'
 	@echo 'make bench      run every bench/*.py'
@@ -43,6 +44,10 @@ $(STAMP): setup.py tools/bootstrap.sh
 
 test: $(STAMP)
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(PY) -m pytest -q -p no:cacheprovider test
+
+# The markers are registered in setup.cfg: ros, dds (talks over DDS), slow (over about 15 s).
+test-fast: $(STAMP)
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(PY) -m pytest -q -p no:cacheprovider -m 'not dds and not slow' test
 
 demo: $(STAMP)
 	$(VENV)/bin/reach-ca demo $(SCENARIO) --out out/demo

@@ -328,6 +328,18 @@ def _assert_none_rejected(diags: list[dict]) -> None:
         reasons[f"rejected {topic}"] = reasons.get(f"rejected {topic}", 0) - startup
     assert not any(reasons.values()), f"the avoider rejected messages: {reasons}"
 
+def _assert_every_track_taken_and_errors_explained(diags, f) -> None:
+    """Every track is accepted, none refused (the last status counts those that arrived before the
+    last plan went out: a design still running at the end takes the last few with it), no planner
+    fault, and every ERROR is about the odometry or an UNSAFE plan."""
+    assert _last(diags, "tracks accepted") >= len(f.relay.sent["intruders"]) - 10
+    _assert_none_rejected(diags)
+    assert _last(diags, "planner faults") == 0
+    for d in diags:
+        if d["level"] == 2:
+            assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]
+
+
 
 def _startup_rejected(diags: list[dict], topic: str) -> int:
     """Messages of `topic` refused before the avoider's clock started (see _assert_none_rejected)."""
@@ -532,14 +544,7 @@ def test_bursts_the_newest_estimate_wins_and_no_backlog_grows(bursty, record_pro
     assert hit >= 0.8 * len(bursts)
     # No tube per message: the stale estimates of a burst are dropped, not worked through.
     assert len(on_odometry) <= 2 * len(bursts) and len(on_odometry) <= 0.6 * len(odom_stamps)
-    # Every track is accepted, none refused: the last status counts those that arrived before the
-    # last plan went out (a design still running at the end takes the last few with it).
-    assert _last(diags, "tracks accepted") >= len(f.relay.sent["intruders"]) - 10
-    _assert_none_rejected(diags)
-    assert _last(diags, "planner faults") == 0
-    for d in diags:
-        if d["level"] == 2:
-            assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]
+    _assert_every_track_taken_and_errors_explained(diags, f)
     _assert_replanned_through(diags, when, BURST_FLIGHT)
     unsafe = [d for d in diags if d["message"].startswith("UNSAFE") and d["stamp"] - START <= when]
     assert closest >= SEPARATION or unsafe, f"separation lost ({closest:.3f} m) with no UNSAFE plan before"
@@ -586,14 +591,7 @@ def test_late_tracks_are_predicted_forward_and_never_lose_separation_silently(la
     designed = [d for d in diags if d["values"].get("source") == "designed"]
     assert designed and all(d["values"]["tracks used ids"] == "intruder_1" for d in designed)
     assert not [d for d in diags if "dropped intruder_1" in d["values"]]
-    # Every track is accepted, none refused: the last status counts those that arrived before the
-    # last plan went out (a design still running at the end takes the last few with it).
-    assert _last(diags, "tracks accepted") >= len(f.relay.sent["intruders"]) - 10
-    _assert_none_rejected(diags)
-    assert _last(diags, "planner faults") == 0
-    for d in diags:
-        if d["level"] == 2:
-            assert "odometry" in d["message"] or "UNSAFE" in d["message"], d["message"]
+    _assert_every_track_taken_and_errors_explained(diags, f)
     for d in unsafe:
         assert d["level"] == 2 and float(d["values"]["verified margin m"]) < 0
     _assert_replanned_through(diags, when, LATE_TRACK_FLIGHT)
