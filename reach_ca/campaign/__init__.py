@@ -66,9 +66,11 @@ Campaign settings (chosen for speed, and stated in summary.json): estimates at -
 plan on every estimate (one plan per tube step of 0.25 s), refine_iterations 1, verify_samples 2
 (the avoider's own tube check: 2 samples per step), physics step 0.05 s (RK4 with 2 substeps on
 the nonlinear model; against 0.025 s the minimum distances agree to 0.1 mm and it is 14 percent
-faster), the avoider's default warm_refine_iterations (0), and a design deadline of 1 s of wall time instead of the node's 0.2 s so
-that results do not depend on the machine's load (the plan times are recorded, and the share of
-plans over 0.2 s is reported). The nominal ego path does not depend on where the intruders are (without
+faster), the avoider's default warm_refine_iterations (0), and designs budgeted in solves
+(max_solves 30, more than the 10 that one round and the four perpendicular starts can take) with
+no wall-clock deadline, where the node has 0.2 s: no row depends on the machine's load (the plan
+times are recorded, and the share of plans over 0.2 s is reported; --deadline sets a wall-clock
+one). The nominal ego path does not depend on where the intruders are (without
 the avoider nothing reads them), so the nominal flight is flown once with as many far-away stand-ins
 (the track noise comes from the same generator) and the intruders are placed against its path
 afterwards, their nominal positions stepped as world.IntruderState.step steps them (test_campaign

@@ -145,7 +145,8 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     # Mitigated.
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, base_data, base_dir, duration + settings.extra, settings)
-    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
+    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
+                          max_solves=settings.max_solves)
     plans = []
     inner = avoider.plan
 
@@ -209,7 +210,7 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         t0 = time.perf_counter()
         nominal_scenario = scenario_for(spec, intruders, base_data, base_dir, duration, settings)
         shadow_avoider = avoider_for(nominal_scenario, verify_samples=settings.verify_samples,
-                                     deadline=settings.deadline)
+                                     deadline=settings.deadline, max_solves=settings.max_solves)
         shadow = fly(nominal_scenario, replace(fs, avoid=False, shadow=True, duration=duration),
                      avoider=shadow_avoider)
         shadow_plans = [{"t": t, "alerts": a} for t, a in shadow.alerts]

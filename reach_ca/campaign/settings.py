@@ -14,7 +14,8 @@ class CampaignSettings:
     plan_every: int = 1
     refine_iterations: int = 1
     verify_samples: int = 2
-    deadline: float = 1.0
+    deadline: float | None = None   # s of wall time per design; None: none, the count below decides
+    max_solves: int = 30            # program solves per design (counted: the same rows under any load)
     physics_dt: float = 0.05
     cpa_min: float = 3.5
     cpa_max: float = 5.0

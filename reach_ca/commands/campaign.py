@@ -71,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verify-samples", type=positive_int, default=None, metavar="S",
                         help=f"tube-check samples per step (default {d.verify_samples})")
     parser.add_argument("--deadline", type=positive_float, default=None, metavar="SEC",
-                        help=f"design wall-time budget (default {d.deadline:g} s)")
+                        help="design wall-time budget (default none: designs are budgeted in solves, "
+                             f"at most {d.max_solves}, so no row depends on the machine's load)")
     parser.add_argument("--cpa-min", type=positive_float, default=None, metavar="SEC",
                         help=f"earliest nominal closest time (default {d.cpa_min:g} s)")
     parser.add_argument("--cpa-max", type=positive_float, default=None, metavar="SEC",

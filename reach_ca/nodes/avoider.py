@@ -541,6 +541,7 @@ class AvoiderNode(LifecycleNode):
             "tube start s": plan.start if published else "",
             "solve time ms": 1e3 * design.solve_time if design is not None else "",
             "refine time ms": 1e3 * design.refine_time if design is not None else "",
+            "refinement cut": "" if design is None else (design.cut or "no"),   # why, when the budget cut it
             "update time ms": 1e3 * plan.update_time,
             "verified margin m": margin if margin is not None and math.isfinite(margin) else "",
             "separation m": cfg.settings.design.separation,

@@ -184,7 +184,7 @@ class MpcNode(Node):
             cmd = self._solve(est, bound, now, now)
             cmd = MPCCommand(cmd.u, cmd.set_index, "bound" if cmd.status == "tracking" else cmd.status,
                              "require_tube is false: flying inside the plain bound Ubar (no avoidance)",
-                             cmd.solve_time)
+                             cmd.solve_time, cmd.source, cmd.reason)
         elif self.tube is None:
             why = "no control-set tube received yet" if self.shape is not None or self._undecoded is None \
                 else "a tube arrived but no control_set/shape (Mbar) yet"
@@ -218,18 +218,19 @@ class MpcNode(Node):
             x0, _ = level_state(vehicle, self.model, est.state, est.covariance, est.yaw)
             goal = heading_rotation(frame_yaw(vehicle, est.yaw)).T @ self.config.goal
             return self.controller.command(x0, goal, tube, start, now, self.config.period)
-        except Exception as exc:  # noqa: BLE001 - the centre of U_k is always inside U_k
-            k = tube.index_at(now - start)
+        except Exception as exc:  # noqa: BLE001 - the controller's fallback is inside the sets
             self.stats["mpc_faults"] += 1
-            return MPCCommand(tube.centers[k].copy(), k, "nominal", f"MPC fault ({type(exc).__name__}: {exc}): "
-                                                                     f"flying the centre of U_{k}")
+            ks = (tube.index_at(now - start), tube.index_at(now + self.config.period - start - 1e-9))
+            return self.controller.fallback(tube, ks, f"MPC fault ({type(exc).__name__}: {exc})")
 
     def _diagnostics(self, cmd: MPCCommand, now: float) -> None:
-        if cmd.status == self._last_diag_status and now - self._last_diag_time < 1.0:
+        if (cmd.status, cmd.source) == self._last_diag_status and now - self._last_diag_time < 1.0:
             return
-        self._last_diag_status, self._last_diag_time = cmd.status, now
+        self._last_diag_status, self._last_diag_time = (cmd.status, cmd.source), now
         values = {
             "status": cmd.status,
+            "source": cmd.source,                 # solved | projected | fallback | none (core.online.mpc)
+            "source reason": cmd.reason,
             "set index": "" if cmd.set_index is None else cmd.set_index,
             "solve time ms": 1e3 * cmd.solve_time,
             "tube start s": "" if self.tube_start is None else self.tube_start,

@@ -8,6 +8,15 @@ cone), minimising position error to the goal, speed and input effort. Only u_0 i
 held for `hold` seconds, so when that interval runs into the next step it must also lie in the
 next set (the intersection of two ellipsoids, still a cone constraint), else the held input would
 leave U_k at the step boundary.
+
+Whatever the solver returns, the input flown is inside those sets: in the normalised coordinates
+w = L^-1 (u - c) (Mbar = L L^T, c the centre of Ubar) every U_k = E(q_k, alpha_k Mbar) is the
+ball of radius a_k = sqrt(alpha_k) about L^-1 (q_k - c), so the check and the projection are
+exact (`project_onto_balls`, closed form, nearest in that metric). `MPCCommand.source` says which
+happened: 'solved' (the solver's input, inside to INSIDE_TOLERANCE, left as it gave it),
+'projected' (outside, e.g. a status OPTIMAL_INACCURATE: moved to the nearest point of the sets),
+'fallback' (no usable solution: the point of the sets nearest the later set's centre), 'none'
+(no tube: nothing to be inside).
 """
 
 from __future__ import annotations
@@ -25,7 +34,12 @@ from reach_ca.core.dynamics.levels import bias_index
 from reach_ca.core.dynamics.models import LinearModel, discretise
 from reach_ca.core.design.program import SOLVER
 
-__all__ = ["MPCSettings", "MPCCommand", "ControlSetMPC"]
+__all__ = ["MPCSettings", "MPCCommand", "ControlSetMPC", "COMMAND_SOURCES", "INSIDE_TOLERANCE", "project_onto_balls"]
+
+COMMAND_SOURCES = ("solved", "projected", "fallback", "none")
+# How far (normalised units: fractions of Ubar's size) an input may sit outside a ball and still
+# count as inside: rounding in u = c + L w and back, far below the solver's own accuracy (~1e-8).
+INSIDE_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -55,13 +69,16 @@ class MPCSettings:
 class MPCCommand:
     """u (m,) the input to fly (hover-model units: dF N, tau_x, tau_y N m); set_index: the tube
     step whose set holds it (None without a tube); status: 'tracking', 'hover' (no tube) or
-    'nominal' (solver failed: the set's centre, which is always inside); message; solve_time s."""
+    'nominal' (no usable solve: a point of the sets, see `source`); message; solve_time s.
+    source: one of COMMAND_SOURCES (the module docstring), reason: why, in one line."""
 
     u: np.ndarray
     set_index: int | None
     status: str
     message: str
     solve_time: float = 0.0
+    source: str = "none"
+    reason: str = ""
 
 
 class ControlSetMPC:
@@ -139,9 +156,13 @@ class ControlSetMPC:
     def command(self, x0: np.ndarray, goal: np.ndarray, tube: ControlTube | None, start: float,
                 now: float, hold: float) -> MPCCommand:
         """The input to fly from `now` for `hold` seconds, given the state estimate x0 (n,) and the
-        tube published with time origin `start` (s). Beyond the tube's end its last set is used."""
+        tube published with time origin `start` (s). Beyond the tube's end its last set is used.
+        The input is inside U_k, and inside U_k+1 too when the hold runs into it, whatever the
+        solver returned (module docstring); only when those two sets do not meet is it the later
+        set's centre, inside that one alone (source 'fallback', the reason says so)."""
         if tube is None:
-            return MPCCommand(np.zeros(self.model.m), None, "hover", "no control-set tube: holding hover thrust, level")
+            return MPCCommand(np.zeros(self.model.m), None, "hover", "no control-set tube: holding hover thrust, level",
+                              reason="no control-set tube")
         k0 = tube.index_at(now - start)
         k_end = tube.index_at(now + hold - start - 1e-9)
         h = self.settings.horizon
@@ -154,23 +175,96 @@ class ControlSetMPC:
         self.zc.value, self.a.value = np.array(zc), np.array(a)
         nz, na = self._normalised(tube, k_end)
         self.zc_next.value, self.a_next.value = nz, na
+        balls = [(np.array(zc[0]), a[0])] + ([(nz, na)] if k_end != k0 else [])
+        w0, why, t = self._solve()
+        return self._kept_inside(tube, (k0, k_end), balls, w0, why, t)
+
+    def _solve(self) -> tuple[np.ndarray | None, str, float]:
+        """Solve with the numbers set: (w_0 or None when there is no usable solution, the status or
+        the error, solver time s)."""
         try:
             # The SciPy canonicaliser takes every shape of this problem (the C++ one not all of them).
             self.problem.solve(solver=SOLVER, canon_backend=cp.SCIPY_CANON_BACKEND)
-            ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.w.value is not None
-            why = self.problem.status
         except cp.error.SolverError as exc:
-            ok, why = False, f"solver error: {exc}"
-        t = self.problem.solver_stats.solve_time if ok and self.problem.solver_stats else 0.0
-        if not ok:
-            # The centre of U_k is inside U_k; if the hold runs into the next step and the two
-            # sets do not meet, the centre of the later set is the safe choice for most of it.
-            k = k_end if k_end != k0 else k0
-            return MPCCommand(tube.centers[min(k, tube.steps - 1)].copy(), k, "nominal",
-                              f"MPC solve failed ({why}): flying the centre of U_{k}")
-        w0 = np.asarray(self.w.value)[0]
-        u0 = self.ubar.center + self.L @ w0
-        return MPCCommand(u0, k0, "tracking", f"tracking the goal inside U_{k0}", float(t or 0.0))
+            return None, f"solver error: {exc}", 0.0
+        status, w = self.problem.status, self.w.value
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or w is None or not np.all(np.isfinite(w[0])):
+            return None, f"status {status}", 0.0
+        stats = self.problem.solver_stats
+        return np.array(w[0], dtype=float), f"status {status}", float((stats.solve_time if stats else 0.0) or 0.0)
+
+    def _kept_inside(self, tube: ControlTube, ks: tuple[int, int], balls: list, w0, why: str,
+                     t: float) -> MPCCommand:
+        """The command from the solver's w_0 (None: no usable solution), kept inside `balls`
+        (normalised U_k0, and U_k_end when the hold crosses into it)."""
+        k0, k_end = ks
+        names = " and ".join(f"U_{k}" for k in dict.fromkeys((k0, k_end)))
+        if w0 is not None:
+            excess = max(float(np.linalg.norm(w0 - c)) - r for c, r in balls)
+            if excess <= INSIDE_TOLERANCE:
+                return MPCCommand(self.ubar.center + self.L @ w0, k0, "tracking", f"tracking the goal inside U_{k0}",
+                                  t, "solved", f"solver {why}, inside {names}")
+            w = project_onto_balls(w0, balls)
+            if w is not None:
+                return MPCCommand(self.ubar.center + self.L @ w, k0, "tracking",
+                                  f"tracking the goal inside U_{k0} (solver input projected)", t, "projected",
+                                  f"solver {why}, its input {excess:.3g} outside {names} (normalised): projected")
+        return self.fallback(tube, ks, f"MPC solve failed ({why})" if w0 is None else f"solver {why}")
+
+    def fallback(self, tube: ControlTube, ks: tuple[int, int], why: str) -> MPCCommand:
+        """No usable solution (`why`): the point of U_k0 and U_k_end (ks = (k0, k_end)) nearest
+        the later set's centre, which is that centre when it lies in U_k0 too; when the two sets
+        do not meet, that centre (inside the set the hold spends the rest of its time in)."""
+        k0, k_end = (int(np.clip(k, 0, tube.steps - 1)) for k in ks)
+        later, a_later = self._normalised(tube, k_end)
+        balls = [self._normalised(tube, k0)] + ([(later, a_later)] if k_end != k0 else [])
+        w = project_onto_balls(later, balls)
+        if w is None:
+            return MPCCommand(tube.centers[k_end].copy(), k_end, "nominal",
+                              f"{why}: U_{k0} and U_{k_end} do not meet; flying the centre of U_{k_end}", 0.0,
+                              "fallback", f"{why}; U_{k0} and U_{k_end} do not meet")
+        where = f"U_{k0}" if k_end == k0 else f"U_{k0} and U_{k_end}"
+        return MPCCommand(self.ubar.center + self.L @ w, k_end, "nominal",
+                          f"{why}: flying the point of {where} nearest the centre of U_{k_end}", 0.0, "fallback", why)
+
+
+def project_onto_balls(p: np.ndarray, balls: list) -> np.ndarray | None:
+    """The point nearest p (m,) in the intersection of one or two balls [(centre (m,), radius)],
+    exactly (closed form), or None when the balls do not meet. Nearest to a ball is along the ray
+    from its centre; when that point leaves the other ball, the nearest point of the intersection
+    lies on both spheres, on the rim circle: centre c1 + s u (u the unit vector c1 -> c2), radius
+    rho, in the plane normal to u, where it is the rim point nearest p's offset in that plane."""
+    p = np.asarray(p, dtype=float)
+    cands = [_onto_ball(p, c, r) for c, r in balls]
+    if len(balls) == 1:
+        return cands[0]
+    for x in cands:
+        if all(np.linalg.norm(x - c) <= r + INSIDE_TOLERANCE * 1e-3 for c, r in balls):
+            return x
+    (c1, r1), (c2, r2) = balls
+    c1, c2 = np.asarray(c1, dtype=float), np.asarray(c2, dtype=float)
+    d = float(np.linalg.norm(c2 - c1))
+    if d > r1 + r2 or d == 0.0:
+        return None             # apart (d == 0: one holds the other, and a candidate was inside)
+    u = (c2 - c1) / d
+    s = (d * d + r1 * r1 - r2 * r2) / (2 * d)
+    rho = np.sqrt(max(r1 * r1 - s * s, 0.0))
+    off = (p - c1) - ((p - c1) @ u) * u
+    n = float(np.linalg.norm(off))
+    if n == 0.0:                # p on the axis: every rim point is as near; take one
+        off = np.linalg.svd(u[None])[2][-1]
+        n = 1.0
+    x = c1 + s * u + rho * off / n
+    # Rounding may leave x a hair outside a sphere; pull it toward the lens's inside.
+    return x if all(np.linalg.norm(x - c) <= r + INSIDE_TOLERANCE for c, r in balls) else None
+
+
+def _onto_ball(p: np.ndarray, c, r: float) -> np.ndarray:
+    """The point of the ball (c, r) nearest p."""
+    c = np.asarray(c, dtype=float)
+    v = p - c
+    n = float(np.linalg.norm(v))
+    return p.copy() if n <= r else c + v * (r / n)
 
 
 def _without_bias(model: LinearModel) -> LinearModel:

@@ -7,7 +7,8 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
 2. with an ego estimate older than `odom_timeout`, plans the declared fallback (ERROR);
 3. drops tracks older than `track_timeout`, saying which and why;
 4. predicts each remaining track to the ego's time (tubes grow with the track's age);
-5. designs the sets for the horizon starting at the ego's stamp, within `deadline`. With
+5. designs the sets for the horizon starting at the ego's stamp, within its budget
+   (`max_solves`, and `deadline` of wall time where one is set, as the node does). With
    directions 'refine' it starts from the separating directions the previous plan's tube check
    found for that tube at the program's row times, shifted by the elapsed steps: the check's
    search is the direction step of docs/math.md section 7's alternation, so each update is one solve
@@ -75,7 +76,10 @@ class AvoiderSettings:
     """design: the program's settings. confidence: mass of the ego's and tracks' initial sets.
     track_timeout (s): a track not refreshed for this long is dropped. odom_timeout (s): with no
     ego estimate for this long the avoider plans the fallback. deadline (s): wall-time budget of
-    one design. min_previous_steps: a previous tube is reused only while at least this many of
+    one design (the node's; None: no wall-clock reading decides anything, the core loop's).
+    max_solves: the most program solves of one design, counted (core.design.refinement.Budget;
+    30 = 1 + 5 + 4 x (1 + 5), every round and perpendicular start at the default 5 rounds).
+    min_previous_steps: a previous tube is reused only while at least this many of
     its steps are left. verify_samples: verifier samples per step for the tube check.
     max_track_range (m): tracks farther than this from the ego are not designed against (and are
     reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
@@ -89,7 +93,8 @@ class AvoiderSettings:
     confidence: float = 0.997
     track_timeout: float = 1.0
     odom_timeout: float = 0.5
-    deadline: float = 0.2
+    deadline: float | None = None
+    max_solves: int = 30
     min_previous_steps: int = 4
     verify_samples: int = 2
     max_track_range: float = 150.0
@@ -99,7 +104,11 @@ class AvoiderSettings:
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
-            as_positive(getattr(self, name), name)
+            value = getattr(self, name)
+            if not (name == "deadline" and value is None):      # None: no wall-clock deadline
+                as_positive(value, name)
+        if int(self.max_solves) < 1:
+            raise InvalidInput(f"max_solves: expected an integer >= 1 (the first solve), got {self.max_solves}")
         if not 0 < self.confidence < 1:
             raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
         if int(self.min_previous_steps) < 1 or int(self.verify_samples) < 1:
@@ -304,7 +313,8 @@ class RecedingHorizonAvoider:
             rounds = None if directions is None else s.warm_refine_iterations
             statics = self.statics.in_frame(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
-                                          refine_iterations=rounds, refine_when_short=searched, statics=statics)
+                                          refine_iterations=rounds, refine_when_short=searched, statics=statics,
+                                          max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
@@ -354,7 +364,7 @@ class RecedingHorizonAvoider:
         try:
             self._prepare(s, start)
             design = self.designer.design(ego_initial, [], warm=self._warm_tube(s, start), deadline=s.deadline,
-                                          statics=statics)
+                                          statics=statics, max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"static-only design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)

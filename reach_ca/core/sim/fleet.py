@@ -32,14 +32,15 @@ __all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_avoider", "cooperati
 @dataclass(frozen=True)
 class FleetSettings:
     """physics_dt (s), seed, duration (s, default the fleet file's), cooperate (None: the fleet
-    file's choice), mpc settings, deadline (s of wall time per design)."""
+    file's choice), mpc settings, deadline (s of wall time per design; None: none, the designs
+    are budgeted in solves, AvoiderSettings.max_solves, so no flight depends on the machine's load)."""
 
     physics_dt: float = 0.02
     seed: int = 0
     duration: float | None = None
     cooperate: bool | None = None
     mpc: MPCSettings = MPCSettings()
-    deadline: float = 0.5
+    deadline: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +176,7 @@ def cooperation_settings(fleet: FleetScenario, k: int, plan_period: float, model
 
 
 def fleet_avoider(fleet: FleetScenario, k: int, cooperate: bool, plan_period: float,
-                  deadline: float = 0.5) -> RecedingHorizonAvoider:
+                  deadline: float | None = None) -> RecedingHorizonAvoider:
     """The avoider of member k: cooperating (core.cooperation) or not (constant-velocity peers),
     its separation inflated by its measured model error."""
     sc = fleet.members[k].scenario
