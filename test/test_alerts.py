@@ -113,7 +113,7 @@ def test_shown_level_is_between_the_computed_one_and_the_recent_maximum(levels, 
 
 def plan_at_start(name, **track_changes):
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
-    av = avoider_for(sc, deadline=5.0)          # the first design also builds the geometries
+    av = avoider_for(sc)
     av.update_ego(sc.ego)
     for tr in sc.design_tracks if sc.yaw == 0 else sc.tracks:
         av.update_track(replace(tr, **track_changes))

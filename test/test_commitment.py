@@ -136,7 +136,7 @@ def test_priority_compares_numbers_as_numbers():
 
 def _avoider(vid="uav1", **coop) -> CooperativeAvoider:
     design = DesignSettings(dt=DT, steps=STEPS, separation=3.0, refine_iterations=1, nodes=6)
-    settings = AvoiderSettings(design=design, deadline=5.0, track_timeout=5.0, odom_timeout=5.0)
+    settings = AvoiderSettings(design=design, track_timeout=5.0, odom_timeout=5.0)
     return CooperativeAvoider.for_vehicle(VEHICLE, (1.0, 0.0, 0.0), (1.2, 1.2, 0.8), settings,
                                           CooperationSettings(vid, **coop))
 

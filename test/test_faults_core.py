@@ -23,10 +23,10 @@ def scenario():
 
 
 def flight(scenario, on_step=None, **settings):
-    # A generous deadline keeps these flights independent of the machine's load; the deadline
-    # path itself is tested in test_receding.py.
+    # No wall-clock deadline (the core loop's default) keeps these flights independent of the
+    # machine's load; the deadline path itself is tested in test_receding.py.
     return fly(scenario, FlightSettings(avoid=True, duration=8.0, **settings),
-               avoider=avoider_for(scenario, deadline=10.0), on_step=on_step)
+               avoider=avoider_for(scenario), on_step=on_step)
 
 
 def published(log):

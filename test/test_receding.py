@@ -33,7 +33,7 @@ def track_at(scenario, stamp, track_id="intruder_1", position=None):
 
 @pytest.fixture
 def avoider(scenario):
-    return avoider_for(scenario, deadline=10.0)
+    return avoider_for(scenario)
 
 
 def test_nothing_before_the_first_ego_estimate(avoider, scenario):
@@ -86,7 +86,7 @@ def test_old_track_is_predicted_forward(avoider, scenario):
 
 
 def test_far_track_is_out_of_range(scenario):
-    avoider = avoider_for(scenario, deadline=10.0, max_track_range=5.0)
+    avoider = avoider_for(scenario, max_track_range=5.0)
     avoider.update_ego(ego_at(scenario, 0.0))
     avoider.update_track(track_at(scenario, 0.0, "far", position=[40.0, 0.0, 0.0]))
     plan = avoider.plan(0.0)
@@ -95,7 +95,7 @@ def test_far_track_is_out_of_range(scenario):
 
 def test_infeasible_encounter_is_flagged_with_what_binds():
     scenario = load_scenario(SCENARIOS / "infeasible.yaml")
-    avoider = avoider_for(scenario, deadline=10.0)
+    avoider = avoider_for(scenario)
     avoider.update_ego(ego_at(scenario, 0.0))
     tr = scenario.tracks[0]
     avoider.update_track(Track(tr.track_id, 0.0, tr.position, tr.velocity, tr.covariance))
@@ -189,7 +189,7 @@ def test_a_jump_in_the_geometry_gets_a_refinement_round(avoider, scenario):
 def test_fixed_directions_are_not_replaced_by_the_checks(scenario):
     """directions 'fixed' (the paper's) keeps the program's own directions across updates."""
     from dataclasses import replace
-    avoider = avoider_for(scenario, deadline=10.0, design=replace(scenario.settings, directions="fixed"))
+    avoider = avoider_for(scenario, design=replace(scenario.settings, directions="fixed"))
     first, second, _ = _fly_three_updates(avoider, scenario)
     np.testing.assert_allclose(second.design.directions, first.design.directions, atol=1e-12)
 
@@ -200,7 +200,7 @@ def test_a_first_design_head_on_at_zero_offset_escapes_across(scenario):
     the safe design that exists (the first plan of a new track, within the node's 0.2 s deadline)."""
     from reach_ca.core.sets.ellipsoid import Ellipsoid
     from reach_ca.core.tubes.intruder import predict
-    avoider = avoider_for(scenario, deadline=10.0)
+    avoider = avoider_for(scenario)
     ego, track = ego_at(scenario, 0.3), track_at(scenario, 0.3, position=[1.0, 0.5, 0.0])
     initial = Ellipsoid(ego.state, avoider._kappa2 * ego.covariance)
     intruders = [predict(track, 0.3, 0.25, 20, avoider.prediction)]
@@ -243,7 +243,7 @@ def test_settings_swapped_during_a_plan_take_effect_at_the_next_plan(scenario, m
 
     from reach_ca.core.online import receding
 
-    avoider = avoider_for(scenario, deadline=10.0)
+    avoider = avoider_for(scenario)
     first = avoider.settings
     other = replace(first, deadline=9.0, verify_samples=4, track_timeout=2.0)
     assert (first.deadline, first.verify_samples) != (other.deadline, other.verify_samples)

@@ -232,8 +232,8 @@ def test_closed_loop_keeps_the_intruder_clear_inside_the_fence():
     from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
     sc = load_scenario(FENCED)
-    # A deadline no load can reach: every plan is a design, whatever else runs on the machine.
-    log = fly(sc, FlightSettings(duration=6.0), avoider=avoider_for(sc, deadline=10.0))
+    # No wall-clock deadline (the core loop's default): every plan is a design, whatever else runs.
+    log = fly(sc, FlightSettings(duration=6.0), avoider=avoider_for(sc))
     assert log.min_distance >= sc.settings.separation
     assert sc.statics.face_margins(log.ego).min() >= 0.0
     levels = [p[1] for p in log.plans]
@@ -246,7 +246,7 @@ def test_with_no_intruder_in_range_the_sets_are_designed_inside_the_fence():
 
     sc = load_scenario(FENCED)
     tight = statics_from_dict({"geofence": {"box": {"min": [-20, -20, -10], "max": [20, 0.9, 10]}}})
-    av = avoider_for(dataclasses.replace(sc, statics=tight), deadline=5.0, max_track_range=0.5)
+    av = avoider_for(dataclasses.replace(sc, statics=tight), max_track_range=0.5)
     av.update_ego(sc.ego)
     for tr in sc.design_tracks:
         av.update_track(tr)

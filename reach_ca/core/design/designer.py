@@ -32,7 +32,8 @@ from reach_ca.core.base.errors import InvalidInput, SolverFailure
 from reach_ca.core.tubes.intruder import IntruderTube
 from reach_ca.core.dynamics.models import LinearModel
 from reach_ca.core.design.program import ControlSetProgram, ProgramSolution, static_rows
-from reach_ca.core.tubes.reach import AffineSupport, ReachTube, affine_support, grid_centers, grid_geometry, grid_sum_parts
+from reach_ca.core.tubes.reach import (AffineSupport, ReachTube, affine_support, grid_centers, grid_geometry,
+                                      grid_sum_parts)
 
 __all__ = ["DesignSettings", "Design", "ControlSetDesigner", "DIRECTION_MODES", "CONSTRAINT_SPACING", "as_intruder"]
 
