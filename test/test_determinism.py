@@ -5,23 +5,35 @@ every column but the measured times) and the same logs (the true paths, and ever
 level, source, verified margin, message and alerts); only the measured times differ.
 
 The encounter: seed 7, index 115 of the default campaign (the realistic base, two intruders, a
-loss of separation without the avoider), flown with the campaign's own settings. Under the former
-wall-clock design deadline this is what a loaded machine could change.
+loss of separation without the avoider), flown with the campaign's own settings. With a
+wall-clock deadline of 0.03 s instead, the same two flights were seen to differ (plan messages
+from t = 0.25 s on), so the comparison does see a load that changes a flight.
+
+And the designer itself (core.design.refinement.Budget): under a clock that jumps 1000 s at every
+reading it designs exactly what it designs under the real one, budgeted in solves or not at all.
 """
 
 import os
 import subprocess
 import sys
+import time
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from reach_ca.campaign.flight import run_encounter
 from reach_ca.campaign.sampling import _base_dict, sample_encounter
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.store import OUTCOME_COLUMNS
+from reach_ca.core.base.errors import SolverFailure
+from reach_ca.core.design.designer import ControlSetDesigner
+from reach_ca.core.scenarios.encounter import predict_intruders
+from reach_ca.core.scenarios.scenario import load_scenario
 
 SEED, INDEX = 7, 115
+HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
 TIMING_KEYS = ("solve", "update")          # what a plan's log measures rather than decides
 BURN = "import sys\nprint('burning', flush=True)\nwhile True:\n    pass\n"
 
@@ -81,3 +93,43 @@ def test_an_encounter_flown_on_a_busy_machine_gives_the_same_row_and_logs():
     assert not diff, f"the row differs under load in {diff}: {[(quiet.get(c), busy.get(c)) for c in diff[:4]]}"
     diff = _same_logs(quiet["logs"], busy["logs"])
     assert not diff, f"the logs differ under load: {diff[:8]}"
+
+
+class _JumpingClock:
+    """A time.perf_counter that jumps 1000 s at every reading: a decision taken on it trips."""
+
+    def __init__(self):
+        self.now, self.reads = 0.0, 0
+
+    def __call__(self) -> float:
+        self.now += 1000.0
+        self.reads += 1
+        return self.now
+
+
+def _head_on_design(**budget):
+    sc = load_scenario(HEAD_ON)
+    designer = ControlSetDesigner(sc.model, sc.control_bound, sc.settings)
+    return designer.design(sc.ego_initial, predict_intruders(sc), **budget)
+
+
+def _same_design(a, b) -> bool:
+    return (np.array_equal(a.controls.centers, b.controls.centers) and np.array_equal(a.controls.alpha, b.controls.alpha)
+            and a.history == b.history and a.solutions == b.solutions and a.cut == b.cut)
+
+
+def test_a_design_budgeted_in_solves_decides_nothing_on_the_clock(monkeypatch):
+    """The designer under a clock that jumps 1000 s at every reading designs exactly what it
+    designs under the real one, with no budget and with a solve budget that cuts the refinement;
+    given a wall-clock deadline it does read that clock (and, here, gives up before solving)."""
+    free = _head_on_design()
+    counted = _head_on_design(max_solves=2)
+    assert free.solutions > 2 and not free.refinement_cut, "the design must refine: nothing was tested"
+    assert counted.solutions == 2 and counted.cut.startswith("solve budget: 2 of 2 solves spent"), counted.cut
+    clock = _JumpingClock()
+    monkeypatch.setattr(time, "perf_counter", clock)
+    assert _same_design(_head_on_design(), free)
+    assert _same_design(_head_on_design(max_solves=2), counted)
+    assert clock.reads > 0, "the clock was never read: the jumps tested nothing"
+    with pytest.raises(SolverFailure, match="deadline passed"):
+        _head_on_design(deadline=0.2)
