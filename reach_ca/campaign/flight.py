@@ -178,7 +178,8 @@ def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: Cam
     flight as _Flown with its plans)."""
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration + settings.extra, settings)
-    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
+    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
+                          max_solves=settings.max_solves)
     plans = _PlanRecord()
     watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings)
     log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
@@ -233,7 +234,8 @@ def _shadow_columns(spec: EncounterSpec, intruders: list, b: _Base, settings: Ca
     unmitigated encounter raises, against its own losses of separation (nominal_* columns)."""
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration, settings)
-    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline)
+    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
+                          max_solves=settings.max_solves)
     shadow = fly(scenario, _flight_settings(spec, b, settings, shadow=True), avoider=avoider)
     plans = [{"t": t, "alerts": a} for t, a in shadow.alerts]
     cols = alert_columns(plans, shadow.times, shadow.ego, shadow.intruders, [it["id"] for it in intruders],

@@ -35,21 +35,25 @@ class AvoiderSettings:
     """design: the program's settings. confidence: mass of the ego's and tracks' initial sets.
     track_timeout (s): a track not refreshed for this long is dropped. odom_timeout (s): with no
     ego estimate for this long the avoider plans the fallback. deadline (s): wall-time budget of
-    one design. min_previous_steps: a previous tube is reused only while at least this many of
+    one design (the node's; None: no wall-clock reading decides anything, the core loop's).
+    max_solves: the most program solves of one design, counted (core.design.refinement.Budget;
+    30 = 1 + 5 + 4 x (1 + 5), every round and perpendicular start at the default 5 rounds).
+    min_previous_steps: a previous tube is reused only while at least this many of
     its steps are left. verify_samples: verifier samples per step for the tube check.
     max_track_range (m): tracks farther than this from the ego are not designed against (and are
     reported as out of range). warm_refine_iterations: refinement rounds of an update that has the
     previous design to start from (the first update uses the design settings' rounds): such an
     update starts from the directions its tube check found for the previous tube (step 5 of the
-    module docstring), so the alternation of docs/math.md section 7 goes on across updates at one
-    solve and one search each; a solve that then falls short of its rows gets one round anyway.
-    alerts: the graded alerts' settings (core.alerts)."""
+    module docstring of core.online.receding), so the alternation of docs/math.md section 7 goes
+    on across updates at one solve and one search each; a solve that then falls short of its rows
+    gets one round anyway. alerts: the graded alerts' settings (core.alerts)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
     track_timeout: float = 1.0
     odom_timeout: float = 0.5
-    deadline: float = 0.2
+    deadline: float | None = None
+    max_solves: int = 30
     min_previous_steps: int = 4
     verify_samples: int = 2
     max_track_range: float = 150.0
@@ -59,7 +63,11 @@ class AvoiderSettings:
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
-            as_positive(getattr(self, name), name)
+            value = getattr(self, name)
+            if not (name == "deadline" and value is None):      # None: no wall-clock deadline
+                as_positive(value, name)
+        if int(self.max_solves) < 1:
+            raise InvalidInput(f"max_solves: expected an integer >= 1 (the first solve), got {self.max_solves}")
         if not 0 < self.confidence < 1:
             raise InvalidInput(f"confidence: expected a probability in (0, 1), got {self.confidence}")
         if int(self.min_previous_steps) < 1 or int(self.verify_samples) < 1:

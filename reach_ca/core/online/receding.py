@@ -7,7 +7,8 @@ keeps the latest ego estimate and tracks, and on every `plan(now)`:
 2. with an ego estimate older than `odom_timeout`, plans the declared fallback (ERROR);
 3. drops tracks older than `track_timeout`, saying which and why;
 4. predicts each remaining track to the ego's time (tubes grow with the track's age);
-5. designs the sets for the horizon starting at the ego's stamp, within `deadline`. With
+5. designs the sets for the horizon starting at the ego's stamp, within its budget
+   (`max_solves`, and `deadline` of wall time where one is set, as the node does). With
    directions 'refine' it starts from the separating directions the previous plan's tube check
    found for that tube at the program's row times, shifted by the elapsed steps: the check's
    search is the direction step of docs/math.md section 7's alternation, so each update is one solve
@@ -220,7 +221,8 @@ class RecedingHorizonAvoider:
             rounds = None if directions is None else s.warm_refine_iterations
             statics = self.statics.in_frame(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
-                                          refine_iterations=rounds, refine_when_short=searched, statics=statics)
+                                          refine_iterations=rounds, refine_when_short=searched, statics=statics,
+                                          max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
@@ -233,7 +235,8 @@ class RecedingHorizonAvoider:
         sep = check.separation
         worst = intruders[sep.worst_intruder].track_id
         if check.safe:
-            level, msg = "OK", f"safe: verified margin {sep.worst_margin:+.3f} m (closest {worst} at t+{sep.worst_time:.2f} s)"
+            level, msg = "OK", (f"safe: verified margin {sep.worst_margin:+.3f} m "
+                                f"(closest {worst} at t+{sep.worst_time:.2f} s)")
         elif sep.safe:
             level = "ERROR"
             msg = f"UNSAFE: the best tube keeps every intruder clear but{static_note(check)}"
@@ -270,7 +273,7 @@ class RecedingHorizonAvoider:
         try:
             self._prepare(s, start)
             design = self.designer.design(ego_initial, [], warm=self._warm_tube(s, start), deadline=s.deadline,
-                                          statics=statics)
+                                          statics=statics, max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"static-only design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
