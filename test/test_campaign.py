@@ -177,6 +177,7 @@ def test_paired_bootstrap_ratio():
 
 # ------------------------------------------------------------------------ end to end
 
+@pytest.mark.slow
 def test_small_campaign_end_to_end(tmp_path, capsys):
     # Cheaper than the real settings (2 Hz plans, short tails) so the test stays quick; the
     # code path is the same.

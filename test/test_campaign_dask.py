@@ -26,6 +26,8 @@ from reach_ca import campaign as cm
 from reach_ca.campaign.processes import LocalDaskProcesses, stop as _stop
 from reach_ca.campaign.store import read_rows, same_outcome
 
+pytestmark = pytest.mark.slow  # campaigns on real Dask processes
+
 N = 24
 SEED = 21
 # The paper's base: its encounters are the cheapest to fly (the engine, not the vehicle, is tested).

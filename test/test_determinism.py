@@ -32,6 +32,8 @@ from reach_ca.core.design.designer import ControlSetDesigner
 from reach_ca.core.scenarios.encounter import predict_intruders
 from reach_ca.core.scenarios.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # flights beside CPU-burning processes
+
 SEED, INDEX = 7, 115
 HEAD_ON = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml"
 TIMING_KEYS = ("solve", "update")          # what a plan's log measures rather than decides

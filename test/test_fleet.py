@@ -145,6 +145,7 @@ def _current(made: list) -> list:
     return out
 
 
+@pytest.mark.slow
 @settings(max_examples=3, deadline=None)
 @given(latency=st.sampled_from([0.0, 0.1, 0.3]), seed=st.integers(0, 1000))
 def test_the_current_commitments_of_two_vehicles_stay_clear_whatever_the_delay(latency, seed):

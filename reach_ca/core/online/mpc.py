@@ -1,13 +1,13 @@
 """The downstream controller (the paper's step 2): fly toward a goal with every input inside U_k.
 
-A linear MPC on the input level's model (at hover: its tracking, not its safety, depends on
-that model, since every input it may fly lies inside the published sets), built once as a DPP
-program (cvxpy, Clarabel) and re-solved with new numbers: x_{i+1} = Phi x_i + Gamma u_i over `horizon` steps of the tube's dt, each u_i in the
-set U_{k0+i} of the published tube (the exact ellipsoid, in normalised coordinates a second-order
-cone), minimising position error to the goal, speed and input effort. Only u_0 is flown; it is
-held for `hold` seconds, so when that interval runs into the next step it must also lie in the
-next set (the intersection of two ellipsoids, still a cone constraint), else the held input would
-leave U_k at the step boundary.
+A linear MPC on the input level's model (at hover: its tracking, not its safety, depends on that
+model, since every input it may fly lies inside the published sets), built once as a DPP program
+(cvxpy, Clarabel) and re-solved with new numbers: x_{i+1} = Phi x_i + Gamma u_i over `horizon` steps
+of the tube's dt, each u_i in the set U_{k0+i} of the published tube (the exact ellipsoid, in
+normalised coordinates a second-order cone), minimising position error to the goal, speed and input
+effort. Only u_0 is flown; it is held for `hold` seconds, so when that interval runs into the next
+step it must also lie in the next set (the intersection of two ellipsoids, still a cone constraint),
+else the held input would leave U_k at the step boundary.
 
 Whatever the solver returns, the input flown is inside those sets: in the normalised coordinates
 w = L^-1 (u - c) (Mbar = L L^T, c the centre of Ubar) every U_k = E(q_k, alpha_k Mbar) is the
