@@ -37,6 +37,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from reach_ca.core.scenarios.scenario import load_scenario
 from reach_ca.interface.convert import joint_trajectory_to_tube
 from reach_ca.interface.stamps import stamp_to_seconds
+from reach_ca.harness.ros import HarnessTimeout
 from reach_ca.harness.flight import (
     TOLERANT_AVOIDER,
     NodeProcesses,
@@ -270,25 +271,40 @@ class Flight:
         self.marks[name] = self.t
         self.wall_marks[name] = time.monotonic()
 
-    def finish(self, since: tuple[int, int] = (0, 0), timeout: float = 60.0) -> None:
+    def finish(self, since: int = 0, timeout: float = 60.0) -> None:
         """Pause the world and collect what is still in flight: wait until the avoider has answered
-        the newest ego odometry it was sent (a status naming it as the estimate planned on) and
-        every tube its statuses count has arrived (reliable, in order: what it published before is
-        in too). `since`: (statuses, tubes) recorded before the running avoider process started
-        (a restarted one counts from zero). The avoider takes odometry best effort (keep last 1),
-        so the one before the newest sent may be the last it got."""
+        the newest ego odometry it was sent (a status naming it as the estimate planned on: that
+        status also counts every track that came before it) and the tube of that answer has
+        arrived (reliable and in order from a subscription matched before the flight: what was
+        published before it is in too). `since`: statuses recorded before the running avoider
+        process started (a restarted one's come after). The avoider's odometry queue keeps the
+        last sample, so the newest one sent is the one it plans on last: stopping at an older one
+        would lose that plan's status and counts."""
         self.set_sim({"paused": True})
         self.mark("end")
         sent = sorted(ns for ns, _ in self.relay.sent["odom"]) if self.relay is not None else sorted(self.rec.odom)
-        newest = sent[-min(2, len(sent))] / NS if sent else 0.0
+        newest = sent[-1] / NS if sent else 0.0
+
+        def answer():
+            """The status that planned on the newest estimate so far: (its estimate's stamp, status)."""
+            planned = [(float(d["values"]["odometry stamp"]), d) for d in self.avoider_diagnostics()[since:]
+                       if d["values"].get("odometry stamp")]
+            return max(planned, key=lambda p: p[0], default=(float("nan"), None))
 
         def answered() -> bool:
-            diags = self.avoider_diagnostics()[since[0]:]
-            planned = [float(d["values"]["odometry stamp"]) for d in diags if d["values"].get("odometry stamp")]
-            return bool(planned) and max(planned) >= newest - 1e-6 and \
-                _last(diags, "tubes published") == len(self.rec.tubes) - since[1]
+            stamp, status = answer()
+            if not stamp >= newest - 1e-6:
+                return False
+            start = status["values"].get("tube start stamp")
+            return not start or any(abs(_ns(msg.header.stamp) - float(start) * NS) < 1e3 for _, msg in self.rec.tubes)
 
-        self.spin_until(answered, timeout, "the avoider's answer to the newest odometry")
+        try:
+            self.spin_until(answered, timeout, "the avoider's answer to the newest odometry")
+        except HarnessTimeout as exc:
+            stamp, status = answer()
+            raise HarnessTimeout(f"{exc}: newest sent {newest:.3f}, newest planned on {stamp:.3f}, its tube "
+                                 f"{status['values'].get('tube start stamp') if status else None}, "
+                                 f"{len(self.rec.tubes)} tubes received") from None
 
     # -- what was recorded ----------------------------------------------------------------------
     def avoider_diagnostics(self) -> list[dict]:
@@ -697,7 +713,7 @@ def killed(tmp_path_factory):
 
         f.spin_until(lambda: len(designed_after()) >= 3, 120.0, "the restarted avoider to design again")
         f.fly_until(max(f.t, load_scenario(HEAD_ON).simulation.duration))
-        f.finish(since=(f.n_avoider_diags_at_kill, f.n_tubes_at_kill))
+        f.finish(since=f.n_avoider_diags_at_kill)
     yield f
 
 
