@@ -164,13 +164,16 @@ def rename_policy(old: str, new: str, gap: tuple[float, float]):
 # ----------------------------------------------------------------------------- a flight
 
 @contextmanager
-def _private_domain():
-    """A reserved ROS domain, with localhost-only discovery for this process and its children."""
+def _private_domain(transports: str | None = None):
+    """A reserved ROS domain, with localhost-only discovery for this process and its children;
+    `transports`: Fast DDS's built-in transports for them (FASTDDS_BUILTIN_TRANSPORTS), when given."""
     with reserved_domain() as dom, pytest.MonkeyPatch.context() as mp:
         mp.setenv("ROS_DOMAIN_ID", str(dom))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.delenv("ROS_LOCALHOST_ONLY", raising=False)
         mp.delenv("ROS_STATIC_PEERS", raising=False)
+        if transports is not None:
+            mp.setenv("FASTDDS_BUILTIN_TRANSPORTS", transports)
         yield dom
 
 
@@ -687,7 +690,10 @@ def killed(tmp_path_factory):
     the mpc has run out of its last tube and holds hover, then started again; flown until the
     restarted avoider has published three designed tubes again (and at least to the scenario's
     end)."""
-    with _private_domain() as dom, Flight(dom, _log_dir(tmp_path_factory, "kill")) as f:
+    # UDP only: a process killed by SIGKILL leaves its shared-memory transport state behind, and
+    # in 2 of 3 whole-suite runs the restarted avoider (same node name, same domain) then took no
+    # message in 120 s; what is tested here is the avoider's restart, not Fast DDS's recovery.
+    with _private_domain(transports="UDPv4") as dom, Flight(dom, _log_dir(tmp_path_factory, "kill")) as f:
         f.fly_until(KILL_AT)
         f.spin_until(lambda: any(d["values"].get("source") == "designed" for d in f.avoider_diagnostics()),
                      60.0, "a designed tube before the kill")
@@ -711,7 +717,12 @@ def killed(tmp_path_factory):
             return [d for d in f.avoider_diagnostics()[f.n_avoider_diags_at_kill:]
                     if d["values"].get("source") == "designed"]
 
-        f.spin_until(lambda: len(designed_after()) >= 3, 120.0, "the restarted avoider to design again")
+        try:
+            f.spin_until(lambda: len(designed_after()) >= 3, 120.0, "the restarted avoider to design again")
+        except HarnessTimeout as exc:
+            seen = f.avoider_diagnostics()[f.n_avoider_diags_at_kill:]
+            raise HarnessTimeout(f"{exc}: {len(seen)} statuses since the restart, the last "
+                                 f"{seen[-1]['message'] if seen else 'none'!r}") from None
         f.fly_until(max(f.t, load_scenario(HEAD_ON).simulation.duration))
         f.finish(since=f.n_avoider_diags_at_kill)
     yield f
