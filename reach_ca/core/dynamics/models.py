@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
+from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.base.checks import as_matrix, as_positive, as_psd, check_keys, mapping_for
 from reach_ca.core.base.errors import InvalidInput
 
@@ -212,7 +213,8 @@ class Vehicle:
     """A quadrotor as data: rigid body (mass kg, inertia (3, 3) kg m^2 body frame, g m/s^2), the
     input level the avoider designs for (INPUT_LEVELS), linear drag (3,) 1/s (world axes x, y, z:
     v' = ... - D (v - wind)), the attitude response the linear models use (InnerLoop) and the
-    simulated flight controller with the vehicle's real limits (FlightController).
+    simulated flight controller with the vehicle's real limits (FlightController), and the
+    acceleration its model does not explain (Disturbance, world axes; none by default).
 
     Compared by identity (eq=False): models and designers built on one Vehicle are cached on it.
     """
@@ -225,6 +227,7 @@ class Vehicle:
     drag: tuple = (0.0, 0.0, 0.0)
     inner_loop: InnerLoop = field(default_factory=InnerLoop)
     controller: FlightController = field(default_factory=FlightController)
+    disturbance: Disturbance = field(default_factory=Disturbance.none)
 
     def __post_init__(self):
         object.__setattr__(self, "mass", as_positive(self.mass, "vehicle mass"))
@@ -237,6 +240,8 @@ class Vehicle:
         if self.input_level not in INPUT_LEVELS:
             raise InvalidInput(f"vehicle input_level: expected one of {INPUT_LEVELS}, got {self.input_level!r}")
         object.__setattr__(self, "drag", _triple(self.drag, "vehicle drag (1/s)", allow_zero=True))
+        if not isinstance(self.disturbance, Disturbance):
+            raise InvalidInput(f"vehicle disturbance: expected a Disturbance, got {type(self.disturbance).__name__}")
 
     @property
     def hover_thrust(self) -> float:
@@ -246,10 +251,12 @@ class Vehicle:
     @classmethod
     def from_dict(cls, data: dict) -> "Vehicle":
         """From a vehicle file mapping: mass, inertia (3 numbers = diagonal, or 3x3), optional g,
-        name, input_level, drag, inner_loop {...}, flight_controller {...} (docs/scenarios.md)."""
+        name, input_level, drag, inner_loop {...}, flight_controller {...}, disturbance {...}
+        (docs/scenarios.md; the last in core.dynamics.disturbance)."""
         if not isinstance(data, dict):
             raise InvalidInput(f"vehicle: expected a mapping, got {type(data).__name__}")
-        known = {"name", "mass", "inertia", "g", "input_level", "drag", "inner_loop", "flight_controller"}
+        known = {"name", "mass", "inertia", "g", "input_level", "drag", "inner_loop", "flight_controller",
+                 "disturbance"}
         check_keys(data, known, "vehicle")
         try:
             inertia = np.asarray(data["inertia"], dtype=float)
@@ -261,7 +268,8 @@ class Vehicle:
         return cls(mass=mass, inertia=inertia, g=data.get("g", 9.81), name=str(data.get("name", "quadrotor")),
                    input_level=str(data.get("input_level", "torque")), drag=data.get("drag", 0.0),
                    inner_loop=InnerLoop.from_dict(data.get("inner_loop")),
-                   controller=FlightController.from_dict(data.get("flight_controller")))
+                   controller=FlightController.from_dict(data.get("flight_controller")),
+                   disturbance=Disturbance.from_dict(data.get("disturbance")))
 
     def hover_model(self) -> LinearModel:
         return quadrotor_hover_model(self.mass, self.inertia, self.g)
