@@ -37,8 +37,9 @@ setup(
         # The encounter campaign's engine and progress bar (docs/campaign.md). An extra, not
         # install_requires: package.xml does not declare them (every install_requires needs its
         # rosdep key there) and the campaign is an optional command; without them only
-        # `reach-ca campaign --workers 0` runs, and the rest says how to install them.
-        'campaign': ['dask[distributed]', 'tqdm'],
+        # `reach-ca campaign --workers 0` runs, and the rest says how to install them. `cma`
+        # (CMA-ES) is `reach-ca falsify --method cma`'s optimiser.
+        'campaign': ['dask[distributed]', 'tqdm', 'cma'],
         # Recorded flights (docs/recording.md): `reach-ca demo --record` and `reach-ca replay`
         # read and write rosbag2 bags with rosbags (pure Python, Apache-2.0). An extra for the
         # same reason as the campaign's: no rosdep key for it, and the nodes never need it.

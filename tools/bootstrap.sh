@@ -106,7 +106,7 @@ fi
 # (no pyproject.toml here) runs the legacy `setup.py develop`, which obeys setup.cfg's
 # [develop] script_dir and puts them in $VENV/lib/reach_ca instead (and which setuptools >= 80
 # refuses outright: "command 'develop' has no such option 'script_dir'").
-say "installing reach_ca (editable) with extras test, bench, campaign and record"
+say "installing reach_ca (editable) with extras test, bench, campaign (dask, tqdm, cma) and record"
 "${pip[@]}" --use-pep517 -e '.[test,bench,campaign,record]'
 
 build_tools=(colcon-core colcon-ros colcon-python-setup-py)
@@ -122,7 +122,7 @@ say "checking imports"
 import importlib
 mods = ['rclpy', 'nav_msgs.msg', 'trajectory_msgs.msg', 'numpy', 'scipy', 'cvxpy', 'clarabel',
         'yaml', 'matplotlib', 'pytest', 'hypothesis', 'colcon_core', 'catkin_pkg',
-        'ament_index_python', 'distributed', 'tqdm', 'rosbags']
+        'ament_index_python', 'distributed', 'tqdm', 'cma', 'rosbags']
 missing = []
 for m in mods:
     try:

@@ -81,11 +81,18 @@ class SerialEngine:
             on_row: Callable[[dict], None], should_stop: Callable[[], bool]) -> list[int]:
         """Fly `indices` in order; on_row(row) after each; stop starting new ones once
         should_stop() is true. Returns the indices not flown."""
-        todo = list(indices)
-        for k, i in enumerate(todo):
+        return self.map(fly_one, {i: (seed, i, settings, base_sha256) for i in indices}, lambda i, row: on_row(row),
+                        should_stop)
+
+    def map(self, fn: Callable, tasks: dict, on_result: Callable, should_stop: Callable[[], bool] = lambda: False,
+            label: str = "encounter") -> list:
+        """fn(*tasks[key]) for every key in order; on_result(key, result) after each; stop starting
+        new ones once should_stop() is true. Returns the keys not run."""
+        todo = list(tasks)
+        for k, key in enumerate(todo):
             if should_stop():
                 return todo[k:]
-            on_row(fly_one(seed, i, settings, base_sha256))
+            on_result(key, fn(*tasks[key]))
         return []
 
 
@@ -170,18 +177,27 @@ class DaskEngine:
         are cancelled). Returns the indices without a row: not submitted, cancelled, or given up
         after RESUBMITS KilledWorker (their reason in `unfinished_reason`). A task that raised
         (not a worker death: the flight turns its own exceptions into rows) is an EngineError."""
+        return self.map(fly_one, {i: (seed, i, settings, base_sha256) for i in indices}, lambda i, row: on_row(row),
+                        should_stop, label=f"encounter-{seed}")
+
+    def map(self, fn: Callable, tasks: dict, on_result: Callable, should_stop: Callable[[], bool] = lambda: False,
+            label: str = "encounter") -> list:
+        """fn(*tasks[key]) for every key on the cluster (at most `window` per worker thread in
+        flight); on_result(key, result) in this process as each finishes; stop submitting once
+        should_stop() is true (the futures in flight are cancelled). Returns the keys without a
+        result: not submitted, cancelled, or given up after RESUBMITS KilledWorker (their reason
+        in `unfinished_reason`). A task that raised (not a worker death) is an EngineError."""
         from distributed import KilledWorker, as_completed
 
-        todo = deque(indices)
-        attempts: dict[int, int] = {}
+        todo = deque(tasks)
+        attempts: dict = {}
         inflight: dict = {}
         session = uuid.uuid4().hex[:8]
         ac = as_completed(loop=self.client.loop)      # else it waits on the default (latest) client's loop
 
-        def submit(i: int) -> None:
+        def submit(i) -> None:
             attempts[i] = attempts.get(i, 0) + 1
-            fut = self.client.submit(fly_one, seed, i, settings, base_sha256, pure=False,
-                                     key=f"reach-ca-encounter-{seed}-{i}-{session}-{attempts[i]}")
+            fut = self.client.submit(fn, *tasks[i], pure=False, key=f"reach-ca-{label}-{i}-{session}-{attempts[i]}")
             inflight[fut] = i
             ac.add(fut)
 
@@ -192,20 +208,19 @@ class DaskEngine:
             for fut in ac:
                 i = inflight.pop(fut)
                 if fut.status == "finished":
-                    row = fut.result()
+                    result = fut.result()
                     fut.release()
-                    on_row(row)
+                    on_result(i, result)
                 elif fut.status != "cancelled":
                     exc = fut.exception()
                     fut.release()
-                    if isinstance(exc, KilledWorker):
-                        if attempts[i] <= RESUBMITS:
-                            self.note(f"encounter {i}: its workers died ({exc}); submitting it again")
-                            todo.appendleft(i)
-                        else:
-                            self.unfinished_reason[i] = f"killed {attempts[i]} times ({exc})"
+                    if not isinstance(exc, KilledWorker):
+                        raise EngineError(f"{label.split('-')[0]} {i} raised on a worker ({type(exc).__name__}: {exc})")
+                    if attempts[i] <= RESUBMITS:
+                        self.note(f"{label.split('-')[0]} {i}: its workers died ({exc}); submitting it again")
+                        todo.appendleft(i)
                     else:
-                        raise EngineError(f"encounter {i} raised on a worker ({type(exc).__name__}: {exc})")
+                        self.unfinished_reason[i] = f"killed {attempts[i]} times ({exc})"
                 if should_stop():
                     break
                 if time.monotonic() - refreshed > 5.0:

@@ -329,8 +329,16 @@ def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_di
                  duration: float, settings: CampaignSettings):
     """The Scenario of an encounter: the base scenario with the drawn ego, noise and intruders."""
     from reach_ca.core.scenarios.scenario import scenario_from_dict
+    d = scenario_dict(spec, intruders, base, duration, settings)
+    return scenario_from_dict(d, base_dir, source=d["name"])
+
+
+def scenario_dict(spec: EncounterSpec, intruders: list[dict], base: dict, duration: float,
+                  settings: CampaignSettings) -> dict:
+    """The scenario file mapping of an encounter (what scenario_for parses): the base without its
+    `campaign` and `falsify` sections, with the drawn ego, noise and intruders."""
     dist = distribution_of(base)
-    d = {k: v for k, v in base.items() if k != "campaign"}
+    d = {k: v for k, v in base.items() if k not in ("campaign", "falsify")}
     sig_ego = dict(base.get("ego", {}).get("sigma", {}))
     sig_ego.update(position=spec.position_noise, velocity=spec.velocity_noise)
     sig_ego.setdefault("attitude", dist.attitude_sigma)
@@ -353,4 +361,4 @@ def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_di
     d["simulation"] = {"duration": float(duration), "rate": float(settings.rate),
                        "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise,
                        "seed": spec.flight_seed}
-    return scenario_from_dict(d, base_dir, source=d["name"])
+    return d

@@ -42,6 +42,7 @@ EXIT_SAFE, EXIT_UNSAFE, EXIT_INVALID, EXIT_FAILURE = 0, 1, 2, 3
 PLUGINS: tuple[tuple[str, str], ...] = (
     ("demo", "reach_ca.commands.demo"),          # a scenario or a fleet file over DDS (make demo, make fleet-demo)
     ("campaign", "reach_ca.commands.campaign"),  # random encounters, nominal and mitigated (make campaign)
+    ("falsify", "reach_ca.commands.falsify"),    # search for failures: CMA-ES, cross-entropy, random
     ("params", "reach_ca.commands.paramdoc"),    # the node parameter tables of docs/ros.md
     ("replay", "reach_ca.commands.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.commands.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)

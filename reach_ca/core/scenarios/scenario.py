@@ -22,6 +22,8 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
   static: {geofence, altitude, obstacles, clearance}   static constraints, world frame (core.static)
   campaign: {...}                the encounter distribution when this file is a campaign's base
                                  (reach_ca.campaign.sampling.distribution_of; ignored here)
+  falsify: {bounds, case}        a falsification's search bounds (in a base) or the record of one
+                                 evaluation (in a file it wrote); docs/campaign.md; ignored here
 
 Sigmas are one-standard-deviation values of a diagonal covariance; the initial set is the
 confidence ellipsoid E(mean, kappa^2 Sigma).
@@ -188,7 +190,8 @@ def vehicle_of(data: dict, base: Path | None = None) -> Vehicle:
 
 
 _KEYS = {"name", "description", "vehicle", "vehicle_file", "control_bound", "ego", "intruders", "separation", "dt",
-         "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level", "campaign", "static"}
+         "horizon", "confidence", "weights", "design", "simulation", "validity", "input_level", "campaign", "static",
+         "falsify"}
 
 
 def _parse(data: dict, base: Path | None, source: str) -> Scenario:
