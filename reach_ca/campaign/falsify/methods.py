@@ -90,8 +90,8 @@ class CrossEntropySearch:
     """The cross-entropy method on N(mu, diag sigma^2), from the nominal N(0, I). Optimisation
     (estimate False): the elites are the ceil(rho n) lowest objectives of a generation. Rare
     events (estimate True, the event: objective < 0): the elites are the points at or below the
-    level gamma = max(rho-quantile, 0), fitted with their likelihood ratios p/q as weights; once
-    gamma reaches 0 or the adaptation budget (adapt of the budget) is spent, the proposal is frozen
+    level gamma = max(rho-quantile, 0), and their likelihood-ratio (p/q) weighted mean becomes the
+    proposal's mean (its sigma stays 1: a mean shift of the nominal); once gamma reaches 0 or the adaptation budget (adapt of the budget) is spent, the proposal is frozen
     and the rest of the budget is the final stage the estimate is taken on."""
 
     def __init__(self, dim: int, seed: int, settings: MethodSettings = MethodSettings(), estimate: bool = False,
@@ -121,17 +121,23 @@ class CrossEntropySearch:
             self.levels.append(gamma)
             elite = f <= gamma
             w = np.exp(self.log_weights(z)[elite])
-            self._fit(z[elite], w)
+            self._fit(z[elite], w, mean_only=True)
             self.frozen = gamma <= 0.0 or self.adapt_left < self.s.population
         else:
             k = max(2, math.ceil(self.s.elite * len(z)))
             self._fit(z[np.argsort(f, kind="stable")[:k]], np.ones(k))
 
-    def _fit(self, elite: np.ndarray, w: np.ndarray) -> None:
+    def _fit(self, elite: np.ndarray, w: np.ndarray, mean_only: bool = False) -> None:
         if len(elite) == 0 or not np.all(np.isfinite(w)) or w.sum() <= 0:
             return
         w = w / w.sum()
         mu = w @ elite
+        if mean_only:
+            # The rare-event stages shift the mean only (sigma stays the nominal's 1): fitting the
+            # spread too collapses it, since each stage's elites lie in a thin shell beyond the
+            # level (measured on a Gaussian tail: the levels stall short of the event).
+            self.mu = mu
+            return
         sigma = np.sqrt(np.maximum(w @ (elite - mu) ** 2, 0.0))
         a = self.s.smoothing
         self.mu = a * mu + (1 - a) * self.mu

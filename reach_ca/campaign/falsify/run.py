@@ -135,8 +135,15 @@ class FalsifyRun:
                 for name, method, n in self.phases():
                     k = self._phase(name, method, n, k)
             self.session["ended"] = "finished"
+        except KeyboardInterrupt:
+            self.session["ended"] = "interrupted"
+            raise
+        except SearchStopped:
+            self.session["ended"] = ("interrupted" if self.interrupted else
+                                     "time limit" if self._over() else "incomplete (evaluations lost with their workers)")
+            raise
         except BaseException:
-            self.session["ended"] = "interrupted" if self.interrupted else "failed"
+            self.session["ended"] = "failed"
             raise
         finally:
             if previous is not None:

@@ -1,0 +1,225 @@
+"""reach-ca falsify: the search space, the methods on objectives with a known answer, the
+importance-sampling estimator on a known rare probability, resuming, and a written worst case
+flown again from its file."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.campaign.sampling import COUNT_PROBS, KIND_PROBS, KINDS, _base_dict
+from reach_ca.campaign.falsify.methods import (
+    CrossEntropySearch, MethodSettings, importance_estimate, make_method, monte_carlo_estimate,
+)
+from reach_ca.campaign.falsify.space import SearchSpace
+
+ROOT = Path(__file__).resolve().parents[1]
+REALISTIC = ROOT / "config" / "scenarios" / "realistic_head_on.yaml"
+
+
+# ------------------------------------------------------------------ the space
+
+def test_standard_normal_points_are_the_campaigns_draw():
+    """z ~ N(0, I) gives the campaign's class mix, intruder counts and ranges, and the
+    overtaking speed rule (brute-force frequencies against the stated probabilities)."""
+    space = SearchSpace(_base_dict(str(REALISTIC))[0])
+    rng = np.random.default_rng(3)
+    cases = [space.case(rng.standard_normal(space.dim), 0, i) for i in range(3000)]
+    counts = np.bincount([len(c.spec.intruders) for c in cases], minlength=4)[1:] / len(cases)
+    assert np.all(np.abs(counts - COUNT_PROBS) < 4 * np.sqrt(np.asarray(COUNT_PROBS) * 0.8 / len(cases)))
+    kinds = [it.kind for c in cases for it in c.spec.intruders]
+    freq = np.array([kinds.count(k) for k in KINDS]) / len(kinds)
+    assert np.all(np.abs(freq - KIND_PROBS) < 4 * np.sqrt(np.asarray(KIND_PROBS) / len(kinds)))
+    b = space.bounds
+    for c in cases:
+        assert b["ego_speed"][0] <= c.spec.ego_speed <= b["ego_speed"][1]
+        assert math.hypot(*c.wind[:2]) <= b["wind_speed"][1] + 1e-9
+        for it, m in zip(c.spec.intruders, c.manoeuvres):
+            assert b["speed"][0] <= it.speed <= b["speed"][1]
+            assert 0.0 <= it.miss <= b["miss_fraction"][1] * space.separation + 1e-9
+            assert np.linalg.norm(m.accel) <= b["manoeuvre_accel"][1] + 1e-9
+            if it.kind == "overtaking":
+                assert abs(it.speed - c.spec.ego_speed) >= b["overtaking_speed_difference"] - 1e-9
+                assert abs(it.course) <= 15.0
+            if it.kind == "head_on":
+                assert abs(it.course) >= 165.0 and it.climb == 0.0
+            if it.kind == "vertical":
+                assert 10.0 <= abs(it.climb) <= 30.0
+    assert 0.9 < np.mean([c.feasible for c in cases]) <= 1.0
+
+
+def test_base_narrows_the_bounds_and_refuses_unknown_ones():
+    base = dict(_base_dict(str(REALISTIC))[0])
+    space = SearchSpace({**base, "falsify": {"bounds": {"wind_speed": [0.0, 0.0], "drop_rate": [0.0, 0.0]}}})
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        c = space.case(rng.standard_normal(space.dim), 0, 0)
+        assert c.wind == (0.0, 0.0, 0.0) and c.drop == 0.0
+    with pytest.raises(InvalidInput, match="unknown dimension 'gusts'"):
+        SearchSpace({**base, "falsify": {"bounds": {"gusts": [0, 1]}}})
+    with pytest.raises(InvalidInput, match="low <= high"):
+        SearchSpace({**base, "falsify": {"bounds": {"wind_speed": [3, 1]}}})
+
+
+# ------------------------------------------------------------------ the methods
+
+def _evaluations_to_reach(name: str, seed: int, f, dim: int, threshold: float, budget: int) -> int:
+    method = make_method(name, dim, seed, MethodSettings(population=12))
+    done = 0
+    while done < budget:
+        z = method.ask(budget - done)
+        v = np.array([f(x) for x in z])
+        hit = np.flatnonzero(v < threshold)
+        if hit.size:
+            return done + int(hit[0]) + 1
+        method.tell(z, v)
+        done += len(z)
+    return budget + 1
+
+
+def test_cma_and_cem_find_a_known_minimum_faster_than_random():
+    """A sphere centred 2 sigma out in every one of 6 coordinates: the ball f < 0.5 around it
+    has nominal probability about 1e-6, so uniform sampling does not reach it in 600
+    evaluations; CMA-ES and the cross-entropy method do (median over 3 seeds)."""
+    dim, centre = 6, np.full(6, 2.0)
+
+    def f(z):
+        return float(np.sum((z - centre) ** 2))
+
+    runs = {m: sorted(_evaluations_to_reach(m, s, f, dim, 0.5, 600) for s in range(3)) for m in ("random", "cma", "cem")}
+    assert runs["random"][1] == 601
+    assert runs["cma"][1] < 600 and runs["cem"][1] < 600, runs
+
+
+def _cem_estimate(seed: int, level: float, dim: int, budget: int) -> dict:
+    """The estimate of P(z_0 > level) under N(0, I) by the cross-entropy stages and the final
+    importance-sampling stage, as the search runs them (score level - z_0, event score < 0)."""
+    cem = CrossEntropySearch(dim, seed, MethodSettings(population=100, elite=0.1), estimate=True, budget=budget)
+    lw, hit, done = [], [], 0
+    while done < budget:
+        z = cem.ask(budget - done)
+        final = cem.frozen
+        score = level - z[:, 0]
+        if final:
+            lw.extend(cem.log_weights(z))
+            hit.extend(score < 0)
+        cem.tell(z, score)
+        done += len(z)
+    return importance_estimate(np.array(lw), np.array(hit))
+
+
+def test_importance_sampling_is_unbiased_on_a_gaussian_tail_and_its_interval_covers():
+    """P(z_0 > 3.5) = 2.33e-4 in 3 dimensions with 1000 evaluations a run: the mean of 40
+    estimates is within 3 of its standard errors of the truth, each run's relative error is a
+    few percent (plain Monte Carlo's on the same budget would be about 200 percent), and the
+    95 percent intervals cover the truth in at least 34 of 40 runs."""
+    truth = float(norm.sf(3.5))
+    runs = [_cem_estimate(seed, 3.5, 3, 1000) for seed in range(40)]
+    est = np.array([r["estimate"] for r in runs])
+    assert abs(est.mean() - truth) < 3 * est.std(ddof=1) / math.sqrt(len(est))
+    assert est.std(ddof=1) / truth < 0.2
+    covered = sum(r["interval"][0] <= truth <= r["interval"][1] for r in runs)
+    assert covered >= 34, covered
+    mc = monte_carlo_estimate(0, 1000)
+    assert mc["interval"][1] > 10 * truth          # what plain Monte Carlo can say on the same budget
+
+
+def test_importance_estimate_without_a_hit_is_degenerate():
+    out = importance_estimate(np.zeros(5), np.zeros(5, bool))
+    assert out["estimate"] == 0.0 and out["degenerate"]
+
+
+# ------------------------------------------------------------------ the driver, resumed
+
+CALLS = {"n": 0, "stop_at": None}
+
+
+def _synthetic(case, settings, sha) -> dict:
+    """A test-only evaluator: the objective |z - 1.5|^2 - 1 of the case's point, no flight."""
+    CALLS["n"] += 1
+    if CALLS["stop_at"] is not None and CALLS["n"] >= CALLS["stop_at"]:
+        raise KeyboardInterrupt
+    f = float(np.sum((np.array(case.z[:4]) - 1.5) ** 2) - 1.0)
+    return {"feasible": 1, "objective": f, "all_plans_safe": 1, "mitigated_margin": f,
+            "declared_unsafe_in_advance": 0, "mitigated_violation": int(f < 0), "error": ""}
+
+
+def _search(method: str, out: Path, resume: bool = False, stop_at=None, estimate: bool = False) -> dict:
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.settings import CampaignSettings
+    CALLS.update(n=0, stop_at=stop_at)
+    s = SearchSettings(method, 30, 4, estimate, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    return falsify(s, out, workers=0, resume=resume, evaluator=_synthetic, stream=io.StringIO())
+
+
+def _rows(out: Path) -> list:
+    return (out / "evaluations.csv").read_text().splitlines()
+
+
+@pytest.mark.parametrize("method", ["cma", "cem"])
+def test_resume_continues_the_same_search(tmp_path, method):
+    """Interrupted in its third generation, a torn line left behind: the resume replays the
+    stored generations into the method, drops the torn line and ends with the same evaluations,
+    line for line, as the search run at once."""
+    full = tmp_path / "full"
+    _search(method, full)
+    part = tmp_path / "part"
+    with pytest.raises(KeyboardInterrupt):
+        _search(method, part, stop_at=15)
+    with open(part / "evaluations.csv", "a") as fh:
+        fh.write("14,cma,cma,2,1,0.5")                         # a torn write
+    assert len(_rows(part)) == 1 + 14 + 1
+    summary = _search(method, part, resume=True)
+    assert sorted(_rows(part)[1:]) == sorted(_rows(full)[1:])
+    assert CALLS["n"] == 30 - 14
+    assert summary["evaluations"] == 30
+    assert json.loads((part / "falsify.json").read_text())["sessions"][0]["ended"] == "interrupted"
+    with pytest.raises(InvalidInput, match="differs from the stored one"):
+        _search("random", part, resume=True)
+
+
+def test_estimate_runs_importance_sampling_and_monte_carlo(tmp_path):
+    summary = _search("cem", tmp_path / "est", estimate=True)
+    assert summary["evaluations"] == 30
+    est = summary["estimate"]
+    assert est["loss"]["monte_carlo"]["n"] == 30
+    assert est["loss"]["importance_sampling"]["n"] + est["adapt_evaluations"] == 30
+
+
+# ------------------------------------------------------------------ a worst case, held
+
+@pytest.mark.slow
+def test_a_written_worst_case_reproduces_on_the_core_loop_and_in_design(tmp_path):
+    """A flown evaluation written as a scenario file: flown again from the file alone it gives
+    the same objective to the bit, and `reach-ca design FILE` the recorded design."""
+    from reach_ca.commands.cli import main
+    from reach_ca.campaign.falsify.report import write_worst
+    from reach_ca.campaign.settings import CampaignSettings
+    from reach_ca.campaign.falsify.flight import evaluate, INDEX_BASE
+
+    settings = CampaignSettings(base=str(REALISTIC), rate=2.0, tail=1.0, extra=0.0, refine_iterations=0)
+    base = _base_dict(str(REALISTIC))
+    space = SearchSpace(base[0])
+    z = np.random.default_rng(5).standard_normal(space.dim)
+    case = space.case(z, 0, INDEX_BASE)
+    assert case.feasible
+    row = evaluate(case, settings, base)
+    rec = {"k": 0, "method": "cma", "z": case.z, "objective": row["objective"], "feasible": 1,
+           "all_plans_safe": row["all_plans_safe"]}
+    (written,) = write_worst({0: rec}, tmp_path, settings, base, space, 0, 1, note=lambda s: None)
+    assert written["reproduced"], written
+    assert (tmp_path / "worst_1.png").stat().st_size > 10_000
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        main(["design", written["file"], "--json"])
+    got = json.loads(buf.getvalue())
+    assert got["status"] == written["design_status"]
+    assert got["verified_margin_m"] == written["design_verified_margin_m"]
