@@ -91,8 +91,9 @@ class CrossEntropySearch:
     (estimate False): the elites are the ceil(rho n) lowest objectives of a generation. Rare
     events (estimate True, the event: objective < 0): the elites are the points at or below the
     level gamma = max(rho-quantile, 0), and their likelihood-ratio (p/q) weighted mean becomes the
-    proposal's mean (its sigma stays 1: a mean shift of the nominal); once gamma reaches 0 or the adaptation budget (adapt of the budget) is spent, the proposal is frozen
-    and the rest of the budget is the final stage the estimate is taken on."""
+    proposal's mean (its sigma stays 1: a mean shift of the nominal); once gamma reaches 0 or
+    the adaptation budget (adapt of the budget) is spent, the proposal is frozen and the rest of
+    the budget is the final stage the estimate is taken on."""
 
     def __init__(self, dim: int, seed: int, settings: MethodSettings = MethodSettings(), estimate: bool = False,
                  budget: int = 0):

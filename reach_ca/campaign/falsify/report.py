@@ -65,7 +65,8 @@ def estimates(recs: list, feasible_fraction: tuple | None) -> dict:
     lw = np.array([r["log_weight"] for r in final])
     out = {"distribution": "z ~ N(0, I) on the search space (the campaign's realistic draw plus the extra dimensions "
                            "uniform on their bounds) restricted to the start-range rule's feasible set",
-           "p_feasible": p_a, "p_feasible_standard_error": se_a, "adapt_evaluations": sum(r["stage"] == "adapt" for r in recs)}
+           "p_feasible": p_a, "p_feasible_standard_error": se_a,
+           "adapt_evaluations": sum(r["stage"] == "adapt" for r in recs)}
     for name, event in (("loss_while_reported_safe", lambda r: bool(r["violation"]) and bool(r["all_plans_safe"])),
                         ("loss", lambda r: bool(r["violation"]))):
         hit = np.array([r["feasible"] and r["violation"] is not None and event(r) for r in final], bool)
@@ -108,8 +109,9 @@ def _write_case(path: Path, case, row: dict, rec: dict, base_dir: Path) -> dict:
         vf = Path(d.pop("vehicle_file"))
         d["vehicle"] = yaml.safe_load((vf if vf.is_absolute() else base_dir / vf).read_text(encoding="utf-8"))
     d["name"] = path.stem
+    said = "reported safe" if row["all_plans_safe"] else "not reported safe"
     d["description"] = (f"Falsification evaluation {rec['k']} ({rec['method']}): mitigated margin "
-                        f"{row['mitigated_margin']:+.4f} m, {'reported safe' if row['all_plans_safe'] else 'not reported safe'} "
+                        f"{row['mitigated_margin']:+.4f} m, {said} "
                         f"(reach-ca falsify --reproduce {path.name} flies it again on the core loop)")
     scenario = scenario_from_dict(d, path.parent, source=d["name"])
     rep = design(scenario)

@@ -131,6 +131,9 @@ class FalsifyRun:
         try:
             with self.engine:
                 self.session["engine"] = self.engine.description
+                self.note(f"falsify: {self.search.method}{' --estimate' if self.search.estimate else ''}, budget "
+                          f"{self.search.budget}, {self.space.dim} dimensions ({', '.join(ABSENT)} absent), "
+                          f"{len(self.log.records)} evaluations already in {self.out}, on {self.engine.description}")
                 k = 0
                 for name, method, n in self.phases():
                     k = self._phase(name, method, n, k)
@@ -174,6 +177,10 @@ class FalsifyRun:
             f = self._told(keys)
             method.tell(z, f)
             k, done, gen = k + len(z), done + len(z), gen + 1
+            best = min((r["objective"] for r in self.log.records.values() if r["objective"] is not None),
+                       default=None)
+            self.note(f"{name} generation {gen}: {done}/{n} evaluations, best objective so far "
+                      f"{'none' if best is None else f'{best:+.3f} m'}")
         return k
 
     def _generation(self, keys: list, z: np.ndarray, lw: np.ndarray, name: str, stage: str, gen: int) -> None:
@@ -234,7 +241,9 @@ class FalsifyRun:
 def open_engine(scheduler: str | None, workers: int, stream=None):
     """The campaign's engine: a Dask cluster at `scheduler`, a LocalCluster of `workers`, or
     serial (workers 0)."""
-    note = (lambda text: print(text, file=stream or sys.stderr, flush=True))
+    def note(text: str) -> None:
+        print(text, file=stream or sys.stderr, flush=True)
+
     if scheduler is None and workers == 0:
         return SerialEngine()
     return DaskEngine(scheduler, workers, note=note)
@@ -252,10 +261,6 @@ def falsify(search: SearchSettings, out: Path, scheduler: str | None = None, wor
     out = Path(out)
     engine = open_engine(scheduler, workers, stream)
     run = FalsifyRun(search, out, engine, resume=resume, evaluator=evaluator, stream=stream, time_limit=time_limit)
-    done = len(run.log.records)
-    run.note(f"falsify: {search.method}{' --estimate' if search.estimate else ''}, budget {search.budget}, "
-             f"{run.space.dim} dimensions ({', '.join(ABSENT)} absent), {done} evaluations already in {out} "
-             f"on {getattr(engine, 'description', '') or 'Dask'}")
     records = run.run()
     p_a = run.space.feasible_fraction() if search.estimate else None
     summary = summarise(records, run.manifest, p_a)
