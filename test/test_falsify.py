@@ -223,3 +223,51 @@ def test_a_written_worst_case_reproduces_on_the_core_loop_and_in_design(tmp_path
     got = json.loads(buf.getvalue())
     assert got["status"] == written["design_status"]
     assert got["verified_margin_m"] == written["design_verified_margin_m"]
+
+
+# ------------------------------------------------------------------ on a real Dask cluster
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_search_loses_no_evaluation(tmp_path):
+    """A `dask scheduler` with two `dask worker --no-nanny` processes; one is SIGKILLed while it
+    evaluates, a quarter into the search: the search finishes with every evaluation once, line
+    for line those of the serial run."""
+    import signal
+    import threading
+    import time
+
+    from reach_ca.campaign.processes import LocalDaskProcesses
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.settings import CampaignSettings
+
+    s = SearchSettings("cma", 36, 2, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    falsify(s, tmp_path / "serial", workers=0, evaluator=sphere, stream=io.StringIO())
+    env = {"OMP_NUM_THREADS": "1", "REACH_CA_SYNTHETIC_DELAY": "0.4"}
+    seen = {}
+    with LocalDaskProcesses(tmp_path / "dask", env=env) as c:
+        c.start_worker()
+        c.start_worker()
+        c.wait_for_workers(2)
+        out = tmp_path / "killed"
+
+        def kill_a_quarter_in():
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                if (out / "evaluations.csv").exists() and len(_rows(out)) > 1 + 36 // 4:
+                    seen["busy"] = c.executing(c.workers[0])
+                    c.workers[0].send_signal(signal.SIGKILL)
+                    c.workers[0].wait(10)
+                    seen["at"] = len(_rows(out)) - 1
+                    c.start_worker()
+                    return
+                time.sleep(0.05)
+
+        killer = threading.Thread(target=kill_a_quarter_in)
+        killer.start()
+        summary = falsify(s, out, scheduler=c.address, evaluator=sphere, stream=io.StringIO())
+        killer.join()
+    assert seen.get("busy"), "the worker was idle when it was killed: nothing was tested"
+    assert seen["at"] < 36
+    assert summary["evaluations"] == 36
+    assert sorted(_rows(out)[1:]) == sorted(_rows(tmp_path / "serial")[1:])
