@@ -2,7 +2,9 @@
 flown on the nonlinear model.
 
 A thin layer over reach_ca.core.sim.world.World, one World per vehicle: it integrates each
-vehicle's nonlinear quadrotor (Eq. 8) and moves the intruders at `physics_rate`, applies each
+vehicle's nonlinear quadrotor (Eq. 8) in the scenario's air (steady wind plus the seeded Dryden
+gusts of `simulation.gusts`, core.sim.gusts: the core loop's, gust for gust, at the same physics
+rate) and moves the intruders at `physics_rate`, applies each
 vehicle's last `cmd` (hover until one arrives), and publishes what an estimator and a tracker
 would: each vehicle's odometry and one odometry per intruder at the scenario's rate, with the
 scenario's noise and the covariance that matches it exactly (the "honest" covariance:
@@ -147,8 +149,10 @@ class SimNode(Node):
         cfg = self.config
         self.rng = np.random.default_rng(cfg.seed)
         self.link, self.link_every = self._make_link()
-        self.vehicles = [SimVehicle(vid, World(sc), sc.vehicle.input_level, sc.vehicle.hover_thrust)
-                         for vid, sc in members]
+        # World(member=k): the core fleet's gust seeds (core.sim.fleet.fleet_craft), so the same
+        # seed flies the same gusts here and in the core loop.
+        self.vehicles = [SimVehicle(vid, World(sc, member=k), sc.vehicle.input_level, sc.vehicle.hover_thrust)
+                         for k, (vid, sc) in enumerate(members)]
         for v in self.vehicles:
             v.world.intruders = []            # the intruders are the sim's (sensed_tracks)
         self.world = self.vehicles[0].world    # the clock: every world steps together

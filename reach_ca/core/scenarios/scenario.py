@@ -17,7 +17,8 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
   weights: {mu: {start, end} (linear over the steps) or a list of N numbers, smoothness}
   design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes, buffer (m),
            constraint_phases, penalty}
-  simulation: {duration, rate, position_noise, velocity_noise, seed, wind}   (sim node and closed loop)
+  simulation: {duration, rate, position_noise, velocity_noise, seed, wind,
+               gusts: {sigma, scale, seed, altitude, airspeed}}   (sim node and closed loop)
   validity: {tolerance, speeds, samples, wind, inflate, sigmas}   the model-error guard (core.validity)
   static: {geofence, altitude, obstacles, clearance}   static constraints, world frame (core.static)
   campaign: {...}                the encounter distribution when this file is a campaign's base
@@ -47,14 +48,34 @@ from reach_ca.core.design.static import NO_STATICS, StaticConstraints, statics_f
 from reach_ca.core.tubes.tracks import PREDICTION_MODELS, EgoEstimate, Track
 from reach_ca.core.design.validity import Validity
 
-__all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dict", "vehicle_of"]
+__all__ = ["Scenario", "SimulationSettings", "GustSettings", "load_scenario", "scenario_from_dict", "vehicle_of"]
+
+
+@dataclass(frozen=True)
+class GustSettings:
+    """`simulation.gusts`: Dryden turbulence on top of the steady wind (core.sim.gusts).
+
+    sigma (m/s, >= 0): the vertical intensity sigma_w of MIL-HDBK-1797's low-altitude form (the
+    horizontal ones and the three scales follow from it and the altitude), or, with `scale`, the
+    intensity of every axis. scale (m, > 0) or None: the integral scale of isotropic turbulence
+    (the stated simplification); None: the handbook's altitude-dependent scales. seed: the gusts'
+    own generator (default: the simulation's seed). altitude (m) or None: the handbook form's
+    height above ground (None: the ego's start height, z). airspeed (m/s, > 0) or None: the speed
+    at which the vehicle crosses the frozen field (None: its airspeed at the start)."""
+
+    sigma: float
+    scale: float | None = None
+    seed: int = 0
+    altitude: float | None = None
+    airspeed: float | None = None
 
 
 @dataclass(frozen=True)
 class SimulationSettings:
     """duration (s) of a closed-loop flight; rate (Hz) of odometry and tracks; position_noise (m)
     and velocity_noise (m/s): standard deviations of the published estimates; seed; wind (3,)
-    m/s, world frame, a steady wind the simulated vehicle's drag acts against."""
+    m/s, world frame, a steady wind the simulated vehicle's drag acts against; gusts
+    (GustSettings or None: none) added to it."""
 
     duration: float = 12.0
     rate: float = 10.0
@@ -62,6 +83,7 @@ class SimulationSettings:
     velocity_noise: float = 0.005
     seed: int = 0
     wind: tuple = (0.0, 0.0, 0.0)
+    gusts: GustSettings | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,12 +312,32 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
 
 
 def _simulation_of(data: dict) -> SimulationSettings:
-    """The `simulation` section (every value typed as its default's, wind a 3-vector)."""
+    """The `simulation` section (every value typed as its default's, wind a 3-vector, gusts a
+    GustSettings)."""
     sim = dict(_section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__)))
     wind = tuple(as_vector(sim.pop("wind", [0.0, 0.0, 0.0]), "simulation.wind", 3))
+    gusts = sim.pop("gusts", None)
     sim_defaults = SimulationSettings()
-    return SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
-                                 for k in sim}, wind=wind)
+    values = {k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0)) for k in sim}
+    seed = values.get("seed", sim_defaults.seed)
+    return SimulationSettings(**values, wind=wind, gusts=None if gusts is None else gust_settings(gusts, seed))
+
+
+def gust_settings(gusts, default_seed: int = 0) -> GustSettings:
+    """`simulation.gusts` ({sigma, scale, seed, altitude, airspeed}, GustSettings) checked: every
+    refusal names the key, what it got and what it expects."""
+    if not isinstance(gusts, dict):
+        raise InvalidInput(f"simulation.gusts: expected a mapping {{sigma: m/s, scale: m, seed: int}}, got {gusts!r}")
+    check_keys(gusts, tuple(GustSettings.__dataclass_fields__), "simulation.gusts")
+    if "sigma" not in gusts:
+        raise InvalidInput("simulation.gusts: missing key 'sigma' (the gust intensity, m/s)")
+    sigma = as_positive(gusts["sigma"], "simulation.gusts.sigma (m/s)", allow_zero=True)
+    optional = {k: None if gusts.get(k) is None else as_positive(gusts[k], f"simulation.gusts.{k} ({unit})", allow_zero)
+                for k, unit, allow_zero in (("scale", "m", False), ("altitude", "m", True), ("airspeed", "m/s", False))}
+    seed = gusts.get("seed", default_seed)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise InvalidInput(f"simulation.gusts.seed: expected an integer, got {seed!r}")
+    return GustSettings(sigma, seed=int(seed), **optional)
 
 
 def _read_yaml(path: Path) -> dict:

@@ -256,7 +256,7 @@ def fleet_craft(fleet: FleetScenario, k: int, cooperate: bool, settings: FleetSe
     """Member k on the loop: its World without intruders (the fleet's are shared), its avoider
     (fleet_avoider), its pilot and its GoalTrim."""
     sc = fleet.members[k].scenario
-    world = World(sc)
+    world = World(sc, member=k)
     world.intruders = []
     # Every member plans on the first member's design step (fleet_timing), its commitments' grid.
     avoider = fleet_avoider(fleet, k, cooperate, fleet.members[0].scenario.settings.dt, settings.deadline)

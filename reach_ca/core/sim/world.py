@@ -3,7 +3,9 @@
 Used by the `sim` node and by the closed loop without ROS. Pure state plus `step`; randomness
 comes from the caller's numpy Generator, so a seeded run repeats exactly. The ego is the
 `airframe`: commands at the vehicle's input level go through its flight controller at the physics
-rate, against drag and the scenario's wind; the yaw is held where it started.
+rate, against drag and the air: the scenario's steady wind plus its Dryden gusts
+(core.sim.gusts, `simulation.gusts`), which come from their own seeded generator and are held
+over each physics step; the yaw is held where it started.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from reach_ca.core.dynamics import airframe
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import QuadrotorState, euler_zyx_from_rotation, to_hover_coordinates
 from reach_ca.core.scenarios.scenario import Scenario
+from reach_ca.core.sim.gusts import GustField, dryden_for
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
 
 __all__ = ["IntruderState", "World", "EstimateNoise", "intruder_tracks"]
@@ -59,15 +62,20 @@ class EstimateNoise:
 
 class World:
     """Time `t` (s), the ego's airframe state (19,) (rigid body and actual thrust), the yaw its
-    flight controller holds (rad), the wind (3,) m/s and the intruders."""
+    flight controller holds (rad), the steady wind (3,) m/s, the gusts (GustField, None without)
+    and the intruders. `air()` (3,) m/s: the air's velocity now, wind plus gust."""
 
-    def __init__(self, scenario: Scenario, noise: EstimateNoise | None = None):
+    def __init__(self, scenario: Scenario, noise: EstimateNoise | None = None, member: int = 0):
+        """member: the vehicle's index in a fleet; its gusts are seeded `gusts.seed + member`, so
+        vehicles of one fleet meet different gusts (the core fleet and the sim node alike)."""
         self.vehicle: Vehicle = scenario.vehicle
         x0 = scenario.ego.state
         self.yaw_hold = float(scenario.ego.yaw)
         self.wind = np.asarray(scenario.simulation.wind, dtype=float)
         self.ego = airframe.initial_state(self.vehicle, x0[0:3], x0[3:6], self.yaw_hold, self.wind)
         sim = scenario.simulation
+        self.gusts = None if sim.gusts is None else GustField(
+            dryden_for(sim.gusts, self.wind, float(x0[2]), x0[3:6]), sim.gusts.seed + int(member))
         self.noise = noise or EstimateNoise(sim.position_noise, sim.velocity_noise,
                                             float(scenario.ego_sigma[6]), float(scenario.ego_sigma[8]))
         self.intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model,
@@ -78,10 +86,16 @@ class World:
         """Advance dt (s) with the ego's command (3,) at its input level held (core.airframe)."""
         # One RK4 step per 10 ms is accurate for the inner loop; the torque level keeps its two.
         sub = 2 if self.vehicle.input_level == "torque" else 1
-        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=sub)
+        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.air(), substeps=sub)
+        if self.gusts is not None:
+            self.gusts.step(dt)
         for it in self.intruders:
             it.step(self.t, dt)
         self.t += dt
+
+    def air(self) -> np.ndarray:
+        """(3,) m/s, world: the air's velocity at the ego now, the steady wind plus the gust."""
+        return self.wind if self.gusts is None else self.wind + self.gusts.gust()
 
     @property
     def ego_position(self) -> np.ndarray:
