@@ -211,3 +211,50 @@ def test_the_gusts_default_to_the_simulation_seed_and_shipped_files_have_none():
     assert load_scenario(HEAD_ON).simulation.gusts is None
     with pytest.raises(InvalidInput, match="Dryden lengths"):
         Dryden((1.0, 1.0, 1.0), (10.0, 0.0, 5.0), 3.0)
+
+
+def _cli(argv):
+    import contextlib
+    import io
+
+    from reach_ca.commands import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(argv)
+        except SystemExit as exc:          # argparse's refusals
+            code = exc.code
+    return code, err.getvalue()
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--wind", "3,1", "expected three finite numbers X,Y,Z"),
+    ("--wind", "3,a,0", "expected three numbers X,Y,Z"),
+    ("--wind", "3,nan,0", "expected three finite numbers"),
+    ("--gusts", "-1", "expected a number >= 0"),
+    ("--gusts", "strong", "expected a number >= 0, got 'strong'"),
+])
+def test_demo_refuses_bad_wind_and_gusts(option, value, message):
+    code, err = _cli(["demo", str(HEAD_ON), option, value])
+    assert code == 2 and message in err and option in err
+
+
+def test_demo_wind_and_gusts_are_for_one_vehicle():
+    code, err = _cli(["demo", str(ROOT / "config" / "fleets" / "swap_2.yaml"), "--gusts", "0"])
+    assert code == 2 and "--gusts is for one vehicle" in err
+
+
+def test_demo_flies_the_scenario_with_the_air_changed(tmp_path):
+    """--wind and --gusts write DIR/scenario.yaml: the scenario with that air, the rest as it was
+    (its vehicle read from where the original's is), the gusts seeded with --seed."""
+    from reach_ca.commands.demo import windy_scenario_file
+
+    path = windy_scenario_file(str(HEAD_ON), tmp_path, (1.0, -4.0, 0.5), 1.5, 3)
+    got, original = load_scenario(path), load_scenario(HEAD_ON)
+    assert got.simulation.wind == (1.0, -4.0, 0.5)
+    assert got.simulation.gusts.sigma == 1.5 and got.simulation.gusts.seed == 3
+    assert got.simulation.gusts.scale is None
+    assert got.vehicle.mass == original.vehicle.mass and got.settings.separation == original.settings.separation
+    assert windy_scenario_file(str(HEAD_ON), tmp_path, None, 0.5, None) and \
+        load_scenario(tmp_path / "scenario.yaml").simulation.wind == original.simulation.wind

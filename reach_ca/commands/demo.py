@@ -3,6 +3,7 @@
     reach-ca demo FILE [--out DIR] [--real-time-factor F] [--duration S] [--seed S]
                   [--avoider-param NAME=VALUE ...]
                   one vehicle: [--no-nominal] [--record BAG [--record-exclude REGEX]]
+                               [--wind VX,VY,VZ] [--gusts SIGMA]
                   a fleet:     [--runs N] [--no-cooperation]
 
 FILE is told apart by its contents: a scenario file (an `ego` section, config/scenarios/) or a
@@ -19,7 +20,12 @@ the nominal encounter (the same MPC inside the plain bound Ubar, no avoider) on 
 closed loop, which takes a second or two; --no-nominal skips that. --record BAG records every
 topic of the flight into a new rosbag2 bag in MCAP storage (the directory BAG, with
 metadata.yaml and BAG/<name>.mcap), with what was flown (the scenario and the avoider's
-parameters) in its metadata, for `reach-ca replay BAG` (docs/recording.md).
+parameters) in its metadata, for `reach-ca replay BAG` (docs/recording.md). --wind VX,VY,VZ
+(m/s, world ENU) and --gusts SIGMA (m/s, Dryden turbulence, docs/scenarios.md "Wind and gusts")
+replace the scenario's `simulation.wind` and `simulation.gusts.sigma` (its other gust keys stay;
+without a section, MIL-HDBK-1797's low-altitude form with sigma_w = SIGMA, seeded with the
+sim's seed): the flight flies DIR/scenario.yaml, the scenario so changed, and the nominal
+comparison too. Only the simulated air changes; the avoider is told nothing about it.
 
 A fleet file (K vehicles, default --out out/fleet-demo, real-time factor 0.5, seed 0): the
 same DIR/fleet.png and DIR/summary.json as `reach-ca fleet`, with an `over_dds` section
@@ -34,6 +40,8 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+
+from reach_ca.commands.argtypes import nonnegative_float, vector3
 
 HELP = "fly a scenario file or a fleet file in closed loop with the ROS 2 nodes over DDS; summary, figure, JSON"
 
@@ -60,6 +68,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--record-exclude", metavar="REGEX", default=None,
                         help="topics not to record (a regular expression, as ros2 bag record --exclude), "
                              "e.g. '/avoider/tubes' (the RViz outlines, the bulk of a bag)")
+    parser.add_argument("--wind", type=vector3, default=None, metavar="VX,VY,VZ",
+                        help="one vehicle: a steady wind (m/s, world ENU) in the simulator instead of the scenario's")
+    parser.add_argument("--gusts", type=nonnegative_float, default=None, metavar="SIGMA",
+                        help="one vehicle: Dryden gusts of intensity SIGMA m/s on top of the wind "
+                             "(the scenario's simulation.gusts.sigma; docs/scenarios.md)")
     parser.add_argument("--runs", type=int, default=1, metavar="N", help="a fleet: fly N times (seeds S, S+1, ...)")
     parser.add_argument("--no-cooperation", action="store_true",
                         help="a fleet: the avoiders predict their peers from tracks (no commitments)")
@@ -102,7 +115,8 @@ def recording_metadata(scenario_file: str, scenario, avoider_params: dict, durat
             "avoider_parameters": avoider_params, "duration_s": duration}
 
 
-_ONE_VEHICLE = (("no_nominal", "--no-nominal"), ("record", "--record"), ("record_exclude", "--record-exclude"))
+_ONE_VEHICLE = (("no_nominal", "--no-nominal"), ("record", "--record"), ("record_exclude", "--record-exclude"),
+                ("wind", "--wind"), ("gusts", "--gusts"))
 _FLEET = (("no_cooperation", "--no-cooperation"),)
 
 
@@ -110,7 +124,8 @@ def _misplaced(args, kind: str) -> str | None:
     """The first option given that is not for this kind of file, said with what it is for."""
     wrong = _FLEET if kind == "scenario" else _ONE_VEHICLE
     for attr, option in wrong:
-        if getattr(args, attr):
+        value = getattr(args, attr)
+        if value is not None and value is not False:
             return f"{option} is for {'a fleet file' if kind == 'scenario' else 'one vehicle (a scenario file)'}"
     if kind == "scenario" and args.runs != 1:
         return f"--runs {args.runs} is for a fleet file; a scenario file flies once"
@@ -160,7 +175,10 @@ def _run_scenario(args) -> int:
     from reach_ca.core.base.errors import InvalidInput
     from reach_ca.core.scenarios.scenario import load_scenario
 
+    out_dir = Path(args.out or "out/demo")
     try:
+        if args.wind is not None or args.gusts is not None:
+            args.file = str(windy_scenario_file(args.file, out_dir, args.wind, args.gusts, args.seed))
         scenario = load_scenario(args.file)
     except (InvalidInput, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -171,7 +189,6 @@ def _run_scenario(args) -> int:
         print(f"error: --duration must be in (0, {scenario.simulation.duration:g}] s (the scenario's), got "
               f"{args.duration}", file=sys.stderr)
         return EXIT_INVALID
-    out_dir = Path(args.out or "out/demo")
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         from reach_ca.harness.flight import HarnessTimeout, fly_processes, reserved_domain
@@ -210,6 +227,38 @@ def _run_scenario(args) -> int:
         for topic, why in sorted(bag.skipped.items()):
             print(f"    not recorded {topic}: {why}")
     return EXIT_KEPT if kept else EXIT_LOST
+
+
+def windy_scenario_file(file: str, out_dir: Path, wind, gusts, seed) -> Path:
+    """out_dir/scenario.yaml: the scenario `file` with the simulated air changed (--wind (3,) m/s
+    and --gusts sigma m/s, each None: the file's), its vehicle file made absolute so it reads from
+    there. Refusals of the changed file are the scenario's (InvalidInput)."""
+    import yaml
+
+    from reach_ca.core.base.errors import InvalidInput
+    from reach_ca.core.scenarios.scenario import scenario_from_dict
+
+    src = Path(file)
+    data = yaml.safe_load(src.read_text(encoding="utf-8"))
+    if not isinstance(data, dict):
+        raise InvalidInput(f"{file}: expected a scenario mapping")
+    if "vehicle_file" in data:
+        data["vehicle_file"] = str((src.parent / data["vehicle_file"]).resolve())
+    sim = dict(data.get("simulation") or {})
+    if wind is not None:
+        sim["wind"] = [float(w) for w in wind]
+    if gusts is not None:
+        section = dict(sim.get("gusts") or {})
+        section["sigma"] = float(gusts)
+        if seed is not None:
+            section["seed"] = int(seed)
+        sim["gusts"] = section
+    data["simulation"] = sim
+    scenario_from_dict(data, src.parent, str(src))          # refused here, before anything starts
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
 
 
 def _report(record, scenario, nominal, domain: int, out_dir: Path) -> bool:
