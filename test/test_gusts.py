@@ -50,7 +50,7 @@ def test_the_filters_realise_the_closed_form_autocovariance_and_spectrum(model):
     got = np.array([np.diag(c @ expm(a * t) @ p @ c.T) for t in taus])
     np.testing.assert_allclose(got, model.autocovariance(taus), rtol=1e-9, atol=1e-12)
     for i in range(3):
-        total = quad(lambda w: model.psd([w])[0, i], 0, np.inf, limit=400)[0]
+        total = quad(lambda w, i=i: model.psd([w])[0, i], 0, np.inf, limit=400)[0]
         assert total == pytest.approx(model.sigma[i] ** 2, rel=1e-6)
 
 
@@ -64,7 +64,7 @@ def test_the_realised_variance_is_sigma_squared(dt):
     x = realise(model, dt, int(round(duration / dt)), seed=3, count=count)
     var = np.mean(x**2, axis=(0, 1))
     for i in range(3):
-        rho2 = 2 * quad(lambda t: (model.autocovariance([t])[0, i] / model.sigma[i] ** 2) ** 2, 0, np.inf)[0]
+        rho2 = 2 * quad(lambda t, i=i: (model.autocovariance([t])[0, i] / model.sigma[i] ** 2) ** 2, 0, np.inf)[0]
         se = model.sigma[i] ** 2 * math.sqrt(2 * rho2 / (duration * count))
         assert abs(var[i] - model.sigma[i] ** 2) < 4 * se, (i, var[i], se)
 

@@ -60,7 +60,11 @@ numpy.random.default_rng([seed, i]), so a run is reproducible whatever the numbe
 Everything not drawn (vehicle, Ubar, separation, dt, horizon, weights, confidence) comes from the
 base scenario (--base, default config/scenarios/realistic_head_on.yaml). The distribution stated
 above is the paper's (`--base config/scenarios/head_on.yaml`); a base with a `campaign:` section,
-as the default is, draws the realistic one with that section's ranges instead (docs/campaign.md).
+as the default is, draws the realistic one with that section's ranges instead (docs/campaign.md);
+config/scenarios/realistic_wind.yaml draws it in air: a steady wind of U(0, 8) m/s toward an
+azimuth U(0, 360) deg and isotropic Dryden gusts of U(0, 2) m/s (core.sim.gusts), from their own
+generator (default_rng([seed, index, 1])) so that every other draw is the calm base's; each row
+records wind_speed, wind_direction_deg and gust_sigma (0 in calm air).
 
 Campaign settings (chosen for speed, and stated in summary.json): estimates at --rate 4 Hz and a
 plan on every estimate (one plan per tube step of 0.25 s), refine_iterations 1, verify_samples 2

@@ -326,7 +326,8 @@ def _worst_message(plans: list) -> str:
 def _spec_row(spec: EncounterSpec) -> dict:
     row = {"index": spec.index, "seed": spec.seed, "flight_seed": spec.flight_seed,
            "n_intruders": len(spec.intruders), "ego_speed": spec.ego_speed,
-           "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise}
+           "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise,
+           "wind_speed": spec.wind_speed, "wind_direction_deg": spec.wind_direction_deg, "gust_sigma": spec.gust_sigma}
     for j in range(MAX_INTRUDERS):
         it = spec.intruders[j] if j < len(spec.intruders) else None
         for name in ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle"):

@@ -14,8 +14,12 @@ from reach_ca.campaign.sampling import MAX_INTRUDERS
 from reach_ca.campaign.statistics import _rate
 
 
+# The air of the encounter (schema 3): the steady wind's speed (m/s) and the azimuth it blows
+# toward (deg, ENU, 0 = +x, the ego's course), the gusts' intensity (m/s); 0 in calm air.
+AIR_COLUMNS = ("wind_speed", "wind_direction_deg", "gust_sigma")
 CSV_COLUMNS = (
     ["index", "seed", "flight_seed", "n_intruders", "ego_speed", "position_noise", "velocity_noise"]
+    + list(AIR_COLUMNS)
     + [f"{n}_{j}" for j in range(1, MAX_INTRUDERS + 1)
        for n in ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle")]
     + ["relative_speeds", "start_distances", "nominal_min_distance", "nominal_closest_time", "nominal_closest_intruder",

@@ -25,7 +25,7 @@ from reach_ca.campaign.sampling import _base_dict, sample_encounter
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.statistics import summarise
 from reach_ca.campaign.store import (
-    MANIFEST, ROWS, SCHEMA_VERSION, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
+    MANIFEST, ROWS, SCHEMA_LACKS, SCHEMA_VERSION, DirectoryLock, Manifest, RowWriter, base_sha256, merge_rows, read_manifest,
     read_rows, write_manifest,
 )
 
@@ -296,8 +296,8 @@ def _read_csvs(paths: list[Path], what: str) -> tuple[list[tuple[str, list[dict]
         if got.torn is not None:
             notes.append(f"{path}: dropped an incomplete last line (a torn write, or a campaign still writing)")
         if got.schema_version < SCHEMA_VERSION:
-            notes.append(f"{path}: campaign schema {got.schema_version} (no alert columns): its {len(got.rows)} rows "
-                         "count in every statistic but the alerts'")
+            notes.append(f"{path}: campaign schema {got.schema_version} ({SCHEMA_LACKS[got.schema_version]}): its "
+                         f"{len(got.rows)} rows count in every statistic but those of the columns it lacks")
         sources.append((str(path), got.rows))
     return sources, notes
 

@@ -69,7 +69,10 @@ class Distribution:
     attitude_sigma (rad) and rate_sigma (rad/s): the ego estimate's, beside the drawn position and
     velocity noise. goal_time (s): the ego's goal lies this far ahead at its speed. altitude (m)
     of the ego's start. cruise: the MPC flies toward the goal at the drawn ego speed (else it
-    regulates to the goal, the paper's setting)."""
+    regulates to the goal, the paper's setting). wind_speed ((low, high) m/s or None: calm air):
+    the steady wind, from a direction uniform over the horizon; gust_sigma ((low, high) m/s or
+    None: none): the intensity of isotropic Dryden gusts on top of it, of integral scale
+    gust_scale (m; None: MIL-HDBK-1797's L_u at the altitude), seeded with the flight's seed."""
 
     name: str
     ranges: dict
@@ -80,6 +83,9 @@ class Distribution:
     goal_time: float = 10.0
     altitude: float = 0.0
     cruise: bool = False
+    wind_speed: tuple | None = None
+    gust_sigma: tuple | None = None
+    gust_scale: float | None = None
 
 
 PAPER = Distribution("paper", RANGES)
@@ -88,7 +94,8 @@ PAPER = Distribution("paper", RANGES)
 def distribution_of(base: dict) -> Distribution:
     """The paper's distribution for a base without a `campaign:` section, else the realistic one
     with that section's values (keys: those of REALISTIC_RANGES as [low, high] or a number, and
-    cpa_time, accel_sigma, attitude_sigma, rate_sigma, goal_time, altitude)."""
+    cpa_time, accel_sigma, attitude_sigma, rate_sigma, goal_time, altitude; the air: wind_speed
+    and gust_sigma as [low, high], gust_scale)."""
     from reach_ca.core.base.errors import InvalidInput
 
     sec = base.get("campaign")
@@ -98,10 +105,13 @@ def distribution_of(base: dict) -> Distribution:
         raise InvalidInput(f"base scenario campaign: expected a mapping, got {sec!r}")
     ranges = dict(REALISTIC_RANGES)
     fields = {"cpa_time": "cpa", "accel_sigma": "accel_sigma", "attitude_sigma": "attitude_sigma",
-              "rate_sigma": "rate_sigma", "goal_time": "goal_time", "altitude": "altitude"}
+              "rate_sigma": "rate_sigma", "goal_time": "goal_time", "altitude": "altitude",
+              "wind_speed": "wind_speed", "gust_sigma": "gust_sigma", "gust_scale": "gust_scale"}
     extra = {}
     for key, value in sec.items():
-        if key in fields:
+        if key in ("wind_speed", "gust_sigma"):
+            extra[key] = _air_range(value, key)
+        elif key in fields:
             extra[fields[key]] = tuple(float(v) for v in value) if key == "cpa_time" else float(value)
         elif key in ranges:
             ranges[key] = tuple(float(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
@@ -111,6 +121,19 @@ def distribution_of(base: dict) -> Distribution:
     return Distribution("realistic", ranges, cruise=True, **{"cpa": (5.0, 8.0), "accel_sigma": 0.3,
                                                               "attitude_sigma": 0.0175, "rate_sigma": 0.02,
                                                               **extra})
+
+
+def _air_range(value, key: str) -> tuple:
+    """A campaign section's [low, high] for the air (m/s, 0 <= low <= high), refused otherwise."""
+    from reach_ca.core.base.errors import InvalidInput
+
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"base scenario campaign.{key}: expected [low, high] in m/s, got {value!r}") from None
+    if not (0.0 <= low <= high and math.isfinite(high)):
+        raise InvalidInput(f"base scenario campaign.{key}: expected 0 <= low <= high (m/s), got {value!r}")
+    return low, high
 
 
 _DISTRIBUTIONS: dict = {}
@@ -145,7 +168,8 @@ class IntruderSpec:
 
 @dataclass(frozen=True)
 class EncounterSpec:
-    """One encounter's draw. flight_seed seeds both flights' estimate noise."""
+    """One encounter's draw. flight_seed seeds both flights' estimate noise (and their gusts).
+    wind (3,) m/s, world: the steady wind; gust_sigma (m/s): the gusts' intensity (0: none)."""
 
     index: int
     seed: int
@@ -154,6 +178,17 @@ class EncounterSpec:
     position_noise: float
     velocity_noise: float
     intruders: tuple
+    wind: tuple = (0.0, 0.0, 0.0)
+    gust_sigma: float = 0.0
+
+    @property
+    def wind_speed(self) -> float:
+        return float(math.hypot(self.wind[0], self.wind[1]))
+
+    @property
+    def wind_direction_deg(self) -> float:
+        """The azimuth the wind blows toward (deg in [0, 360), ENU, 0 = +x)."""
+        return float(math.degrees(math.atan2(self.wind[1], self.wind[0])) % 360.0)
 
 
 def _wrap(deg: float) -> float:
@@ -240,7 +275,26 @@ def sample_encounter(seed: int, index: int, separation: float = 1.0,
     path = _EgoPath.straight(ego_speed, cpa_range(settings)[1] + 1.0) if ego_path is None else _EgoPath(*ego_path)
     intruders = [_draw_intruder(rng, ego_speed, separation, settings, path, ranges) for _ in range(j)]
     flight_seed = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
-    return EncounterSpec(int(index), int(seed), flight_seed, ego_speed, pos, vel, tuple(intruders))
+    wind, gust = _draw_air(distribution_for(settings), seed, index)
+    return EncounterSpec(int(index), int(seed), flight_seed, ego_speed, pos, vel, tuple(intruders), wind, gust)
+
+
+#: The stream of the air's draws: its own generator (default_rng([seed, index, AIR_STREAM])), so
+#: a base with wind draws every other value as one without (and the same on both calls of
+#: sample_encounter, whatever the intruders' redraws took).
+AIR_STREAM = 1
+
+
+def _draw_air(dist: Distribution, seed: int, index: int) -> tuple[tuple, float]:
+    """(wind (3,) m/s, gust sigma m/s) of encounter `index`: speed and sigma uniform in the
+    distribution's ranges, the direction uniform over the horizon; calm without ranges."""
+    if dist.wind_speed is None and dist.gust_sigma is None:
+        return (0.0, 0.0, 0.0), 0.0
+    rng = np.random.default_rng([int(seed), int(index), AIR_STREAM])
+    speed = float(rng.uniform(*dist.wind_speed)) if dist.wind_speed is not None else 0.0
+    toward = float(rng.uniform(0.0, 2.0 * math.pi))
+    gust = float(rng.uniform(*dist.gust_sigma)) if dist.gust_sigma is not None else 0.0
+    return (speed * math.cos(toward), speed * math.sin(toward), 0.0), gust
 
 
 def _intruder_velocity(spec: IntruderSpec, ego_velocity: np.ndarray) -> np.ndarray:
@@ -352,5 +406,15 @@ def scenario_for(spec: EncounterSpec, intruders: list[dict], base: dict, base_di
     d["design"] = design
     d["simulation"] = {"duration": float(duration), "rate": float(settings.rate),
                        "position_noise": spec.position_noise, "velocity_noise": spec.velocity_noise,
-                       "seed": spec.flight_seed}
+                       "seed": spec.flight_seed, "wind": list(spec.wind)}
+    if spec.gust_sigma > 0:
+        d["simulation"]["gusts"] = {"sigma": spec.gust_sigma, "scale": _gust_scale(dist)}
     return scenario_from_dict(d, base_dir, source=d["name"])
+
+
+def _gust_scale(dist: Distribution) -> float:
+    """The gusts' integral scale (m): the distribution's, else MIL-HDBK-1797's L_u at its altitude."""
+    if dist.gust_scale is not None:
+        return float(dist.gust_scale)
+    from reach_ca.core.sim.gusts import low_altitude
+    return float(low_altitude(1.0, dist.altitude, 1.0).lengths[0])

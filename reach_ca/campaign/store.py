@@ -15,11 +15,12 @@ spaces), so a record is complete exactly when its line ends in a newline and has
 fields: a write torn by a crash can only be the last line, and it is detected and dropped.
 
 Schema versions (SCHEMA_VERSION, SCHEMA_COLUMNS): schema 1 has no graded-alert columns, schema 2
-(what this version writes) has them. campaign.json says its `schema_version`; one written before
-that key existed reads as schema 1 when its columns are schema 1's (and as 2 when they are this
-version's). An encounters.csv says its schema by its header (the columns of one schema). A schema
-1 file still merges (read_rows(..., any_schema=True)): its rows count in every statistic but the
-alerts', whose columns stay blank. It cannot be resumed: appended rows would not fit its header.
+has them, schema 3 (what this version writes) also the air's (AIR_COLUMNS: wind and gusts).
+campaign.json says its `schema_version`; one written before that key existed reads as schema 1
+when its columns are schema 1's (and as 2 when they are schema 2's). An encounters.csv says its
+schema by its header (the columns of one schema). A schema 1 or 2 file still merges
+(read_rows(..., any_schema=True)): its rows count in every statistic but those of the columns it
+lacks, which stay blank. It cannot be resumed: appended rows would not fit its header.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from reach_ca.core.base.errors import InvalidInput
-from reach_ca.campaign.report import CSV_COLUMNS, TIMING_COLUMNS, _fmt
+from reach_ca.campaign.report import AIR_COLUMNS, CSV_COLUMNS, TIMING_COLUMNS, _fmt
 from reach_ca.campaign.sampling import _base_dict, _default_base
 from reach_ca.campaign.settings import CampaignSettings
 
@@ -60,8 +61,11 @@ OUTCOME_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in TIMING_COLUMNS)
 ALERT_COLUMNS = tuple(c for c in CSV_COLUMNS if c.removeprefix("nominal_") in (
     "loss_time", "loss_intruder", "max_alert", "preventive_lead_s", "corrective_lead_s", "warning_lead_s",
     "preventive_raises", "corrective_raises", "warning_raises")) + ("shadow_time_s",)
-SCHEMA_VERSION = 2
-SCHEMA_COLUMNS = {1: tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS), 2: tuple(CSV_COLUMNS)}
+SCHEMA_VERSION = 3
+SCHEMA_COLUMNS = {1: tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS and c not in AIR_COLUMNS),
+                  2: tuple(c for c in CSV_COLUMNS if c not in AIR_COLUMNS), 3: tuple(CSV_COLUMNS)}
+# What each earlier schema lacks, for the notes of a merge.
+SCHEMA_LACKS = {1: "no alert or air columns", 2: "no air columns"}
 
 
 def schema_of(columns) -> int | None:
@@ -202,7 +206,7 @@ class RowsFile:
     rows: list
     torn: str | None
     good_bytes: int
-    schema_version: int = SCHEMA_VERSION    # from the header; below 2 the ALERT_COLUMNS are blank
+    schema_version: int = SCHEMA_VERSION    # from the header; below 2 the ALERT_COLUMNS, below 3 the AIR_COLUMNS are blank
 
 
 def read_rows(path: Path, any_schema: bool = False) -> RowsFile:
