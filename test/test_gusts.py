@@ -258,3 +258,11 @@ def test_demo_flies_the_scenario_with_the_air_changed(tmp_path):
     assert got.vehicle.mass == original.vehicle.mass and got.settings.separation == original.settings.separation
     assert windy_scenario_file(str(HEAD_ON), tmp_path, None, 0.5, None) and \
         load_scenario(tmp_path / "scenario.yaml").simulation.wind == original.simulation.wind
+
+
+def test_a_fleets_vehicles_meet_different_gusts_seeded_seed_plus_member():
+    sc = _scenario(sigma=1.0, scale=30.0, seed=4)
+    first, second = World(sc, member=0), World(sc, member=1)
+    again = GustField(second.gusts.model, 5)
+    assert np.max(np.abs(first.air() - second.air())) > 1e-3
+    np.testing.assert_allclose(second.air() - second.wind, again.gust(), rtol=0, atol=1e-12)
