@@ -97,7 +97,7 @@ def main() -> int:
     print(f"wind {args.wind:g} m/s toward {', '.join(f'{d:g}' for d in args.directions)} deg; isotropic Dryden "
           f"gusts sigma {args.gusts:g} m/s, scale {scale:.1f} m; the avoider is told nothing about the air")
     print(f"{'scenario':<14}{'toward':>7}{'closest':>9}{'sep':>5}{'kept':>6}{'ERROR<cpa':>10}{'goal m':>8}"
-          f"{'gust std u,v,w':>18}{'plans':>7}{'errors':>7}{'wall s':>8}")
+          f"{'gust std x,y,z':>18}{'plans':>7}{'errors':>7}{'wall s':>8}")
     rows = []
     for name in args.scenarios:
         for k, deg in enumerate(args.directions):
