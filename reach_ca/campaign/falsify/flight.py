@@ -54,9 +54,12 @@ class _Manoeuvres:
 
 
 def case_dict(case: Case, intruders: list, b, duration: float, settings: CampaignSettings) -> dict:
-    """The scenario mapping of a case: the campaign's, with the case's wind."""
+    """The scenario mapping of a case: the campaign's (its wind and gusts from the spec), the
+    gusts on the case's own seed."""
     d = scenario_dict(case.spec, intruders, b.data, duration, settings)
     d["simulation"]["wind"] = [float(w) for w in case.wind]
+    if "gusts" in d["simulation"]:
+        d["simulation"]["gusts"]["seed"] = int(case.gust_seed)
     return d
 
 

@@ -36,13 +36,14 @@ EXTRA_BOUNDS = {
     "manoeuvre_accel": (0.0, 0.3),     # m/s^2, its acceleration (the prediction's bound by default)
     "manoeuvre_azimuth": (0.0, 360.0),  # deg, world frame
     "manoeuvre_elevation": (-30.0, 30.0),  # deg
+    "gust_sigma": (0.0, 2.0),          # m/s, isotropic Dryden gusts (simulation.gusts.sigma) on the wind
+    "gust_seed": (0.0, 2.0**31 - 1),   # the gust field's own generator (simulation.gusts.seed), an integer
 }
-# Dimensions of the issue's list that the encounter cannot carry yet (stated in the summary).
-ABSENT = {"gust_intensity": "simulation.gusts is not in the scenario schema on this branch",
-          "gust_seed": "simulation.gusts is not in the scenario schema on this branch"}
+# Dimensions the encounter cannot carry yet (stated in the summary): none.
+ABSENT: dict = {}
 
 GLOBAL_DIMS = ("ego_speed", "n_intruders", "position_noise", "velocity_noise", "wind_speed", "wind_direction",
-               "track_delay", "drop_rate")
+               "track_delay", "drop_rate", "gust_sigma", "gust_seed")
 INTRUDER_DIMS = ("kind", "course", "climb", "speed", "cpa_time", "miss", "miss_angle", "manoeuvre_start",
                  "manoeuvre_accel", "manoeuvre_azimuth", "manoeuvre_elevation")
 
@@ -57,22 +58,28 @@ class Manoeuvre:
 
 @dataclass(frozen=True)
 class Case:
-    """One evaluation's encounter: spec (the campaign's EncounterSpec: ego, noise, intruders),
-    wind (3,) m/s, track_delay (s), drop (probability), manoeuvres (one per intruder), feasible
-    (the start-range rule holds) and z (d,) the point it came from."""
+    """One evaluation's encounter: spec (the campaign's EncounterSpec: ego, noise, intruders,
+    the steady wind (3,) m/s and the gusts' sigma m/s), track_delay (s), drop (probability),
+    manoeuvres (one per intruder), gust_seed (the gust field's generator), feasible (the
+    start-range rule holds) and z (d,) the point it came from."""
 
     spec: EncounterSpec
-    wind: tuple
     track_delay: float
     drop: float
     manoeuvres: tuple
     feasible: bool
+    gust_seed: int = 0
     z: tuple = field(repr=False, default=())
+
+    @property
+    def wind(self) -> tuple:
+        return self.spec.wind
 
     def describe(self) -> dict:
         """The case's parameters, JSON-ready (what a written scenario file records)."""
         return {"ego_speed": self.spec.ego_speed, "position_noise": self.spec.position_noise,
                 "velocity_noise": self.spec.velocity_noise, "wind": list(self.wind),
+                "gust_sigma": self.spec.gust_sigma, "gust_seed": self.gust_seed,
                 "track_delay": self.track_delay, "drop": self.drop,
                 "intruders": [{"kind": it.kind, "course": it.course, "climb": it.climb, "speed": it.speed,
                                "cpa_time": it.cpa_time, "miss": it.miss, "miss_angle": it.miss_angle,
@@ -104,6 +111,9 @@ class SearchSpace:
         if dist.cpa is not None:
             ranges["cpa_time"] = dist.cpa
         ranges["manoeuvre_accel"] = (0.0, float(dist.accel_sigma))
+        for key in ("wind_speed", "gust_sigma"):           # a base's campaign: air ranges
+            if getattr(dist, key, None) is not None:
+                ranges[key] = tuple(getattr(dist, key))
         self.bounds = _narrowed(ranges, base)
         self.names = GLOBAL_DIMS + tuple(f"{n}_{j + 1}" for j in range(MAX_INTRUDERS) for n in INTRUDER_DIMS)
         self.dim = len(self.names)
@@ -139,10 +149,13 @@ class SearchSpace:
         w = _pick(g["wind_speed"], *b["wind_speed"])
         flight_seed = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
         spec = EncounterSpec(int(index), int(seed), flight_seed, ego, _pick(g["position_noise"], *b["position_noise"]),
-                             _pick(g["velocity_noise"], *b["velocity_noise"]), tuple(intruders))
-        return Case(spec, (w * math.cos(wind_dir), w * math.sin(wind_dir), 0.0),
-                    _pick(g["track_delay"], *b["track_delay"]), _pick(g["drop_rate"], *b["drop_rate"]),
-                    tuple(manoeuvres), self.feasible(spec), tuple(float(v) for v in z))
+                             _pick(g["velocity_noise"], *b["velocity_noise"]), tuple(intruders),
+                             (w * math.cos(wind_dir), w * math.sin(wind_dir), 0.0),
+                             _pick(g["gust_sigma"], *b["gust_sigma"]))
+        lo, hi = b["gust_seed"]
+        gust_seed = int(lo) + min(int(g["gust_seed"] * (int(hi) - int(lo) + 1)), int(hi) - int(lo))
+        return Case(spec, _pick(g["track_delay"], *b["track_delay"]), _pick(g["drop_rate"], *b["drop_rate"]),
+                    tuple(manoeuvres), self.feasible(spec), gust_seed, tuple(float(v) for v in z))
 
     def _intruder(self, v: dict, ego: float) -> tuple[IntruderSpec, Manoeuvre]:
         """One intruder from its coordinates u (INTRUDER_DIMS) at the ego speed `ego` (m/s)."""
