@@ -132,7 +132,7 @@ class FalsifyRun:
             with self.engine:
                 self.session["engine"] = self.engine.description
                 self.note(f"falsify: {self.search.method}{' --estimate' if self.search.estimate else ''}, budget "
-                          f"{self.search.budget}, {self.space.dim} dimensions ({', '.join(ABSENT)} absent), "
+                          f"{self.search.budget}, {self.space.dim} dimensions ({', '.join(ABSENT) or 'none'} absent), "
                           f"{len(self.log.records)} evaluations already in {self.out}, on {self.engine.description}")
                 k = 0
                 for name, method, n in self.phases():
