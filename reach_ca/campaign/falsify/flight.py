@@ -151,7 +151,7 @@ def evaluate(case: Case, settings: CampaignSettings, base, keep: bool = False) -
     return row
 
 
-def replay_file(path, settings_only: bool = False) -> dict:
+def replay_file(path) -> dict:
     """Fly a scenario file written by the search again on the core loop exactly as it was
     flown (its `falsify.case.flight` record: physics step, rate, faults, manoeuvres, the early
     end) and measure it: {'mitigated_min_distance', 'mitigated_margin', 'all_plans_safe',
