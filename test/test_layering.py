@@ -21,7 +21,7 @@ PACKAGE = ROOT / "reach_ca"
 ARCHITECTURE = ROOT / "docs" / "architecture.md"
 
 # Lowest first. A module may import from any layer at or before its own, and from nothing after.
-CORE_LAYERS = ("base", "sets", "dynamics", "tubes", "design", "online", "scenarios", "sim")
+CORE_LAYERS = ("base", "sets", "dynamics", "tubes", "identify", "design", "online", "scenarios", "sim")
 # Outside the core: what each part may import besides the whole core.
 ALLOWED = {
     "figures": {"figures"},

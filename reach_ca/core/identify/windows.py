@@ -1,0 +1,314 @@
+"""`model_check`: does the vehicle's level model, with its disturbance set W, hold the logged flight?
+
+Windows of `horizon` seconds slide over the usable segments (every `stride` s). From each window's
+start the level model (core.dynamics.levels: the attitude level linearised about the trim of
+the start's velocity, in the heading frame of the start's yaw)
+is flown on the logged inputs held per sample (exact zero-order-hold discretisation), with the
+disturbance's centre w_hat added, from the logged state. The tube around that nominal path is the
+disturbance's reachable set S(t) = int_0^t Phi(t - s) E (W - w_hat) ds, its support computed by
+`disturbance_support`. A window is covered when the logged velocity and (where the position is
+valid over the whole window) the logged position stay in the tube at every sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.stats import chi2
+
+from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import bias_index, heading_rotation, level_model
+from reach_ca.core.dynamics.models import LinearModel, Vehicle, discretise
+from reach_ca.core.identify.fit import thrust_direction
+from reach_ca.core.identify.identify import LogRefused
+from reach_ca.core.identify.series import FlightSeries, segments
+
+__all__ = ["WindowCheck", "ModelCheck", "model_check", "disturbance_support", "sphere_directions", "noise_sigma"]
+
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
+
+
+def sphere_directions(count: int = 98) -> np.ndarray:
+    """(count + 6, 3) unit vectors: a Fibonacci lattice on the sphere plus the six axis directions."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + 5.0**0.5) * i
+    fib = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    return np.vstack([fib, np.eye(3), -np.eye(3)])
+
+
+@dataclass(frozen=True, eq=False)
+class _Gains:
+    """A model's disturbance factors at the quadrature nodes: pos, vel (J, 3, 3) = C Phi(tau_j) E
+    for the position and velocity rows, weights (J,), step (J,) the step each node lies in."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    weights: np.ndarray
+    step: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _gains(model: LinearModel, dt: float, steps: int) -> _Gains:
+    """Three Gauss-Legendre nodes per step of dt over `steps` steps (exact for integrands of
+    degree 5 on each step; the tests bound the error against adaptive quadrature). Phi at node
+    (i + c) dt is Phi(c dt) Phi(dt)^i: three exponentials and a product per step."""
+    powers = _powers(model, dt, steps)                             # (steps + 1, n, n)
+    local = np.stack([expm(model.A * (0.5 * (1.0 + x) * dt)) for x in _GAUSS_X])
+    phi = np.einsum("gab,ibc->igac", local, powers[:steps]).reshape(-1, model.n, model.n)
+    e_rows = phi[:, :, 3:6]                                       # Phi(tau) E, E on the velocity rows
+    return _Gains(np.ascontiguousarray(e_rows[:, 0:3, :]), np.ascontiguousarray(e_rows[:, 3:6, :]),
+                  np.tile(0.5 * dt * _GAUSS_W, steps), np.repeat(np.arange(steps), 3))
+
+
+@lru_cache(maxsize=64)
+def _powers(model: LinearModel, dt: float, steps: int) -> np.ndarray:
+    """Phi(k dt) (steps + 1, n, n) for k = 0..steps."""
+    step = expm(model.A * dt)
+    out = np.empty((steps + 1, model.n, model.n))
+    out[0] = np.eye(model.n)
+    for k in range(steps):
+        out[k + 1] = step @ out[k]
+    return out
+
+
+def disturbance_support(gain: np.ndarray, weights: np.ndarray, step: np.ndarray, root: np.ndarray,
+                        directions: np.ndarray, steps: int) -> np.ndarray:
+    """rho(l | S(t_k)) for k = 0..steps: the support of S(t) = int_0^t M(tau) E(0, Q) dtau along
+    each direction l (P, 3), as (steps + 1, P). gain (J, 3, 3) holds M at the nodes, root = Q^(1/2).
+    rho(l | S(t)) = int_0^t ||Q^(1/2) M(tau)' l|| dtau (the support of E(0, Q) is ||Q^(1/2) l||,
+    and the support of an integral of sets is the integral of the supports). The disturbance's
+    centre is not here: it is flown with the nominal path in closed form.
+
+    This is the term a tube of x' = A x + B u + E w gains; the same quadrature as the control
+    tube's spread (core.tubes.reach), written for the lag from the window's start."""
+    vals = np.linalg.norm(np.einsum("ab,jcb,pc->jpa", root, gain, directions), axis=-1) * weights[:, None]
+    per_step = np.zeros((steps, directions.shape[0]))
+    np.add.at(per_step, step, vals)
+    return np.vstack([np.zeros((1, directions.shape[0])), np.cumsum(per_step, axis=0)])
+
+
+@dataclass(frozen=True)
+class WindowCheck:
+    """One window: start (s, the log's clock) in `source`; velocity and position errors (max over
+    the window of |logged - nominal|, m/s and m; position nan where not valid); ratio_v, ratio_p:
+    the largest l'e / rho(l) over the window's samples and the directions (<= 1: inside the
+    tube); inside: velocity inside and position inside where valid."""
+
+    source: str
+    start: float
+    v_error: float
+    p_error: float
+    ratio_v: float
+    ratio_p: float
+    inside: bool
+
+
+@dataclass(frozen=True, eq=False)
+class ModelCheck:
+    """The windows of every log and what they add up to (`coverage`: the share inside)."""
+
+    horizon: float
+    windows: tuple
+    noise: tuple = ()
+
+    @property
+    def coverage(self) -> float:
+        return float(np.mean([w.inside for w in self.windows])) if self.windows else 0.0
+
+    def percentiles(self, name: str, qs=(50, 90, 99, 100)) -> dict:
+        vals = np.array([getattr(w, name) for w in self.windows], dtype=float)
+        vals = vals[np.isfinite(vals)]
+        return {q: float(np.percentile(vals, q)) if vals.size else float("nan") for q in qs}
+
+    def worst(self, count: int = 5) -> list:
+        return sorted(self.windows, key=lambda w: -max(w.ratio_v, np.nan_to_num(w.ratio_p)))[:count]
+
+
+def _inputs(series: FlightSeries, vehicle: Vehicle, s: slice) -> np.ndarray:
+    """The logged inputs (K, 3) in the level's units."""
+    if vehicle.input_level == "acceleration":
+        if series.accel_setpoint is None:
+            raise LogRefused(f"{series.source}: no acceleration setpoint to fly the acceleration level on")
+        return series.accel_setpoint[s]
+    thrust = series.thrust[s] * (vehicle.controller.max_thrust if series.thrust_unit == "normalised" else 1.0)
+    return np.column_stack([thrust - vehicle.hover_thrust, series.setpoint[s, 0], series.setpoint[s, 1]])
+
+
+def _tilt_in(series: FlightSeries, rot: np.ndarray, s: slice, setpoint: bool) -> np.ndarray:
+    """Roll and pitch (K, 2) of the logged (or setpoint) thrust direction seen in the heading frame
+    of the window's start, `rot` = Rz(-psi0): the yaw-held model's angles, so a vehicle that yaws
+    during the window is flown with the thrust directions it had (b = (c phi s theta, -s phi,
+    c phi c theta), the trim's convention)."""
+    b = thrust_direction(series.setpoint[s] if setpoint else series.attitude[s]) @ rot.T
+    return np.column_stack([np.arcsin(np.clip(-b[:, 1], -1.0, 1.0)), np.arctan2(b[:, 0], b[:, 2])])
+
+
+def _inputs(series: FlightSeries, vehicle: Vehicle, s: slice, rot: np.ndarray) -> np.ndarray:
+    """The logged inputs (K, 3) in the level's units and frame."""
+    if vehicle.input_level == "acceleration":
+        if series.accel_setpoint is None:
+            raise LogRefused(f"{series.source}: no acceleration setpoint to fly the acceleration level on")
+        return series.accel_setpoint[s]
+    thrust = series.thrust[s] * (vehicle.controller.max_thrust if series.thrust_unit == "normalised" else 1.0)
+    return np.column_stack([thrust - vehicle.hover_thrust, _tilt_in(series, rot, s, True)])
+
+
+def _initial(series: FlightSeries, vehicle: Vehicle, model: LinearModel, i: int, rot: np.ndarray) -> np.ndarray:
+    """The level state at sample i from the log (heading frame `rot` = Rz(-psi))."""
+    x = np.zeros(model.n)
+    x[0:3], x[3:6] = rot @ series.position[i], rot @ series.velocity[i]
+    if vehicle.input_level == "acceleration":
+        scale = vehicle.controller.max_thrust if series.thrust_unit == "normalised" else 1.0
+        b = thrust_direction(series.attitude[i:i + 1])[0]
+        x[6:9] = series.thrust[i] * scale / vehicle.mass * b - np.array([0.0, 0.0, vehicle.g])
+        return x
+    j = min(i + 1, len(series) - 1)
+    tilt = _tilt_in(series, rot, slice(j - 1, j + 1), False)
+    x[6:8] = tilt[0] if j == i + 1 else tilt[1]
+    if "phi_rate" in model.state_names:
+        x[8:10] = (tilt[1] - tilt[0]) / series.dt
+    x[bias_index(model)] = 1.0
+    return x
+
+
+def noise_sigma(series: FlightSeries) -> tuple[float, float]:
+    """(position m, velocity m/s) standard deviations of the log's white noise, from the usable
+    samples: x_i - (x_{i-1} + x_{i+1}) / 2 has variance 1.5 sigma^2 for white noise (motion adds
+    only its curvature, dt^2 / 4 times the second derivative: small at log rates)."""
+    use = series.usable[1:-1] & series.usable[:-2] & series.usable[2:]
+    out = []
+    for x, ok in ((series.position, use & series.position_valid[1:-1]), (series.velocity, use)):
+        r = x[1:-1] - 0.5 * (x[:-2] + x[2:])
+        out.append(float(np.sqrt(np.mean(r[ok] ** 2) / 1.5)) if ok.any() else 0.0)
+    return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class _Allowance:
+    """What the tube carries besides the disturbance: the logged start's noise flown through the
+    model and the logged sample's own noise, chi-square-scaled (chi) standard deviations (m, m/s)."""
+
+    position: float
+    velocity: float
+    chi: float
+
+
+def _trim_velocity(vehicle: Vehicle, w: Disturbance, rot: np.ndarray, v_h: np.ndarray) -> tuple:
+    """The attitude level's operating point for a start at velocity v_h (heading frame): the
+    airspeed v - w_air, with the wind w_air = w_hat / D that the disturbance's centre is through
+    drag (per axis with drag), each component to 0.5 m/s so windows share models. Linearising
+    about the ground speed in wind would put the trim attitude degrees from the one flown."""
+    drag = np.asarray(vehicle.drag)
+    wind = np.divide(w.center, drag, out=np.zeros(3), where=drag > 0)
+    air = v_h - rot @ wind
+    return tuple(float(x) for x in np.round(air * 2.0) / 2.0 + 0.0)
+
+
+def _window(series: FlightSeries, vehicle: Vehicle, w: Disturbance, i0: int, steps: int, dirs: np.ndarray,
+            check_position: bool, noise: _Allowance) -> WindowCheck:
+    level = vehicle.input_level
+    psi = 0.0 if level == "acceleration" else float(series.attitude[i0, 2])
+    rot = heading_rotation(psi).T
+    v_h = rot @ series.velocity[i0]
+    model = level_model(vehicle, _trim_velocity(vehicle, w, rot, v_h) if level == "attitude" else (0.0, 0.0, 0.0))
+    phi, gam = discretise(model, series.dt)
+    wh = w.rotated(rot)
+    s = slice(i0, i0 + steps + 1)
+    u = _inputs(series, vehicle, s, rot)
+    x = np.empty((steps + 1, model.n))
+    x[0] = _initial(series, vehicle, model, i0, rot)
+    drift = _disturbance_gain(model, series.dt) @ wh.center
+    for k in range(steps):
+        x[k + 1] = phi @ x[k] + gam @ u[k] + drift
+    ev = series.velocity[s] @ rot.T - x[:, 3:6]
+    ep = series.position[s] @ rot.T - x[:, 0:3]
+    g = _gains(model, series.dt, steps)
+    powers = _powers(model, series.dt, steps)
+    root = _psd_root(wh.shape)
+    rv = _ratio(g.vel, g, root, dirs, ev, powers[:, 3:6, :], noise, noise.velocity)
+    pv = _ratio(g.pos, g, root, dirs, ep, powers[:, 0:3, :], noise, noise.position) if check_position else float("nan")
+    inside = rv <= 1.0 + 1e-9 and (not check_position or pv <= 1.0 + 1e-9)
+    return WindowCheck(series.source, float(series.t[i0]), float(np.max(np.linalg.norm(ev, axis=1))),
+                       float(np.max(np.linalg.norm(ep, axis=1))) if check_position else float("nan"), rv, pv, inside)
+
+
+def _noise_support(rows: np.ndarray, dirs_k: np.ndarray, noise: _Allowance, own: float) -> np.ndarray:
+    """The allowance's support (K, P) along dirs_k (K, P, 3) at samples 1..K: chi (||P0^(1/2)
+    Phi_k' C' l|| + own ||l||), P0 = diag(sigma_p^2 I, sigma_v^2 I) on (p, v). rows (K, 3, n)."""
+    sig = np.array([noise.position] * 3 + [noise.velocity] * 3)
+    flown = np.einsum("kan,kpa->kpn", rows[:, :, 0:6], dirs_k) * sig
+    return noise.chi * (np.linalg.norm(flown, axis=-1) + own * np.linalg.norm(dirs_k, axis=-1))
+
+
+def _ratio(gain, g: _Gains, root, dirs, err, rows, noise: _Allowance, own: float) -> float:
+    """max over samples and directions of l'e / rho(l): along the fixed directions and the
+    error's own. rows (steps + 1, 3, n): the checked rows of Phi(k dt)."""
+    steps = err.shape[0] - 1
+    tiny = 1e-12
+    fixed_dirs = np.broadcast_to(dirs, (steps,) + dirs.shape)
+    rho = disturbance_support(gain, g.weights, g.step, root, dirs, steps)[1:] + _noise_support(
+        rows[1:], fixed_dirs, noise, own)
+    fixed = np.max((err[1:] @ dirs.T) / np.maximum(rho, tiny))
+    norm = np.linalg.norm(err[1:], axis=1)
+    unit = err[1:] / np.maximum(norm, tiny)[:, None]
+    rho_own = _own_support(gain, g, root, unit) + _noise_support(rows[1:], unit[:, None, :], noise, own)[:, 0]
+    return float(max(fixed, np.max(norm / np.maximum(rho_own, tiny))))
+
+
+def _own_support(gain, g: _Gains, root, own) -> np.ndarray:
+    """rho(own_k | S(t_{k+1})) (K,) for the error direction at each sample k + 1."""
+    k = own.shape[0]
+    vals = np.linalg.norm(np.einsum("ab,jcb,kc->kja", root, gain, own), axis=-1) * g.weights[None, :]
+    done = g.step[None, :] < (np.arange(k) + 1)[:, None]
+    return np.sum(vals * done, axis=1)
+
+
+@lru_cache(maxsize=64)
+def _disturbance_gain_cached(model: LinearModel, dt: float) -> np.ndarray:
+    e = np.zeros((model.n, 3))
+    e[3:6] = np.eye(3)
+    return LinearModel(model.A, e).input_gain(dt)
+
+
+def _disturbance_gain(model: LinearModel, dt: float) -> np.ndarray:
+    """int_0^dt Phi(s) E ds (n, 3), exact (Van Loan): the held centre's effect over one step."""
+    return _disturbance_gain_cached(model, float(dt))
+
+
+def _psd_root(q: np.ndarray) -> np.ndarray:
+    vals, vecs = np.linalg.eigh(q)
+    return (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
+
+
+def model_check(series_list: list[FlightSeries], vehicle: Vehicle, horizon: float = 5.0, stride: float = 1.0,
+                directions: int = 98, noise: tuple | None = None, noise_quantile: float = 0.99) -> ModelCheck:
+    """Every window of `horizon` s every `stride` s in the usable segments (module docstring).
+    noise: (position m, velocity m/s) standard deviations of the logged estimate, or None to
+    measure them per log (noise_sigma); the tube carries them at the chi-square `noise_quantile`
+    of three degrees of freedom. LogRefused when no segment is as long as the horizon."""
+    if vehicle.input_level not in ("attitude", "acceleration"):
+        raise InvalidInput(f"model-check: the vehicle's input_level is {vehicle.input_level!r}; expected attitude or "
+                           "acceleration (the levels a flight log's setpoints are at)")
+    dirs = sphere_directions(directions)
+    out, noises = [], []
+    for series in series_list:
+        steps = int(round(horizon / series.dt))
+        every = max(int(round(stride / series.dt)), 1)
+        sig = noise_sigma(series) if noise is None else noise
+        allowance = _Allowance(float(sig[0]), float(sig[1]), float(np.sqrt(chi2.ppf(noise_quantile, 3))))
+        noises.append(sig)
+        for seg in segments(series, horizon + series.dt):
+            for i0 in range(seg.start, seg.stop - steps, every):
+                check_p = bool(np.all(series.position_valid[i0:i0 + steps + 1]))
+                out.append(_window(series, vehicle, vehicle.disturbance, i0, steps, dirs, check_p, allowance))
+    if not out:
+        names = ", ".join(s.source or "log" for s in series_list)
+        raise LogRefused(f"{names}: no usable segment of {horizon:g} s (airborne, no dropout or estimator reset); "
+                         "expected a longer flight or a shorter --horizon")
+    return ModelCheck(float(horizon), tuple(out), tuple(noises))
