@@ -29,7 +29,8 @@ ALLOWED = {
     "interface": {"interface"},
     "nodes": {"interface", "nodes"},
     "harness": {"interface", "nodes", "harness"},
-    "commands": {"interface", "nodes", "harness", "commands", "figures", "campaign"},
+    "logs": {"logs"},
+    "commands": {"interface", "nodes", "harness", "commands", "figures", "campaign", "logs"},
 }
 ROS_MODULES = re.compile(r"^(rclpy|rosidl_\w+|builtin_interfaces|\w+_msgs|\w+_srvs|lifecycle_msgs|ament_index_python)(\.|$)")
 MAX_MODULE_LINES = 450

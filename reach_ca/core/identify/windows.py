@@ -27,7 +27,8 @@ from reach_ca.core.identify.fit import thrust_direction
 from reach_ca.core.identify.identify import LogRefused
 from reach_ca.core.identify.series import FlightSeries, segments
 
-__all__ = ["WindowCheck", "ModelCheck", "model_check", "disturbance_support", "sphere_directions", "noise_sigma"]
+__all__ = ["WindowCheck", "ModelCheck", "model_check", "disturbance_support", "sphere_directions", "noise_sigma",
+           "Flown", "fly_window", "level_residuals"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
 
@@ -87,7 +88,8 @@ def disturbance_support(gain: np.ndarray, weights: np.ndarray, step: np.ndarray,
 
     This is the term a tube of x' = A x + B u + E w gains; the same quadrature as the control
     tube's spread (core.tubes.reach), written for the lag from the window's start."""
-    vals = np.linalg.norm(np.einsum("ab,jcb,pc->jpa", root, gain, directions), axis=-1) * weights[:, None]
+    rm = gain @ root                                              # (J, 3, 3): l' M Q^(1/2) per node
+    vals = np.linalg.norm(directions @ rm, axis=-1) * weights[:, None]      # ||Q^(1/2) M' l|| at each node
     per_step = np.zeros((steps, directions.shape[0]))
     np.add.at(per_step, step, vals)
     return np.vstack([np.zeros((1, directions.shape[0])), np.cumsum(per_step, axis=0)])
@@ -128,16 +130,6 @@ class ModelCheck:
 
     def worst(self, count: int = 5) -> list:
         return sorted(self.windows, key=lambda w: -max(w.ratio_v, np.nan_to_num(w.ratio_p)))[:count]
-
-
-def _inputs(series: FlightSeries, vehicle: Vehicle, s: slice) -> np.ndarray:
-    """The logged inputs (K, 3) in the level's units."""
-    if vehicle.input_level == "acceleration":
-        if series.accel_setpoint is None:
-            raise LogRefused(f"{series.source}: no acceleration setpoint to fly the acceleration level on")
-        return series.accel_setpoint[s]
-    thrust = series.thrust[s] * (vehicle.controller.max_thrust if series.thrust_unit == "normalised" else 1.0)
-    return np.column_stack([thrust - vehicle.hover_thrust, series.setpoint[s, 0], series.setpoint[s, 1]])
 
 
 def _tilt_in(series: FlightSeries, rot: np.ndarray, s: slice, setpoint: bool) -> np.ndarray:
@@ -206,31 +198,83 @@ def _trim_velocity(vehicle: Vehicle, w: Disturbance, rot: np.ndarray, v_h: np.nd
     about the ground speed in wind would put the trim attitude degrees from the one flown."""
     drag = np.asarray(vehicle.drag)
     wind = np.divide(w.center, drag, out=np.zeros(3), where=drag > 0)
+    wind[2] = 0.0             # a vertical steady part is a thrust bias far more often than a vertical wind
     air = v_h - rot @ wind
     return tuple(float(x) for x in np.round(air * 2.0) / 2.0 + 0.0)
 
 
-def _window(series: FlightSeries, vehicle: Vehicle, w: Disturbance, i0: int, steps: int, dirs: np.ndarray,
-            check_position: bool, noise: _Allowance) -> WindowCheck:
-    level = vehicle.input_level
+@dataclass(frozen=True, eq=False)
+class Flown:
+    """The level model flown from one window's start: model, rot = Rz(-psi0) (world to the
+    window's frame), ev, ep (K + 1, 3) the logged minus the nominal velocity and position in that
+    frame (m/s, m)."""
+
+    model: LinearModel
+    rot: np.ndarray
+    ev: np.ndarray
+    ep: np.ndarray
+
+
+def fly_window(series: FlightSeries, vehicle: Vehicle, i0: int, steps: int) -> Flown:
+    """The vehicle's level model with its disturbance centre, flown `steps` samples from sample
+    i0 on the logged inputs (module docstring)."""
+    level, w = vehicle.input_level, vehicle.disturbance
     psi = 0.0 if level == "acceleration" else float(series.attitude[i0, 2])
     rot = heading_rotation(psi).T
     v_h = rot @ series.velocity[i0]
     model = level_model(vehicle, _trim_velocity(vehicle, w, rot, v_h) if level == "attitude" else (0.0, 0.0, 0.0))
-    phi, gam = discretise(model, series.dt)
-    wh = w.rotated(rot)
+    phi, gam = _discrete(model, float(series.dt))
     s = slice(i0, i0 + steps + 1)
-    u = _inputs(series, vehicle, s, rot)
+    forced = _inputs(series, vehicle, s, rot)[:steps] @ gam.T + _disturbance_gain(model, series.dt) @ (rot @ w.center)
     x = np.empty((steps + 1, model.n))
     x[0] = _initial(series, vehicle, model, i0, rot)
-    drift = _disturbance_gain(model, series.dt) @ wh.center
     for k in range(steps):
-        x[k + 1] = phi @ x[k] + gam @ u[k] + drift
-    ev = series.velocity[s] @ rot.T - x[:, 3:6]
-    ep = series.position[s] @ rot.T - x[:, 0:3]
-    g = _gains(model, series.dt, steps)
-    powers = _powers(model, series.dt, steps)
-    root = _psd_root(wh.shape)
+        x[k + 1] = phi @ x[k] + forced[k]
+    return Flown(model, rot, series.velocity[s] @ rot.T - x[:, 3:6], series.position[s] @ rot.T - x[:, 0:3])
+
+
+def level_residuals(series_list: list[FlightSeries], vehicle: Vehicle, durations=(1.0, 2.0, 5.0),
+                    stride: float = 0.2) -> dict:
+    """What the level model leaves, per window length: {duration s: (K, 3) world m/s^2}, the
+    constant disturbance that would explain the velocity error after `duration` from each start
+    (every `stride` s in the usable segments), and, where the position is valid, the position
+    error. A constant w moves the velocity by w (1 - e^(-D d)) / D and the position by
+    w (d - (1 - e^(-D d)) / D) / D in d seconds under the drag D (per axis; w alone where D = 0):
+    the error divided by that factor is the w the tube needs there."""
+    longest = max(durations)
+    drag = np.asarray(vehicle.drag)
+    out = {d: [] for d in durations}
+    for series in series_list:
+        steps = int(round(longest / series.dt))
+        every = max(int(round(stride / series.dt)), 1)
+        for seg in segments(series, longest + series.dt):
+            for i0 in range(seg.start, seg.stop - steps, every):
+                f = fly_window(series, vehicle, i0, steps)
+                pos_ok = bool(np.all(series.position_valid[i0:i0 + steps + 1]))
+                for d in durations:
+                    k = int(round(d / series.dt))
+                    fv, fp = _constant_response(drag, k * series.dt)
+                    out[d].append(f.rot.T @ f.ev[k] / fv)
+                    if pos_ok:
+                        out[d].append(f.rot.T @ f.ep[k] / fp)
+    return {d: np.asarray(v).reshape(-1, 3) for d, v in out.items()}
+
+
+def _constant_response(drag: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+    """(velocity, position) (3,) per unit of a constant acceleration after d s under drag D."""
+    safe = np.where(drag > 1e-9, drag, 1.0)
+    vel = np.where(drag > 1e-9, (1.0 - np.exp(-safe * d)) / safe, d)
+    pos = np.where(drag > 1e-9, (d - vel) / safe, 0.5 * d * d)
+    return vel, pos
+
+
+def _window(series: FlightSeries, vehicle: Vehicle, i0: int, steps: int, dirs: np.ndarray,
+            check_position: bool, noise: _Allowance) -> WindowCheck:
+    f = fly_window(series, vehicle, i0, steps)
+    ev, ep = f.ev, f.ep
+    g = _gains(f.model, series.dt, steps)
+    powers = _powers(f.model, series.dt, steps)
+    root = _psd_root(vehicle.disturbance.rotated(f.rot).shape)
     rv = _ratio(g.vel, g, root, dirs, ev, powers[:, 3:6, :], noise, noise.velocity)
     pv = _ratio(g.pos, g, root, dirs, ep, powers[:, 0:3, :], noise, noise.position) if check_position else float("nan")
     inside = rv <= 1.0 + 1e-9 and (not check_position or pv <= 1.0 + 1e-9)
@@ -264,9 +308,15 @@ def _ratio(gain, g: _Gains, root, dirs, err, rows, noise: _Allowance, own: float
 def _own_support(gain, g: _Gains, root, own) -> np.ndarray:
     """rho(own_k | S(t_{k+1})) (K,) for the error direction at each sample k + 1."""
     k = own.shape[0]
-    vals = np.linalg.norm(np.einsum("ab,jcb,kc->kja", root, gain, own), axis=-1) * g.weights[None, :]
+    rm = gain @ root
+    vals = np.linalg.norm(np.einsum("kc,jca->kja", own, rm, optimize=True), axis=-1) * g.weights[None, :]
     done = g.step[None, :] < (np.arange(k) + 1)[:, None]
     return np.sum(vals * done, axis=1)
+
+
+@lru_cache(maxsize=128)
+def _discrete(model: LinearModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    return discretise(model, dt)
 
 
 @lru_cache(maxsize=64)
@@ -306,7 +356,7 @@ def model_check(series_list: list[FlightSeries], vehicle: Vehicle, horizon: floa
         for seg in segments(series, horizon + series.dt):
             for i0 in range(seg.start, seg.stop - steps, every):
                 check_p = bool(np.all(series.position_valid[i0:i0 + steps + 1]))
-                out.append(_window(series, vehicle, vehicle.disturbance, i0, steps, dirs, check_p, allowance))
+                out.append(_window(series, vehicle, i0, steps, dirs, check_p, allowance))
     if not out:
         names = ", ".join(s.source or "log" for s in series_list)
         raise LogRefused(f"{names}: no usable segment of {horizon:g} s (airborne, no dropout or estimator reset); "
