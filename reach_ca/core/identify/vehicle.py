@@ -112,7 +112,8 @@ def _provenance(ident: Identification, drag, horizon: float, durations) -> dict:
                        f"{', '.join(f'{f.offset:+.3g}' for f in ident.loops)} rad not in the model"
                        if o.level == "attitude" else
                        f"accel_tau: first-order fit of the thrust acceleration to its setpoint on {where} ({loops})"),
-        "disturbance": (f"bias: the fit's steady acceleration plus the level model's mean residual over {o.bound_window:g} s; "
+        "disturbance": (f"bias: the fit's steady acceleration plus the level model's mean residual over "
+                        f"{o.bound_window:g} s; "
                         f"bound: {o.quantile:g} of the level model's unexplained mean acceleration over windows of "
                         f"{', '.join(f'{d:g}' for d in durations)} s (the largest), flown from each window's start "
                         "on the logged inputs"),
