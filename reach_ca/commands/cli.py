@@ -46,6 +46,8 @@ PLUGINS: tuple[tuple[str, str], ...] = (
     ("replay", "reach_ca.commands.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.commands.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)
     ("fleet-demo", "reach_ca.commands.fleet_demo"),  # an alias of demo
+    ("identify", "reach_ca.commands.identify"),  # a vehicle file from flight logs (docs/levels.md)
+    ("model-check", "reach_ca.commands.model_check"),  # a vehicle file's tube against flight logs
 )
 
 from reach_ca.core.dynamics.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402

@@ -23,14 +23,9 @@ import numpy as np
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.identify.fit import LoopFit, TranslationFit, fit_loop, fit_translation, increments, thrust_direction
-from reach_ca.core.identify.series import FlightSeries, segments
+from reach_ca.core.identify.series import FlightSeries, LogRefused, segments
 
 __all__ = ["LogRefused", "IdentifyOptions", "Identification", "identify", "residual_windows"]
-
-
-class LogRefused(InvalidInput):
-    """The log cannot support an identification or a check (a topic missing, never airborne, too
-    short); the message says which and what was expected. Nothing is written then."""
 
 
 @dataclass(frozen=True)

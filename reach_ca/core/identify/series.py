@@ -27,11 +27,16 @@ import numpy as np
 
 from reach_ca.core.base.errors import InvalidInput
 
-__all__ = ["Stream", "LogStreams", "FlightSeries", "align", "segments", "REQUIRED"]
+__all__ = ["LogRefused", "Stream", "LogStreams", "FlightSeries", "align", "segments", "REQUIRED"]
 
 # What the attitude level needs from a log, and the acceleration level in addition or instead.
 REQUIRED = {"attitude": ("attitude", "setpoint", "thrust", "local"),
             "acceleration": ("attitude", "accel_setpoint", "thrust", "local")}
+
+
+class LogRefused(InvalidInput):
+    """The log cannot support an identification or a check (a topic missing, never airborne, too
+    short); the message says which and what was expected. Nothing is written then."""
 
 
 @dataclass(frozen=True)
@@ -168,13 +173,13 @@ def align(logs: LogStreams, level: str = "attitude", rate: float | None = None, 
         raise InvalidInput(f"identify level: expected one of {tuple(REQUIRED)}, got {level!r}")
     missing = logs.missing(level)
     if missing:
-        raise InvalidInput(f"{logs.source or 'log'}: no {', '.join(missing)} data (needed for the {level} level); "
+        raise LogRefused(f"{logs.source or 'log'}: no {', '.join(missing)} data (needed for the {level} level); "
                            f"the reader found: {'; '.join(logs.notes) or 'nothing it knows'}")
     needed = [getattr(logs, name) for name in REQUIRED[level]]
     start, stop = max(s.t[0] for s in needed), min(s.t[-1] for s in needed)
     hz = rate or _rate(needed)
     if stop - start < 2.0 / hz:
-        raise InvalidInput(f"{logs.source or 'log'}: the streams {', '.join(REQUIRED[level])} do not overlap in time "
+        raise LogRefused(f"{logs.source or 'log'}: the streams {', '.join(REQUIRED[level])} do not overlap in time "
                            f"(expected one flight's topics)")
     t = start + np.arange(int(np.floor((stop - start) * hz)) + 1) / hz
     att, ok_att = _linear(logs.attitude, t, max_gap, angles=True)
