@@ -151,7 +151,9 @@ def _held(stream: Stream, t: np.ndarray, max_gap: float, angles: bool = False) -
     """Zero-order hold (a setpoint holds until the next): the last sample at or before t, fresh
     while it is at most max_gap old."""
     v = np.unwrap(stream.values, axis=0) if angles else stream.values
-    i = np.searchsorted(stream.t, t, side="right") - 1
+    # 1 us of slack: a grid time computed as start + i / rate may land a rounding error before the
+    # sample it coincides with, which would hold the previous setpoint for one more sample.
+    i = np.searchsorted(stream.t, t + 1e-6, side="right") - 1
     ic = np.clip(i, 0, len(stream.t) - 1)
     return v[ic], (i >= 0) & (t - stream.t[ic] <= max_gap)
 
