@@ -43,6 +43,15 @@ setup(
         # read and write rosbag2 bags with rosbags (pure Python, Apache-2.0). An extra for the
         # same reason as the campaign's: no rosdep key for it, and the nodes never need it.
         'record': ['rosbags>=0.10'],
+        # Flight logs (docs/levels.md): `reach-ca identify` and `model-check` read PX4 ULog files
+        # with pyulog (pure Python, BSD-3). An extra for the same reason: package.xml has no
+        # rosdep key for pyulog, and only the .ulg reader needs it (ulog2csv CSV files and
+        # rosbag2 recordings are read without it).
+        'logs': ['pyulog>=1.0'],
+        # rotorpy, an independent multirotor simulator with rotor aerodynamics: the logs the
+        # identification is measured on (test_identify_rotorpy.py, skipped without it). No
+        # rosdep key either, and nothing but that test uses it.
+        'rotorpy': ['rotorpy>=2.0'],
     },
     tests_require=['pytest'],
     zip_safe=True,

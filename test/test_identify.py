@@ -51,8 +51,11 @@ def synthetic_log(duration=60.0, rate=100.0, seed=0, truth=TRUTH, yaw_rate=0.3, 
     for i in range(n - 1):
         thrust[i] = m * (g + drag[2] * v[i, 2] - bias[2] + 1.5 * (vz_ref[i] - v[i, 2])) / b[i, 2]
         x = np.concatenate([p[i], v[i]])
+        force = thrust[i] / m * b[i] - [0, 0, g] + bias
+
+        def f(y, force=force):
+            return np.concatenate([y[3:], force - drag * y[3:]])
         for _ in range(10):
-            f = lambda y: np.concatenate([y[3:], thrust[i] / m * b[i] - [0, 0, g] - drag * y[3:] + bias])  # noqa: E731
             x = x + dt / 10 * f(x + dt / 20 * f(x))
         p[i + 1], v[i + 1] = x[:3], x[3:]
     thrust[-1] = thrust[-2]
@@ -218,8 +221,8 @@ def test_the_disturbance_support_matches_adaptive_quadrature():
     rho = disturbance_support(g.pos, g.weights, g.step, root, dirs, steps)
     from scipy.linalg import expm
     for j, l in enumerate(dirs):
-        exact, _ = quad(lambda s: np.linalg.norm(root @ (expm(model.A * s)[0:3, 3:6].T @ l)), 0.0, steps * dt,
-                        epsabs=1e-12, epsrel=1e-10)
+        exact, _ = quad(lambda s, l=l: np.linalg.norm(root @ (expm(model.A * s)[0:3, 3:6].T @ l)), 0.0,
+                        steps * dt, epsabs=1e-12, epsrel=1e-10)
         assert rho[-1, j] == pytest.approx(exact, rel=1e-6)
 
 
@@ -228,7 +231,8 @@ def _level_log(w_scale: float, seed: int = 0, duration: float = 30.0) -> tuple[L
     w(t) = centre + w_scale * (a point of W's boundary), piecewise constant. No drag: every trim
     is then the hover's, so the model model-check flies from each window is the one that flew."""
     rng = np.random.default_rng(seed)
-    vehicle = dataclasses.replace(SMALL_QUAD, drag=(0.0, 0.0, 0.0), disturbance=Disturbance.from_bound((0.3, 0.3, 0.2), (0.1, 0.0, 0.0), 0.99))
+    w = Disturbance.from_bound((0.3, 0.3, 0.2), (0.1, 0.0, 0.0), 0.99)
+    vehicle = dataclasses.replace(SMALL_QUAD, drag=(0.0, 0.0, 0.0), disturbance=w)
     model = level_model(vehicle)
     dt, n = 0.02, int(duration / 0.02)
     phi, gam = discretise(model, dt)

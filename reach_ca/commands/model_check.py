@@ -73,7 +73,7 @@ def format_check(check, coverage: float, worst: int = 5) -> str:
         "  velocity error     " + ", ".join(f"p{q} {x:.3f}" for q, x in v.items()) + " m/s (largest over each window)",
         "  position error     " + ", ".join(f"p{q} {x:.3f}" for q, x in p.items()) + " m",
         "  noise allowed      " + "; ".join(f"{a:.3g} m, {b:.3g} m/s" for a, b in check.noise),
-        f"  worst windows      (l'e / rho(l): inside at <= 1)",
+        "  worst windows      (l'e / rho(l): inside at <= 1)",
     ]
     for w in check.worst(worst):
         lines.append(f"    {w.source}  t = {w.start:8.2f} s  velocity {w.ratio_v:6.3f} ({w.v_error:.3f} m/s)  "

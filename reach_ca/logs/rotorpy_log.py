@@ -2,7 +2,8 @@
 extra 'rotorpy') as flight logs, and the truth its parameters imply.
 
 The AscTec Hummingbird of rotorpy (`hummingbird_params`) flies rotorpy's own SE(3) controller
-along a 3-D Lissajous figure with collective thrust and attitude commands (`cmd_ctatt`): the
+along a Lissajous figure (up to `amplitude` m/s on each axis) with collective thrust and
+attitude commands (`cmd_ctatt`): the
 attitude loop is rotorpy's, M = J (-kp_att e_R - kd_att w), the forces are its blade-element
 ones (rotor thrust k_eta w^2 per rotor, rotor drag H = -w k_d v per rotor, induced inflow k_z,
 translational lift k_h, parasitic drag c_D |v| v, motor lag tau_m). A small random step
@@ -40,7 +41,8 @@ def _excite(rng, q_xyzw: np.ndarray, kick: np.ndarray) -> np.ndarray:
 
 
 def fly_rotorpy(duration: float = 60.0, wind=(0.0, 0.0, 0.0), seed: int = 0, rate: float = 100.0,
-                excitation: float = 0.03, amplitude: float = 6.0) -> tuple[LogStreams, dict]:
+                excitation: float = 0.03, amplitude: float = 3.0, thrust_excitation: float = 0.05
+                ) -> tuple[LogStreams, dict]:
     """(the flight as LogStreams with thrust in N, the state samples for the truth)."""
     from rotorpy.controllers.quadrotor_control import SE3Control
     from rotorpy.trajectories.lissajous_traj import TwoDLissajous
@@ -48,7 +50,7 @@ def fly_rotorpy(duration: float = 60.0, wind=(0.0, 0.0, 0.0), seed: int = 0, rat
     from rotorpy.vehicles.multirotor import Multirotor
 
     rng = np.random.default_rng(seed)
-    traj = TwoDLissajous(A=amplitude, B=amplitude, a=1, b=2, delta=0, height=10.0, yaw_bool=True)
+    traj = TwoDLissajous(A=amplitude, B=amplitude / 2, a=1, b=2, delta=0, height=10.0, yaw_bool=True)
     vehicle = Multirotor(quad_params, control_abstraction="cmd_ctatt", aero=True)
     controller = SE3Control(quad_params)
     start = traj.update(0.0)
@@ -57,13 +59,15 @@ def fly_rotorpy(duration: float = 60.0, wind=(0.0, 0.0, 0.0), seed: int = 0, rat
              "w": np.zeros(3), "wind": np.asarray(wind, float), "rotor_speeds": np.full(4, w_h)}
     dt = 1.0 / rate
     rec = {k: [] for k in ("t", "x", "v", "q", "q_sp", "thrust")}
-    kick = np.zeros(2)
+    kick, push = np.zeros(2), 0.0
     for i in range(int(duration * rate)):
         t = i * dt
         if i % int(0.3 * rate) == 0:
             kick = rng.normal(0.0, excitation, 2)
+            push = rng.normal(0.0, thrust_excitation)
         ctrl = controller.update(t, state, traj.update(t))
         ctrl["cmd_q"] = _excite(rng, ctrl["cmd_q"], kick)
+        ctrl["cmd_thrust"] = ctrl["cmd_thrust"] * (1.0 + push)
         for k, v in (("t", t), ("x", state["x"]), ("v", state["v"]), ("q", state["q"]), ("q_sp", ctrl["cmd_q"]),
                      ("thrust", ctrl["cmd_thrust"])):
             rec[k].append(np.array(v, dtype=float))

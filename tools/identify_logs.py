@@ -1,0 +1,80 @@
+"""Logs the identification did not make, and what `reach-ca identify` and `model-check` give on them.
+
+    .venv/bin/python tools/identify_logs.py [--out out/identify] [--no-rotorpy]
+
+Writes, as ulog2csv CSV files (PX4 topic names, NED, normalised thrust):
+- sim1, sim3: the package's airframe (small_quad) in a steady wind (3, -1, 0) m/s, 120 s each,
+  different seeds; sim2: the same in a wind (-2, 4, 0) m/s (steady winds: the package's sim
+  has no gust model yet; `LogFlight.gust` takes one, a function of time);
+- rp0, rp1: rotorpy's Hummingbird (the `rotorpy` extra) in a wind (2, 1, 0) m/s, 70 s each;
+then identifies sim1 and rp0 and model-checks each identified file on its own log and the others,
+printing the fits beside the truth (docs/levels.md, "From your flight logs to a vehicle file").
+Several minutes on a shared 2-core machine: not a benchmark of `make bench`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _sim_logs(out: Path) -> None:
+    from reach_ca.core.dynamics.models import Vehicle
+    from reach_ca.core.sim.flightlog import LogFlight, fly_log
+    from reach_ca.logs.csvlog import write_px4_csv
+    from reach_ca.logs.px4 import px4_topics
+    vehicle = Vehicle.from_dict(yaml.safe_load((ROOT / "config/vehicles/small_quad.yaml").read_text()))
+    for name, seed, wind in (("sim1", 1, (3.0, -1.0, 0.0)), ("sim3", 3, (3.0, -1.0, 0.0)), ("sim2", 2, (-2.0, 4.0, 0.0))):
+        if (out / name).is_dir():
+            continue
+        logs = fly_log(vehicle, LogFlight(duration=120.0, wind=wind), seed=seed)
+        write_px4_csv(px4_topics(logs, vehicle.controller.max_thrust), out / name / name)
+        print(f"wrote {out / name} (wind {wind} m/s)")
+
+
+def _rotorpy_logs(out: Path) -> dict:
+    from reach_ca.logs.csvlog import write_px4_csv
+    from reach_ca.logs.px4 import px4_topics
+    from reach_ca.logs.rotorpy_log import fly_rotorpy, rotorpy_truth
+    truth = {}
+    for seed in (0, 1):
+        logs, samples = fly_rotorpy(70.0, wind=(2.0, 1.0, 0.0), seed=seed)
+        truth = rotorpy_truth(samples)
+        write_px4_csv(px4_topics(logs, truth["max_thrust"]), out / f"rp{seed}" / f"rp{seed}")
+        print(f"wrote {out / f'rp{seed}'}; truth: tau {truth['tau']:.4f} s, drag "
+              f"{', '.join(f'{d:.4f}' for d in truth['drag'])} 1/s")
+    return truth
+
+
+def main(argv=None) -> int:
+    from reach_ca.commands.cli import main as cli
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default=str(ROOT / "out" / "identify"))
+    p.add_argument("--no-rotorpy", action="store_true")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    _sim_logs(out)
+    print("truth (sim): tau 1 / attitude_p = 0.2222 s, drag 0.4, 0.4, 0.2 1/s, wind (3, -1, 0) m/s")
+    cli(["identify", str(out / "sim1"), "--out", str(out / "sim.yaml"), "--figure", str(out / "sim_identify.png")])
+    for log in ("sim1", "sim3", "sim2"):
+        cli(["model-check", str(out / log), "--vehicle", str(out / "sim.yaml"), "--figure", str(out / f"{log}_check.png")])
+    if args.no_rotorpy or importlib.util.find_spec("rotorpy") is None:
+        print("rotorpy: not installed (pip install -e '.[rotorpy]'), left out")
+        return 0
+    _rotorpy_logs(out)
+    cli(["identify", str(out / "rp0"), "--out", str(out / "rotorpy.yaml"), "--mass", "0.5",
+         "--figure", str(out / "rp_identify.png")])
+    for log in ("rp0", "rp1"):
+        cli(["model-check", str(out / log), "--vehicle", str(out / "rotorpy.yaml"), "--figure",
+             str(out / f"{log}_check.png")])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
