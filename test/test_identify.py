@@ -275,3 +275,19 @@ def test_model_check_fails_a_log_with_a_disturbance_outside_w(tmp_path, capsys):
         vehicle.controller, max_thrust=30.0)))))
     assert main(["model-check", str(folder), "--vehicle", str(vfile), "--noise", "0,0"]) == 1
     assert "BELOW" in capsys.readouterr().out
+
+
+def test_identify_at_the_acceleration_level_recovers_the_acceleration_time_constant(log):
+    """The setpoint a_c that a first-order response a' = (a_c - a) / tau_a turns into the log's
+    thrust acceleration a: a_c = a + tau_a a' (held per sample, so the fit sees a held setpoint)."""
+    tau_a, dt = 0.15, 0.01
+    s = align(log)
+    b = rotation_from_euler_zyx(s.attitude[:, 0], s.attitude[:, 1], s.attitude[:, 2])[:, :, 2]
+    a = s.thrust[:, None] / TRUTH["mass"] * b - np.array([0.0, 0.0, 9.81])
+    # Exact for a held setpoint: a[i+1] = e a[i] + (1 - e) a_c[i], e = exp(-dt / tau_a).
+    e = np.exp(-dt / tau_a)
+    a_c = np.vstack([(a[1:] - e * a[:-1]) / (1 - e), a[-1:]])
+    logs = dataclasses.replace(log, accel_setpoint=Stream(s.t, a_c))
+    ident = identify([align(logs, "acceleration")], IdentifyOptions(level="acceleration", min_airborne=10.0))
+    for fit in ident.loops[:2]:
+        assert fit.tau == pytest.approx(tau_a, rel=0.05), fit

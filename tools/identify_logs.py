@@ -60,15 +60,20 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     out = Path(args.out)
     _sim_logs(out)
-    print("truth (sim): tau 1 / attitude_p = 0.2222 s, drag 0.4, 0.4, 0.2 1/s, wind (3, -1, 0) m/s")
-    cli(["identify", str(out / "sim1"), "--out", str(out / "sim.yaml"), "--figure", str(out / "sim_identify.png")])
+    print("truth (sim): omega_n = sqrt(attitude_p rate_p) = 9.487 rad/s, zeta = rate_p / (2 omega_n) = 1.054, "
+          "tau = 2 zeta / omega_n = 1 / attitude_p = 0.2222 s, drag 0.4, 0.4, 0.2 1/s, wind (3, -1, 0) m/s")
+    # Order 1 for its tau, order 2 (the airframe's loop is second order: attitude P, rate P) for the file checked.
+    cli(["identify", str(out / "sim1"), "--out", str(out / "sim_order1.yaml")])
+    cli(["identify", str(out / "sim1"), "--order", "2", "--out", str(out / "sim.yaml"), "--figure",
+         str(out / "sim_identify.png")])
     for log in ("sim1", "sim3", "sim2"):
         cli(["model-check", str(out / log), "--vehicle", str(out / "sim.yaml"), "--figure", str(out / f"{log}_check.png")])
     if args.no_rotorpy or importlib.util.find_spec("rotorpy") is None:
         print("rotorpy: not installed (pip install -e '.[rotorpy]'), left out")
         return 0
     _rotorpy_logs(out)
-    cli(["identify", str(out / "rp0"), "--out", str(out / "rotorpy.yaml"), "--mass", "0.5",
+    cli(["identify", str(out / "rp0"), "--out", str(out / "rotorpy_order1.yaml"), "--mass", "0.5"])
+    cli(["identify", str(out / "rp0"), "--order", "2", "--out", str(out / "rotorpy.yaml"), "--mass", "0.5",
          "--figure", str(out / "rp_identify.png")])
     for log in ("rp0", "rp1"):
         cli(["model-check", str(out / log), "--vehicle", str(out / "rotorpy.yaml"), "--figure",

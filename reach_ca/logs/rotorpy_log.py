@@ -3,11 +3,12 @@ extra 'rotorpy') as flight logs, and the truth its parameters imply.
 
 The AscTec Hummingbird of rotorpy (`hummingbird_params`) flies rotorpy's own SE(3) controller
 along a Lissajous figure (up to `amplitude` m/s on each axis) with collective thrust and
-attitude commands (`cmd_ctatt`): the
-attitude loop is rotorpy's, M = J (-kp_att e_R - kd_att w), the forces are its blade-element
-ones (rotor thrust k_eta w^2 per rotor, rotor drag H = -w k_d v per rotor, induced inflow k_z,
-translational lift k_h, parasitic drag c_D |v| v, motor lag tau_m). A small random step
-excitation is added to the attitude setpoint, as a system-identification flight has.
+attitude commands (`cmd_ctatt`): the attitude loop is rotorpy's, M = J (-kp_att e_R - kd_att w),
+the forces are its blade-element ones (rotor thrust k_eta w^2 per rotor, rotor drag H = -w k_d v
+per rotor, induced inflow k_z, translational lift k_h, parasitic drag c_D |v| v, motor lag
+tau_m). Random steps are added to the attitude setpoint (`excitation` rad) and the thrust (a
+fraction `thrust_excitation`), as a system-identification flight has: the vertical fit needs the
+thrust to vary more than the translational lift does.
 
 The truth, derived from the parameters:
 - inner loop: theta'' = kp (theta_c - theta) - kd theta', so omega_n = sqrt(kp_att),
@@ -41,7 +42,7 @@ def _excite(rng, q_xyzw: np.ndarray, kick: np.ndarray) -> np.ndarray:
 
 
 def fly_rotorpy(duration: float = 60.0, wind=(0.0, 0.0, 0.0), seed: int = 0, rate: float = 100.0,
-                excitation: float = 0.03, amplitude: float = 3.0, thrust_excitation: float = 0.05
+                excitation: float = 0.03, amplitude: float = 3.0, thrust_excitation: float = 0.15
                 ) -> tuple[LogStreams, dict]:
     """(the flight as LogStreams with thrust in N, the state samples for the truth)."""
     from rotorpy.controllers.quadrotor_control import SE3Control
