@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     for log in ("sim1", "sim3", "sim2"):
         cli(["model-check", str(out / log), "--vehicle", str(out / "sim.yaml"), "--figure", str(out / f"{log}_check.png")])
     if args.no_rotorpy or importlib.util.find_spec("rotorpy") is None:
-        print("rotorpy: not installed (pip install -e '.[rotorpy]'), left out")
+        print("rotorpy: left out (--no-rotorpy, or not installed: pip install -e '.[rotorpy]')")
         return 0
     _rotorpy_logs(out)
     cli(["identify", str(out / "rp0"), "--out", str(out / "rotorpy_order1.yaml"), "--mass", "0.5"])
