@@ -76,9 +76,11 @@ def _recorded_statuses(recording) -> list[dict]:
             exact = _float(values.get("tube start stamp"))
             tracks = {k[len("track "):-len(" stamp")]: int(round(float(v) * _NS)) for k, v in values.items()
                       if k.startswith("track ") and k.endswith(" stamp") and _float(v) is not None}
+            dropped = {k[len("dropped "):] for k in values if k.startswith("dropped ")}
             out.append({"level": _LEVELS.get(int(level), str(level)), "source": values.get("source", ""),
                         "start": exact if exact is not None else _float(values.get("tube start s")),
                         "start_ns": None if exact is None else int(round(exact * _NS)), "tracks": tracks,
+                        "dropped": dropped,
                         "odometry_ns": (None if _float(values.get("odometry stamp")) is None
                                         else int(round(float(values["odometry stamp"]) * _NS))),
                         "message": st.message, "margin": _float(values.get("verified margin m"))})
@@ -125,7 +127,8 @@ class _Recorded:
     clocks: list                # [(received, clock ns)]
     odometry: list              # [(received, Odometry)], by stamp
     tracks: list                # [(received, Odometry)], by stamp; fed ones are removed
-    used: dict                  # a recorded plan's start ns -> {track id: stamp ns it was made from}
+    used: dict                  # a recorded plan's start ns -> ({track id: stamp ns it was made from},
+                                #   {track ids it dropped})
     planned_on: set             # the stamps (ns) of the odometry the recorded avoider planned on
 
 
@@ -146,7 +149,7 @@ def _read_recorded(bag) -> _Recorded:
     # The tracks each recorded plan was made from: DDS does not order two topics, so the recorded
     # avoider sometimes planned on an odometry before that instant's track had reached it.
     statuses = _recorded_statuses(recording)
-    used = {st["start_ns"]: st["tracks"] for st in statuses
+    used = {st["start_ns"]: (st["tracks"], st["dropped"]) for st in statuses
             if st["start_ns"] is not None and st["source"] in ("designed", "bound")}
     # The odometry the recorded avoider planned on: one that arrived while a design ran was
     # replaced by the next before it was planned on, and feeding it would change the warm starts.
@@ -281,11 +284,21 @@ def _feed(player: _Player, recorded: _Recorded, report: ReplayReport) -> dict[in
 
 
 def _feed_tracks(player: _Player, recorded: _Recorded, s_ns: int, report: ReplayReport) -> None:
-    """Feed the tracks due before the odometry of `s_ns`: up to the stamp the recorded plan used
-    (which may be newer than the odometry: a track that reached the avoider first), else up to
-    the odometry's."""
-    limit = recorded.used.get(s_ns) or {}
-    due = [(t, tr) for t, tr in recorded.tracks if _stamp_ns(tr.header.stamp) <= limit.get(tr.child_frame_id, s_ns)]
+    """Feed the tracks due before the odometry of `s_ns`, as the recorded plan on it had them:
+    a track it used up to the stamp it used (which may be newer than the odometry: a track that
+    reached the avoider first), a track it dropped (stale, out of range) up to the odometry's
+    stamp, and a track it names neither way none yet: it had not reached the recorded avoider
+    (DDS does not order two topics, so a first plan may come before the first track, and flies
+    the bound). Without a recorded status, every track up to the odometry's stamp."""
+    if s_ns in recorded.used:
+        stamps, dropped = recorded.used[s_ns]
+
+        def limit(track_id: str) -> int:
+            return stamps.get(track_id, s_ns if track_id in dropped else -1)
+    else:
+        def limit(track_id: str) -> int:
+            return s_ns
+    due = [(t, tr) for t, tr in recorded.tracks if _stamp_ns(tr.header.stamp) <= limit(tr.child_frame_id)]
     for item in due:
         player.feed("/intruders", item[1])
         recorded.tracks.remove(item)

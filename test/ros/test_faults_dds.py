@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import signal
+import threading
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -460,60 +461,108 @@ def test_loss_keeps_separation_and_explains_every_error(lossy, record_property):
     assert f.exit_codes == {"sim": 0, "avoider": 0, "mpc": 0}, f.logs
 
 
-def test_odometry_age_in_diagnostics_is_never_negative(node_processes, ros_domain):
+class _PlanGate:
+    """Stands in for the avoider core's `plan`: the plan on the ego estimate stamped `target` (s)
+    waits, once it has started, until `release` is set (`started` says it has begun); every other
+    plan (the watchdog's, the next estimate's) goes straight through. So "a newer odometry arrives
+    while a design runs" is made to happen, not hoped for from pauses."""
+
+    def __init__(self, core):
+        self.core, self.real = core, core.plan
+        self.target: float | None = None
+        self.started, self.release = threading.Event(), threading.Event()
+
+    def hold(self, stamp: float) -> None:
+        self.target = stamp
+        self.started.clear()
+        self.release.clear()
+
+    def __call__(self, now: float):
+        ego = self.core.ego
+        if self.target is not None and ego is not None and abs(ego.stamp - self.target) < 1e-6:
+            self.target = None
+            self.started.set()
+            self.release.wait(60.0)
+        return self.real(now)
+
+
+def test_odometry_age_in_diagnostics_is_never_negative(ros_domain):
     """Expected: 'last odometry age s' is the age of an estimate, >= 0 up to the clock skew the
     stamps may have (none here: this test publishes /clock itself and stamps at or before it).
-    Provoked over DDS with the installed avoider and no sim: a design is started on one odometry
-    and a newer odometry arrives while it runs (six times)."""
+    Provoked six times over DDS, the avoider node in this process (its planner held by a gate): a
+    design starts on the odometry of t, the clock moves to t + 0.2 s and the odometry of t + 0.2
+    arrives while that design runs; the design's status then reads the newest estimate's stamp,
+    which is newer than the clock the plan started with (so the age is read on the clock of the
+    status: 0 here, -0.2 s on the plan's)."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
 
     from reach_ca.core.tubes.tracks import Track
     from reach_ca.interface.convert import ego_to_odometry, track_to_odometry
     from reach_ca.interface.stamps import seconds_to_stamp
+    from reach_ca.nodes.avoider import AvoiderNode
 
-    node_processes.start("avoider", {"scenario": str(HEAD_ON), "use_sim_time": True, **TOLERANT_AVOIDER})
+    params = {"scenario": str(HEAD_ON), "use_sim_time": True, **TOLERANT_AVOIDER}
     with probe_node(ros_domain, lambda ctx: Node("age_probe", context=ctx)) as (node, ex):
-        clock_pub = node.create_publisher(Clock, "/clock", 10)
-        odom_pub = node.create_publisher(Odometry, "odom", RELIABLE)
-        track_pub = node.create_publisher(Odometry, "intruders", RELIABLE)
-        diags = []
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
-            {kv.key: kv.value for kv in st.values} for st in m.status if st.name.startswith("avoider")), RELIABLE)
-        spin_until(ex, lambda: odom_pub.get_subscription_count() >= 1 and track_pub.get_subscription_count() >= 1
-                   and clock_pub.get_subscription_count() >= 1, STARTUP, "the avoider",
-                   check=node_processes.check_alive)
-        pose, twist = np.diag([1e-4] * 3 + [1e-8] * 3), np.diag([2.5e-5] * 3 + [4e-10] * 3)
+        avoider = AvoiderNode(context=node.context, parameter_overrides=[Parameter(k, value=v)
+                                                                          for k, v in params.items()])
+        try:
+            ex.add_node(avoider)
+            gate = _PlanGate(avoider.core)
+            avoider.core.plan = gate
+            clock_pub = node.create_publisher(Clock, "/clock", 10)
+            odom_pub = node.create_publisher(Odometry, "odom", RELIABLE)
+            track_pub = node.create_publisher(Odometry, "intruders", RELIABLE)
+            diags = []
+            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
+                {kv.key: kv.value for kv in st.values} for st in m.status if st.name == "avoider: control-set tube"),
+                RELIABLE)
+            spin_until(ex, lambda: odom_pub.get_subscription_count() >= 1 and track_pub.get_subscription_count() >= 1
+                       and clock_pub.get_subscription_count() >= 1, STARTUP, "the avoider's subscriptions")
+            pose, twist = np.diag([1e-4] * 3 + [1e-8] * 3), np.diag([2.5e-5] * 3 + [4e-10] * 3)
 
-        def ego(t):
-            return ego_to_odometry(t, [-1.0, 0.5, 0.0], [0.2, 0.0, 0.0], (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                   pose, twist, "map", "base_link")
+            def ego(t):
+                return ego_to_odometry(t, [-1.0, 0.5, 0.0], [0.2, 0.0, 0.0], (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                       pose, twist, "map", "base_link")
 
-        def pause(seconds):
-            end = time.monotonic() + seconds
-            spin_until(ex, lambda: time.monotonic() > end, seconds + 5.0, "a pause")
+            def clock_to(t):
+                clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
+                spin_until(ex, lambda: avoider.now() >= t - 1e-9, 30.0, f"the avoider's clock at {t:g} s")
 
-        t = 10.0
-        for k in range(6):
-            clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
-            pause(0.1)
-            track = Track("intruder_1", t, [1.0, 0.0, 0.0], [-0.2, 0.0, 0.0], np.diag([1e-4] * 3 + [2.5e-5] * 3))
-            track_pub.publish(track_to_odometry(track, "map"))
-            pause(0.03)
-            odom_pub.publish(ego(t))                       # a design starts on this one
-            pause(0.01)
-            clock_pub.publish(Clock(clock=seconds_to_stamp(t + 0.2)))
-            pause(0.02)
-            odom_pub.publish(ego(t + 0.2))                 # and this one arrives while it runs
-            n = 2 * (k + 1)
-            spin_until(ex, lambda n=n: any(int(d.get("odometry accepted", 0)) + int(d.get("rejected odom", 0)) >= n
-                                       for d in diags), 60.0, "the plans", check=node_processes.check_alive)
-            pause(0.3)
-            t += 1.0
-        ages = [float(d["last odometry age s"]) for d in diags if d.get("last odometry age s", "") != ""]
+            def send_odometry(t):
+                before = avoider.stats["odometry_accepted"]
+                odom_pub.publish(ego(t))
+                spin_until(ex, lambda: avoider.stats["odometry_accepted"] > before, 30.0, f"the odometry of {t:g} s")
+
+            def status_on(t):
+                return next((d for d in diags if abs(float(d.get("odometry stamp") or "nan") - t) < 1e-6), None)
+
+            provoked = []
+            for k in range(6):
+                t = 10.0 + k
+                clock_to(t)
+                tracks = avoider.stats["tracks_accepted"]
+                track = Track("intruder_1", t, [1.0, 0.0, 0.0], [-0.2, 0.0, 0.0], np.diag([1e-4] * 3 + [2.5e-5] * 3))
+                track_pub.publish(track_to_odometry(track, "map"))
+                spin_until(ex, lambda n=tracks: avoider.stats["tracks_accepted"] > n, 30.0, f"the track of {t:g} s")
+                gate.hold(t)
+                send_odometry(t)                                   # a design starts on this one ...
+                spin_until(ex, gate.started.is_set, 60.0, f"the design on the odometry of {t:g} s")
+                clock_to(t + 0.2)
+                send_odometry(t + 0.2)                             # ... and this one arrives while it runs
+                accepted = avoider.stats["odometry_accepted"]
+                gate.release.set()
+                spin_until(ex, lambda t=t: status_on(t) is not None and status_on(t + 0.2) is not None, 60.0,
+                           f"the statuses of the plans on {t:g} s and {t + 0.2:g} s")
+                provoked.append(int(status_on(t)["odometry accepted"]) == accepted)
+        finally:
+            ex.remove_node(avoider)
+            avoider.destroy_node()
+    ages = [float(d["last odometry age s"]) for d in diags if d.get("last odometry age s", "") != ""]
     print("odometry ages in the diagnostics:", ages)
+    assert all(provoked), f"the newer odometry was not in when the design's status went out: {provoked}"
     assert ages and min(ages) >= -1e-6, sorted(ages)[:5]
-
 
 # ============================================================================ (b) bursts and delays
 
