@@ -2,7 +2,9 @@
 
 A thin layer over reach_ca.core.online.mpc.ControlSetMPC: on a timer at `rate` (and at once when a new
 tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest published tube
-(not only its box), that best steers the ego toward `goal`, and sends it as `cmd`, held 1/rate s.
+(not only its box), that best steers the ego toward `goal`, and sends it as `cmd`, held until the
+next command: the timer's next tick, or the tube's next step boundary when that comes first (a
+command is made there too), so a held input never runs into a step it was not chosen for.
 
   sub  odom               nav_msgs/Odometry                 ego estimate
   sub  control_set        trajectory_msgs/JointTrajectory   the tube (decoded with Mbar)
@@ -95,6 +97,7 @@ class MpcNode(Node):
         # Created last: a `cmd` publisher in the graph means this node is ready to command.
         self._cmd_pub = self.create_publisher(COMMAND_TYPES[self.level], "cmd", CMD_OUT_QOS)
         self._timer = self.create_timer(cfg.period, self._on_timer) if cfg.use_timer else None
+        self._boundary_timer = None            # one-shot: a command at the tube's next step boundary
         self._jump = self.get_clock().create_jump_callback(BACKWARD_JUMP, post_callback=self._on_time_jump)
         install_validation(self, MPC, lambda v: mpc_config(v, scenario), self._apply)
         self.get_logger().info(
@@ -217,11 +220,40 @@ class MpcNode(Node):
             vehicle = self.config.vehicle
             x0, _ = level_state(vehicle, self.model, est.state, est.covariance, est.yaw)
             goal = heading_rotation(frame_yaw(vehicle, est.yaw)).T @ self.config.goal
-            return self.controller.command(x0, goal, tube, start, now, self.config.period)
+            hold = self._hold(tube, start, now)
+            return self.controller.command(x0, goal, tube, start, now, hold)
         except Exception as exc:  # noqa: BLE001 - the controller's fallback is inside the sets
             self.stats["mpc_faults"] += 1
             ks = (tube.index_at(now - start), tube.index_at(now + self.config.period - start - 1e-9))
             return self.controller.fallback(tube, ks, f"MPC fault ({type(exc).__name__}: {exc})")
+
+    def _hold(self, tube: ControlTube, start: float, now: float) -> float:
+        """How long (s) the command of `now` is flown: until the next command, which is the timer's
+        next tick or, when the tube's next step boundary comes first, a command at that boundary
+        (scheduled here). So a held input never runs into a step whose set it was not chosen for,
+        as the core loop's pilot (core.sim.closed_loop.Pilot): a command made off the timer's
+        grid (on a tube's arrival, or on a tick that came late) would otherwise be held across a
+        boundary, and where U_k and U_k+1 do not meet no input lies in both."""
+        period = self.config.period
+        if self._timer is None:
+            return period
+        to_tick = self._timer.time_until_next_call()
+        to_tick = period if to_tick is None else min(max(to_tick * 1e-9, 0.0), period)
+        k = tube.index_at(now - start)
+        to_boundary = start + (k + 1) * tube.dt - now
+        if now < start or k >= tube.steps - 1 or to_boundary <= 1e-6 or to_boundary >= to_tick - 1e-6:
+            return max(to_tick, 1e-6)
+        if self._boundary_timer is not None:
+            self.destroy_timer(self._boundary_timer)
+        self._boundary_timer = self.create_timer(to_boundary, self._on_boundary)
+        return to_boundary
+
+    def _on_boundary(self) -> None:
+        """The one-shot command at a step boundary (see _hold)."""
+        if self._boundary_timer is not None:
+            self.destroy_timer(self._boundary_timer)
+            self._boundary_timer = None
+        self._on_timer()
 
     def _diagnostics(self, cmd: MPCCommand, now: float) -> None:
         if (cmd.status, cmd.source) == self._last_diag_status and now - self._last_diag_time < 1.0:

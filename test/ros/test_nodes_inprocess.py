@@ -403,3 +403,61 @@ def test_unmanaged_is_active_at_once_and_managed_waits_unconfigured(ros_domain, 
         for node in nodes:
             node.destroy_node()
         ctx.try_shutdown()
+
+
+def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_domain, scenario_path):
+    """The mpc node (on its timer) picks each input for the time until its next command: the
+    timer's next tick, or the tube's next step boundary when that comes first, where it then
+    commands again (a one-shot timer). A command off the timer's grid (a tube's arrival, a late
+    tick) right before a boundary is so chosen inside U_k alone and replaced at the boundary: no
+    hold crosses it (where U_k and U_k+1 do not meet, a crossing hold has no input in both)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.time import Time
+
+    from reach_ca.core.sets.ellipsoid import Ellipsoid
+    from reach_ca.core.tubes.control_tube import ControlTube
+    from reach_ca.core.tubes.tracks import EgoEstimate
+    from reach_ca.nodes.mpc import MpcNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    node = None
+    try:
+        node = MpcNode(context=ctx, parameter_overrides=[
+            Parameter("scenario", value=scenario_path("head_on")), Parameter("use_sim_time", value=True)])
+        clock = node.get_clock()
+        clock.set_ros_time_override(Time(nanoseconds=10 * 10**9))
+        ubar = node.config.ubar
+        # Sets that do not meet at any boundary: a point at a different corner of Ubar per step.
+        steps, dt = 8, 0.25
+        corners = ubar.center + 0.8 * np.sqrt(np.diag(ubar.shape)) * np.array([[1, 1, -1], [-1, 1, 1]] * 4)[:steps]
+        tube = ControlTube(dt, corners, np.full(steps, 1e-6), ubar.shape)
+        node.tube, node.tube_start, node.shape = tube, 10.0, ubar.shape
+        holds = []
+        real = node.controller.command
+
+        def recording(x0, goal, tube_, start, now, hold):
+            holds.append((now, hold))
+            return real(x0, goal, tube_, start, now, hold)
+
+        node.controller.command = recording
+        for now in (10.0, 10.03, 10.23, 10.24, 10.499, 10.51):
+            clock.set_ros_time_override(Time(nanoseconds=int(round(now * 1e9))))
+            node._timer.reset()                # a tick of the timer now (late: off its grid), the next one period on
+            node.estimate = EgoEstimate(now, np.r_[-1.0, 0.5, 0.0, 0.2, np.zeros(6)], 1e-6 * np.eye(10), 0.0)
+            cmd = node.step()
+            _, hold = holds[-1]
+            k0, k_end = tube.index_at(now - 10.0), tube.index_at(now + hold - 10.0 - 1e-9)
+            assert k0 == k_end, f"at {now}: held {hold:.3f} s, from U_{k0} into U_{k_end}"
+            assert hold <= node.config.period + 1e-9
+            boundary = 10.0 + (k0 + 1) * dt
+            assert hold == pytest.approx(min(node.config.period, boundary - now), abs=1e-6), (now, hold)
+            if boundary - now < node.config.period - 1e-6:      # the next command: at the boundary
+                assert node._boundary_timer is not None
+                assert node._boundary_timer.timer_period_ns == pytest.approx((boundary - now) * 1e9, abs=1e3)
+            assert Ellipsoid(tube.centers[k0], tube.alpha[k0] * tube.shape).contains(cmd.u, tol=1e-6), (now, cmd)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        ctx.try_shutdown()
