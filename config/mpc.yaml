@@ -23,7 +23,7 @@ mpc:
     max_sigma_rate: 10.0
     quat_tolerance: 0.01
     # goal: [0.0, 0.0, 0.0]         # m, world; default: the scenario's ego.goal, else the origin
-    rate: 20.0                      # Hz; each command is held 1/rate s
+    rate: 20.0                      # Hz; each command is held to the next (1/rate s, or to the tube's next step boundary)
     horizon: 8                      # steps of dt
     position_weight: 1.0
     velocity_weight: 4.0

@@ -219,7 +219,8 @@ SIM = (
 
 MPC = COMMON + PLANT + VALIDATION + (
     _s("goal", [0.0, 0.0, 0.0], "position to fly to (m, world); with `scenario`, its ego.goal unless set"),
-    _s("rate", 20.0, "command rate (Hz); each command is held 1/rate s", low=0.1, high=1000.0, read_only=True),
+    _s("rate", 20.0, "command rate (Hz); each command is held to the next: 1/rate s, or to the tube's next step boundary, "
+       "where a command follows", low=0.1, high=1000.0, read_only=True),
     _s("horizon", 8, "MPC horizon (steps of the tube's dt)", low=1, high=200, read_only=True),
     _s("position_weight", 1.0, "stage weight on squared position error (1/m^2)", low=0.0, read_only=True),
     _s("velocity_weight", 4.0, "stage weight on squared velocity (s^2/m^2)", low=0.0, read_only=True),

@@ -103,7 +103,11 @@ def test_the_demo_records_every_topic_and_its_recording_replays(tmp_path, capsys
     assert recording.custom["scenario"] == "config/scenarios/head_on.yaml"
     assert recording.custom["avoider_parameters"] == {"deadline": 5.0, "max_future": 0.5}
     report = replay(bag)
-    assert report.reproduced and len(report.comparisons) >= 5, report.disagreements
+    # How many designs 1.5 s of flight at real time holds depends on the machine's load (one run on a
+    # machine loaded far past its two cores made 3 plans, 2 of them designs): every one is compared,
+    # and at least two, the second warm-started from the first as every design after it is.
+    assert all(c.replayed is not None for c in report.comparisons), report.comparisons
+    assert report.reproduced and len(report.comparisons) >= 2, report.disagreements
 
 
 @pytest.mark.parametrize("args, says", [
