@@ -188,14 +188,16 @@ def size_bound_rows(lay: Layout) -> RowBlock:
 
 
 def containment_rows(lay: Layout) -> RowBlock:
-    """(1 - a_k, z_k) in SOC(m + 1) for every step: U_k inside Ubar."""
+    """(c_k - a_k, z_k) in SOC(m + 1) for every step: U_k inside c_k Ubar's size about its centre,
+    c_k = 1 (U_k inside Ubar) unless written: the right-hand sides 'containment_cap' (N,), 1 - beta_k
+    with the ancillary feedback (core.tubes.disturbance_term.tightening)."""
     width = lay.m + 1
     e = _Entries()
     e.put(width * np.arange(lay.steps), lay.a, 1.0)
     e.put(width * np.arange(lay.steps)[:, None] + 1 + np.arange(lay.m), lay.z, -1.0)
     rhs = np.zeros(width * lay.steps)
     rhs[::width] = 1.0
-    return e.block("soc", (width,) * lay.steps, rhs=rhs)
+    return e.block("soc", (width,) * lay.steps, rhs=rhs, slots={"containment_cap": width * np.arange(lay.steps)})
 
 
 def smoothness_rows(lay: Layout) -> list[RowBlock]:

@@ -32,6 +32,7 @@ from reach_ca.core.base.errors import InvalidInput, SolverFailure
 from reach_ca.core.tubes.intruder import IntruderTube
 from reach_ca.core.dynamics.models import LinearModel
 from reach_ca.core.design.program import ControlSetProgram, ProgramSolution, static_rows
+from reach_ca.core.tubes.disturbance_term import TubeDisturbance, tightening
 from reach_ca.core.tubes.reach import (AffineSupport, ReachTube, affine_support, grid_centers, grid_geometry,
                                       grid_sum_parts)
 
@@ -70,6 +71,9 @@ class ControlSetDesigner:
         self.families = tuple(families)
         self._written: dict[str, np.ndarray] = {}
         self._statics = None          # the static constraints of the design under way (design frame)
+        # The disturbance every design carries (use_disturbance) and the feedback's tightening.
+        self.disturbance: TubeDisturbance | None = None
+        self.beta = np.zeros(s.steps)
 
     def _lift(self, geom, ks) -> np.ndarray:
         """(N p, N m): z (row-major) -> position offset of the ego's mean at each row time."""
@@ -93,6 +97,8 @@ class ControlSetDesigner:
             prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend, extra)
             for name, values in self._written.items():
                 prog.write(name, values)
+            if np.any(self.beta):
+                prog.set_input_cap(1.0 - self.beta)
             self._programs[key] = prog
         return self._programs[key]
 
@@ -104,11 +110,40 @@ class ControlSetDesigner:
             prog.write(name, values)
         self._written[name] = values.copy()
 
+    def use_disturbance(self, disturbance: TubeDisturbance | None) -> None:
+        """Carry `disturbance` (design frame; None: the calm model) in every design from now on:
+        its term in every row, and with the ancillary feedback the inputs tightened to
+        E(c, (1 - beta_k)^2 Mbar) (core.tubes.disturbance_term.tightening), a parameter of the built
+        programs. InvalidInput when some beta_k >= 1: the feedback needs more than the bound has."""
+        if disturbance is self.disturbance:
+            return
+        s = self.settings
+        beta = np.zeros(s.steps) if disturbance is None else \
+            tightening(self.model, disturbance, self.ubar.shape, s.dt, s.steps, s.nodes)
+        if np.any(beta >= 1.0):
+            k = int(np.argmax(beta >= 1.0))
+            raise InvalidInput(f"disturbance: the ancillary feedback needs {beta[k]:.2f} of the control bound on step "
+                               f"{k} (beta >= 1): no input is left to design; expected a smaller disturbance bound, a "
+                               "larger control bound or a gentler feedback (feedback weights)")
+        if np.any(beta != self.beta):
+            for prog in self._programs.values():
+                prog.set_input_cap(1.0 - beta)
+            self._bound = None
+        self.disturbance, self.beta = disturbance, beta
+        self.beta.setflags(write=False)
+
+    def ego_tube(self, ego_initial: Ellipsoid, controls: ControlTube) -> ReachTube:
+        """The ego's tube under `controls` with the disturbance the designs carry."""
+        return ReachTube(self.model, ego_initial, controls, self.settings.nodes, self.disturbance)
+
     # -- tubes ---------------------------------------------------------------------------
     def bound_tube(self) -> ControlTube:
-        """Ubar held over the horizon (read-only, built once)."""
+        """Ubar held over the horizon, tightened to (1 - beta_k) Ubar's size with the feedback
+        (read-only, built once per tightening)."""
         if self._bound is None:
-            self._bound = ControlTube.constant(self.ubar, self.settings.dt, self.settings.steps)
+            s = self.settings
+            self._bound = ControlTube(s.dt, np.tile(self.ubar.center, (s.steps, 1)), (1.0 - self.beta) ** 2,
+                                      self.ubar.shape)
         return self._bound
 
     def controls_from(self, z: np.ndarray, a: np.ndarray) -> ControlTube:
@@ -279,7 +314,7 @@ class ControlSetDesigner:
                 egos.append(AffineSupport(ks, np.zeros((t, 0)), np.zeros((t, 0, n, m)), np.zeros((t, 0, n))))
                 nears.append(np.zeros((t, 0)))
                 continue
-            egos.append(affine_support(g, ego_initial, self.ubar.shape, ells[f] @ self.C, ks))
+            egos.append(affine_support(g, ego_initial, self.ubar.shape, ells[f] @ self.C, ks, self.disturbance))
             nears.append(np.stack([-support_along(t, -ells[f, :, j], g.phase, ks)
                                    for j, t in enumerate(intruders)], axis=1))
         return egos, np.stack(nears)
@@ -321,7 +356,7 @@ class ControlSetDesigner:
                 od = self._obstacle_directions(g, ks, ego_initial, tube, statics.obstacles)      # (N, O, 3)
                 near = -np.stack([o.support(-od[:, j]) for j, o in enumerate(statics.obstacles)], axis=1)
                 d, lim = np.concatenate([d, od], axis=1), np.concatenate([lim, near], axis=1)
-            affs.append(affine_support(g, ego_initial, self.ubar.shape, d @ self.C, ks))
+            affs.append(affine_support(g, ego_initial, self.ubar.shape, d @ self.C, ks, self.disturbance))
             limits.append(lim - statics.clearance)
             dirs.append(d)
         limits, dirs = np.stack(limits), np.stack(dirs)
@@ -337,7 +372,7 @@ class ControlSetDesigner:
         """(T, O, 3): per time of `ks` and obstacle, the direction of largest margin between the
         ego's position set under `controls` and the obstacle, searched from the direction to the
         obstacle's point nearest the ego's centre."""
-        parts = grid_sum_parts(geom, ego_initial, controls, self.C, ks)
+        parts = grid_sum_parts(geom, ego_initial, controls, self.C, ks, self.disturbance)
         batch = SetBatch.ego_minus_intruders(parts, [o.stacked_sets(geom.phase, ks) for o in obstacles])
         centre = parts[0]
         toward = np.concatenate([unit_rows(o.nearest(centre) - centre) for o in obstacles])   # (O T, 3)
@@ -350,7 +385,8 @@ class ControlSetDesigner:
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
         """For the tube `controls`, the direction of largest margin at every row (section 7),
         searched from `ells` (never worse than them)."""
-        batch = SetBatch.join([SetBatch.ego_minus_intruders(grid_sum_parts(g, ego_initial, controls, self.C, ks),
+        batch = SetBatch.join([SetBatch.ego_minus_intruders(grid_sum_parts(g, ego_initial, controls, self.C, ks,
+                                                                           self.disturbance),
                                                             intr_sets[f])
                                for f, (g, ks) in enumerate(zip(self.geometries, self.row_ks))])
         # One batched search for every (phase, intruder, row), ordered that way.

@@ -126,6 +126,14 @@ class ControlSetProgram:
             raise InvalidInput("write: parametric rows of extra families exist in the 'clarabel' backend only")
         self._impl.write(name, np.asarray(values, dtype=float))
 
+    def set_input_cap(self, cap) -> None:
+        """Keep U_k inside E(c, cap_k^2 Mbar) (cap (N,) in (0, 1]; 1: inside Ubar) from the next
+        solve on: the ancillary feedback's tightening 1 - beta_k, a parameter, not a rebuild."""
+        cap = np.asarray(cap, dtype=float).reshape(-1)
+        if cap.shape != (self.steps,) or not np.all((cap > 0) & (cap <= 1)):
+            raise InvalidInput(f"set_input_cap: expected {self.steps} numbers in (0, 1], got {cap}")
+        self._impl.set_input_cap(cap)
+
     def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
               smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
               time_limit: float | None = None) -> ProgramSolution:
@@ -195,6 +203,9 @@ class _SocClarabel:
         self.settings.iterative_refinement_enable = False
         self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
 
+    def set_input_cap(self, cap: np.ndarray) -> None:
+        self.write("containment_cap", cap)
+
     def write(self, name: str, values: np.ndarray) -> None:
         """Store a parametric entry's values (A entries or b rows, in its RowBlock's order) for
         the next solve."""
@@ -258,6 +269,7 @@ class _CvxpyProgram:
         self.c = [[cp.Parameter(tri_k.size, name=f"c_{f}_{j}") for j in range(intruders)] for f in range(self.phases)]
         self.b = [cp.Parameter((steps, intruders), name=f"b_{f}") for f in range(self.phases)]
         self.mu = cp.Parameter(steps, nonneg=True, name="mu")
+        self.cap = cp.Parameter(steps, nonneg=True, name="input_cap")     # 1 - beta_k (1: no tightening)
         self.smooth = cp.Parameter(nonneg=True, name="w_smooth")
         self.z = cp.Variable((steps, m), name="z")
         self.a = cp.Variable(steps, name="a")
@@ -290,12 +302,17 @@ class _CvxpyProgram:
         for param in self.problem.parameters():
             param.value = np.zeros(param.shape)
         self.problem.get_problem_data(SOLVER)
+        self.cap.value = np.ones(self.steps)
+
+    def set_input_cap(self, cap: np.ndarray) -> None:
+        self.cap.value = cap
 
     def _containment(self) -> list:
         if self.containment == "soc":
-            return [cp.norm(self.z, 2, axis=1) <= 1 - self.a]
-        # The paper's S-procedure LMI in normalised coordinates (Mbar = I):
-        # [[1 - lam, 0, z'], [0, lam I, a I], [z, a I, I]] >= 0, lam >= 0; a >= 0 is kept above
+            return [cp.norm(self.z, 2, axis=1) <= self.cap - self.a]
+        # The paper's S-procedure LMI in normalised coordinates (Mbar = I), for E(z, a^2 I) in
+        # E(0, c^2 I) (c = cap: 1, or 1 - beta with the feedback; the c = 1 LMI scaled by c):
+        # [[c - lam, 0, z'], [0, lam I, a I], [z, a I, c I]] >= 0, lam >= 0; a >= 0 is kept above
         # because the LMI sees a only through a I and would admit a < 0.
         m = self.m
         lam = cp.Variable(self.steps, nonneg=True, name="lambda")
@@ -304,9 +321,9 @@ class _CvxpyProgram:
         for k in range(self.steps):
             zk = cp.reshape(self.z[k], (m, 1), order="C")
             block = cp.bmat([
-                [cp.reshape(1 - lam[k], (1, 1), order="C"), np.zeros((1, m)), zk.T],
+                [cp.reshape(self.cap[k] - lam[k], (1, 1), order="C"), np.zeros((1, m)), zk.T],
                 [np.zeros((m, 1)), lam[k] * eye, self.a[k] * eye],
-                [zk, self.a[k] * eye, eye],
+                [zk, self.a[k] * eye, self.cap[k] * eye],
             ])
             cons.append(0.5 * (block + block.T) >> 0)
         return cons

@@ -34,6 +34,7 @@ import numpy as np
 
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.dynamics.models import HOVER_STATES, LinearModel, Vehicle, quadrotor_hover_model
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
 
@@ -41,6 +42,7 @@ __all__ = [
     "LEVELS", "Trim", "level_model", "trim", "trim_attitude", "trim_point", "control_bound", "heading_rotation",
     "level_state",
     "input_units", "UNIT_OF_INPUT", "bias_index", "world_tube", "rotate_track", "tilt_of", "envelope_problem",
+    "disturbance_input", "design_disturbance",
 ]
 
 LEVELS = ("torque", "attitude", "acceleration")
@@ -296,6 +298,26 @@ def level_state(vehicle: Vehicle, model: LinearModel, hover10, covariance10, yaw
     return x, cov
 
 
+def disturbance_input(model: LinearModel) -> np.ndarray:
+    """E (n, 3): where an acceleration disturbance w (m/s^2, design-frame axes) enters the level's
+    model, x' = A x + B u + E w. Every level carries the velocities as states 3..5 (v' = ... + w),
+    so E is the identity on them and zero elsewhere (docs/math.md, "Disturbances and ancillary
+    feedback")."""
+    names = model.state_names[3:6]
+    if names != ("vx", "vy", "vz"):
+        raise InvalidInput(f"disturbance_input: expected the velocities (vx, vy, vz) as states 3..5 of model "
+                           f"{model.name!r}, got {names}")
+    e = np.zeros((model.n, 3))
+    e[3:6, :] = np.eye(3)
+    return e
+
+
+def design_disturbance(disturbance: Disturbance, psi: float) -> Disturbance:
+    """W (world axes) seen in the design frame of yaw psi (rad): rotated by Rz(-psi), as tracks
+    are (`rotate_track`). psi = 0 returns it as it is."""
+    return disturbance if psi == 0.0 else disturbance.rotated(heading_rotation(psi).T)
+
+
 def rotate_track(track, psi: float):
     """The track seen in the heading frame of yaw psi (rad): position, velocity and covariance
     rotated by Rz(-psi). psi = 0 returns the track itself."""
@@ -322,5 +344,8 @@ def world_tube(tube, psi: float):
     t[3:6, 3:6] = rot
     model = LinearModel(t @ m.A @ t.T, t @ m.B, m.state_names, m.input_names, m.position, m.name)
     initial = Ellipsoid(t @ tube.initial.center, t @ tube.initial.shape @ t.T)
-    # type(tube): the dynamics layer knows no tubes; any ReachTube-like value is rotated alike
-    return type(tube)(model, initial, tube.controls, tube.nodes)
+    # type(tube): the dynamics layer knows no tubes; any ReachTube-like value is rotated alike,
+    # its disturbance term (input map E, W and the feedback gain) by the same similarity.
+    dist = getattr(tube, "disturbance", None)
+    extra = {} if dist is None else {"disturbance": dist.transformed(t, rot)}
+    return type(tube)(model, initial, tube.controls, tube.nodes, **extra)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.tubes.disturbance_term import TubeDisturbance, disturbance_geometry, disturbance_support
 # The phase grid lives in core.tubes.geometry; it is named here too, where its users look for it.
 from reach_ca.core.tubes.geometry import DEFAULT_NODES, GridGeometry, grid_geometry
 from reach_ca.core.sets.ellipsoid import Ellipsoid, EllipsoidSum
@@ -31,7 +32,7 @@ from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.models import LinearModel
 
 __all__ = ["GridGeometry", "grid_geometry", "affine_support", "grid_centers", "grid_sums", "grid_sum_parts", "ReachTube",
-           "DEFAULT_NODES"]
+           "DEFAULT_NODES", "TubeDisturbance"]
 
 @dataclass(frozen=True, eq=False)
 class AffineSupport:
@@ -55,11 +56,13 @@ class AffineSupport:
 
 
 def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarray,
-                   directions: np.ndarray, ks: np.ndarray) -> AffineSupport:
+                   directions: np.ndarray, ks: np.ndarray, disturbance: TubeDisturbance | None = None
+                   ) -> AffineSupport:
     """Coefficients of the support function at times t_k (k in `ks`) along `directions`.
 
     directions (T, P, n) in state space (T = len(ks)); ubar_shape (m, m) = Mbar. The result is
-    exact in q and a; the spread terms carry the quadrature.
+    exact in q and a; the spread terms carry the quadrature. `disturbance`: the tube's W (and
+    feedback), whose term (core.tubes.disturbance_term) is a constant in (q, a), in `const`.
     """
     ls = np.asarray(directions, dtype=float)
     ks = np.asarray(ks, dtype=int)
@@ -96,7 +99,14 @@ def affine_support(geom: GridGeometry, initial: Ellipsoid, ubar_shape: np.ndarra
         lpb = (flat @ fac.partial).reshape(-1, m)
         pn = np.sqrt((lpb * lpb) @ ones).reshape(t_count, p_count, -1) @ geom.partial_weight
         spread[tt, :, idx] += pn * cur[:, None]
+    if disturbance is not None:
+        const = const + disturbance_support(_dgeom(geom, disturbance), disturbance.center, ls, ks)
     return AffineSupport(ks, const, mean, spread)
+
+
+def _dgeom(geom: GridGeometry, disturbance: TubeDisturbance):
+    """The disturbance's data on `geom`'s phase grid (cached in core.tubes.disturbance_term)."""
+    return disturbance_geometry(geom.model, disturbance, geom.dt, geom.steps, geom.phase, len(geom.node_weight))
 
 
 _GATHER: dict = {}
@@ -158,16 +168,22 @@ class ReachTube:
     """The reachable tube of `model` from `initial` (Ellipsoid, state space) under `controls`.
 
     Defined on [0, controls.horizon] (s). `support` is exact for the linear model (up to the
-    stated quadrature) at any time, not only at the grid points.
+    stated quadrature) at any time, not only at the grid points. `disturbance`: the acceleration
+    disturbance W (and the ancillary feedback) the vehicle flies in, whose term every support and
+    set of the tube includes (core.tubes.disturbance_term); None: the calm model.
     """
 
     def __init__(self, model: LinearModel, initial: Ellipsoid, controls: ControlTube,
-                 nodes: int = DEFAULT_NODES):
+                 nodes: int = DEFAULT_NODES, disturbance: TubeDisturbance | None = None):
         if initial.dim != model.n:
             raise InvalidInput(f"ReachTube: initial set has dimension {initial.dim}, model has {model.n} states")
         if controls.m != model.m:
             raise InvalidInput(f"ReachTube: controls have {controls.m} inputs, model has {model.m}")
+        if disturbance is not None and disturbance.E.shape[0] != model.n:
+            raise InvalidInput(f"ReachTube: the disturbance's E has {disturbance.E.shape[0]} rows, model has {model.n}")
         self.model, self.initial, self.controls, self.nodes = model, initial, controls, int(nodes)
+        # The disturbance W (and the ancillary feedback) the tube carries: None for the calm model.
+        self.disturbance = disturbance
 
     @property
     def horizon(self) -> float:
@@ -207,7 +223,7 @@ class ReachTube:
         for phase in np.unique(phases):
             at = np.flatnonzero(phases == phase)
             aff = affine_support(self.geometry(float(phase)), self.initial, self.controls.shape,
-                                 np.broadcast_to(ls, (len(at),) + ls.shape), ks[at])
+                                 np.broadcast_to(ls, (len(at),) + ls.shape), ks[at], self.disturbance)
             out[at] = aff.evaluate(self.controls)
         if scalar_time:
             return float(out[0, 0]) if single else out[0]
@@ -216,7 +232,11 @@ class ReachTube:
     def center(self, t: float) -> np.ndarray:
         """The centre of R(t) (n,): the state under the nominal controls from c0."""
         k, phase = self._split(t)
-        return grid_centers(self.geometry(phase), self.initial, self.controls, None, [k])[0]
+        geom = self.geometry(phase)
+        out = grid_centers(geom, self.initial, self.controls, None, [k])[0]
+        if self.disturbance is not None:
+            out = out + _dgeom(geom, self.disturbance).mean_gain[k] @ self.disturbance.center
+        return out
 
     def set_at(self, t: float, rows=None) -> EllipsoidSum:
         """R(t) as an exact (for the quadrature) weighted sum of ellipsoids, optionally projected
@@ -233,12 +253,12 @@ class ReachTube:
         """R(k dt + phase) for k in ks as stacked arrays: centers (T, p), shapes (T, P, p, p),
         weights (T, P), projected by `rows` (p, n) (default: the identity). Steps not yet started
         at a time carry weight 0, so every time has the same P and batches stay rectangular."""
-        return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks)
+        return grid_sums(self.geometry(phase), self.initial, self.controls, rows, ks, self.disturbance)
 
     def sum_parts(self, phase: float, ks, rows=None):
         """The sets of `stacked_sets` in parts (see grid_sum_parts): centers (T, p), init
         (T, p, p), input-term shapes (C, p, p) shared by every time, weights (T, 1 + C)."""
-        return grid_sum_parts(self.geometry(phase), self.initial, self.controls, rows, ks)
+        return grid_sum_parts(self.geometry(phase), self.initial, self.controls, rows, ks, self.disturbance)
 
 
 def grid_centers(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks) -> np.ndarray:
@@ -332,18 +352,21 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
     return entry[1]
 
 
-def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
+def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks, disturbance=None):
     """The sets R(t_k), k in ks, as stacked EllipsoidSum arrays (see ReachTube.stacked_sets):
     the initial set's image, then the input terms with proportional shapes merged (`_Terms`)."""
-    centers, init, classes, weights = grid_sum_parts(geom, initial, controls, rows, ks)
+    centers, init, classes, weights = grid_sum_parts(geom, initial, controls, rows, ks, disturbance)
     shapes = np.concatenate([init[:, None], np.broadcast_to(classes, (len(init),) + classes.shape)], axis=1)
     return centers, shapes, weights
 
 
-def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks):
+def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks,
+                   disturbance: TubeDisturbance | None = None):
     """R(t_k), k in ks, in parts: centers (T, p), the initial set's image init (T, p, p), the
     merged input-term shapes (C, p, p), the same at every time of the phase grid, and weights
-    (T, 1 + C): column 0 for init, then one per class (0 for steps not yet started)."""
+    (T, 1 + C): column 0 for init, then one per class (0 for steps not yet started). With a
+    `disturbance`, its quadrature terms are more classes (merged alike) and w_hat's response
+    moves the centres: the same sets as the support of `affine_support` with it."""
     ks = np.asarray(ks, dtype=int)
     n, steps = geom.model.n, geom.steps
     c_rows = np.eye(n) if rows is None else np.asarray(rows, dtype=float)
@@ -361,7 +384,14 @@ def grid_sum_parts(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube
         w_part = np.zeros((len(ks), geom.partial_weight.shape[0]))
     weights = np.concatenate([w_lag, w_part], axis=1) @ terms.merge       # (T, C)
     centers = grid_centers(geom, initial, controls, c_rows, ks)
-    return centers, init, terms.shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
+    shapes = terms.shapes
+    if disturbance is not None:
+        dg = _dgeom(geom, disturbance)
+        dterms = _terms(dg.spread_geometry, disturbance.shape, c_rows)
+        dweights = np.where(dg.lag[None, :] < ks[:, None], dg.weight[None, :], 0.0) @ dterms.merge
+        centers = centers + np.einsum("pn,tnr,r->tp", c_rows, dg.mean_gain[ks], disturbance.center)
+        shapes, weights = np.concatenate([shapes, dterms.shapes]), np.concatenate([weights, dweights], axis=1)
+    return centers, init, shapes, np.concatenate([np.ones((len(ks), 1)), weights], axis=1)
 
 
 _SQRT_CACHE: dict = {}
