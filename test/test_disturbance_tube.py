@@ -148,9 +148,9 @@ def test_disturbance_term_against_adaptive_quadrature(feedback):
     rng = np.random.default_rng(1)
     for t in (0.2, 0.7, 1.33, 2.0):
         l = rng.normal(size=3) @ model.C
-        spread = quad(lambda s: np.linalg.norm(lw.T @ dist.E.T @ expm(a_d.T * s) @ l), 0.0, t,
+        spread = quad(lambda s, l=l: np.linalg.norm(lw.T @ dist.E.T @ expm(a_d.T * s) @ l), 0.0, t,
                       epsabs=1e-11, limit=200)[0]
-        mean = sum(quad(lambda s, i=i: (l @ expm(model.A * s) @ dist.E)[i], 0.0, t, epsabs=1e-12)[0] * W_HAT[i]
+        mean = sum(quad(lambda s, i=i, l=l: (l @ expm(model.A * s) @ dist.E)[i], 0.0, t, epsabs=1e-12)[0] * W_HAT[i]
                    for i in range(3))
         term = tube.support(l, t) - calm.support(l, t)
         assert term == pytest.approx(mean + spread, rel=1e-6, abs=1e-9)

@@ -22,11 +22,12 @@ from scipy.linalg import solve_continuous_are
 
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
-from reach_ca.core.dynamics.levels import bias_index, disturbance_input
+from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import bias_index, design_disturbance, disturbance_input
 from reach_ca.core.dynamics.models import LinearModel
 from reach_ca.core.tubes.disturbance_term import TubeDisturbance
 
-__all__ = ["FeedbackSettings", "FEEDBACK_MODES", "feedback_gain", "tube_disturbance"]
+__all__ = ["FeedbackSettings", "FEEDBACK_MODES", "feedback_gain", "tube_disturbance", "frame_disturbance"]
 
 FEEDBACK_MODES = ("auto", "on", "off")
 
@@ -113,3 +114,11 @@ def tube_disturbance(model: LinearModel, ubar_shape: np.ndarray, center, shape,
     if zero and not on:
         return None
     return TubeDisturbance(disturbance_input(model), c, q, feedback_gain(model, ubar_shape, settings) if on else None)
+
+
+def frame_disturbance(model: LinearModel, ubar_shape: np.ndarray, disturbance: Disturbance, psi: float,
+                      settings: FeedbackSettings = FeedbackSettings()) -> TubeDisturbance | None:
+    """`tube_disturbance` for W given in world axes (core.dynamics.disturbance), seen in the design
+    frame of yaw psi (rad)."""
+    w = design_disturbance(disturbance, psi)
+    return tube_disturbance(model, ubar_shape, w.center, w.shape, settings)

@@ -3,12 +3,13 @@ designer is core.design.designer; why the constraint rows sit where they do: its
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.design.feedback import FeedbackSettings
 from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import DEFAULT_NODES
@@ -30,7 +31,9 @@ class DesignSettings:
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
     of shortfall), backend (the program's implementation, program.BACKENDS: 'auto' assembles the
-    SOC form for Clarabel and states the LMI form in CVXPY)."""
+    SOC form for Clarabel and states the LMI form in CVXPY). feedback: the ancillary feedback
+    of the disturbance's rigid tube (core.design.feedback.FeedbackSettings: on by default
+    whenever the vehicle's disturbance W is not zero, 'off' for the open-loop term)."""
 
     dt: float = 0.25
     steps: int = 20
@@ -47,6 +50,7 @@ class DesignSettings:
     max_intruders: int = 8
     penalty: float = 1e3
     backend: str = "auto"
+    feedback: FeedbackSettings = field(default_factory=FeedbackSettings)
 
     def __post_init__(self):
         as_positive(self.dt, "dt")

@@ -315,7 +315,15 @@ def disturbance_input(model: LinearModel) -> np.ndarray:
 def design_disturbance(disturbance: Disturbance, psi: float) -> Disturbance:
     """W (world axes) seen in the design frame of yaw psi (rad): rotated by Rz(-psi), as tracks
     are (`rotate_track`). psi = 0 returns it as it is."""
-    return disturbance if psi == 0.0 else disturbance.rotated(heading_rotation(psi).T)
+    if psi == 0.0:
+        return disturbance
+    out = disturbance.rotated(heading_rotation(psi).T)
+    # A shape the rotation leaves as it is (the usual one: the same bound in x and y) is kept to
+    # the bit, so the tube's cached disturbance geometry serves every heading.
+    scale = max(float(np.max(np.abs(disturbance.shape))), 1e-300)
+    if np.max(np.abs(out.shape - disturbance.shape)) <= 1e-12 * scale:
+        out = Disturbance(out.center, disturbance.shape, disturbance.quantile)
+    return out
 
 
 def rotate_track(track, psi: float):

@@ -196,8 +196,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
                 # Nothing in range: the largest nested tube, the committed sets and then Ubar.
                 k = int(round((plan.start - own.start) / own.dt))
                 plan = replace(plan, tube=own.tube.controls.shifted(k, self.ubar),
-                               ego_tube=ReachTube(self.model, ego_initial, own.tube.controls.shifted(k, self.ubar),
-                                                  s.design.nodes))
+                               ego_tube=self._ego_tube(s, ego_initial, own.tube.controls.shifted(k, self.ubar)))
             gap = nesting_gap(plan.tube, plan.start, own, self.ubar)
             excess = nesting_excess(own, plan.start, ego_initial, s.design.steps)
             safe = plan.check is not None and plan.check.safe
@@ -256,8 +255,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         msg = f"holding the commitment ({why}; {left} steps left)"
         self.own = replace(own, sent=now)                  # the heartbeat: still committed to it
         return Plan(plan.start, tube, "committed", "OK" if plan.level == "OK" else "WARN", msg, check,
-                    plan.tracks_used, plan.tracks_dropped, None, ReachTube(self.model, ego_initial, tube,
-                                                                              s.design.nodes),
+                    plan.tracks_used, plan.tracks_dropped, None, self._ego_tube(s, ego_initial, tube),
                     plan.intruder_tubes, yaw=plan.yaw, commitment=self.own, rules=tuple(rules) + (f"hold: {why}",))
 
     def _worst_id(self, plan: Plan) -> str:

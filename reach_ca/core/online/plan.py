@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.design.designer import Design, DesignSettings
@@ -21,7 +23,7 @@ from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import ReachTube
 
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "LEVELS", "SOURCES", "CHECK_EXACT_BELOW", "with_time",
-           "static_note", "dropped_note"]
+           "static_note", "dropped_note", "row_directions", "drop_stale"]
 
 LEVELS = ("OK", "WARN", "ERROR")
 SOURCES = ("designed", "bound", "previous", "fallback", "committed")
@@ -108,7 +110,10 @@ class Plan:
     settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
     commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
     (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
-    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence."""
+    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
+    disturbance_width_m: the metres the disturbance W (through the ancillary feedback's error set,
+    or open loop when it is off) adds to the ego tube's half-width at 5 s (None: no disturbance);
+    disturbance_width_open_loop_m: the same without the feedback, for comparison."""
 
     start: float
     tube: ControlTube | None
@@ -127,6 +132,8 @@ class Plan:
     commitment: object | None = None
     rules: tuple = ()
     alerts: tuple = ()
+    disturbance_width_m: float | None = None
+    disturbance_width_open_loop_m: float | None = None
 
     @property
     def verified_margin(self) -> float | None:
@@ -153,3 +160,27 @@ def static_note(check: TubeCheck) -> str:
 def dropped_note(msg: str, dropped: dict) -> str:
     """`msg`, with the dropped tracks (id -> reason) named after it."""
     return msg if not dropped else f"{msg}; dropped {len(dropped)} track(s): " + ", ".join(sorted(dropped))
+
+
+def row_directions(check: TubeCheck, rows: np.ndarray) -> np.ndarray | None:
+    """The check's separating directions at the program's row times `rows` (F, N) s, as
+    (F, N, J, 3), or None when the check did not sample every row time (verify_samples not a
+    multiple of the rows per step) or did not run."""
+    sep = check.separation
+    if sep is None or not np.all(np.isfinite(sep.directions)):
+        return None
+    at = np.clip(np.searchsorted(sep.times, rows.ravel() - 1e-9), 0, len(sep.times) - 1)
+    if np.any(np.abs(sep.times[at] - rows.ravel()) > 1e-9):
+        return None
+    return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
+
+
+def drop_stale(tracks: dict, s: AvoiderSettings, now: float) -> dict:
+    """Remove from `tracks` (id -> Track) those older than s.track_timeout at `now` (s); returns
+    id -> why, for the plan."""
+    dropped = {}
+    for tid, tr in list(tracks.items()):
+        if now - tr.stamp > s.track_timeout:
+            dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {s.track_timeout} s)"
+            del tracks[tid]
+    return dropped

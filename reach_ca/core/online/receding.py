@@ -36,8 +36,13 @@ the state of the vehicle's input level in its design frame (the heading frame at
 yaw, or the world for the acceleration level), rotates the tracks into that frame, and designs
 with the level's model and bound; the attitude level's are linearised about the trim of the
 current speed along the heading rounded to `trim_resolution` (one designer per trim point, the
-16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's yaw, so their
-tubes can be drawn in the world.
+16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's
+yaw, so their tubes can be drawn in the world.
+
+Disturbance. Every plan's ego tube carries the acceleration disturbance W (`set_disturbance`,
+world axes; until called the vehicle file's) rotated into the design frame, with the ancillary
+feedback of DesignSettings.feedback and its input tightening (docs/math.md, "Disturbances and
+ancillary feedback"); the plan reports the metres it adds (`Plan.disturbance_width_m`).
 """
 
 from __future__ import annotations
@@ -49,17 +54,20 @@ import numpy as np
 
 from reach_ca.core.base.errors import InvalidInput, ReachCaError
 from reach_ca.core.design.designer import ControlSetDesigner
+from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
 from reach_ca.core.design.verify import verify_separation
 from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model,
                                            level_state, rotate_track, trim_point)
+from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
-                                       dropped_note, static_note, with_time)
+                                       drop_stale, dropped_note, row_directions, static_note, with_time)
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.control_tube import ControlTube
+from reach_ca.core.tubes.disturbance_term import widths
 from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
 from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
@@ -95,6 +103,7 @@ class RecedingHorizonAvoider:
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
         self.alert_filter = AlertFilter(settings.alerts)
+        self.disturbance: Disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -150,6 +159,20 @@ class RecedingHorizonAvoider:
         self._use(self.model, Ellipsoid(center, self.ubar.shape))
 
     # -- inputs ----------------------------------------------------------------------------
+    def set_disturbance(self, w: Disturbance) -> None:
+        """The acceleration disturbance W (world axes, core.dynamics.disturbance) every plan from
+        the next one on carries (until called: the vehicle file's); an in-flight estimator calls
+        it on each update."""
+        if not isinstance(w, Disturbance):
+            raise InvalidInput(f"set_disturbance: expected a Disturbance, got {type(w).__name__}")
+        self.disturbance = w
+
+    def disturbance_widths(self) -> tuple[float | None, float | None]:
+        """(with the plan's feedback, open loop) metres W's spread adds to the 5 s tube half-width
+        (core.tubes.disturbance_term.widths); (None, None) without a disturbance."""
+        d = self.settings.design
+        return widths(self.model, self.designer.disturbance, d.dt, d.steps, d.nodes)
+
     def update_ego(self, estimate: EgoEstimate) -> None:
         self.ego = estimate
 
@@ -166,7 +189,9 @@ class RecedingHorizonAvoider:
         t0 = time.perf_counter()
         settings = self.settings
         plan = self._plan(now, settings)
-        plan = replace(plan, alerts=self._alerts(plan, now, settings))
+        widths = self.disturbance_widths() if plan.ego_tube is not None else (None, None)
+        plan = replace(plan, alerts=self._alerts(plan, now, settings), disturbance_width_m=widths[0],
+                       disturbance_width_open_loop_m=widths[1])
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
@@ -181,12 +206,17 @@ class RecedingHorizonAvoider:
         if age > s.odom_timeout:
             return self._fallback(s, now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
         start = self.ego.stamp
-        dropped = self._drop_stale(s, now)
+        dropped = drop_stale(self.tracks, s, now)
         try:
             x, cov, psi = self.operating_point(self.ego, s)
             ego_initial = Ellipsoid(x, self._kappa2 * cov)
         except ReachCaError as exc:
             return self._fallback(s, now, f"ego estimate unusable ({exc})", dropped)
+        try:   # this plan's W in the design frame, and its feedback (refused when beta_k >= 1)
+            self.designer.use_disturbance(frame_disturbance(self.model, self.ubar.shape, self.disturbance, psi,
+                                                            s.design.feedback))
+        except ReachCaError as exc:
+            return self._fallback(s, now, f"the disturbance cannot be carried ({exc})", dropped)
         active = self._in_range(s, start, dropped)
         if not active:
             return self._bound_plan(s, now, start, ego_initial, dropped, psi)
@@ -205,7 +235,7 @@ class RecedingHorizonAvoider:
             ("ERROR", "the control bound itself failed the tube check" + static_note(check))
         return self._settle(s, now, ego_initial, Plan(
             start, tube, "bound", level, dropped_note(msg, dropped), check, (), dropped,
-            ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi))
+            ego_tube=self._ego_tube(s, ego_initial, tube), yaw=psi))
 
     def _designed_plan(self, s: AvoiderSettings, now: float, start: float, ego_initial: Ellipsoid, active: list,
                        dropped: dict, psi: float) -> Plan:
@@ -225,11 +255,11 @@ class RecedingHorizonAvoider:
                                           max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
-        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        ego_tube = self._ego_tube(s, ego_initial, design.controls)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
         check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s, statics=statics)
-        self._last_design = (start, tuple(active), design, self._row_directions(check))
+        self._last_design = (start, tuple(active), design, row_directions(check, self.designer.row_times()))
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
         sep = check.separation
@@ -276,7 +306,7 @@ class RecedingHorizonAvoider:
                                           statics=statics, max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"static-only design failed: {exc}", dropped)
-        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        ego_tube = self._ego_tube(s, ego_initial, design.controls)
         check = self.check(design.controls, ego_initial, [], ego_tube, settings=s, statics=statics)
         self._last_design = (start, (), design, None)
         if not (check.finite and check.inside_bound):
@@ -303,14 +333,16 @@ class RecedingHorizonAvoider:
         if not finite:
             return TubeCheck(False, float("inf"), None)
         z = np.linalg.solve(np.linalg.cholesky(self.ubar.shape), (tube.centers - self.ubar.center).T).T
-        containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a))
+        # With the ancillary feedback the sets must leave beta_k of the bound to it.
+        beta = self.designer.beta if len(self.designer.beta) == tube.steps else 0.0
+        containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a + beta))
         static = None
         if statics:
-            ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+            ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
             static = verify_static(ego_tube, statics, s.verify_samples)
         if not intruders:
             return TubeCheck(True, containment, None, static)
-        ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+        ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
         sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints,
                                 exact_below=CHECK_EXACT_BELOW)
         return TubeCheck(True, containment, sep, static)
@@ -321,7 +353,8 @@ class RecedingHorizonAvoider:
         self.alert_filter.settings = s.alerts
         assessed = {}
         if plan.intruder_tubes and plan.ego_tube is not None:
-            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes)
+            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes,
+                              plan.ego_tube.disturbance)
             # Whether and when the full bound loses separation is all the levels need: no overlap
             # restarts (an overlap's depth does not matter here; a positive margin is proven).
             before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
@@ -332,13 +365,9 @@ class RecedingHorizonAvoider:
         return self.alert_filter.update(now, assessed, self.tracks)
 
     # -- pieces ----------------------------------------------------------------------------
-    def _drop_stale(self, s: AvoiderSettings, now: float) -> dict:
-        dropped = {}
-        for tid, tr in list(self.tracks.items()):
-            if now - tr.stamp > s.track_timeout:
-                dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {s.track_timeout} s)"
-                del self.tracks[tid]
-        return dropped
+    def _ego_tube(self, s: AvoiderSettings, ego_initial: Ellipsoid, controls: ControlTube) -> ReachTube:
+        """The ego's tube under `controls`, carrying this plan's disturbance (and feedback)."""
+        return ReachTube(self.model, ego_initial, controls, s.design.nodes, self.designer.disturbance)
 
     def _in_range(self, s: AvoiderSettings, start: float, dropped: dict) -> list[str]:
         """Track ids to design against, nearest first, at most max_intruders; others are noted."""
@@ -377,19 +406,6 @@ class RecedingHorizonAvoider:
         if k >= d.shape[1]:
             return None, False
         return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1), checked is not None
-
-    def _row_directions(self, check: TubeCheck) -> np.ndarray | None:
-        """The check's separating directions at the program's row times, (F, N, J, 3), or None
-        when the check did not sample every row time (verify_samples not a multiple of the rows
-        per step) or did not run."""
-        sep = check.separation
-        if sep is None or not np.all(np.isfinite(sep.directions)):
-            return None
-        rows = self.designer.row_times()
-        at = np.clip(np.searchsorted(sep.times, rows.ravel() - 1e-9), 0, len(sep.times) - 1)
-        if np.any(np.abs(sep.times[at] - rows.ravel()) > 1e-9):
-            return None
-        return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
 
     def _warm_tube(self, s: AvoiderSettings, start: float) -> ControlTube | None:
         """The previous design's tube shifted to `start`, its last set repeated at the end."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reach_ca.core.design.designer import ControlSetDesigner, Design
+from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import input_units
 from reach_ca.core.design.nonlinear_check import NonlinearCheck, check_nonlinear
@@ -176,6 +177,13 @@ def model_error_of(scenario: Scenario) -> ModelError:
     return _MODEL_ERRORS[key]
 
 
+def scenario_disturbance(scenario: Scenario):
+    """The vehicle's disturbance W in the scenario's design frame, with the feedback its settings
+    ask for (core.design.feedback; None for a calm vehicle)."""
+    return frame_disturbance(scenario.model, scenario.control_bound.shape, scenario.vehicle.disturbance,
+                             scenario.yaw, scenario.settings.feedback)
+
+
 def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: int = 8,
            validity: bool = True) -> DesignReport:
     """Design the control sets of `scenario` and verify them (see DesignReport). validity False
@@ -192,13 +200,14 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
     intruders = predict_intruders(scenario)
     t_pred = time.perf_counter()
     designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
+    designer.use_disturbance(scenario_disturbance(scenario))
     t_build = time.perf_counter()
     statics = scenario.design_statics
     result = designer.design(scenario.ego_initial, intruders, statics=statics)
     t_design = time.perf_counter()
     sep = scenario.settings.separation
-    ego = ReachTube(scenario.model, scenario.ego_initial, result.controls, scenario.settings.nodes)
-    bound = ReachTube(scenario.model, scenario.ego_initial, designer.bound_tube(), scenario.settings.nodes)
+    ego = designer.ego_tube(scenario.ego_initial, result.controls)
+    bound = designer.ego_tube(scenario.ego_initial, designer.bound_tube())
     after = verify_separation(ego, intruders, sep, samples_per_step)
     t_verify = time.perf_counter()
     static = verify_static(ego, statics, samples_per_step)

@@ -28,7 +28,7 @@ from reach_ca.core.dynamics.models import LinearModel
 from reach_ca.core.tubes.geometry import GridGeometry, grid_geometry
 
 __all__ = ["TubeDisturbance", "DisturbanceGeometry", "disturbance_geometry", "disturbance_support",
-           "tightening", "disturbance_width", "WIDTH_TIME"]
+           "tightening", "disturbance_width", "widths", "WIDTH_TIME"]
 
 WIDTH_TIME = 5.0      # s: the time the reported disturbance width is measured at (or the horizon's end)
 
@@ -193,3 +193,21 @@ def disturbance_width(model: LinearModel, dist: TubeDisturbance, dt: float, step
     dg = disturbance_geometry(model, dist, dt, steps, 0.0, nodes)
     ls = (_sphere(directions) @ model.C)[None]
     return float(np.max(disturbance_support(dg, np.zeros(dist.E.shape[1]), ls, np.array([k]))))
+
+
+_WIDTHS: dict = {}
+
+
+def widths(model: LinearModel, dist: TubeDisturbance | None, dt: float, steps: int, nodes: int
+           ) -> tuple[float | None, float | None]:
+    """(disturbance_width of `dist`, of its open-loop form), kept by the numbers they depend on
+    (not w_hat); (None, None) for no disturbance."""
+    if dist is None:
+        return None, None
+    key = (model.A.tobytes(), model.B.tobytes(), dist.E.tobytes(), dist.shape.tobytes(),
+           None if dist.gain is None else dist.gain.tobytes(), float(dt), int(steps), int(nodes))
+    if key not in _WIDTHS:
+        if len(_WIDTHS) > 128:
+            _WIDTHS.clear()
+        _WIDTHS[key] = tuple(disturbance_width(model, d, dt, steps, nodes) for d in (dist, dist.open_loop()))
+    return _WIDTHS[key]
