@@ -22,6 +22,23 @@ inner_loop:
   omega_n: [9.486833, 9.486833]   # rad/s, second order: sqrt(attitude_p * rate_p)
   zeta: [1.0540926, 1.0540926]    # rate_p / (2 omega_n)
   accel_tau: [0.23, 0.23, 0.03]   # s, the acceleration level's response per world axis
+# The acceleration the model does not explain (m/s^2, world axes), carried by every tube with the
+# ancillary feedback u = v + K (x - z) (docs/math.md, "Disturbances and ancillary feedback").
+# Why this bound: real outdoor flights of small PX4 quadrotors, with this model's gain and drag
+# fitted on the same flight, leave an unexplained velocity change of about 0.4 m/s per second
+# (standard deviation of 1 s increments, per horizontal axis). The tube lets w sit anywhere in W
+# at every instant, so over a window of T s it admits a drift of bound x T, against the logged
+# drift's 0.4 sqrt(T) m/s (increments about independent from second to second). The feedback's
+# error set settles in about 2 s (closed-loop bandwidth near 1 rad/s), so T = 2 s is the window
+# that matters: 0.6 x 2 = 1.2 m/s is 2.1 standard deviations of 0.57 m/s, which covers 96 percent
+# of such windows per axis (99.9 percent of 5 s windows); quantile 0.95 states the lower figure.
+# Vertical: the thrust loop leaves less (0.4). The bias (the steady part: wind through drag, a
+# trim offset) is the in-flight estimator's, zero here. `reach-ca identify` on the vehicle's own
+# logs will refine all of it.
+disturbance:
+  bias: [0.0, 0.0, 0.0]
+  bound: [0.6, 0.6, 0.4]
+  quantile: 0.95
 # The simulated flight controller (cascaded attitude P / rate P at the physics rate) and the
 # vehicle's real limits.
 flight_controller:

@@ -26,7 +26,7 @@ def model_error(cfg: AvoiderConfig, log):
     logged on `log`; ModelInvalid (after a fatal log line) beyond its tolerance."""
     s = cfg.settings.design
     t0 = time.perf_counter()
-    error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes)
+    error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes, feedback=s.feedback)
     if not error.within_tolerance:
         log.fatal(f"refusing to start: {error.describe()}")
         error.require()

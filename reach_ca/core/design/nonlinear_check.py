@@ -6,7 +6,10 @@ the boundary of the tube's initial set and fly inputs on the boundary of the set
 sample time we measure how far each position lies outside the linear tube's position set (0 when
 inside). The linear tube is a statement about the linear model, so this number is the modelling
 error the tube carries. The tube is in the design frame (heading frame H), so the flights are
-flown with yaw 0 in H.
+flown with yaw 0 in H. A tube that carries a disturbance W is flown in it: each flight draws w
+on W's boundary every step (an acceleration on the airframe), and with the ancillary feedback
+flies u = v + K (x - z), z the nominal linear model's state under the set inputs v and w_hat,
+exactly as the controller that flies the tube does.
 """
 
 from __future__ import annotations
@@ -14,12 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from reach_ca.core.design.directions import maximise_margin, unit_rows
 from reach_ca.core.dynamics import airframe
 from reach_ca.core.dynamics.levels import bias_index
 from reach_ca.core.dynamics.models import Vehicle
-from reach_ca.core.dynamics.quadrotor import from_hover_coordinates, rotation_from_euler_zyx
+from reach_ca.core.dynamics.quadrotor import euler_zyx_from_rotation, from_hover_coordinates, rotation_from_euler_zyx
 from reach_ca.core.tubes.reach import ReachTube, _psd_sqrt
 
 # The inner loop's rate controller needs a physics step well below its time constants (rate P of
@@ -104,16 +108,66 @@ def boundary_trajectories(vehicle: Vehicle, tube: ReachTube, samples: int = 16, 
     h = ctl.dt / per_step
     inner = 1 if vehicle.input_level == "torque" else max(1, int(np.ceil(h / MAX_PHYSICS_DT - 1e-9)))
     times, pos = [0.0], [state[:, 0:3].copy()]
+    air = None if tube.disturbance is None else _DisturbedFlight(vehicle, model, tube.disturbance, x0, h / inner, rng)
     for k in range(ctl.steps):
         w = held.copy()
         w[half:] = _sphere(rng, samples - half, ctl.m)
         u = ctl.centers[k] + ctl.a[k] * w @ lfac.T
+        accel = None if air is None else air.draw(k)
         for j in range(per_step):
             for _ in range(inner):
-                state = airframe.step(vehicle, state, u, h / inner, 0.0, wind, substeps=2)
+                cmd = u if air is None else air.command(state, u)
+                state = airframe.step(vehicle, state, cmd, h / inner, 0.0, wind, substeps=2, accel=accel)
             times.append(k * ctl.dt + (j + 1) * h)
             pos.append(state[:, 0:3].copy())
     return np.array(times), np.stack(pos, axis=1)
+
+
+class _DisturbedFlight:
+    """The disturbance and the ancillary feedback of `boundary_trajectories`' flights: w drawn on
+    the boundary of W each step (half the flights hold one direction, as the inputs do), and with
+    the feedback the nominal z (the level's linear model from the flight's start under the set
+    input v and w_hat, exact zero-order hold per physics step) and the command v + K (x - z)."""
+
+    def __init__(self, vehicle: Vehicle, model, dist, x0: np.ndarray, h: float, rng):
+        self.vehicle, self.model, self.dist, self.rng, self.z = vehicle, model, dist, rng, x0.copy()
+        self.held = _sphere(rng, len(x0), dist.E.shape[1])
+        n, m, d = model.n, model.m, dist.E.shape[1]
+        aug = np.zeros((n + m + d,) * 2)
+        aug[:n, :n], aug[:n, n:n + m], aug[:n, n + m:] = model.A, model.B, dist.E
+        big = expm(aug * h)
+        self.phi, self.gb, self.ge = big[:n, :n], big[:n, n:n + m], big[:n, n + m:]
+
+    def draw(self, k: int) -> np.ndarray:
+        """This step's w (S, 3) m/s^2 on the boundary of W (design frame)."""
+        w = self.held.copy()
+        half = len(w) // 2
+        w[half:] = _sphere(self.rng, len(w) - half, w.shape[1])
+        return self.dist.center + w @ _psd_sqrt(self.dist.shape).T
+
+    def command(self, state: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The command (S, m) for set inputs v (S, m) at airframe states (S, 19); z moves on."""
+        u = v if self.dist.gain is None else v + (level_states(self.vehicle, self.model, state) - self.z) @ self.dist.gain.T
+        self.z = self.z @ self.phi.T + v @ self.gb.T + self.dist.center @ self.ge.T
+        return u
+
+
+def level_states(vehicle: Vehicle, model, state: np.ndarray) -> np.ndarray:
+    """The level's states (S, n) of airframe states (S, 19) in the design frame (yaw 0): the
+    inverse of `airframe_states` (the attitude level's rates as the body rates)."""
+    x = np.zeros((len(state), model.n))
+    x[:, 0:6] = state[:, 0:6]
+    if vehicle.input_level == "acceleration":
+        x[:, 6:9] = airframe.thrust_acceleration(vehicle, state)
+        return x
+    angles = euler_zyx_from_rotation(state[:, 6:15].reshape(-1, 3, 3))
+    x[:, 6:8] = angles[:, 0:2]
+    rates = 10 if vehicle.input_level == "torque" or "phi_rate" in model.state_names else 8
+    x[:, 8:rates] = state[:, 15:15 + rates - 8]
+    one = bias_index(model)
+    if one is not None:
+        x[:, one] = 1.0
+    return x
 
 
 def check_nonlinear(vehicle: Vehicle, tube: ReachTube, samples: int = 16, per_step: int = 4,

@@ -24,7 +24,9 @@ from reach_ca.core.base.errors import InvalidInput, ReachCaError
 from reach_ca.core.tubes.intruder import confidence_scale
 from reach_ca.core.dynamics.levels import bias_index, control_bound, level_model, level_state, trim_attitude
 from reach_ca.core.dynamics.models import Vehicle
+from reach_ca.core.design.feedback import FeedbackSettings, tube_disturbance
 from reach_ca.core.design.nonlinear_check import check_nonlinear
+from reach_ca.core.tubes.disturbance_term import tightening
 from reach_ca.core.tubes.reach import ReachTube
 
 __all__ = ["Validity", "ModelError", "ModelInvalid", "measure_model_error", "DEFAULT_SIGMAS"]
@@ -106,12 +108,15 @@ class ModelError:
 
 
 def measure_model_error(vehicle: Vehicle, center, semi_axes, dt: float, steps: int, validity: Validity = Validity(),
-                        nodes: int = 8) -> ModelError:
+                        nodes: int = 8, feedback: FeedbackSettings = FeedbackSettings()) -> ModelError:
     """The model error of the configuration (module docstring).
 
     center, semi_axes: the scenario's control_bound (level units; the attitude level's centre is
     an offset from the trim). The flights start from the 99.7 percent ellipsoid of
     validity.sigmas in the level's state space, at each of validity.speeds along the heading.
+    With the vehicle's disturbance W the tube carries it (and the ancillary feedback of
+    `feedback`, its sets the tightened bound) and the flights fly in it with that feedback
+    (core.design.nonlinear_check): the error measured is what the model misses beyond W.
     """
     per = {}
     sig = np.asarray(validity.sigmas, dtype=float)
@@ -123,7 +128,13 @@ def measure_model_error(vehicle: Vehicle, center, semi_axes, dt: float, steps: i
         x10 = np.concatenate([np.zeros(3), vel, trim_attitude(vehicle, vel), np.zeros(2)])
         x, cov = level_state(vehicle, model, x10, np.diag(hover_sig**2))
         initial = Ellipsoid(x, confidence_scale(0.997, model.n - (bias_index(model) is not None)) ** 2 * cov)
-        tube = ReachTube(model, initial, ControlTube.constant(ubar, dt, steps), nodes)
+        td = tube_disturbance(model, ubar.shape, vehicle.disturbance.center, vehicle.disturbance.shape, feedback)
+        beta = np.zeros(steps) if td is None else tightening(model, td, ubar.shape, dt, steps, nodes)
+        if np.any(beta >= 1.0):
+            raise ModelInvalid(f"the ancillary feedback needs {beta.max():.2f} of the control bound at {speed:g} m/s "
+                               "(beta >= 1): expected a smaller disturbance bound or a larger control bound")
+        bound = ControlTube(dt, np.tile(ubar.center, (steps, 1)), (1.0 - beta) ** 2, ubar.shape)
+        tube = ReachTube(model, initial, bound, nodes, td)
         per[speed] = check_nonlinear(vehicle, tube, validity.samples, wind=validity.wind).max_excursion
     return ModelError(max(per.values()), per, validity.tolerance)
 

@@ -125,7 +125,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _derivative(x, thrust_cmd, torque, vehicle: Vehicle, jinv, wind, lag: float) -> np.ndarray:
+def _derivative(x, thrust_cmd, torque, vehicle: Vehicle, jinv, wind, lag: float, accel=None) -> np.ndarray:
     """d/dt of the airframe state (..., 19): Eq. 8 with linear drag and the motor lag."""
     out = np.empty(x.shape)
     rot = x[..., 6:15].reshape(x.shape[:-1] + (3, 3))
@@ -134,6 +134,8 @@ def _derivative(x, thrust_cmd, torque, vehicle: Vehicle, jinv, wind, lag: float)
     out[..., 3:6] = (x[..., STATE_DIM] / vehicle.mass)[..., None] * rot[..., :, 2]
     out[..., 5] -= vehicle.g
     out[..., 3:6] -= np.asarray(vehicle.drag) * (x[..., 3:6] - wind)
+    if accel is not None:
+        out[..., 3:6] += accel
     # R' = R hat(w): column j of R hat(w) is R (e_j x w)... written as the three cross products.
     rdot = np.empty(rot.shape)
     rdot[..., :, 0] = w[..., 2:3] * rot[..., :, 1] - w[..., 1:2] * rot[..., :, 2]
@@ -146,10 +148,11 @@ def _derivative(x, thrust_cmd, torque, vehicle: Vehicle, jinv, wind, lag: float)
 
 
 def step(vehicle: Vehicle, state, command, dt: float, yaw_hold=0.0, wind=(0.0, 0.0, 0.0),
-         substeps: int = 2) -> np.ndarray:
+         substeps: int = 2, accel=None) -> np.ndarray:
     """State (..., 19) after dt (s): the controller's inputs computed once from `state` and held,
     then RK4 in `substeps`, R projected back onto SO(3). Without a motor lag (or at the torque
-    level) the thrust state jumps to the commanded thrust at once."""
+    level) the thrust state jumps to the commanded thrust at once. accel (..., 3) m/s^2: an
+    acceleration disturbance added to v' (world axes; None: none), what the model's E w is."""
     x = np.array(state, dtype=float)
     thrust_cmd, torque = controller_inputs(vehicle, x, command, yaw_hold)
     lag = 0.0 if vehicle.input_level == "torque" else vehicle.controller.thrust_tau
@@ -158,7 +161,7 @@ def step(vehicle: Vehicle, state, command, dt: float, yaw_hold=0.0, wind=(0.0, 0
     jinv = np.linalg.inv(vehicle.inertia)
     wind = np.asarray(wind, dtype=float)
     h = dt / substeps
-    args = (thrust_cmd, torque, vehicle, jinv, wind, lag)
+    args = (thrust_cmd, torque, vehicle, jinv, wind, lag, None if accel is None else np.asarray(accel, dtype=float))
     for _ in range(substeps):
         k1 = _derivative(x, *args)
         k2 = _derivative(x + 0.5 * h * k1, *args)

@@ -170,10 +170,10 @@ def model_error_of(scenario: Scenario) -> ModelError:
     s, v = scenario.settings, scenario.validity
     speed = float(np.linalg.norm(scenario.trim_velocity))
     v = replace(v, speeds=tuple(sorted(set(v.speeds) | {round(speed, 6)})))
-    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v)
+    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v, s.feedback)
     if key not in _MODEL_ERRORS:
         _MODEL_ERRORS[key] = measure_model_error(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
-                                                 s.dt, s.steps, v, s.nodes)
+                                                 s.dt, s.steps, v, s.nodes, s.feedback)
     return _MODEL_ERRORS[key]
 
 
