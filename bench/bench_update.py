@@ -45,6 +45,8 @@ import cvxpy as cp
 
 from reach_ca import ControlSetDesigner, predict
 from reach_ca.core.design.designer import support_along
+from reach_ca.core.design.feedback import frame_disturbance
+from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.tubes.reach import affine_support
 
 OBJ_RTOL = 1e-4
@@ -187,6 +189,14 @@ def main() -> None:
             for mode in ("fixed", "refine")}
     ours["cvxpy"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
                                                                                 backend="cvxpy"))
+    # The same update with the disturbance W (the vehicle file's, or 0.6/0.6/0.4 m/s^2 for a
+    # calm vehicle) and the ancillary feedback: its term in every row, the tightened containment.
+    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
+    ours["disturbed"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed"))
+    ours["disturbed"].use_disturbance(frame_disturbance(model, sc.control_bound.shape, w, sc.yaw, base.feedback))
+    print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
+          f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
+          f"{ours['disturbed'].beta.max():.3f}")
     for d in ours.values():
         d.program(1)
     print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
@@ -197,7 +207,7 @@ def main() -> None:
         return ego, intr
 
     blas_default = bl.default_blas_threads()
-    times = {"ours fixed": [], "ours refine": [], "ours cvxpy": [], "baseline": []}
+    times = {"ours fixed": [], "ours refine": [], "ours cvxpy": [], "ours disturbed": [], "baseline": []}
     if bl.set_blas_threads(blas_default):
         times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
@@ -263,7 +273,7 @@ def main() -> None:
     print("wall time of one update (interleaved, shuffled order per update):")
     for name in variants:
         label = name.replace("1T", f"(1 BLAS thread, not {blas_default})").replace(
-            "ours cvxpy", "ours fixed, through CVXPY")
+            "ours cvxpy", "ours fixed, through CVXPY").replace("ours disturbed", "ours fixed, with W and K")
         print(f"  {label:<34} {bl.fmt(times[name])}")
     print("  baseline parts: " + ", ".join(f"{k} {bl.stats_ms(v)[0]:.2f}" for k, v in parts.items())
           + " ms (medians; 'solve' = cvxpy canonicalisation + Clarabel, 'clarabel' = solver's own time)")
@@ -278,6 +288,11 @@ def main() -> None:
     paired = np.median(np.asarray(times["baseline"]) / np.asarray(times["ours fixed"]))
     ratio = med["baseline"] / med["ours fixed"]
     print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
+    cost = med["ours disturbed"] / med["ours fixed"]
+    paired_w = np.median(np.asarray(times["ours disturbed"]) / np.asarray(times["ours fixed"]))
+    print(f"RATIO ours with disturbance and feedback / ours calm (fixed): {cost:.2f}x (ratio of medians), "
+          f"{paired_w:.2f}x (median of per-update ratios)")
+    bl.target(cost <= 1.3, f"the update with disturbance and feedback {cost:.2f}x the calm one (<= 1.3x)")
     print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
           f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
     # The torque level's targets are the solver floor's; a setpoint level's (N = 25 on the
