@@ -256,11 +256,20 @@ def test_validity_guard_passes_the_papers_head_on_unchanged():
 
 
 def test_model_error_grows_with_wind_the_model_does_not_know():
-    v = vehicle()
+    """Open loop (no disturbance bound, so no feedback) a 3 m/s wind costs metres; the shipped
+    bound's ancillary feedback holds the same wind to a fraction of a metre."""
+    from dataclasses import replace
+
+    from reach_ca.core.dynamics.disturbance import Disturbance
+
+    v = replace(vehicle(), disturbance=Disturbance.none())
     calm = measure_model_error(v, [0, 0, 0], [3.0, 0.2, 0.2], 0.2, 25, Validity(speeds=(5.0,), samples=8))
     windy = measure_model_error(v, [0, 0, 0], [3.0, 0.2, 0.2], 0.2, 25,
                                 Validity(speeds=(5.0,), samples=8, wind=(3.0, 0.0, 0.0)))
     assert windy.value > calm.value + 1.0
+    held = measure_model_error(vehicle(), [0, 0, 0], [3.0, 0.2, 0.2], 0.2, 25,
+                               Validity(speeds=(5.0,), samples=8, wind=(3.0, 0.0, 0.0)))
+    assert held.value < windy.value / 3
 
 
 def test_attitude_bound_beyond_the_tilt_limit_is_refused_with_the_numbers():
