@@ -16,7 +16,9 @@ exact (`project_onto_balls`, closed form, nearest in that metric). `MPCCommand.s
 happened: 'solved' (the solver's input, inside to INSIDE_TOLERANCE, left as it gave it),
 'projected' (outside, e.g. a status OPTIMAL_INACCURATE: moved to the nearest point of the sets),
 'fallback' (no usable solution: the point of the sets nearest the later set's centre), 'none'
-(no tube: nothing to be inside).
+(no tube: nothing to be inside). A tube that assumes the ancillary feedback (docs/math.md section
+15) is flown with core.online.ancillary on top: the set input chosen here plus K (x - z), inside
+Ubar by the tightening; 'feedback_clipped' says the correction had to be scaled back to it.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from reach_ca.core.design.program import SOLVER
 
 __all__ = ["MPCSettings", "MPCCommand", "ControlSetMPC", "COMMAND_SOURCES", "INSIDE_TOLERANCE", "project_onto_balls"]
 
-COMMAND_SOURCES = ("solved", "projected", "fallback", "none")
+COMMAND_SOURCES = ("solved", "projected", "fallback", "none", "feedback_clipped")
 # How far (normalised units: fractions of Ubar's size) an input may sit outside a ball and still
 # count as inside: rounding in u = c + L w and back, far below the solver's own accuracy (~1e-8).
 INSIDE_TOLERANCE = 1e-9

@@ -19,6 +19,8 @@ import numpy as np
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.scenarios.encounter import model_error_of
 from reach_ca.core.dynamics.levels import heading_rotation, level_model, level_state
+from reach_ca.core.dynamics.models import LinearModel
+from reach_ca.core.online.ancillary import FeedbackTracker, feedback_of_plan
 from reach_ca.core.online.mpc import ControlSetMPC, MPCSettings
 from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
@@ -137,8 +139,22 @@ class Pilot:
         self.tube: ControlTube | None = None
         self.start_tick = 0
         self.u = np.zeros(scenario.model.m)
+        self.v = self.u                 # the set input flown (u without the ancillary feedback)
         self.next_tick = 0
         self.estimate = None
+        self.tracker: FeedbackTracker | None = None
+        self._tube_model = None
+        self.last_command = None
+
+    def take(self, plan: Plan, start_tick: int, ubar) -> None:
+        """Fly `plan`'s tube from `start_tick`, with the ancillary feedback it assumes (a previous
+        tube flown on keeps its tracker; the fallback and a calm tube have none)."""
+        self.tube, self.start_tick = plan.tube, start_tick
+        fb = feedback_of_plan(plan, ubar)
+        if fb is not None:
+            self.tracker = FeedbackTracker(fb)
+        elif plan.source != "previous":
+            self.tracker = None
 
     def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
         """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps
@@ -149,8 +165,26 @@ class Pilot:
             hold = min(period - i % period, to_boundary)
             self.next_tick = i + hold
             x, goal = mpc_state(self.scenario, self.estimate)
-            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+            cmd = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt)
+            if self.tracker is not None and self.tube is not None:
+                # z moves on with the set input held since the last command; u = v + K (x - z).
+                self.tracker.advance(i * dt, self.v)
+                self.v = cmd.u
+                cmd = self.tracker.apply(cmd, self._tube_state(), i * dt)
+            else:
+                self.v = cmd.u
+            self.last_command = cmd
+            self.u = cmd.u
         return self.u
+
+    def _tube_state(self) -> np.ndarray:
+        """The estimate as the state of the tracked tube's model, in its design frame."""
+        f, v, est = self.tracker.feedback, self.scenario.vehicle, self.estimate
+        if self._tube_model is None or self._tube_model[0] is not f:
+            self._tube_model = (f, LinearModel(f.A, f.B, f.state_names))
+        yaw = est.yaw if v.input_level == "acceleration" else f.yaw
+        x, _ = level_state(v, self._tube_model[1], est.state, est.covariance, yaw)
+        return x
 
 
 def flight_timing(scenario: Scenario, settings: FlightSettings) -> Timing:
