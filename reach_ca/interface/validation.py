@@ -57,6 +57,9 @@ TUBE_REASONS = (
     "alpha_mismatch",     # effort_i^2 / Mbar_ii disagree between axes
     "alpha_range",        # alpha_k > 1: the set would leave the physical bound
     "shape_layout",       # Float64MultiArray layout is not m x m row-major
+    "feedback_layout",    # control_set/feedback: not the layout of interface.feedback_msg
+    "feedback_version",   # the feedback convention's version is not one this reader knows
+    "feedback_invalid",   # the feedback's numbers are not a valid convention (shapes, beta in [0, 1))
     "shape_invalid",      # Mbar not symmetric positive definite
 )
 # The cooperating vehicles' commitment message (reach_ca.interface.commitment_msg).

@@ -67,15 +67,16 @@ class AncillaryFeedback:
         return self.A.shape[0]
 
 
-def feedback_of_plan(plan, ubar) -> AncillaryFeedback | None:
-    """The feedback `plan`'s tube assumes (None: none, e.g. a calm vehicle, the fallback or a
-    previous tube flown on, whose feedback the tracker keeps)."""
+def feedback_of_plan(plan, ubar, beta=None) -> AncillaryFeedback | None:
+    """The feedback `plan`'s tube assumes (None: none, e.g. a calm vehicle or the fallback), its
+    tightening `beta` (N,) when known (the designer's), else computed."""
     tube = plan.ego_tube
     td = None if tube is None else tube.disturbance
     if td is None or td.gain is None:
         return None
     ctl = tube.controls
-    beta = tightening(tube.model, td, ubar.shape, ctl.dt, ctl.steps, tube.nodes)
+    if beta is None or len(beta) != ctl.steps:
+        beta = tightening(tube.model, td, ubar.shape, ctl.dt, ctl.steps, tube.nodes)
     return AncillaryFeedback(float(plan.start), float(plan.yaw), tube.model.A, tube.model.B, td.E, td.center, td.gain,
                              tube.initial.center, ctl.dt, beta, ubar.center, ubar.shape, tube.model.state_names)
 

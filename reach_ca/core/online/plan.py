@@ -113,7 +113,9 @@ class Plan:
     alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
     disturbance_width_m: the metres the disturbance W (through the ancillary feedback's error set,
     or open loop when it is off) adds to the ego tube's half-width at 5 s (None: no disturbance);
-    disturbance_width_open_loop_m: the same without the feedback, for comparison."""
+    disturbance_width_open_loop_m: the same without the feedback, for comparison. feedback: the
+    core.online.ancillary.AncillaryFeedback the tube assumes (None: none): the controller that flies
+    it applies u = v + K (x - z); a previous tube flown on keeps its own."""
 
     start: float
     tube: ControlTube | None
@@ -134,6 +136,7 @@ class Plan:
     alerts: tuple = ()
     disturbance_width_m: float | None = None
     disturbance_width_open_loop_m: float | None = None
+    feedback: object | None = None
 
     @property
     def verified_margin(self) -> float | None:

@@ -39,10 +39,10 @@ current speed along the heading rounded to `trim_resolution` (one designer per t
 16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's
 yaw, so their tubes can be drawn in the world.
 
-Disturbance. Every plan's ego tube carries the acceleration disturbance W (`set_disturbance`,
-world axes; until called the vehicle file's) rotated into the design frame, with the ancillary
-feedback of DesignSettings.feedback and its input tightening (docs/math.md, "Disturbances and
-ancillary feedback"); the plan reports the metres it adds (`Plan.disturbance_width_m`).
+Disturbance. Every plan's ego tube carries the acceleration disturbance W (`set_disturbance`, world
+axes; until called the vehicle file's) in the design frame, with the ancillary feedback of
+DesignSettings.feedback (docs/math.md section 15); the plan reports the metres it adds and the
+feedback its flyer applies (`Plan.disturbance_width_m`, `Plan.feedback`).
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw,
 from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
+from reach_ca.core.online.ancillary import feedback_of_plan
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        drop_stale, dropped_note, row_directions, static_note, with_time)
@@ -161,8 +162,7 @@ class RecedingHorizonAvoider:
     # -- inputs ----------------------------------------------------------------------------
     def set_disturbance(self, w: Disturbance) -> None:
         """The acceleration disturbance W (world axes, core.dynamics.disturbance) every plan from
-        the next one on carries (until called: the vehicle file's); an in-flight estimator calls
-        it on each update."""
+        the next one on carries (until called: the vehicle file's), e.g. an estimator's update."""
         if not isinstance(w, Disturbance):
             raise InvalidInput(f"set_disturbance: expected a Disturbance, got {type(w).__name__}")
         self.disturbance = w
@@ -190,8 +190,9 @@ class RecedingHorizonAvoider:
         settings = self.settings
         plan = self._plan(now, settings)
         widths = self.disturbance_widths() if plan.ego_tube is not None else (None, None)
+        fb = plan.feedback or feedback_of_plan(plan, self.ubar, self.designer.beta)   # what the flyer applies
         plan = replace(plan, alerts=self._alerts(plan, now, settings), disturbance_width_m=widths[0],
-                       disturbance_width_open_loop_m=widths[1])
+                       disturbance_width_open_loop_m=widths[1], feedback=fb)
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
@@ -432,7 +433,7 @@ class RecedingHorizonAvoider:
                 new_start = prev.start + k * s.design.dt
                 msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
                 return Plan(new_start, tube, "previous", "WARN", dropped_note(msg, dropped), prev.check,
-                            prev.tracks_used, dropped)
+                            prev.tracks_used, dropped, feedback=prev.feedback)
         return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
     def fallback(self, now: float, why: str) -> Plan:

@@ -20,7 +20,7 @@ from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.scenarios.encounter import model_error_of
 from reach_ca.core.dynamics.levels import heading_rotation, level_model, level_state
 from reach_ca.core.dynamics.models import LinearModel
-from reach_ca.core.online.ancillary import FeedbackTracker, feedback_of_plan
+from reach_ca.core.online.ancillary import FeedbackTracker
 from reach_ca.core.online.mpc import ControlSetMPC, MPCSettings
 from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
@@ -146,15 +146,15 @@ class Pilot:
         self._tube_model = None
         self.last_command = None
 
-    def take(self, plan: Plan, start_tick: int, ubar) -> None:
+    def take(self, plan: Plan, start_tick: int) -> None:
         """Fly `plan`'s tube from `start_tick`, with the ancillary feedback it assumes (a previous
         tube flown on keeps its tracker; the fallback and a calm tube have none)."""
         self.tube, self.start_tick = plan.tube, start_tick
-        fb = feedback_of_plan(plan, ubar)
-        if fb is not None:
-            self.tracker = FeedbackTracker(fb)
-        elif plan.source != "previous":
+        fb = plan.feedback
+        if fb is None:
             self.tracker = None
+        elif self.tracker is None or self.tracker.feedback is not fb:
+            self.tracker = FeedbackTracker(fb)
 
     def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
         """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps

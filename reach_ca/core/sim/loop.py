@@ -163,7 +163,7 @@ class _Loop:
             if on_plan is not None:
                 on_plan(t, k, plan)
             if plan.tube is not None and c.flies_plans:
-                c.pilot.take(plan, int(round(plan.start / self.timing.dt)), c.avoider.ubar)
+                c.pilot.take(plan, int(round(plan.start / self.timing.dt)))
             if self.cooperate and self.radio is not None and plan.commitment is not None:
                 for r in range(len(self.crafts)):
                     if r != k:
