@@ -14,6 +14,7 @@ Topics (relative names, so a namespace per vehicle works):
   sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
+  pub  control_set/feedback  std_msgs/Float64MultiArray     the ancillary feedback a tube assumes (docs/ros.md)
   pub  ~/tubes            visualization_msgs/MarkerArray    outlines of the tubes and static constraints
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   the tube status, one per track (its graded
                                                             alert), the input publishers' status
@@ -200,6 +201,7 @@ class AvoiderNode(LifecycleNode):
         clock-jump callback: from here on messages are taken."""
         self._shape_pub = self.create_lifecycle_publisher(Float64MultiArray, "control_set/shape", SHAPE_QOS)
         self._tube_pub = self.create_lifecycle_publisher(JointTrajectory, "control_set", TUBE_QOS)
+        self._feedback_pub = self.create_lifecycle_publisher(Float64MultiArray, "control_set/feedback", TUBE_QOS)
         self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "~/tubes", MARKERS_QOS)
         self._diag_pub = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.shape_msg = shape_to_multiarray(cfg.ubar.shape)
@@ -230,7 +232,7 @@ class AvoiderNode(LifecycleNode):
             if sub is not None:
                 self.destroy_subscription(sub)
                 setattr(self, name, None)
-        for name in ("_shape_pub", "_tube_pub", "_marker_pub", "_diag_pub"):
+        for name in ("_shape_pub", "_tube_pub", "_feedback_pub", "_marker_pub", "_diag_pub"):
             pub = getattr(self, name, None)
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
@@ -393,7 +395,7 @@ class AvoiderNode(LifecycleNode):
         if plan.tube is not None:
             frame = self.config.world_frame if self.level == "acceleration" else self.config.body_frame
             try:
-                msg = tube_message(plan, frame, self.hover_thrust, self.joints)
+                msg = tube_message(plan, frame, self.hover_thrust, self.joints, self._feedback_pub)
             except InvalidInput as exc:
                 with self._lock:
                     self.stats["refused_non_finite"] += 1

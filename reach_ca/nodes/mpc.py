@@ -7,6 +7,7 @@ tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest
   sub  odom               nav_msgs/Odometry                 ego estimate
   sub  control_set        trajectory_msgs/JointTrajectory   the tube (decoded with Mbar)
   sub  control_set/shape  std_msgs/Float64MultiArray        Mbar (latched)
+  sub  control_set/feedback  std_msgs/Float64MultiArray     the ancillary feedback a marked tube assumes
   pub  cmd                at the vehicle's input level (interface.COMMAND_TYPES): torque: geometry_msgs/
                           WrenchStamped (force.z thrust N, torque x, y N m, body); attitude:
                           sensor_msgs/JointState (thrust N, roll, pitch, yaw rad); acceleration:
@@ -17,6 +18,11 @@ Without a usable tube (none yet, no Mbar yet, or the newest has run out) it hold
 (thrust m g, zero torque) and says so (log and diagnostics, WARN). With no valid odometry for
 odom_timeout it holds hover too (ERROR). `require_tube: false` flies inside the plain bound Ubar
 instead, i.e. without avoidance: the nominal encounter the tests compare against.
+
+A tube marked as assuming the ancillary feedback (interface.feedback_msg) is flown only with it:
+the node waits for the matching control_set/feedback, integrates the tube's nominal z from its
+start with the set inputs it flies and commands v + K (x_hat - z) (core.online.ancillary), the
+correction inside the tightening or scaled back to it and declared (source 'feedback_clipped').
 """
 
 from __future__ import annotations
@@ -33,7 +39,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.dynamics.levels import frame_yaw, heading_rotation, level_model, level_state
+from reach_ca.core.dynamics.models import LinearModel
+from reach_ca.core.online.ancillary import FeedbackTracker
 from reach_ca.core.online.mpc import ControlSetMPC, MPCCommand
+from reach_ca.interface.feedback_msg import multiarray_to_feedback, unmark_feedback
 from reach_ca.nodes.spin import run_node
 from reach_ca.interface.convert import (
     command_to_msg,
@@ -80,6 +89,9 @@ class MpcNode(Node):
         self.tube: ControlTube | None = None  # the newest decoded tube
         self.tube_start: float | None = None
         self._undecoded: JointTrajectory | None = None
+        self._feedbacks: dict = {}            # tube stamp -> AncillaryFeedback (the newest few)
+        self.tracker: FeedbackTracker | None = None
+        self._v = np.zeros(3)                 # the set input flown since the last command
         self.last_command: MPCCommand | None = None
         self.last_cmd_stamp: float | None = None
         self.status = "hover"
@@ -91,6 +103,7 @@ class MpcNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.create_subscription(Float64MultiArray, "control_set/shape", self._on_shape, SHAPE_QOS)
         self.create_subscription(JointTrajectory, "control_set", self._on_tube, TUBE_QOS)
+        self.create_subscription(Float64MultiArray, "control_set/feedback", self._on_feedback, TUBE_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         # Created last: a `cmd` publisher in the graph means this node is ready to command.
         self._cmd_pub = self.create_publisher(COMMAND_TYPES[self.level], "cmd", CMD_OUT_QOS)
@@ -145,15 +158,36 @@ class MpcNode(Node):
             msg, self._undecoded = self._undecoded, None
             self._on_tube(msg)
 
+    def _on_feedback(self, msg: Float64MultiArray) -> None:
+        try:
+            stamp, fb = multiarray_to_feedback(msg)
+        except Exception as exc:  # noqa: BLE001
+            self._count("control_set/feedback", exc)
+            return
+        self._feedbacks = {k: v for k, v in self._feedbacks.items() if k > stamp - 5.0}
+        self._feedbacks[round(stamp, 6)] = fb
+        if self._undecoded is not None and self.shape is not None:
+            msg, self._undecoded = self._undecoded, None
+            self._on_tube(msg)
+
     def _on_tube(self, msg: JointTrajectory) -> None:
         if self.shape is None:
             self._undecoded = msg       # decoded as soon as Mbar arrives
             return
         try:
-            start, tube = joint_trajectory_to_tube(msg, self.shape, self.hover_thrust, joints=self.joints)
+            plain, marked = unmark_feedback(msg)
+            start, tube = joint_trajectory_to_tube(plain, self.shape, self.hover_thrust, joints=self.joints)
         except Exception as exc:  # noqa: BLE001
             self._count("control_set", exc)
             return
+        fb = self._feedbacks.get(round(start, 6)) if marked else None
+        if marked and fb is None:
+            self._undecoded = msg       # flown only with its feedback: decoded when that arrives
+            return
+        if fb is None:
+            self.tracker = None
+        elif self.tracker is None or self.tracker.feedback.start != fb.start:
+            self.tracker = FeedbackTracker(fb)
         if abs(tube.dt - self.controller.dt) > 1e-9:
             self.get_logger().info(f"tube dt {tube.dt} s differs from {self.controller.dt} s: rebuilding the MPC")
             self.controller = ControlSetMPC(self.model, self.config.ubar, tube.dt, self.config.settings)
@@ -193,7 +227,7 @@ class MpcNode(Node):
             cmd = MPCCommand(np.zeros(3), None, "hover",
                              f"the newest tube ended {now - self.tube_start - self.tube.horizon:.2f} s ago: holding hover")
         else:
-            cmd = self._solve(est, self.tube, self.tube_start, now)
+            cmd = self._with_feedback(self._solve(est, self.tube, self.tube_start, now), est, now)
         if not np.all(np.isfinite(cmd.u)):
             cmd = MPCCommand(np.zeros(3), None, "hover", "the MPC returned non-finite numbers: holding hover")
         frame = cfg.world_frame if self.level == "acceleration" else cfg.body_frame
@@ -210,6 +244,19 @@ class MpcNode(Node):
         self.status = cmd.status
         self._diagnostics(cmd, now)
         return cmd
+
+    def _with_feedback(self, cmd: MPCCommand, est, now: float) -> MPCCommand:
+        """cmd (the set input v) plus the tube's ancillary feedback K (x_hat - z), when it has one."""
+        if self.tracker is None or cmd.set_index is None:
+            self._v = cmd.u
+            return cmd
+        f = self.tracker.feedback
+        self.tracker.advance(now, self._v)
+        self._v = cmd.u
+        model = LinearModel(f.A, f.B, f.state_names)
+        yaw = est.yaw if self.level == "acceleration" else f.yaw
+        x, _ = level_state(self.config.vehicle, model, est.state, est.covariance, yaw)
+        return self.tracker.apply(cmd, x, now)
 
     def _solve(self, est, tube: ControlTube, start: float, now: float) -> MPCCommand:
         """The command from the estimate `est`, in the level's frame (heading frame at its yaw)."""
@@ -229,7 +276,8 @@ class MpcNode(Node):
         self._last_diag_status, self._last_diag_time = (cmd.status, cmd.source), now
         values = {
             "status": cmd.status,
-            "source": cmd.source,                 # solved | projected | fallback | none (core.online.mpc)
+            "source": cmd.source,                 # core.online.mpc.COMMAND_SOURCES
+            "ancillary feedback": self.tracker is not None,
             "source reason": cmd.reason,
             "set index": "" if cmd.set_index is None else cmd.set_index,
             "solve time ms": 1e3 * cmd.solve_time,
