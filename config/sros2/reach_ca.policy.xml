@@ -13,6 +13,7 @@
           <topics publish="ALLOW">
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
             <topic>~/tubes</topic>
             <topic>diagnostics</topic>
             <topic>~/transition_event</topic>
@@ -104,6 +105,7 @@
             <topic>odom</topic>
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
           </topics>
           <!-- every node: its log and its parameter changes -->
           <topics publish="ALLOW">
@@ -139,6 +141,7 @@
             <topic>truth/intruders</topic>
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
             <topic>avoider/tubes</topic>
             <topic>cmd</topic>
             <topic>diagnostics</topic>

@@ -53,6 +53,7 @@ def test_the_policy_gives_each_command_topic_one_publisher():
 
     assert publishers("/control_set") == ["/reach_ca/avoider"]
     assert publishers("/control_set/shape") == ["/reach_ca/avoider"]
+    assert publishers("/control_set/feedback") == ["/reach_ca/avoider"]
     assert publishers("/cmd") == ["/reach_ca/mpc"]
     assert publishers("/intruders") == ["/reach_ca/sim"]
     assert publishers("/odom") == ["/reach_ca/sim"]
