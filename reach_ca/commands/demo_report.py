@@ -42,6 +42,7 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     from reach_ca.core.dynamics.levels import world_tube
     from reach_ca.core.tubes.reach import ReachTube
     from reach_ca.interface.convert import joint_trajectory_to_tube, odometry_to_ego, odometry_to_track
+    from reach_ca.interface.feedback_msg import unmark_feedback
     from reach_ca.interface.contract import LEVEL_JOINTS
     from reach_ca.interface.validation import OdometryValidator
 
@@ -71,7 +72,7 @@ def designed_tubes(record, scenario, count: int = 3) -> list:
     out = []
     for i in picks:
         start, msg, ns = usable[i]
-        _, tube = joint_trajectory_to_tube(msg, record.shape, hover, joints=LEVEL_JOINTS[scenario.level])
+        _, tube = joint_trajectory_to_tube(unmark_feedback(msg)[0], record.shape, hover, joints=LEVEL_JOINTS[scenario.level])
 
         def check(odom, start=start):
             v = OdometryValidator(odom.header.frame_id, 1e9, 1e6, 1e6, 0.5)

@@ -320,6 +320,7 @@ def replay(bag, *, tolerance: float = DEFAULT_TOLERANCE, scenario: str | None = 
 
 def _compare(report, recording, tubes, recorded_shape, replayed, shape, hover, joints) -> None:
     from reach_ca.interface.convert import joint_trajectory_to_tube, multiarray_to_shape
+    from reach_ca.interface.feedback_msg import unmark_feedback
 
     statuses = _recorded_statuses(recording)
     semi = np.sqrt(np.diag(multiarray_to_shape(recorded_shape)))
@@ -344,6 +345,10 @@ def _compare(report, recording, tubes, recorded_shape, replayed, shape, hover, j
             report.comparisons.append(Comparison(start, recorded, None))
             continue
         plan, replayed_msg = replayed[start_ns]
+        (msg, had), (replayed_msg, has) = unmark_feedback(msg), unmark_feedback(replayed_msg)
+        if had != has:      # one assumes the ancillary feedback, the other not: not the same tube
+            report.comparisons.append(Comparison(start, recorded, (plan.level, plan.source), math.inf, math.inf))
+            continue
         _, a = joint_trajectory_to_tube(msg, recorded_shape, hover, joints=joints)
         _, b = joint_trajectory_to_tube(replayed_msg, shape, hover, joints=joints)
         if a.centers.shape != b.centers.shape:

@@ -12,6 +12,7 @@ import yaml
 
 from reach_ca.core.scenarios.scenario import load_scenario
 from reach_ca.interface.convert import joint_trajectory_to_tube
+from reach_ca.interface.feedback_msg import FEEDBACK_JOINT, unmark_feedback
 from reach_ca.interface.contract import LEVEL_JOINTS
 from reach_ca.harness.flight import TOLERANT_AVOIDER, TOLERANT_MPC, fly_processes
 
@@ -38,9 +39,11 @@ def test_realistic_head_on_keeps_separation_and_reaches_the_goal(scenario_path, 
     assert goal_miss <= 1.0
     # The sets are attitude setpoints; every tube decodes with those joints, inside the bound.
     assert record.tubes
+    # The shipped vehicle has a disturbance bound: every tube assumes the ancillary feedback and
+    # is marked so (a reader that does not apply it rejects it), and decodes once unmarked.
     for _, msg in record.tubes:
-        assert list(msg.joint_names) == list(LEVEL_JOINTS["attitude"])
-        _, tube = joint_trajectory_to_tube(msg, record.shape, scenario.vehicle.hover_thrust,
+        assert list(msg.joint_names) == list(LEVEL_JOINTS["attitude"]) + [FEEDBACK_JOINT]
+        _, tube = joint_trajectory_to_tube(unmark_feedback(msg)[0], record.shape, scenario.vehicle.hover_thrust,
                                            joints=LEVEL_JOINTS["attitude"])
         assert np.all(tube.alpha <= 1.0)
     # The avoider measured its model error at start-up and flew with the separation inflated by it.
