@@ -123,7 +123,14 @@ def _model_line(report) -> str:
         return "model error        not measured"
     inflated = (f"; the design kept {report.design_separation:g} m (separation + model error)"
                 if report.design_separation is not None and report.design_separation > sc.settings.separation else "")
-    return f"model error        {me.describe()}, input level {sc.level}{inflated}"
+    line = f"model error        {me.describe()}, input level {sc.level}{inflated}"
+    dist = report.to_dict()
+    if "disturbance_width_m" in dist:
+        how = "with the ancillary feedback" if dist["feedback"] else "open loop (feedback off)"
+        line += (f"\ndisturbance        W adds {dist['disturbance_width_m']:.3f} m to the 5 s tube half-width {how} "
+                 f"({dist['disturbance_width_open_loop_m']:.3f} m open loop); the feedback takes up to "
+                 f"{dist['feedback_beta_max']:.2f} of the bound")
+    return line
 
 
 def format_verification(report) -> str:

@@ -126,7 +126,9 @@ def fly_processes(file, *, avoid: bool = True, domain_id: int, log_dir, real_tim
     # The sim runs slower than asked when the machine cannot keep its pace; a fleet's many
     # processes allow down to a twentieth of real time before calling the flight stuck.
     default_timeout = max(3.0 / rtf, 20.0) * dur + 60.0 if fleet else 3.0 * dur / rtf + 30.0
-    run = _Run(avoid, rtf, dur, float(start_time), startup_timeout or (180.0 if fleet else 60.0),
+    # Start-up includes the avoider's model-error flights (in W with the feedback for a vehicle
+    # with a disturbance bound: about 20 s on an idle 2-core machine, 30 s and more when loaded).
+    run = _Run(avoid, rtf, dur, float(start_time), startup_timeout or (180.0 if fleet else 120.0),
                flight_timeout if flight_timeout is not None else default_timeout, bool(cooperate))
     t_wall = time.monotonic()
     with NodeProcesses(domain_id, log_dir) as procs:

@@ -19,6 +19,7 @@ from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import input_units
 from reach_ca.core.design.nonlinear_check import NonlinearCheck, check_nonlinear
+from reach_ca.core.tubes.disturbance_term import tightening, widths
 from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.design.static import StaticReport, verify_static
@@ -116,6 +117,22 @@ class DesignReport:
         """The stable JSON form (keys documented in README.md, "reach-ca design --json")."""
         d, s = self.design, self.scenario
         worst_id = self.intruders[self.after.worst_intruder].track_id
+        return {**self._fields(d, s, worst_id), **self._disturbance_fields()}
+
+    def _disturbance_fields(self) -> dict:
+        """With a disturbance W (only then: a calm vehicle's JSON is as it was): the metres W adds
+        to the 5 s tube half-width with the ancillary feedback and open loop, and the largest share
+        of the bound the feedback takes (core.tubes.disturbance_term)."""
+        td, tube = self.ego_tube.disturbance, self.ego_tube
+        if td is None:
+            return {}
+        ctl = tube.controls
+        fb, ol = widths(tube.model, td, ctl.dt, ctl.steps, tube.nodes)
+        beta = tightening(tube.model, td, ctl.shape, ctl.dt, ctl.steps, tube.nodes)
+        return {"disturbance_width_m": fb if td.feedback else ol, "disturbance_width_open_loop_m": ol,
+                "feedback": td.feedback, "feedback_beta_max": float(beta.max())}
+
+    def _fields(self, d, s, worst_id) -> dict:
         return {
             "scenario": s.name,
             "status": self.status,
