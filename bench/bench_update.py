@@ -159,6 +159,46 @@ def raw_units_attempt(designer, ego, intruders, reference: float) -> None:
                   f"({str(exc).splitlines()[0][:100]})")
 
 
+# -- the whole plan, calm and with the disturbance ----------------------------------------------
+
+def plan_ratio(sc, repeats: int, rng) -> None:
+    """The avoider's whole update (design, tube check, alerts: RecedingHorizonAvoider.plan) of the
+    scenario flown forward at its speed, calm and with W and the feedback, interleaved; prints the
+    medians and their ratio (reported beside the design's; target <= 1.3x)."""
+    from dataclasses import replace
+
+    from reach_ca.core.sim.closed_loop import avoider_for
+    from reach_ca.core.tubes.tracks import EgoEstimate
+
+    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
+    avs = {"calm": avoider_for(sc, measure_model=False), "W+K": avoider_for(sc, measure_model=False)}
+    avs["calm"].set_disturbance(Disturbance.none())
+    avs["W+K"].set_disturbance(w)
+    times = {k: [] for k in avs}
+    speed = sc.ego.state[3:6]
+    for i in range(repeats + 3):
+        t = 0.1 * i
+        x = sc.ego.state.copy()
+        x[0:3] += speed * t + rng.normal(0.0, 0.005, 3)
+        est = EgoEstimate(t, x, sc.ego.covariance, sc.ego.yaw)
+        for k in (list(avs) if i % 2 else list(avs)[::-1]):
+            av = avs[k]
+            av.update_ego(est)
+            for tr in sc.tracks:
+                av.update_track(replace(tr, stamp=t, position=tr.position + tr.velocity * t))
+            plan, dt_s = bl.timed(av.plan, t)
+            if i >= 3:
+                times[k].append(dt_s)
+    med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
+    paired = np.median(np.asarray(times["W+K"]) / np.asarray(times["calm"]))
+    print(f"whole avoider update (plan: design, tube check, alerts), {repeats} updates interleaved: calm "
+          f"{bl.fmt(times['calm'])}; with W and K {bl.fmt(times['W+K'])}")
+    print(f"RATIO whole update with disturbance and feedback / calm: {med['W+K'] / med['calm']:.2f}x (ratio of "
+          f"medians), {paired:.2f}x (median of per-update ratios)")
+    bl.target(med["W+K"] / med["calm"] <= 1.3, f"the whole update with W and K {med['W+K'] / med['calm']:.2f}x the "
+                                               "calm one (<= 1.3x)")
+
+
 # -- the run -------------------------------------------------------------------------------------
 
 def main() -> None:
@@ -303,6 +343,9 @@ def main() -> None:
                                      f"(>= {times_faster:g}x)")
     bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
                                                 f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
+
+    print()
+    plan_ratio(sc, max(10, args.repeats // 3), rng)
 
     if not args.no_raw and sc.level == "torque":
         print()

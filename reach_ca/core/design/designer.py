@@ -399,4 +399,5 @@ def support_along(intruder: IntruderTube, ells: np.ndarray, phase: float, ks) ->
     """rho(ell_r | intruder position set at design time k_r dt + phase), ells (T, 3) -> (T,)."""
     geom, kk = intruder.grid(phase, ks)
     t = intruder.tube
-    return affine_support(geom, t.initial, t.controls.shape, ells[:, None] @ t.model.C, kk).evaluate(t.controls)[:, 0]
+    return affine_support(geom, t.initial, t.controls.shape, ells[:, None] @ t.model.C, kk,
+                          t.disturbance).evaluate(t.controls)[:, 0]
