@@ -166,6 +166,22 @@ def tightening(model: LinearModel, dist: TubeDisturbance, ubar_shape: np.ndarray
     integrand does not depend on t), so the step's end is its largest. Zeros without feedback."""
     if dist.gain is None:
         return np.zeros(int(steps))
+    shape = np.asarray(ubar_shape, dtype=float)
+    key = (model.A.tobytes(), model.B.tobytes(), dist.E.tobytes(), dist.shape.tobytes(), dist.gain.tobytes(),
+           shape.tobytes(), float(dt), int(steps), int(nodes))
+    if key not in _BETA:      # a new estimate of w_hat changes nothing here: kept (read-only)
+        if len(_BETA) > 128:
+            _BETA.clear()
+        _BETA[key] = _tightening(model, dist, shape, dt, steps, nodes)
+        _BETA[key].setflags(write=False)
+    return _BETA[key]
+
+
+_BETA: dict = {}
+
+
+def _tightening(model: LinearModel, dist: TubeDisturbance, ubar_shape: np.ndarray, dt: float, steps: int,
+                nodes: int) -> np.ndarray:
     dg = disturbance_geometry(model, dist, dt, steps, 0.0, nodes)
     lfac = np.linalg.cholesky(np.asarray(ubar_shape, dtype=float))
     mk = np.linalg.solve(lfac, dist.gain)                                   # (m, n)
