@@ -185,13 +185,14 @@ def test_error_set_invariance_and_tightening():
     e = np.zeros((300, model.n))
     lfac = np.linalg.cholesky(ubar.shape)
     lw = factor(dist.shape)
+    dirs = rng.normal(size=(20, model.n))
+    rho = err.support(dirs, (np.arange(STEPS * SUB) + 1) * h)           # (times, directions), one batch
     for j in range(STEPS * SUB):
         uw = rng.normal(size=(len(e), 3))
         uw /= np.linalg.norm(uw, axis=1, keepdims=True)
         e = e @ phik.T + (uw @ lw.T) @ gek.T
         k = j // SUB
-        dirs = rng.normal(size=(20, model.n))
-        assert np.all(e @ dirs.T <= err.support(dirs, (j + 1) * h) + 1e-9)
+        assert np.all(e @ dirs.T <= rho[j] + 1e-9)
         # the tightening: ||L^-1 K e|| <= beta_k, so any v in the tightened set keeps u in Ubar.
         ke = np.linalg.solve(lfac, dist.gain @ e.T).T
         assert np.max(np.linalg.norm(ke, axis=1)) <= beta[k] + 1e-9
