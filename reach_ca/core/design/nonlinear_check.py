@@ -108,7 +108,8 @@ def boundary_trajectories(vehicle: Vehicle, tube: ReachTube, samples: int = 16, 
     h = ctl.dt / per_step
     inner = 1 if vehicle.input_level == "torque" else max(1, int(np.ceil(h / MAX_PHYSICS_DT - 1e-9)))
     times, pos = [0.0], [state[:, 0:3].copy()]
-    air = None if tube.disturbance is None else _DisturbedFlight(vehicle, model, tube.disturbance, x0, h / inner, rng)
+    dist = getattr(tube, "disturbance", None)      # None also for a tube-like value without one
+    air = None if dist is None else _DisturbedFlight(vehicle, model, dist, x0, h / inner, rng)
     for k in range(ctl.steps):
         w = held.copy()
         w[half:] = _sphere(rng, samples - half, ctl.m)

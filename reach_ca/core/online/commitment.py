@@ -93,9 +93,7 @@ class Commitment:
         need = int(np.ceil((offset + steps * dt) / dt - 1e-9)) + 1
         t = self.tube
         initial = padded(t.initial, t.model.C, padding)
-        # The committed tube's disturbance W (and the feedback the committing vehicle flies) stays.
-        tube = ReachTube(t.model, initial, self.extended(need), t.nodes, getattr(t, "disturbance", None))
-        return IntruderTube(self.vehicle_id, tube, offset)
+        return IntruderTube(self.vehicle_id, ReachTube(t.model, initial, self.extended(need), t.nodes), offset)
 
 
 def padded(initial: Ellipsoid, C: np.ndarray, radius: float) -> Ellipsoid:

@@ -45,6 +45,7 @@ from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import control_bound, level_model, rotate_track
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints
+from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 
 __all__ = ["CooperationSettings", "CooperativeAvoider", "RULES", "priority_key"]
@@ -222,7 +223,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         self._sequence += 1
         c = self.cooperation
         commitment = Commitment(c.vehicle_id, self._sequence, plan.start,
-                                self._ego_tube(s, ego_initial, plan.tube), self.ubar, renewed,
+                                ReachTube(self.model, ego_initial, plan.tube, s.design.nodes), self.ubar, renewed,
                                 c.allowance, c.model_error, now)
         self.own = commitment
         return replace(plan, commitment=commitment, rules=tuple(rules))
