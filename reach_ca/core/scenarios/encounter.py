@@ -15,9 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from reach_ca.core.design.designer import ControlSetDesigner, Design
+from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import input_units
 from reach_ca.core.design.nonlinear_check import NonlinearCheck, check_nonlinear
+from reach_ca.core.tubes.disturbance_term import tightening, widths
 from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.design.static import StaticReport, verify_static
@@ -115,6 +117,22 @@ class DesignReport:
         """The stable JSON form (keys documented in README.md, "reach-ca design --json")."""
         d, s = self.design, self.scenario
         worst_id = self.intruders[self.after.worst_intruder].track_id
+        return {**self._fields(d, s, worst_id), **self._disturbance_fields()}
+
+    def _disturbance_fields(self) -> dict:
+        """With a disturbance W (only then: a calm vehicle's JSON is as it was): the metres W adds
+        to the 5 s tube half-width with the ancillary feedback and open loop, and the largest share
+        of the bound the feedback takes (core.tubes.disturbance_term)."""
+        td, tube = self.ego_tube.disturbance, self.ego_tube
+        if td is None:
+            return {}
+        ctl = tube.controls
+        fb, ol = widths(tube.model, td, ctl.dt, ctl.steps, tube.nodes)
+        beta = tightening(tube.model, td, ctl.shape, ctl.dt, ctl.steps, tube.nodes)
+        return {"disturbance_width_m": fb if td.feedback else ol, "disturbance_width_open_loop_m": ol,
+                "feedback": td.feedback, "feedback_beta_max": float(beta.max())}
+
+    def _fields(self, d, s, worst_id) -> dict:
         return {
             "scenario": s.name,
             "status": self.status,
@@ -169,11 +187,18 @@ def model_error_of(scenario: Scenario) -> ModelError:
     s, v = scenario.settings, scenario.validity
     speed = float(np.linalg.norm(scenario.trim_velocity))
     v = replace(v, speeds=tuple(sorted(set(v.speeds) | {round(speed, 6)})))
-    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v)
+    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v, s.feedback)
     if key not in _MODEL_ERRORS:
         _MODEL_ERRORS[key] = measure_model_error(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
-                                                 s.dt, s.steps, v, s.nodes)
+                                                 s.dt, s.steps, v, s.nodes, s.feedback)
     return _MODEL_ERRORS[key]
+
+
+def scenario_disturbance(scenario: Scenario):
+    """The vehicle's disturbance W in the scenario's design frame, with the feedback its settings
+    ask for (core.design.feedback; None for a calm vehicle)."""
+    return frame_disturbance(scenario.model, scenario.control_bound.shape, scenario.vehicle.disturbance,
+                             scenario.yaw, scenario.settings.feedback)
 
 
 def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: int = 8,
@@ -192,13 +217,14 @@ def design(scenario: Scenario, nonlinear_samples: int = 16, samples_per_step: in
     intruders = predict_intruders(scenario)
     t_pred = time.perf_counter()
     designer = ControlSetDesigner(scenario.model, scenario.control_bound, settings)
+    designer.use_disturbance(scenario_disturbance(scenario))
     t_build = time.perf_counter()
     statics = scenario.design_statics
     result = designer.design(scenario.ego_initial, intruders, statics=statics)
     t_design = time.perf_counter()
     sep = scenario.settings.separation
-    ego = ReachTube(scenario.model, scenario.ego_initial, result.controls, scenario.settings.nodes)
-    bound = ReachTube(scenario.model, scenario.ego_initial, designer.bound_tube(), scenario.settings.nodes)
+    ego = designer.ego_tube(scenario.ego_initial, result.controls)
+    bound = designer.ego_tube(scenario.ego_initial, designer.bound_tube())
     after = verify_separation(ego, intruders, sep, samples_per_step)
     t_verify = time.perf_counter()
     static = verify_static(ego, statics, samples_per_step)
