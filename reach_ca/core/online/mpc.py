@@ -101,7 +101,13 @@ class ControlSetMPC:
         self.w = cp.Variable((h, m), name="w")                        # normalised inputs
         x = cp.Variable((h + 1, n), name="x")
         u = self.ubar.center + self.w @ self.L.T
-        cons = [x[0] == self.x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T,
+        # A known acceleration d (m/s^2, the model's frame) on the velocities, held over a step:
+        # the disturbance estimate (core.online.wind), so the MPC tracks without an offset.
+        e = np.zeros((n, 3))
+        e[3:6] = np.eye(3)
+        self._drift_gain = LinearModel(model.A, e).input_gain(dt)
+        self.drift = cp.Parameter(n, name="drift", value=np.zeros(n))
+        cons = [x[0] == self.x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T + np.ones((h, 1)) @ cp.reshape(self.drift, (1, n), order="C"),
                 cp.norm(self.w - self.zc, 2, axis=1) <= self.a,
                 cp.norm(self.w[0] - self.zc_next, 2) <= self.a_next]
         q_diag = self._state_weights(model)
@@ -154,12 +160,14 @@ class ControlSetMPC:
         return self._linv @ (tube.centers[k] - self.ubar.center), float(tube.a[k])
 
     def command(self, x0: np.ndarray, goal: np.ndarray, tube: ControlTube | None, start: float,
-                now: float, hold: float) -> MPCCommand:
+                now: float, hold: float, disturbance=None) -> MPCCommand:
         """The input to fly from `now` for `hold` seconds, given the state estimate x0 (n,) and the
         tube published with time origin `start` (s). Beyond the tube's end its last set is used.
         The input is inside U_k, and inside U_k+1 too when the hold runs into it, whatever the
         solver returned (module docstring); only when those two sets do not meet is it the later
-        set's centre, inside that one alone (source 'fallback', the reason says so)."""
+        set's centre, inside that one alone (source 'fallback', the reason says so). disturbance
+        (3,) m/s^2 in the model's frame: a known acceleration on the velocities over the horizon
+        (None: zero), e.g. the in-flight estimate's centre."""
         if tube is None:
             return MPCCommand(np.zeros(self.model.m), None, "hover", "no control-set tube: holding hover thrust, level",
                               reason="no control-set tube")
@@ -171,6 +179,8 @@ class ControlSetMPC:
         if self._bias is not None and x0.shape == (self.model.n + 1,):
             x0 = np.delete(x0, self._bias)
         self.x0.value = x0
+        d = np.zeros(3) if disturbance is None else np.asarray(disturbance, dtype=float).reshape(3)
+        self.drift.value = self._drift_gain @ d
         self.reference.value = self._reference(x0, np.asarray(goal, dtype=float))
         self.zc.value, self.a.value = np.array(zc), np.array(a)
         nz, na = self._normalised(tube, k_end)

@@ -17,6 +17,7 @@ from reach_ca.core.design.designer import Design, DesignSettings
 from reach_ca.core.design.static import StaticReport
 from reach_ca.core.design.verify import SeparationReport
 from reach_ca.core.online.alerts import AlertSettings
+from reach_ca.core.online.wind import WindSettings
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import ReachTube
 
@@ -46,7 +47,10 @@ class AvoiderSettings:
     update starts from the directions its tube check found for the previous tube (step 5 of the
     module docstring of core.online.receding), so the alternation of docs/math.md section 7 goes
     on across updates at one solve and one search each; a solve that then falls short of its rows
-    gets one round anyway. alerts: the graded alerts' settings (core.alerts)."""
+    gets one round anyway. alerts: the graded alerts' settings (core.alerts). wind: the
+    in-flight disturbance estimator's settings (core.online.wind); estimate_wind: use its
+    disturbance set for the tubes and its wind for the trim (False: the vehicle file's W and the
+    ground speed, the estimator still runs and is reported)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
@@ -60,6 +64,8 @@ class AvoiderSettings:
     warm_refine_iterations: int = 0
     trim_resolution: float = 1.0
     alerts: AlertSettings = field(default_factory=AlertSettings)
+    wind: WindSettings = field(default_factory=WindSettings)
+    estimate_wind: bool = True
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
@@ -108,7 +114,9 @@ class Plan:
     settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
     commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
     (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
-    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence."""
+    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
+    disturbance: the W (core.dynamics.disturbance.Disturbance, world frame) the plan was made with;
+    wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle."""
 
     start: float
     tube: ControlTube | None
@@ -127,6 +135,8 @@ class Plan:
     commitment: object | None = None
     rules: tuple = ()
     alerts: tuple = ()
+    disturbance: object | None = None
+    wind: object | None = None
 
     @property
     def verified_margin(self) -> float | None:

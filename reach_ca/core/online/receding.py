@@ -35,9 +35,12 @@ Input levels (core.levels). Built with `for_vehicle`, the avoider maps every ego
 the state of the vehicle's input level in its design frame (the heading frame at the estimate's
 yaw, or the world for the acceleration level), rotates the tracks into that frame, and designs
 with the level's model and bound; the attitude level's are linearised about the trim of the
-current speed along the heading rounded to `trim_resolution` (one designer per trim point, the
-16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's yaw, so their
-tubes can be drawn in the world.
+current airspeed along the heading rounded to `trim_resolution` (one designer per trim point, the
+16 most recent kept). Plans carry the frame's yaw, so their tubes can be drawn in the world.
+
+Wind (core.online.wind). `record_command` takes the inputs flown; every `update_ego` updates the
+disturbance estimate from them, and every plan uses its disturbance set (`set_disturbance`) and
+holds airspeed against its wind; the plan carries both.
 """
 
 from __future__ import annotations
@@ -51,10 +54,12 @@ from reach_ca.core.base.errors import InvalidInput, ReachCaError
 from reach_ca.core.design.designer import ControlSetDesigner
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
 from reach_ca.core.design.verify import verify_separation
-from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model,
-                                           level_state, rotate_track, trim_point)
+from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, level_model, level_state,
+                                           rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
+from reach_ca.core.online.wind import WindEstimator, WindInputs, airspeed_trim
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        dropped_note, static_note, with_time)
@@ -67,11 +72,12 @@ from reach_ca.core.tubes.tracks import EgoEstimate, Track
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
 
 
-class RecedingHorizonAvoider:
+class RecedingHorizonAvoider(WindInputs):
     """See the module docstring. `model` and `ubar`: a fixed linear model whose state is the
     estimate's hover coordinates (the torque level at yaw 0); `for_vehicle` follows a vehicle's
     input level instead. `statics`: the geofence, altitude limits and obstacles (world frame,
-    core.static), rows of every design and part of every tube check."""
+    core.static), rows of every design and part of every tube check. WindInputs (core.online.wind)
+    gives `record_command` and `set_disturbance`."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings,
                  vehicle: Vehicle | None = None, bound: tuple | None = None,
@@ -95,6 +101,9 @@ class RecedingHorizonAvoider:
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
         self.alert_filter = AlertFilter(settings.alerts)
+        # W (world frame) of the next plan; the in-flight estimate of it (core.online.wind)
+        self.disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
+        self.wind = None if vehicle is None else WindEstimator(vehicle, settings.wind)
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -126,11 +135,13 @@ class RecedingHorizonAvoider:
             return ego.state, ego.covariance, 0.0
         psi = frame_yaw(self.vehicle, ego.yaw)
         if self.vehicle.input_level == "attitude":
-            # The trim follows the speed along the heading only: lateral and vertical manoeuvres
-            # would otherwise move the operating point on every update of an avoidance, and the
-            # tilt they add is small next to the cruise tilt (the model error measures the rest).
-            forward = float(heading_rotation(psi)[:, 0] @ ego.state[3:6])
-            tv = trim_point(forward, (self.settings if settings is None else settings).trim_resolution)
+            # The trim holds the airspeed along the heading against the estimated wind, and its
+            # cross-heading part (core.online.wind.airspeed_trim): lateral and vertical
+            # manoeuvres would otherwise move the operating point on every update of an
+            # avoidance, and the tilt they add is small next to the cruise tilt.
+            s = self.settings if settings is None else settings
+            wind = self.wind.air_wind() if s.estimate_wind else np.zeros(3)
+            tv = airspeed_trim(ego.state[3:6], wind, psi, s.trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))
@@ -151,7 +162,9 @@ class RecedingHorizonAvoider:
 
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:
+        """The newest ego estimate; it also updates the wind estimator (with the inputs flown)."""
         self.ego = estimate
+        self.update_wind(estimate)
 
     def update_track(self, track: Track) -> None:
         self.tracks[track.track_id] = track
@@ -165,8 +178,9 @@ class RecedingHorizonAvoider:
         must not mix the old and the new values, so a change takes effect at the next plan."""
         t0 = time.perf_counter()
         settings = self.settings
+        self.before_plan(settings)
         plan = self._plan(now, settings)
-        plan = replace(plan, alerts=self._alerts(plan, now, settings))
+        plan = replace(plan, alerts=self._alerts(plan, now, settings), **self.disturbance_of_plan())
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan

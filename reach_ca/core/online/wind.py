@@ -42,11 +42,12 @@ from scipy.stats import chi2
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import heading_rotation
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
 from reach_ca.core.tubes.tracks import EgoEstimate
 
-__all__ = ["WindSettings", "WindEstimate", "WindEstimator", "WIND_STATUSES"]
+__all__ = ["WindSettings", "WindEstimate", "WindEstimator", "WindInputs", "WIND_STATUSES", "airspeed_trim"]
 
 # no_odometry: nothing yet; no_commands: odometry but no input flown known, so nothing can be
 # predicted (the filter holds its prior); converging: updating, not yet trusted; converged.
@@ -167,6 +168,8 @@ class WindEstimator:
         cmds = self._pending if self._f is None else self._f.commands
         if cmds and stamp < cmds[-1][0]:
             raise InvalidInput(f"record_command: stamp {stamp} s is before the previous command's {cmds[-1][0]} s")
+        if cmds and np.array_equal(cmds[-1][1], u):
+            return                  # the same input held on: nothing new to integrate
         cmds.append((float(stamp), u))
 
     def update(self, estimate: EgoEstimate) -> WindEstimate:
@@ -321,6 +324,52 @@ class WindEstimator:
         wind = inv * (d - self.vehicle.disturbance.center)
         return WindEstimate(stamp, d, pd, wind, inv[:, None] * pd * inv[None, :], status, message,
                             0 if f is None else f.updates, float("nan") if f is None else f.nis)
+
+
+def airspeed_trim(velocity, wind, psi: float, resolution: float) -> np.ndarray:
+    """The attitude level's operating point (3,) m/s (heading frame of yaw psi rad) that holds
+    airspeed: the air velocity v - w_air along the heading, and the wind's cross-heading part
+    -w_air (what the vehicle must fly against to hold its course), each rounded to `resolution`
+    m/s; no vertical part. velocity and wind (3,) m/s, world. With no wind this is
+    core.levels.trim_point of the ground speed along the heading."""
+    rot = heading_rotation(psi).T
+    w = rot @ np.asarray(wind, dtype=float)
+    forward = float(rot[0] @ np.asarray(velocity, dtype=float)) - w[0]
+    return np.array([np.round(forward / resolution) * resolution, np.round(-w[1] / resolution) * resolution, 0.0]) + 0.0
+
+
+class WindInputs:
+    """What RecedingHorizonAvoider (core.online.receding) takes for the disturbance, as a mixin:
+    the inputs flown, the ego estimates for the estimator, and W. It expects `wind` (a
+    WindEstimator, None without a vehicle) and `disturbance` (the W of the next plan) on self."""
+
+    wind: WindEstimator | None
+    disturbance: Disturbance
+
+    def record_command(self, stamp: float, u) -> None:
+        """The input u (3,) (the level's units) flown from `stamp` (s) on: the estimator's input."""
+        if self.wind is not None:
+            self.wind.record_command(stamp, u)
+
+    def set_disturbance(self, w: Disturbance) -> None:
+        """W (world frame) for the tubes from the next plan on (until called: vehicle.disturbance)."""
+        if not isinstance(w, Disturbance):
+            raise InvalidInput(f"set_disturbance: expected a core.dynamics.disturbance.Disturbance, got "
+                               f"{type(w).__name__}")
+        self.disturbance = w
+
+    def update_wind(self, estimate: EgoEstimate) -> None:
+        if self.wind is not None:
+            self.wind.update(estimate)
+
+    def before_plan(self, settings) -> None:
+        """W for this plan from the estimator, when the settings (AvoiderSettings) use it."""
+        if self.wind is not None and settings.estimate_wind:
+            self.set_disturbance(self.wind.disturbance_set())
+
+    def disturbance_of_plan(self) -> dict:
+        """The Plan fields: the W it was made with and the wind estimate at that time."""
+        return {"disturbance": self.disturbance, "wind": None if self.wind is None else self.wind.estimate}
 
 
 def _wrapped(angles: np.ndarray) -> np.ndarray:

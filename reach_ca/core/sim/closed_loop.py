@@ -127,7 +127,9 @@ def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
 class Pilot:
     """One vehicle's MPC and the tube it flies: `command` recomputes the input on every estimate
     tick and on every step boundary of the tube, and holds it until the next of those events, so
-    a held input never crosses into a step whose set it was not chosen for."""
+    a held input never crosses into a step whose set it was not chosen for. `disturbance` (3,)
+    m/s^2, world: the centre of the W the tube it flies was planned with (the loop sets both), a
+    known acceleration in the MPC's prediction (None: zero)."""
 
     def __init__(self, scenario: Scenario, settings: MPCSettings = MPCSettings()):
         if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
@@ -139,6 +141,7 @@ class Pilot:
         self.u = np.zeros(scenario.model.m)
         self.next_tick = 0
         self.estimate = None
+        self.disturbance: np.ndarray | None = None   # (3,) m/s^2 world: the plan's W centre
 
     def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
         """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps
@@ -149,7 +152,11 @@ class Pilot:
             hold = min(period - i % period, to_boundary)
             self.next_tick = i + hold
             x, goal = mpc_state(self.scenario, self.estimate)
-            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+            d = None
+            if self.disturbance is not None:
+                yaw = 0.0 if self.scenario.level == "acceleration" else self.estimate.yaw
+                d = heading_rotation(yaw).T @ self.disturbance
+            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt, d).u
         return self.u
 
 

@@ -15,11 +15,12 @@ Worlds carry none. Per tick, in this order:
    (if it got through) k's peer track (core.sim.link.peer_track), due `latency` later.
 4. Deliveries that fell due: delayed tracks, the link's peer tracks and commitments.
 5. On a plan tick (every `plan_every`), per vehicle with an avoider: its GoalTrim (if any), its
-   plan, `on_plan(t, k, plan)`, its pilot takes the plan's tube (unless it flies the bound, the
-   nominal and shadow flights), and with `cooperate` its commitment goes over the link to every
-   peer (a loss draw each).
-6. Every pilot's input (core.sim.closed_loop.Pilot.command), the true positions recorded, every
-   world stepped, then the shared intruders.
+   plan, `on_plan(t, k, plan)`, its pilot takes the plan's tube and its disturbance centre
+   (unless it flies the bound, the nominal and shadow flights), and with `cooperate` its
+   commitment goes over the link to every peer (a loss draw each).
+6. Every pilot's input (core.sim.closed_loop.Pilot.command), handed to its avoider
+   (`record_command`: the inputs flown, what its wind estimator predicts from), the true
+   positions recorded, every world stepped, then the shared intruders.
 
 Randomness comes from one seeded Generator in exactly this order, so a seeded run repeats.
 """
@@ -164,6 +165,8 @@ class _Loop:
                 on_plan(t, k, plan)
             if plan.tube is not None and c.flies_plans:
                 c.pilot.tube, c.pilot.start_tick = plan.tube, int(round(plan.start / self.timing.dt))
+                if plan.disturbance is not None:
+                    c.pilot.disturbance = plan.disturbance.center
             if self.cooperate and self.radio is not None and plan.commitment is not None:
                 for r in range(len(self.crafts)):
                     if r != k:
@@ -180,6 +183,9 @@ class _Loop:
         tm = self.timing
         measured = i % tm.period == 0
         commands = [c.pilot.command(i, tm.dt, tm.period, tm.step_len, measured) for c in self.crafts]
+        for c, u in zip(self.crafts, commands):
+            if c.avoider is not None:
+                c.avoider.record_command(t, u)      # the inputs flown: the avoider's wind estimator
         self.record(t, commands)
         for c, u in zip(self.crafts, commands):
             c.world.step(tm.dt, u)
