@@ -17,10 +17,11 @@
             <topic>diagnostics</topic>
             <topic>~/transition_event</topic>
           </topics>
-          <!-- the ego estimate and the tracks -->
+          <!-- the ego estimate, the tracks, and the commands flown (its wind estimate) -->
           <topics subscribe="ALLOW">
             <topic>odom</topic>
             <topic>intruders</topic>
+            <topic>cmd</topic>
           </topics>
           <!-- its lifecycle (docs/ros.md, Lifecycle) -->
           <services reply="ALLOW">

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 __all__ = [
     "ODOM_QOS", "INTRUDERS_QOS", "TUBE_QOS", "SHAPE_QOS", "MARKERS_QOS", "DIAGNOSTICS_QOS", "BACKWARD_JUMP",
     "CMD_OUT_QOS", "ODOM_PUB_QOS", "INTRUDERS_PUB_QOS", "TRUTH_QOS", "CMD_IN_QOS", "CLOCK_QOS",
-    "TUBE_JOINTS", "ATTITUDE_JOINTS", "LEVEL_JOINTS", "COMMAND_TYPES", "COMMITMENT_QOS",
+    "TUBE_JOINTS", "ATTITUDE_JOINTS", "LEVEL_JOINTS", "COMMAND_TYPES", "COMMITMENT_QOS", "CMD_FLOWN_QOS",
 ]
 
 # ------------------------------------------------------------------------- subscribed by the avoider (and mpc)
@@ -56,6 +56,12 @@ BACKWARD_JUMP = JumpThreshold(min_forward=None, min_backward=Duration(nanosecond
 # Commands out: reliable, keep last 1 (the newest wrench is the one to apply; nothing stale queues).
 CMD_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+
+# The commands flown, as the avoider takes them (its wind estimator): reliable, keep last 20.
+# Unlike the sim, which flies the newest, the estimator integrates every command over the time
+# it was held, so none may be dropped between two plans (at 10 to 50 Hz, 20 is a plan's worth).
+CMD_FLOWN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
 
 # ------------------------------------------------------------------------------------- the sim
 

@@ -4,14 +4,14 @@ A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/mat
 the numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube
 check live there. This node keeps the lifecycle, the input callbacks (validated at the boundary,
 interface.validation; converted, interface.convert), the hand-off to its planner thread and the
-publishing of what the core planned. Its pieces: nodes.avoider_startup (the model error, the
-warm-up design and the input validators configure builds), nodes.avoider_outputs (the checked
-control_set message), nodes.avoider_diagnostics (the /diagnostics statuses), nodes.markers (the
-RViz markers), nodes.fleet_member (a fleet member's commitments).
+publishing of what the core planned. Its pieces: nodes.avoider_startup (model error, warm-up,
+input validators), nodes.avoider_outputs (the checked control_set), nodes.avoider_commands (the
+commands flown), nodes.avoider_diagnostics, nodes.markers, nodes.fleet_member (commitments).
 
 Topics (relative names, so a namespace per vehicle works):
   sub  odom               nav_msgs/Odometry   ego estimate (pose in world_frame, twist in body_frame)
   sub  intruders          nav_msgs/Odometry   one message per track, child_frame_id = track id
+  sub  cmd                the level's command (the mpc's): the inputs flown, for the wind estimate
   pub  control_set        trajectory_msgs/JointTrajectory   the tube, header.stamp = start of step 0
   pub  control_set/shape  std_msgs/Float64MultiArray        Mbar (3x3 row-major), once, latched
   pub  ~/tubes            visualization_msgs/MarkerArray    outlines of the tubes and static constraints
@@ -26,17 +26,16 @@ builds the programs; activate starts planning and publishing; deactivate publish
 fallback once and stops; cleanup and shutdown release everything. With `managed` false (the
 default) the node drives itself to active at construction, so it runs as a plain node.
 
-Threading: a design takes tens of milliseconds of CPU. It runs in one planner thread owned by
-this node, so the executor keeps taking messages meanwhile: every intruder message is ingested,
-and an ego estimate that arrives during a design replaces the one waiting (dropped and counted,
-never queued). The planner always starts from the newest ego estimate and the newest message of
-every track, and, not being an executor callback, blocks no other node of the executor.
+Threading: a design takes tens of milliseconds. It runs in one planner thread owned by this node,
+so the executor keeps taking messages meanwhile: every intruder message is ingested, an ego
+estimate that arrives during a design replaces the one waiting (dropped and counted, never
+queued). The planner starts from the newest ego estimate and track messages, and, not being an
+executor callback, blocks no other node of the executor.
 
 Bad, late or missing input (docs/faults.md): a rejected message is counted by reason, logged
-(throttled), never raised out of a callback, and the last good state is kept until it is stale;
-before the first valid ego odometry nothing is published; with no valid ego odometry for
-odom_timeout the core plans its fallback (hover-hold, ERROR), published on the plan_period
-watchdog; a tube is published only if every number in it is finite (checked here too).
+(throttled), never raised out of a callback; the last good state is kept until stale; nothing is
+published before the first valid ego odometry; with none for odom_timeout the core plans its
+fallback (hover-hold, ERROR) on the plan_period watchdog; only finite tubes are published.
 """
 
 from __future__ import annotations
@@ -61,6 +60,7 @@ from reach_ca.interface.contract import (BACKWARD_JUMP, DIAGNOSTICS_QOS, INTRUDE
 from reach_ca.interface.convert import odometry_to_ego, odometry_to_track, shape_to_multiarray
 from reach_ca.interface.params import AVOIDER, AvoiderConfig, avoider_config, declare_with_scenario, install_validation
 from reach_ca.interface.validation import Rejected
+from reach_ca.nodes.avoider_commands import CommandsFlown
 from reach_ca.nodes.avoider_diagnostics import INPUTS_STATUS, TUBE_STATUS, AvoiderDiagnostics
 from reach_ca.nodes.avoider_outputs import finite_or_raise, tube_message
 from reach_ca.nodes.avoider_startup import input_validators, model_error, update_validators, warm_up
@@ -177,7 +177,7 @@ class AvoiderNode(LifecycleNode):
         self._stop = threading.Event()
         self._pending_ego = None
         self._pending_tracks: dict = {}
-        self.rejected = {"odom": Counter(), "intruders": Counter()}
+        self.rejected = {"odom": Counter(), "intruders": Counter(), "cmd": Counter()}
         self.stats = Counter()                 # odometry_accepted, odometry_superseded, plans, ...
         self.last_plan: Plan | None = None
         self.last_tube_msg: JointTrajectory | None = None
@@ -208,8 +208,9 @@ class AvoiderNode(LifecycleNode):
         self._planner = threading.Thread(target=self._planner_loop, args=(self._wake, self._stop),
                                          name=f"{self.get_name()}_planner", daemon=True)
         self._planner.start()
-        # The intruders subscription is created first: when both topics are ready in one wait, the
-        # executor takes the tracks before the ego estimate that triggers the plan.
+        # The commands and intruders subscriptions are created first: when the topics are ready in
+        # one wait, the executor takes them before the ego estimate that triggers the plan.
+        self.commands_flown = CommandsFlown(self)      # also sets self._cmd_sub
         self._intruder_sub = self.create_subscription(Odometry, "intruders", self._on_intruder, INTRUDERS_QOS)
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self._watchdog = self.create_timer(cfg.plan_period, self._on_watchdog)
@@ -225,7 +226,7 @@ class AvoiderNode(LifecycleNode):
             if planner.is_alive() and threading.current_thread() is not planner:
                 planner.join(timeout=10.0)
             self._planner = None
-        for name in ("_intruder_sub", "_odom_sub"):
+        for name in ("_cmd_sub", "_intruder_sub", "_odom_sub"):
             sub = getattr(self, name, None)
             if sub is not None:
                 self.destroy_subscription(sub)
@@ -372,6 +373,7 @@ class AvoiderNode(LifecycleNode):
         with self._lock:
             ego, self._pending_ego = self._pending_ego, None
             tracks, self._pending_tracks = self._pending_tracks, {}
+        self.commands_flown.feed(self.core)     # the inputs flown up to now, before the estimate
         if ego is not None:
             self.core.update_ego(ego)
         for track in tracks.values():

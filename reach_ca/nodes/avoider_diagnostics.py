@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from reach_ca.core.online.receding import Plan
@@ -71,13 +72,14 @@ class AvoiderDiagnostics:
             stats = dict(node.stats)
             ego_stamp = node._last_ego_stamp
         values = self._plan_values(plan, published)
+        values.update(wind_values(plan, node.config.settings.estimate_wind))
         values.update(_track_values(plan, now))
         values.update(self._stamp_values(plan, published))
         values.update(_rejected_values(rejected))
         # read the clock here: ego_stamp may be newer than the `now` the plan started with
         values["last odometry age s"] = (node.now() - ego_stamp) if ego_stamp is not None else ""
-        for key in ("odometry accepted", "odometry superseded", "tracks accepted", "plans", "tubes published",
-                    "planner faults"):
+        for key in ("odometry accepted", "odometry superseded", "tracks accepted", "commands accepted", "plans",
+                    "tubes published", "planner faults"):
             values[key] = stats.get(key.replace(" ", "_"), 0)
         if node.fleet_member is not None:
             values.update(node.fleet_member.diagnostic_values(plan))
@@ -172,8 +174,42 @@ def _track_values(plan: Plan, now: float) -> dict:
 def _rejected_values(rejected: dict) -> dict:
     """The rejected inputs per topic, in all and by reason."""
     values = {}
-    for topic in ("odom", "intruders"):
+    for topic in ("odom", "intruders", "cmd"):
         values[f"rejected {topic}"] = sum(rejected[topic].values())
         for reason, n in sorted(rejected[topic].items()):
             values[f"rejected {topic} {reason}"] = n
+    return values
+
+
+def _axes(x) -> list:
+    """(3,) numbers for a KeyValue: NaN (an axis the estimate does not observe) as empty."""
+    return [None if not math.isfinite(float(v)) else float(v) for v in np.asarray(x, dtype=float).reshape(-1)]
+
+
+def wind_values(plan: Plan, used: bool) -> dict:
+    """The disturbance the plan was made with and the wind estimate behind it (core.online.wind):
+    the wind (m/s, world x, y, z) and its standard deviations, the estimator's status, the
+    disturbance estimate d_hat (m/s^2, world), W's centre and its bound per world axis (the
+    largest |w_i - centre_i| in W, m/s^2), and, where the plan's tube reports it, the metres the
+    disturbance added to the tube (`disturbance_width_m`). `used`: the estimate_wind setting."""
+    values: dict = {}
+    w = plan.wind
+    if w is not None:
+        values.update({
+            "wind estimate m/s": _axes(w.wind),
+            "wind sigma m/s": _axes(np.sqrt(np.maximum(np.diag(w.wind_covariance), 0.0))),
+            "wind estimator status": w.status,
+            "wind estimator message": w.message,
+            "wind estimator updates": w.updates,
+            "wind estimate used": bool(used),
+            "disturbance estimate m/s^2": _axes(w.disturbance),
+            "disturbance estimate sigma m/s^2": _axes(w.sigma),
+        })
+    dist = plan.disturbance
+    if dist is not None:
+        values["disturbance centre m/s^2"] = _axes(dist.center)
+        values["disturbance bound m/s^2"] = _axes(np.sqrt(np.maximum(np.diag(dist.shape), 0.0)))
+    width = getattr(plan, "disturbance_width_m", None)
+    if width is not None:
+        values["disturbance width m"] = float(width)
     return values

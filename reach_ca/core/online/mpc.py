@@ -107,7 +107,8 @@ class ControlSetMPC:
         e[3:6] = np.eye(3)
         self._drift_gain = LinearModel(model.A, e).input_gain(dt)
         self.drift = cp.Parameter(n, name="drift", value=np.zeros(n))
-        cons = [x[0] == self.x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T + np.ones((h, 1)) @ cp.reshape(self.drift, (1, n), order="C"),
+        drift = np.ones((h, 1)) @ cp.reshape(self.drift, (1, n), order="C")    # the same every step
+        cons = [x[0] == self.x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T + drift,
                 cp.norm(self.w - self.zc, 2, axis=1) <= self.a,
                 cp.norm(self.w[0] - self.zc_next, 2) <= self.a_next]
         q_diag = self._state_weights(model)

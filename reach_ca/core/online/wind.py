@@ -34,7 +34,7 @@ widened by the prior (`prior_sigma`), and a wind of zero for the trim: the statu
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -359,8 +359,14 @@ class WindInputs:
         self.disturbance = w
 
     def update_wind(self, estimate: EgoEstimate) -> None:
-        if self.wind is not None:
+        """Update the estimator; numbers it cannot take restart it (its status says so)."""
+        if self.wind is None:
+            return
+        try:
             self.wind.update(estimate)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.wind = WindEstimator(self.wind.vehicle, self.wind.settings)
+            self.wind.estimate = replace(self.wind.estimate, message=f"restarted: the update failed ({exc})")
 
     def before_plan(self, settings) -> None:
         """W for this plan from the estimator, when the settings (AvoiderSettings) use it."""
