@@ -125,7 +125,7 @@ def test_before_it_converges_the_plan_gets_the_vehicle_file_w_widened_by_the_pri
     est = WindEstimator(v)
     assert est.estimate.status == "no_odometry"
     k2 = chi2.ppf(0.99, 3)
-    prior = v.disturbance.widened(k2 * np.eye(3))
+    prior = v.disturbance.widened(k2 * np.diag(np.square(WindSettings().prior_sigma)))
     w = est.disturbance_set()
     assert np.allclose(w.center, [0.1, 0.0, 0.0]) and np.allclose(w.shape, prior.shape)
     assert np.all(est.air_wind() == 0.0)

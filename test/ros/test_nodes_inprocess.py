@@ -10,6 +10,7 @@ test/test_paramdoc.py's job.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -403,3 +404,55 @@ def test_unmanaged_is_active_at_once_and_managed_waits_unconfigured(ros_domain, 
         for node in nodes:
             node.destroy_node()
         ctx.try_shutdown()
+
+
+def _axes(value: str) -> np.ndarray:
+    """A '[x, y, z]' KeyValue back to numbers (an empty entry is NaN)."""
+    return np.array([float(x) if x.strip() else np.nan for x in value.strip("[]").split(",")])
+
+
+@pytest.mark.slow      # the avoider's start-up model error of the attitude level: 5 to 20 s
+def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess_loop, scenario_path, tmp_path):
+    """The avoider takes the mpc's commands on `cmd`, estimates the 4 m/s headwind the sim flies
+    in (the scenario tells the avoider nothing), and says so on /diagnostics; a bad command is
+    rejected and counted."""
+    import yaml
+    from sensor_msgs.msg import JointState
+
+    data = yaml.safe_load(open(scenario_path("realistic_head_on")))
+    data["vehicle_file"] = str((Path(scenario_path("realistic_head_on")).parent / data["vehicle_file"]).resolve())
+    data["simulation"]["wind"] = [-4.0, 0.0, 0.0]
+    path = tmp_path / "windy_head_on.yaml"
+    path.write_text(yaml.safe_dump(data))
+    loop = inprocess_loop(str(path))
+    probe = loop.add_node(Probe(context=loop.context))
+    cmd_pub = probe.create_publisher(JointState, "cmd", 10)
+    loop.step()
+    loop.spin_until(lambda: len(probe.diagnostics) >= 1, "the first plan's diagnostics")
+    first = {kv.key: kv.value for kv in probe.diagnostics[0].values}
+    # no input flown known yet: the vehicle file's W (none) widened by the estimator's prior
+    assert first["wind estimator status"] in ("no_odometry", "no_commands")
+    assert first["wind estimate used"] == "true"
+    prior = 3.368 * loop.avoider.config.settings.wind.prior_sigma[0]       # sqrt(chi2_3(0.99)) sigma
+    assert np.allclose(_axes(first["disturbance bound m/s^2"]), prior, rtol=1e-3)
+    bad = JointState(name=["thrust", "roll"], position=[9.81, 0.0])
+    bad.header.stamp = loop.sim.get_clock().now().to_msg()
+    cmd_pub.publish(bad)
+    loop.spin_until(lambda: loop.avoider.rejected["cmd"]["joint_names"] == 1, "the rejection of a bad cmd")
+    for _ in range(30):            # 3 s: the estimate converges within about 1 s of commands
+        loop.step()
+    loop.spin_until(lambda: len(probe.diagnostics) >= loop.avoider.stats["plans"], "every plan's diagnostics")
+    values = probe.last_values()
+    plan = loop.avoider.last_plan
+    assert values["wind estimator status"] == "converged", values["wind estimator message"]
+    assert int(values["commands accepted"]) >= 25 and values["rejected cmd joint_names"] == "1"
+    wind = _axes(values["wind estimate m/s"])
+    assert np.allclose(wind[:2], [-4.0, 0.0], atol=0.5), wind
+    d = _axes(values["disturbance estimate m/s^2"])
+    assert np.allclose(d[:2], [-1.6, 0.0], atol=0.2), d           # D w_air, D = 0.4 1/s
+    assert np.allclose(_axes(values["disturbance centre m/s^2"]), d, atol=1e-5)
+    bound = _axes(values["disturbance bound m/s^2"])
+    assert np.allclose(bound, np.sqrt(np.diag(plan.disturbance.shape)), rtol=1e-5) and np.all(bound > 0)
+    assert np.all(_axes(values["wind sigma m/s"]) > 0)
+    # what the tube added for the disturbance: only where the plan reports it
+    assert ("disturbance width m" in values) == (getattr(plan, "disturbance_width_m", None) is not None)

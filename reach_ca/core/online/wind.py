@@ -67,8 +67,9 @@ class WindSettings:
     standard deviation of its change over T seconds is disturbance_noise sqrt(T) (0.05: a steady
     wind, tracked over several seconds). velocity_noise ((m/s^2)/sqrt(s)): white acceleration
     noise on v', what the model misses from one odometry to the next (gusts, the motor lag).
-    prior_sigma ((3,) m/s^2): the standard deviation of d before any update (1.0: about 2.5 m/s of
-    wind at a drag of 0.4 1/s, per axis). quantile: the probability mass of the chi-square
+    prior_sigma ((3,) m/s^2): the standard deviation of d about the vehicle's bias before any
+    update (0.5: at its 0.99 quantile, 1.7 m/s^2 or 4 m/s of wind at a drag of 0.4 1/s, per axis;
+    a larger prior makes the first plans' W, which it widens, wider still). quantile: the probability mass of the chi-square
     ellipsoid of P_d that widens W (3 degrees of freedom). min_updates and converged_sigma (m/s^2):
     converged after at least that many updates with every standard deviation of d at most that.
     max_gap (s): an odometry later than this after the previous one restarts the filter (its
@@ -76,7 +77,7 @@ class WindSettings:
 
     disturbance_noise: float = 0.05
     velocity_noise: float = 0.1
-    prior_sigma: tuple = (1.0, 1.0, 1.0)
+    prior_sigma: tuple = (0.5, 0.5, 0.5)
     quantile: float = 0.99
     min_updates: int = 10
     converged_sigma: float = 0.15
