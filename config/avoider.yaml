@@ -63,3 +63,11 @@ avoider:
       corrective_fraction: 0.5      # mean alpha_k below this: corrective instead of preventive
       hysteresis: 1.0               # s the computed level must stay lower before the shown one drops
       persistence: 0.0              # s a higher computed level must last before it is shown
+    estimate_wind: true             # the in-flight disturbance estimate centres the tubes' W and sets the trim (airspeed)
+    wind:                           # its Kalman filter (read-only; docs/math.md section 15)
+      disturbance_noise: 0.05       # (m/s^2)/sqrt(s): the disturbance's random walk
+      velocity_noise: 0.1           # (m/s^2)/sqrt(s): white acceleration noise on v'
+      prior_sigma: [0.5, 0.5, 0.5]  # m/s^2: before any update; widens W until converged
+      quantile: 0.99                # mass of the estimate's chi-square ellipsoid that widens W
+      min_updates: 10               # converged after this many updates ...
+      converged_sigma: 0.15         # ... and every sigma of the disturbance at most this (m/s^2)

@@ -18,6 +18,7 @@ from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.online.alerts import AlertSettings
 from reach_ca.core.online.mpc import MPCSettings
 from reach_ca.core.online.receding import AvoiderSettings
+from reach_ca.core.online.wind import WindSettings
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.tracks import PREDICTION_MODELS
@@ -142,7 +143,8 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                                trim_resolution=float(values["trim_resolution"]),
                                alerts=AlertSettings(float(values["alerts.corrective_fraction"]),
                                                     float(values["alerts.hysteresis"]),
-                                                    float(values["alerts.persistence"])))
+                                                    float(values["alerts.persistence"])),
+                               wind=wind_settings(values), estimate_wind=bool(values["estimate_wind"]))
     if values["track_model"] not in PREDICTION_MODELS:
         raise InvalidInput(f"track_model: expected one of {PREDICTION_MODELS}, got {values['track_model']!r}")
     if int(values["min_previous_steps"]) > design.steps:
@@ -162,6 +164,15 @@ def avoider_config(values: dict, scenario: Scenario | None = None) -> AvoiderCon
                                                       for t in scenario.tracks},
                          bound, validity, trim_velocity,
                          {t: int(values[f"expected_publishers.{t}"]) for t in ("odom", "intruders")}, statics)
+
+
+def wind_settings(values: dict) -> WindSettings:
+    """The wind estimator's settings (core.online.wind) from the `wind.*` parameters."""
+    return WindSettings(disturbance_noise=float(values["wind.disturbance_noise"]),
+                        velocity_noise=float(values["wind.velocity_noise"]),
+                        prior_sigma=tuple(float(x) for x in values["wind.prior_sigma"]),
+                        quantile=float(values["wind.quantile"]), min_updates=int(values["wind.min_updates"]),
+                        converged_sigma=float(values["wind.converged_sigma"]))
 
 
 def _validator_check(values: dict) -> None:

@@ -184,6 +184,22 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
        "below it this long (s)", low=0.0, high=60.0),
     _s("alerts.persistence", 0.0, "a higher computed alert level is shown once it lasted this long (s; 0: at "
        "once)", low=0.0, high=60.0),
+    _s("estimate_wind", True, "use the in-flight disturbance estimate (from odom and the commands flown on "
+       "`cmd`): its set centres and widens the tubes' disturbance, its wind sets the attitude trim (airspeed); "
+       "false: the vehicle file's disturbance and the ground speed (the estimate is still reported)"),
+    _s("wind.disturbance_noise", 0.05, "the estimated disturbance's random walk ((m/s^2)/sqrt(s))",
+       low=1e-6, high=100.0, read_only=True),
+    _s("wind.velocity_noise", 0.1, "white acceleration noise the wind filter allows on v' ((m/s^2)/sqrt(s))",
+       low=1e-6, high=100.0, read_only=True),
+    _s("wind.prior_sigma", [0.5, 0.5, 0.5], "standard deviation of the disturbance before any update (m/s^2, "
+       "x, y, z); widens the plans' disturbance until the estimate converged", low=1e-6, high=100.0,
+       read_only=True),
+    _s("wind.quantile", 0.99, "probability mass of the estimate's chi-square ellipsoid that widens the "
+       "disturbance", low=1e-6, high=0.999999, read_only=True),
+    _s("wind.min_updates", 10, "the estimate is converged after at least this many odometry updates ...",
+       low=1, high=100000, read_only=True),
+    _s("wind.converged_sigma", 0.15, "... and every standard deviation of the disturbance at most this (m/s^2)",
+       low=1e-6, high=100.0, read_only=True),
 )
 
 # Design parameters a scenario file owns (see the module docstring).
