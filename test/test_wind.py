@@ -21,12 +21,12 @@ from scipy.stats import chi2
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics import airframe
 from reach_ca.core.dynamics.disturbance import Disturbance
-from reach_ca.core.dynamics.levels import control_bound, level_model, trim
+from reach_ca.core.dynamics.levels import control_bound, envelope_problem, level_model, trim
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import euler_zyx_from_rotation, to_hover_coordinates
 from reach_ca.core.online.plan import AvoiderSettings
 from reach_ca.core.online.receding import RecedingHorizonAvoider
-from reach_ca.core.online.wind import WindEstimator, WindSettings, airspeed_trim
+from reach_ca.core.online.wind import WindEstimator, WindSettings, airspeed_trim, trim_within
 from reach_ca.core.tubes.tracks import EgoEstimate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -178,6 +178,18 @@ def test_airspeed_trim_holds_the_air_velocity_along_the_heading_and_the_cross_wi
     assert np.allclose(airspeed_trim([4.8, 0.7, 0.3], np.zeros(3), 0.0, 1.0), [5.0, 0.0, 0.0])
 
 
+def test_a_trim_whose_bound_leaves_the_tilt_limit_falls_back_to_one_that_fits_and_says_why():
+    v = quad()
+    bound = ((0.0, 0.0, 0.0), (3.0, 0.2094, 0.2094))         # +-12 deg about the trim, max_tilt 35 deg
+    # 8 m/s in a 3 m/s crosswind: 18 deg of pitch and 7 deg of roll, each plus 12 deg, leave 35 deg
+    tv, note = trim_within(v, bound, [8.0, 0.0, 0.0], [0.0, 3.0, 0.0], 0.0, 1.0)
+    assert np.allclose(tv, [8.0, 0.0, 0.0]) and "forward airspeed alone" in note and "max_tilt" in note
+    assert not envelope_problem(v, *bound, tv) and envelope_problem(v, *bound, [8.0, -3.0, 0.0])
+    # within the limits: the airspeed trim itself, no note
+    tv, note = trim_within(v, bound, [5.0, 0.0, 0.0], [-4.0, 0.0, 0.0], 0.0, 1.0)
+    assert np.allclose(tv, [9.0, 0.0, 0.0]) and note == ""
+
+
 def test_the_avoider_trims_for_airspeed_in_a_headwind_it_estimated():
     v = quad()
     settings = AvoiderSettings()
@@ -212,3 +224,30 @@ def test_set_disturbance_takes_a_disturbance_only():
     assert avoider.disturbance is w
     with pytest.raises(InvalidInput, match="Disturbance"):
         avoider.set_disturbance((0.1, 0.0, 0.0))
+
+
+@pytest.mark.slow      # two 10 s flights of the core loop (about 10 s each)
+def test_in_a_headwind_the_cruise_input_makes_ground_progress_where_it_was_blown_backwards():
+    """The realistic head-on's ego with its bound shrunk to +-2 deg about the trim (so it flies the
+    bound's centre, as it does when avoidance shrinks its sets) and the intruder out of range, in a
+    4 m/s headwind the avoider is not told of. Trimmed for ground speed, the centre is the tilt
+    that holds 5 m/s in still air: the vehicle slows, the trim follows the ground speed down, and
+    it is blown backwards. Trimmed for the airspeed the estimate gives, it cruises on."""
+    from reach_ca.core.scenarios.scenario import scenario_from_dict
+    from reach_ca.core.sim.closed_loop import avoider_for, fly as fly_loop
+
+    path = ROOT / "config/scenarios/realistic_head_on.yaml"
+    data = yaml.safe_load(path.read_text())
+    data["intruders"][0].update(position=[1000.0, 500.0, 20.0], velocity=[0.0, 0.0, 0.0])
+    data["control_bound"]["semi_axes"] = [1.0, 0.035, 0.035]
+    data["ego"]["goal"] = [200.0, 0.0, 20.0]
+    data["simulation"].update(wind=[-4.0, 0.0, 0.0], duration=10.0)
+    data["validity"] = {"tolerance": 5.0, "speeds": [5.0], "samples": 4}
+    sc = scenario_from_dict(data, path.parent)
+    speeds = {}
+    for use in (True, False):
+        log = fly_loop(sc, avoider=avoider_for(sc, estimate_wind=use))
+        late = log.times >= 6.0
+        speeds[use] = float((log.ego[late][-1, 0] - log.ego[late][0, 0]) / (log.times[late][-1] - log.times[late][0]))
+    assert speeds[False] < 0.0, speeds           # the defect: blown backwards
+    assert speeds[True] >= 4.0, speeds           # the cruise's 5 m/s over ground, nearly

@@ -209,6 +209,8 @@ def wind_values(plan: Plan, used: bool) -> dict:
     if dist is not None:
         values["disturbance centre m/s^2"] = _axes(dist.center)
         values["disturbance bound m/s^2"] = _axes(np.sqrt(np.maximum(np.diag(dist.shape), 0.0)))
+    if plan.trim_note:
+        values["trim note"] = plan.trim_note
     width = getattr(plan, "disturbance_width_m", None)
     if width is not None:
         values["disturbance width m"] = float(width)

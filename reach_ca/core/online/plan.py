@@ -116,7 +116,8 @@ class Plan:
     (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
     alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
     disturbance: the W (core.dynamics.disturbance.Disturbance, world frame) the plan was made with;
-    wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle."""
+    wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle;
+    trim_note: why the attitude level's trim is not the airspeed's ('' when it is, or no trim)."""
 
     start: float
     tube: ControlTube | None
@@ -137,6 +138,7 @@ class Plan:
     alerts: tuple = ()
     disturbance: object | None = None
     wind: object | None = None
+    trim_note: str = ""
 
     @property
     def verified_margin(self) -> float | None:

@@ -59,7 +59,7 @@ from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw,
                                            rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
-from reach_ca.core.online.wind import WindEstimator, WindInputs, airspeed_trim
+from reach_ca.core.online.wind import WindEstimator, WindInputs, trim_within
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        dropped_note, static_note, with_time)
@@ -141,7 +141,7 @@ class RecedingHorizonAvoider(WindInputs):
             # avoidance, and the tilt they add is small next to the cruise tilt.
             s = self.settings if settings is None else settings
             wind = self.wind.air_wind() if s.estimate_wind else np.zeros(3)
-            tv = airspeed_trim(ego.state[3:6], wind, psi, s.trim_resolution)
+            tv, self.trim_note = trim_within(self.vehicle, self.bound, ego.state[3:6], wind, psi, s.trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))

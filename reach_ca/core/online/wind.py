@@ -42,12 +42,13 @@ from scipy.stats import chi2
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
-from reach_ca.core.dynamics.levels import heading_rotation
+from reach_ca.core.dynamics.levels import envelope_problem, heading_rotation
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
 from reach_ca.core.tubes.tracks import EgoEstimate
 
-__all__ = ["WindSettings", "WindEstimate", "WindEstimator", "WindInputs", "WIND_STATUSES", "airspeed_trim"]
+__all__ = ["WindSettings", "WindEstimate", "WindEstimator", "WindInputs", "WIND_STATUSES", "airspeed_trim",
+           "trim_within"]
 
 # no_odometry: nothing yet; no_commands: odometry but no input flown known, so nothing can be
 # predicted (the filter holds its prior); converging: updating, not yet trusted; converged.
@@ -339,6 +340,27 @@ def airspeed_trim(velocity, wind, psi: float, resolution: float) -> np.ndarray:
     return np.array([np.round(forward / resolution) * resolution, np.round(-w[1] / resolution) * resolution, 0.0]) + 0.0
 
 
+def trim_within(vehicle: Vehicle, bound: tuple, velocity, wind, psi: float, resolution: float
+                ) -> tuple[np.ndarray, str]:
+    """The attitude level's operating point (3,) m/s (heading frame) for the bound (center,
+    semi_axes) and why it is not the airspeed trim ('' when it is). The airspeed trim first; when
+    that bound leaves the vehicle's tilt or thrust limits (core.levels.envelope_problem: the
+    cross-wind roll adds to the cruise pitch), the forward airspeed alone, then the ground speed's
+    trim (no wind), which may fit where the others do not. When none fits, the airspeed trim
+    (the bound then refuses it with the reason, as without wind)."""
+    full = airspeed_trim(velocity, wind, psi, resolution)
+    forward = np.array([full[0], 0.0, 0.0])
+    ground = airspeed_trim(velocity, np.zeros(3), psi, resolution)
+    center, semi = bound
+    problem = envelope_problem(vehicle, center, semi, full)
+    if not problem:
+        return full, ""
+    for tv, what in ((forward, "the forward airspeed alone"), (ground, "the ground speed's")):
+        if np.any(tv != full) and not envelope_problem(vehicle, center, semi, tv):
+            return tv, f"airspeed trim {full.tolist()} m/s refused ({problem}); trimmed for {what}, {tv.tolist()} m/s"
+    return full, ""
+
+
 class WindInputs:
     """What RecedingHorizonAvoider (core.online.receding) takes for the disturbance, as a mixin:
     the inputs flown, the ego estimates for the estimator, and W. It expects `wind` (a
@@ -375,8 +397,10 @@ class WindInputs:
             self.set_disturbance(self.wind.disturbance_set())
 
     def disturbance_of_plan(self) -> dict:
-        """The Plan fields: the W it was made with and the wind estimate at that time."""
-        return {"disturbance": self.disturbance, "wind": None if self.wind is None else self.wind.estimate}
+        """The Plan fields: the W it was made with, the wind estimate at that time, and why the
+        trim is not the airspeed's (`trim_note`, set by the operating point; '' when it is)."""
+        return {"disturbance": self.disturbance, "wind": None if self.wind is None else self.wind.estimate,
+                "trim_note": getattr(self, "trim_note", "")}
 
 
 def _wrapped(angles: np.ndarray) -> np.ndarray:
