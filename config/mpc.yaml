@@ -35,3 +35,4 @@ mpc:
     use_timer: true
     command_on_tube: true           # command at once when a new tube arrives
     cruise_speed: 0.0               # m/s toward the goal; 0 = regulate straight to it
+    estimate_wind: true             # predict with its own estimate of the steady disturbance (odom, the commands sent)

@@ -235,6 +235,7 @@ class MpcConfig:
     command_on_tube: bool
     validator: dict
     steps: int = 20
+    estimate_wind: bool = True
 
 
 def mpc_config(values: dict, scenario: Scenario | None = None) -> MpcConfig:
@@ -256,4 +257,4 @@ def mpc_config(values: dict, scenario: Scenario | None = None) -> MpcConfig:
     return MpcConfig(values["world_frame"], values["body_frame"], vehicle, ubar, float(dt), goal,
                      1.0 / float(values["rate"]), settings, bool(values["require_tube"]),
                      float(values["odom_timeout"]), bool(values["use_timer"]), bool(values["command_on_tube"]),
-                     validator_kwargs(values), int(steps))
+                     validator_kwargs(values), int(steps), bool(values["estimate_wind"]))

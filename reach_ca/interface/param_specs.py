@@ -250,4 +250,6 @@ MPC = COMMON + PLANT + VALIDATION + (
     _s("command_on_tube", True, "also command at once when a new tube arrives (less latency)"),
     _s("cruise_speed", 0.0, "speed (m/s) the MPC flies toward the goal; 0 = regulate straight to it; with "
        "`scenario`, its ego.cruise_speed unless set", low=0.0, high=100.0, read_only=True),
+    _s("estimate_wind", True, "flying a tube, predict with this node's own estimate of the steady disturbance "
+       "(from odom and the commands it sends), so a wind leaves no tracking offset"),
 )

@@ -13,6 +13,10 @@ tube arrives) it picks the input u, inside the exact ellipsoid U_k of the newest
                           geometry_msgs/AccelStamped (accel.linear m/s^2, world frame)
   pub  /diagnostics       diagnostic_msgs/DiagnosticArray   what it flies and why (1 Hz and on change)
 
+Flying a tube, it predicts with its own estimate of the steady disturbance (core.online.wind, from
+`odom` and the commands it sends; `estimate_wind`), a known acceleration in its model, as the core
+loop's MPC does with the plan's: it then tracks without the offset a wind leaves.
+
 Without a usable tube (none yet, no Mbar yet, or the newest has run out) it holds hover
 (thrust m g, zero torque) and says so (log and diagnostics, WARN). With no valid odometry for
 odom_timeout it holds hover too (ERROR). `require_tube: false` flies inside the plain bound Ubar
@@ -31,9 +35,11 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
+from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.dynamics.levels import frame_yaw, heading_rotation, level_model, level_state
 from reach_ca.core.online.mpc import ControlSetMPC, MPCCommand
+from reach_ca.core.online.wind import WindEstimator
 from reach_ca.nodes.spin import run_node
 from reach_ca.interface.convert import (
     command_to_msg,
@@ -75,6 +81,7 @@ class MpcNode(Node):
         self.hover_thrust = cfg.vehicle.hover_thrust
         self.controller = ControlSetMPC(self.model, cfg.ubar, cfg.dt, cfg.settings)
         self._validator = OdometryValidator(**cfg.validator)
+        self.wind = WindEstimator(cfg.vehicle)    # from odom and the commands this node sends
         self.estimate = None                  # EgoEstimate of the newest valid odometry
         self.shape: np.ndarray | None = None  # Mbar as received
         self.tube: ControlTube | None = None  # the newest decoded tube
@@ -126,6 +133,7 @@ class MpcNode(Node):
                                                  f"{self.config.body_frame!r}")
             self.estimate = odometry_to_ego(self._validator.check(msg, self.now()))
             self.stats["odometry"] += 1
+            self.wind.update(self.estimate)
         except Exception as exc:  # noqa: BLE001 - nothing may escape a callback
             self._count("odom", exc)
 
@@ -199,6 +207,7 @@ class MpcNode(Node):
         frame = cfg.world_frame if self.level == "acceleration" else cfg.body_frame
         yaw = 0.0 if est is None else est.yaw
         self._cmd_pub.publish(command_to_msg(self.level, cmd.u, self.hover_thrust, now, frame, yaw))
+        self._record_flown(now, cmd.u)
         self.last_command, self.last_cmd_stamp = cmd, now
         self.stats["commands"] += 1
         if cmd.status != self.status and cmd.status in ("tracking", "bound"):
@@ -211,13 +220,25 @@ class MpcNode(Node):
         self._diagnostics(cmd, now)
         return cmd
 
+    def _record_flown(self, now: float, u) -> None:
+        """The command sent, for the wind estimate; a clock that went back restarts the estimator."""
+        try:
+            self.wind.record_command(now, u)
+        except InvalidInput:
+            self.wind = WindEstimator(self.config.vehicle)
+            self.wind.record_command(now, u)
+
     def _solve(self, est, tube: ControlTube, start: float, now: float) -> MPCCommand:
-        """The command from the estimate `est`, in the level's frame (heading frame at its yaw)."""
+        """The command from the estimate `est`, in the level's frame (heading frame at its yaw),
+        with the wind estimate's disturbance once converged when it flies a tube (estimate_wind)."""
         try:
             vehicle = self.config.vehicle
             x0, _ = level_state(vehicle, self.model, est.state, est.covariance, est.yaw)
-            goal = heading_rotation(frame_yaw(vehicle, est.yaw)).T @ self.config.goal
-            return self.controller.command(x0, goal, tube, start, now, self.config.period)
+            rot = heading_rotation(frame_yaw(vehicle, est.yaw)).T
+            goal = rot @ self.config.goal
+            w = self.wind.estimate
+            d = rot @ w.disturbance if w.converged and self.config.estimate_wind and self.config.require_tube else None
+            return self.controller.command(x0, goal, tube, start, now, self.config.period, d)
         except Exception as exc:  # noqa: BLE001 - the controller's fallback is inside the sets
             self.stats["mpc_faults"] += 1
             ks = (tube.index_at(now - start), tube.index_at(now + self.config.period - start - 1e-9))
@@ -240,6 +261,8 @@ class MpcNode(Node):
             float(np.linalg.norm(self.estimate.state[:3] - self.config.goal)),
             "tubes received": self.stats["tubes"],
             "commands": self.stats["commands"],
+            "wind estimator status": self.wind.estimate.status,
+            "disturbance estimate m/s^2": [float(x) for x in self.wind.estimate.disturbance],
         }
         for k, n in sorted(self.rejected.items()):
             values[f"rejected {k}"] = n

@@ -456,3 +456,6 @@ def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess
     assert np.all(_axes(values["wind sigma m/s"]) > 0)
     # what the tube added for the disturbance: only where the plan reports it
     assert ("disturbance width m" in values) == (getattr(plan, "disturbance_width_m", None) is not None)
+    # the mpc's own estimate (its odometry, the commands it sent) agrees with the avoider's
+    mine = loop.mpc.wind.estimate
+    assert mine.converged and np.allclose(mine.disturbance, plan.wind.disturbance, atol=0.1)
