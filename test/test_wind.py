@@ -216,6 +216,29 @@ def test_the_avoider_trims_for_airspeed_in_a_headwind_it_estimated():
     assert plan.disturbance is v.disturbance
 
 
+def test_at_the_acceleration_level_the_bound_centre_holds_its_cruise_against_the_estimate():
+    v = quad("acceleration")
+    wind = np.array([-4.0, 2.0, 0.0])
+    base = np.array([2.0, 0.0, 0.0])            # D v_cruise: 5 m/s along x in still air
+    avoider = RecedingHorizonAvoider.for_vehicle(v, base, (2.0, 2.0, 2.0), AvoiderSettings())
+    fly(v, wind, duration=4.0, avoider=avoider)
+    avoider.plan(avoider.ego.stamp)
+    d = avoider.wind.estimate.disturbance
+    assert np.allclose(d, np.asarray(v.drag) * wind, atol=0.15)
+    # a = D v - d holds v against d: the centre moved by -d_hat, to within center_step
+    step = avoider.wind.settings.center_step
+    assert np.all(np.abs(avoider.ubar.center - (base - d)) <= step + 1e-9), (avoider.ubar.center, base - d)
+    assert "disturbance estimate" in avoider.retrim_reason
+    # a retrim (e.g. braking at the goal: hover) keeps holding against it
+    offset = avoider.wind_offset.copy()
+    avoider.retrim(np.zeros(3), "braking")
+    assert np.allclose(avoider.ubar.center, offset) and np.allclose(offset, -d, atol=step)
+    # noise does not move it: the next plans leave the centre where it is
+    before = avoider.ubar.center.copy()
+    avoider.plan(avoider.ego.stamp + 0.05)
+    assert np.array_equal(avoider.ubar.center, before)
+
+
 def test_set_disturbance_takes_a_disturbance_only():
     avoider = RecedingHorizonAvoider.for_vehicle(quad(), (0.0, 0.0, 0.0), (3.0, 0.2094, 0.2094), AvoiderSettings())
     assert avoider.disturbance is avoider.vehicle.disturbance

@@ -134,17 +134,19 @@ class RecedingHorizonAvoider(WindInputs):
         if self.vehicle is None:
             return ego.state, ego.covariance, 0.0
         psi = frame_yaw(self.vehicle, ego.yaw)
+        s = self.settings if settings is None else settings
         if self.vehicle.input_level == "attitude":
             # The trim holds the airspeed along the heading against the estimated wind, and its
             # cross-heading part (core.online.wind.airspeed_trim): lateral and vertical
             # manoeuvres would otherwise move the operating point on every update of an
             # avoidance, and the tilt they add is small next to the cruise tilt.
-            s = self.settings if settings is None else settings
             wind = self.wind.air_wind() if s.estimate_wind else np.zeros(3)
             tv, self.trim_note = trim_within(self.vehicle, self.bound, ego.state[3:6], wind, psi, s.trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))
+        elif self.vehicle.input_level == "acceleration" and s.estimate_wind:
+            self.follow_wind()      # the bound's centre holds its cruise against the disturbance
         x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
         return x, cov, psi
 
@@ -158,7 +160,7 @@ class RecedingHorizonAvoider(WindInputs):
         if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
             raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
         self.retrim_reason = str(why)
-        self._use(self.model, Ellipsoid(center, self.ubar.shape))
+        self._use(self.model, Ellipsoid(center + self.wind_offset, self.ubar.shape))
 
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:

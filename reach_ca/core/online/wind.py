@@ -45,6 +45,7 @@ from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.dynamics.levels import envelope_problem, heading_rotation
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
+from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.tracks import EgoEstimate
 
 __all__ = ["WindSettings", "WindEstimate", "WindEstimator", "WindInputs", "WIND_STATUSES", "airspeed_trim",
@@ -74,7 +75,10 @@ class WindSettings:
     ellipsoid of P_d that widens W (3 degrees of freedom). min_updates and converged_sigma (m/s^2):
     converged after at least that many updates with every standard deviation of d at most that.
     max_gap (s): an odometry later than this after the previous one restarts the filter (its
-    prediction over the gap would rest on inputs that long out of date)."""
+    prediction over the gap would rest on inputs that long out of date). center_step (m/s^2): at
+    the acceleration level the bound's centre follows -d_hat (WindInputs.follow_wind) once d_hat
+    has moved this far, per axis, from the offset applied, so estimation noise moves nothing (and
+    renews no commitment)."""
 
     disturbance_noise: float = 0.05
     velocity_noise: float = 0.1
@@ -83,9 +87,10 @@ class WindSettings:
     min_updates: int = 10
     converged_sigma: float = 0.15
     max_gap: float = 1.0
+    center_step: float = 0.25
 
     def __post_init__(self):
-        for name in ("disturbance_noise", "velocity_noise", "converged_sigma", "max_gap"):
+        for name in ("disturbance_noise", "velocity_noise", "converged_sigma", "max_gap", "center_step"):
             as_positive(getattr(self, name), f"wind.{name}")
         object.__setattr__(self, "prior_sigma", tuple(float(x) for x in _triple(self.prior_sigma, "wind.prior_sigma")))
         if not 0.0 < float(self.quantile) < 1.0:
@@ -395,6 +400,27 @@ class WindInputs:
         """W for this plan from the estimator, when the settings (AvoiderSettings) use it."""
         if self.wind is not None and settings.estimate_wind:
             self.set_disturbance(self.wind.disturbance_set())
+
+    @property
+    def wind_offset(self) -> np.ndarray:
+        """(3,) the level's units: what follow_wind added to the bound's centre (zero elsewhere)."""
+        return getattr(self, "_wind_offset", np.zeros(3))
+
+    def follow_wind(self) -> None:
+        """Acceleration level (world-frame inputs): centre the bound on the input that flies the
+        requested centre's velocity in the estimated disturbance, the requested centre minus
+        d_hat (v' = a - D v + d holds D v for a = D v - d), once converged; moved only when d_hat
+        has left the offset applied by more than `center_step` on an axis (a cooperating avoider
+        renews its commitment then, the reason says why)."""
+        est = self.wind.estimate
+        target = -est.disturbance if est.converged else np.zeros(3)
+        applied = self.wind_offset
+        if np.max(np.abs(target - applied)) <= self.wind.settings.center_step:
+            return
+        base = self.ubar.center - applied
+        self._wind_offset = target.copy()
+        self.retrim_reason = "the disturbance estimate moved the cruise input"
+        self._use(self.model, Ellipsoid(base + target, self.ubar.shape))
 
     def disturbance_of_plan(self) -> dict:
         """The Plan fields: the W it was made with, the wind estimate at that time, and why the
