@@ -274,3 +274,16 @@ def test_in_a_headwind_the_cruise_input_makes_ground_progress_where_it_was_blown
         speeds[use] = float((log.ego[late][-1, 0] - log.ego[late][0, 0]) / (log.times[late][-1] - log.times[late][0]))
     assert speeds[False] < 0.0, speeds           # the defect: blown backwards
     assert speeds[True] >= 4.0, speeds           # the cruise's 5 m/s over ground, nearly
+
+
+def test_odometry_the_filter_cannot_take_restarts_it_instead_of_poisoning_it():
+    est = WindEstimator(quad())
+    cov = np.diag(SIGMA**2)
+    est.update(EgoEstimate(0.0, np.zeros(10), cov))
+    est.record_command(0.0, [0.0, 0.0, 0.0])
+    huge = np.zeros(10)
+    huge[3:6] = 1e308                 # valid for the validator's checks, overflows the filter
+    e = est.update(EgoEstimate(0.1, huge, cov))
+    assert np.all(np.isfinite(e.disturbance)) and np.all(np.isfinite(e.covariance))
+    e = est.update(EgoEstimate(0.2, np.zeros(10), cov))
+    assert np.all(np.isfinite(e.disturbance)) and e.status in ("converging", "no_commands")

@@ -193,8 +193,12 @@ class WindEstimator:
         if not known:
             self._start(estimate, f.commands)
             return self._set_report()
-        self._predict(estimate)
-        self._correct(estimate)
+        with np.errstate(over="ignore", invalid="ignore"):      # checked just below
+            self._predict(estimate)
+            self._correct(estimate)
+        if not (np.all(np.isfinite(self._f.s)) and np.all(np.isfinite(self._f.p))):
+            self._start(estimate, self._f.commands)     # e.g. an attitude with the thrust axis level
+            return self._set_report("non-finite numbers in the update: filter restarted; ")
         return self._set_report()
 
     # -- outputs -----------------------------------------------------------------------------
@@ -237,7 +241,7 @@ class WindEstimator:
         acceleration level's state, core.levels.level_state)."""
         b = rotation_from_euler_zyx(*self._attitude(estimate))[:, 2]
         g = self.vehicle.g
-        return g * b / b[2] - np.array([0.0, 0.0, g])
+        return g * b / max(b[2], 0.1) - np.array([0.0, 0.0, g])     # tilted past 84 deg: bounded
 
     def _segments(self, t0: float, t1: float) -> list:
         """[(start, end, u)] of the commands held over [t0, t1]; the filter keeps the last one."""
