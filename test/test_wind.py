@@ -185,6 +185,12 @@ def test_a_trim_whose_bound_leaves_the_tilt_limit_falls_back_to_one_that_fits_an
     tv, note = trim_within(v, bound, [8.0, 0.0, 0.0], [0.0, 3.0, 0.0], 0.0, 1.0)
     assert np.allclose(tv, [8.0, 0.0, 0.0]) and "forward airspeed alone" in note and "max_tilt" in note
     assert not envelope_problem(v, *bound, tv) and envelope_problem(v, *bound, [8.0, -3.0, 0.0])
+    # 8 m/s into a 5 m/s headwind: 13 m/s of airspeed needs 28 deg of pitch; with the bound's 12 deg
+    # of pitch and of roll its corner passes 35 deg. The fastest forward airspeed whose bound fits
+    # is 9 m/s (20 deg: hypot(12, 32) = 34.3 deg), not the ground speed's 8
+    tv, note = trim_within(v, bound, [8.0, 0.0, 0.0], [-5.0, 0.0, 0.0], 0.0, 1.0)
+    assert np.allclose(tv, [9.0, 0.0, 0.0]) and "fastest forward airspeed" in note
+    assert envelope_problem(v, *bound, [10.0, 0.0, 0.0])
     # within the limits: the airspeed trim itself, no note
     tv, note = trim_within(v, bound, [5.0, 0.0, 0.0], [-4.0, 0.0, 0.0], 0.0, 1.0)
     assert np.allclose(tv, [9.0, 0.0, 0.0]) and note == ""

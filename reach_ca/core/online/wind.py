@@ -354,18 +354,22 @@ def trim_within(vehicle: Vehicle, bound: tuple, velocity, wind, psi: float, reso
     """The attitude level's operating point (3,) m/s (heading frame) for the bound (center,
     semi_axes) and why it is not the airspeed trim ('' when it is). The airspeed trim first; when
     that bound leaves the vehicle's tilt or thrust limits (core.levels.envelope_problem: the
-    cross-wind roll adds to the cruise pitch), the forward airspeed alone, then the ground speed's
-    trim (no wind), which may fit where the others do not. When none fits, the airspeed trim
-    (the bound then refuses it with the reason, as without wind)."""
+    cross-wind roll adds to the cruise pitch, a strong headwind asks for more pitch), the forward
+    airspeed alone, then the fastest forward airspeed between it and the ground speed, in steps
+    of `resolution`, whose bound fits. When none fits, the airspeed trim (the bound then refuses
+    it with the reason, as without wind)."""
     full = airspeed_trim(velocity, wind, psi, resolution)
-    forward = np.array([full[0], 0.0, 0.0])
-    ground = airspeed_trim(velocity, np.zeros(3), psi, resolution)
     center, semi = bound
     problem = envelope_problem(vehicle, center, semi, full)
     if not problem:
         return full, ""
-    for tv, what in ((forward, "the forward airspeed alone"), (ground, "the ground speed's")):
-        if np.any(tv != full) and not envelope_problem(vehicle, center, semi, tv):
+    ground = airspeed_trim(velocity, np.zeros(3), psi, resolution)[0]
+    step = resolution if full[0] >= ground else -resolution
+    speeds = np.arange(full[0], ground + 0.5 * step, -step) if full[0] != ground else np.array([full[0]])
+    for speed in speeds:
+        tv = np.array([float(speed), 0.0, 0.0]) + 0.0
+        if not envelope_problem(vehicle, center, semi, tv):
+            what = "the forward airspeed alone" if speed == full[0] else "the fastest forward airspeed that fits"
             return tv, f"airspeed trim {full.tolist()} m/s refused ({problem}); trimmed for {what}, {tv.tolist()} m/s"
     return full, ""
 
