@@ -241,8 +241,9 @@ class MpcNode(Node):
             goal = rot @ self.config.goal
             hold = self._hold(tube, start, now)
             w = self.wind.estimate
-            d = rot @ w.disturbance if w.converged and self.config.estimate_wind and self.config.require_tube else None
-            return self.controller.command(x0, goal, tube, start, now, hold, d)
+            use = w.converged and self.config.estimate_wind and self.config.require_tube
+            extra = {"disturbance": rot @ w.disturbance} if use else {}
+            return self.controller.command(x0, goal, tube, start, now, hold, **extra)
         except Exception as exc:  # noqa: BLE001 - the controller's fallback is inside the sets
             self.stats["mpc_faults"] += 1
             ks = (tube.index_at(now - start), tube.index_at(now + self.config.period - start - 1e-9))
