@@ -19,6 +19,7 @@ from reach_ca.core.design.designer import Design, DesignSettings
 from reach_ca.core.design.static import StaticReport
 from reach_ca.core.design.verify import SeparationReport
 from reach_ca.core.online.alerts import AlertSettings
+from reach_ca.core.online.wind import WindSettings
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import ReachTube
 
@@ -48,7 +49,10 @@ class AvoiderSettings:
     update starts from the directions its tube check found for the previous tube (step 5 of the
     module docstring of core.online.receding), so the alternation of docs/math.md section 7 goes
     on across updates at one solve and one search each; a solve that then falls short of its rows
-    gets one round anyway. alerts: the graded alerts' settings (core.alerts)."""
+    gets one round anyway. alerts: the graded alerts' settings (core.alerts). wind: the
+    in-flight disturbance estimator's settings (core.online.wind); estimate_wind: use its
+    disturbance set for the tubes and its wind for the trim (False: the vehicle file's W and the
+    ground speed, the estimator still runs and is reported)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
@@ -62,6 +66,8 @@ class AvoiderSettings:
     warm_refine_iterations: int = 0
     trim_resolution: float = 1.0
     alerts: AlertSettings = field(default_factory=AlertSettings)
+    wind: WindSettings = field(default_factory=WindSettings)
+    estimate_wind: bool = True
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
@@ -115,7 +121,10 @@ class Plan:
     or open loop when it is off) adds to the ego tube's half-width at 5 s (None: no disturbance);
     disturbance_width_open_loop_m: the same without the feedback, for comparison. feedback: the
     core.online.ancillary.AncillaryFeedback the tube assumes (None: none): the controller that flies
-    it applies u = v + K (x - z); a previous tube flown on keeps its own."""
+    it applies u = v + K (x - z); a previous tube flown on keeps its own.
+    disturbance: the W (core.dynamics.disturbance.Disturbance, world frame) the plan was made with;
+    wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle;
+    trim_note: why the attitude level's trim is not the airspeed's ('' when it is, or no trim)."""
 
     start: float
     tube: ControlTube | None
@@ -137,6 +146,9 @@ class Plan:
     disturbance_width_m: float | None = None
     disturbance_width_open_loop_m: float | None = None
     feedback: object | None = None
+    disturbance: object | None = None
+    wind: object | None = None
+    trim_note: str = ""
 
     @property
     def verified_margin(self) -> float | None:

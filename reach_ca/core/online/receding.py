@@ -35,14 +35,14 @@ Input levels (core.levels). Built with `for_vehicle`, the avoider maps every ego
 the state of the vehicle's input level in its design frame (the heading frame at the estimate's
 yaw, or the world for the acceleration level), rotates the tracks into that frame, and designs
 with the level's model and bound; the attitude level's are linearised about the trim of the
-current speed along the heading rounded to `trim_resolution` (one designer per trim point, the
-16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's
-yaw, so their tubes can be drawn in the world.
+current airspeed along the heading rounded to `trim_resolution` (one designer per trim point, the
+16 most recent kept). Plans carry the frame's yaw, so their tubes can be drawn in the world.
 
-Disturbance. Every plan's ego tube carries the acceleration disturbance W (`set_disturbance`, world
-axes; until called the vehicle file's) in the design frame, with the ancillary feedback of
-DesignSettings.feedback (docs/math.md section 15); the plan reports the metres it adds and the
-feedback its flyer applies (`Plan.disturbance_width_m`, `Plan.feedback`).
+Disturbance and wind. Every plan's ego tube carries the acceleration disturbance W (world axes;
+the vehicle file's until `set_disturbance`) with the ancillary feedback of DesignSettings.feedback
+(docs/math.md section 15). `record_command` takes the inputs flown; every `update_ego` updates the
+wind estimator (core.online.wind, section 16), whose W each plan then uses, holding airspeed
+against its wind. Plans carry W, the wind, the metres W adds and the feedback their flyer applies.
 """
 
 from __future__ import annotations
@@ -57,18 +57,19 @@ from reach_ca.core.design.designer import ControlSetDesigner
 from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
 from reach_ca.core.design.verify import verify_separation
-from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model,
-                                           level_state, rotate_track, trim_point)
 from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, level_model, level_state,
+                                           rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
 from reach_ca.core.online.ancillary import feedback_of_plan
+from reach_ca.core.online.disturbance_inputs import DisturbanceInputs
+from reach_ca.core.online.wind import WindEstimator, trim_within
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        drop_stale, dropped_note, row_directions, static_note, with_time)
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.control_tube import ControlTube
-from reach_ca.core.tubes.disturbance_term import widths
 from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
 from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
@@ -76,11 +77,12 @@ from reach_ca.core.tubes.tracks import EgoEstimate, Track
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
 
 
-class RecedingHorizonAvoider:
+class RecedingHorizonAvoider(DisturbanceInputs):
     """See the module docstring. `model` and `ubar`: a fixed linear model whose state is the
     estimate's hover coordinates (the torque level at yaw 0); `for_vehicle` follows a vehicle's
     input level instead. `statics`: the geofence, altitude limits and obstacles (world frame,
-    core.static), rows of every design and part of every tube check."""
+    core.static), rows of every design and part of every tube check. DisturbanceInputs
+    (core.online.disturbance_inputs) gives `record_command` and `set_disturbance`."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings,
                  vehicle: Vehicle | None = None, bound: tuple | None = None,
@@ -104,7 +106,9 @@ class RecedingHorizonAvoider:
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
         self.alert_filter = AlertFilter(settings.alerts)
-        self.disturbance: Disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
+        # W (world frame) of the next plan; the in-flight estimate of it (core.online.wind)
+        self.disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
+        self.wind = None if vehicle is None else WindEstimator(vehicle, settings.wind)
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -135,15 +139,19 @@ class RecedingHorizonAvoider:
         if self.vehicle is None:
             return ego.state, ego.covariance, 0.0
         psi = frame_yaw(self.vehicle, ego.yaw)
+        s = self.settings if settings is None else settings
         if self.vehicle.input_level == "attitude":
-            # The trim follows the speed along the heading only: lateral and vertical manoeuvres
-            # would otherwise move the operating point on every update of an avoidance, and the
-            # tilt they add is small next to the cruise tilt (the model error measures the rest).
-            forward = float(heading_rotation(psi)[:, 0] @ ego.state[3:6])
-            tv = trim_point(forward, (self.settings if settings is None else settings).trim_resolution)
+            # The trim holds the airspeed along the heading against the estimated wind, and its
+            # cross-heading part (core.online.wind.airspeed_trim): lateral and vertical
+            # manoeuvres would otherwise move the operating point on every update of an
+            # avoidance, and the tilt they add is small next to the cruise tilt.
+            wind = self.wind.air_wind() if s.estimate_wind else np.zeros(3)
+            tv, self.trim_note = trim_within(self.vehicle, self.bound, ego.state[3:6], wind, psi, s.trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))
+        elif self.vehicle.input_level == "acceleration" and s.estimate_wind:
+            self.follow_wind()      # the bound's centre holds its cruise against the disturbance
         x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
         return x, cov, psi
 
@@ -157,24 +165,13 @@ class RecedingHorizonAvoider:
         if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
             raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
         self.retrim_reason = str(why)
-        self._use(self.model, Ellipsoid(center, self.ubar.shape))
+        self._use(self.model, Ellipsoid(center + self.wind_offset, self.ubar.shape))
 
     # -- inputs ----------------------------------------------------------------------------
-    def set_disturbance(self, w: Disturbance) -> None:
-        """The acceleration disturbance W (world axes, core.dynamics.disturbance) every plan from
-        the next one on carries (until called: the vehicle file's), e.g. an estimator's update."""
-        if not isinstance(w, Disturbance):
-            raise InvalidInput(f"set_disturbance: expected a Disturbance, got {type(w).__name__}")
-        self.disturbance = w
-
-    def disturbance_widths(self) -> tuple[float | None, float | None]:
-        """(with the plan's feedback, open loop) metres W's spread adds to the 5 s tube half-width
-        (core.tubes.disturbance_term.widths); (None, None) without a disturbance."""
-        d = self.settings.design
-        return widths(self.model, self.designer.disturbance, d.dt, d.steps, d.nodes)
-
     def update_ego(self, estimate: EgoEstimate) -> None:
+        """The newest ego estimate; it also updates the wind estimator (with the inputs flown)."""
         self.ego = estimate
+        self.update_wind(estimate)
 
     def update_track(self, track: Track) -> None:
         self.tracks[track.track_id] = track
@@ -188,11 +185,12 @@ class RecedingHorizonAvoider:
         must not mix the old and the new values, so a change takes effect at the next plan."""
         t0 = time.perf_counter()
         settings = self.settings
+        self.before_plan(settings)
         plan = self._plan(now, settings)
         widths = self.disturbance_widths() if plan.ego_tube is not None else (None, None)
         fb = plan.feedback or feedback_of_plan(plan, self.ubar, self.designer.beta)   # what the flyer applies
         plan = replace(plan, alerts=self._alerts(plan, now, settings), disturbance_width_m=widths[0],
-                       disturbance_width_open_loop_m=widths[1], feedback=fb)
+                       disturbance_width_open_loop_m=widths[1], feedback=fb, **self.disturbance_of_plan())
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan

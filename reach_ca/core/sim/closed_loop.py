@@ -129,7 +129,9 @@ def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
 class Pilot:
     """One vehicle's MPC and the tube it flies: `command` recomputes the input on every estimate
     tick and on every step boundary of the tube, and holds it until the next of those events, so
-    a held input never crosses into a step whose set it was not chosen for."""
+    a held input never crosses into a step whose set it was not chosen for. `disturbance` (3,)
+    m/s^2, world: the centre of the W the tube it flies was planned with (the loop sets both), a
+    known acceleration in the MPC's prediction (None: zero)."""
 
     def __init__(self, scenario: Scenario, settings: MPCSettings = MPCSettings()):
         if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
@@ -145,6 +147,7 @@ class Pilot:
         self.tracker: FeedbackTracker | None = None
         self._tube_model = None
         self.last_command = None
+        self.disturbance: np.ndarray | None = None   # (3,) m/s^2 world: the plan's W centre
 
     def take(self, plan: Plan, start_tick: int) -> None:
         """Fly `plan`'s tube from `start_tick`, with the ancillary feedback it assumes (a previous
@@ -165,7 +168,11 @@ class Pilot:
             hold = min(period - i % period, to_boundary)
             self.next_tick = i + hold
             x, goal = mpc_state(self.scenario, self.estimate)
-            cmd = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt)
+            d = None
+            if self.disturbance is not None:
+                yaw = 0.0 if self.scenario.level == "acceleration" else self.estimate.yaw
+                d = heading_rotation(yaw).T @ self.disturbance
+            cmd = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt, d)
             if self.tracker is not None and self.tube is not None:
                 # z moves on with the set input held since the last command; u = v + K (x - z).
                 self.tracker.advance(i * dt, self.v)
