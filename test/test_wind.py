@@ -137,13 +137,14 @@ def test_before_it_converges_the_plan_gets_the_vehicle_file_w():
     assert est.estimate.status == "converging" and est.estimate.updates == 1
     assert "converged from 10" in est.estimate.message
     assert np.allclose(est.disturbance_set().shape, prior.shape)
-    # converged: centred at d_hat, widened by k^2 P_d
+    # converged: centred at d_hat, the estimate's covariance added at the estimator's quantile
+    # (this vehicle file states none)
     est, _ = fly(v, np.array([3.0, 0.0, 0.0]), duration=5.0)
     e = est.estimate
     assert e.converged
     w = est.disturbance_set()
-    expected = v.disturbance.centred_at(e.disturbance).widened(k2 * e.covariance)
-    assert np.allclose(w.center, e.disturbance) and np.allclose(w.shape, expected.shape)
+    assert np.allclose(w.center, e.disturbance) and np.allclose(w.shape, v.disturbance.shape + k2 * e.covariance)
+    assert w.quantile == 0.99
 
 
 def test_a_gap_in_the_odometry_restarts_the_filter_and_old_stamps_are_ignored():

@@ -192,7 +192,7 @@ AVOIDER = COMMON + PLANT + DESIGN + VALIDATION + (
     _s("wind.velocity_noise", 0.1, "white acceleration noise the wind filter allows on v' ((m/s^2)/sqrt(s))",
        low=1e-6, high=100.0, read_only=True),
     _s("wind.prior_sigma", [0.5, 0.5, 0.5], "standard deviation of the disturbance before any update (m/s^2, "
-       "x, y, z); widens the plans' disturbance until the estimate converged", low=1e-6, high=100.0,
+       "x, y, z); the filter's start (the plans use the vehicle file's W until it converged)", low=1e-6, high=100.0,
        read_only=True),
     _s("wind.quantile", 0.99, "probability mass of the estimate's chi-square ellipsoid that widens the "
        "disturbance", low=1e-6, high=0.999999, read_only=True),

@@ -27,8 +27,8 @@ wind at all (NaN there).
 
 What the next plan uses (`WindEstimator.disturbance_set`): once converged (at least
 `min_updates` updates, and the largest standard deviation of d at most `converged_sigma`), the
-vehicle file's W centred at d_hat and widened by the chi-square quantile of P_d,
-W.centred_at(d_hat).widened(k^2 P_d), k^2 = chi2_3(quantile); before that (about the first
+vehicle file's W centred at d_hat, its shape grown by the estimate's covariance at W's quantile,
+E(d_hat, Q_w + k^2 P_d), k^2 = chi2_3(W's quantile, or `quantile`); before that (about the first
 second), the vehicle file's W as it is and a wind of zero for the trim, and the status says so:
 widening W by the prior (1.7 m/s^2 at its 0.99 quantile) asks the ancillary feedback for more
 than the control bound has, so every first plan would be refused; the wind is then not in W,
@@ -205,12 +205,18 @@ class WindEstimator:
 
     # -- outputs -----------------------------------------------------------------------------
     def disturbance_set(self) -> Disturbance:
-        """W (world frame) for the next plan: the vehicle file's centred at d_hat and widened by
-        k^2 P_d once converged; before that the vehicle file's as it is (the module docstring says why)."""
+        """W (world frame) for the next plan: E(d_hat, Q_w + k^2 P_d) once converged; before that
+        the vehicle file's as it is (the module docstring says why)."""
         w = self.vehicle.disturbance
-        if self.estimate.converged:
-            return w.centred_at(self.estimate.disturbance).widened(self.settings.scale2 * self.estimate.covariance)
-        return w
+        if not self.estimate.converged:
+            return w
+        # The estimate's error and the vehicle file's unexplained part are independent errors of
+        # the same acceleration: their covariances add, and W keeps its quantile with the chi-square
+        # scale of that quantile (a Minkowski outer sum would add the two tails' radii, each at its
+        # own quantile, and asked the feedback for more than a fleet's bound has).
+        q = self.settings.quantile if w.quantile is None else w.quantile
+        k2 = float(chi2.ppf(q, 3))
+        return Disturbance(self.estimate.disturbance, w.shape + k2 * self.estimate.covariance, q)
 
     def air_wind(self) -> np.ndarray:
         """(3,) m/s world: the wind the trim holds airspeed against: the estimate's once
