@@ -228,8 +228,8 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     # A file of schema 1 (before the alert columns) merges: its rows count everywhere but in the
     # alerts; it cannot be read for appending.
     from reach_ca.campaign.store import ALERT_COLUMNS, SCHEMA_COLUMNS, SCHEMA_VERSION, read_rows
-    assert SCHEMA_VERSION == 2 and read_rows(tmp_path / "encounters.csv").schema_version == 2
-    assert json.loads((tmp_path / "campaign.json").read_text())["schema_version"] == 2
+    assert SCHEMA_VERSION == 3 and read_rows(tmp_path / "encounters.csv").schema_version == 3
+    assert json.loads((tmp_path / "campaign.json").read_text())["schema_version"] == 3
     with open(tmp_path / "ext" / "encounters.csv") as fh, open(tmp_path / "earlier.csv", "w", newline="") as out:
         w = csv.DictWriter(out, SCHEMA_COLUMNS[1], extrasaction="ignore", lineterminator="\n")
         w.writeheader()
@@ -261,9 +261,9 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     manifest.update(columns=list(SCHEMA_COLUMNS[2]))
     (old_dir / "campaign.json").write_text(json.dumps(manifest))
     assert cm.read_manifest(old_dir).schema_version == 2
-    manifest["schema_version"] = 3
+    manifest["schema_version"] = 4
     (old_dir / "campaign.json").write_text(json.dumps(manifest))
-    with pytest.raises(Exception, match=r"schema_version 3; this version reads schemas \[1, 2\]"):
+    with pytest.raises(Exception, match=r"schema_version 4; this version reads schemas \[1, 2, 3\]"):
         cm.read_manifest(old_dir)
     # The same rows twice count once; the same encounter with another outcome is an error.
     dup = cm.resummarise([tmp_path / "encounters.csv"] * 2, tmp_path / "dup", s, 1)

@@ -17,8 +17,10 @@ from reach_ca.campaign.sampling import (
     EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
     scenario_for, scenario_level
 )
+from reach_ca.campaign.cost import cost_columns
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
+from reach_ca.core.sim.cost import CostSettings
 
 
 def segment_distances(rel: np.ndarray) -> np.ndarray:
@@ -54,10 +56,14 @@ def _min_over(times: np.ndarray, ego: np.ndarray, intr: np.ndarray) -> tuple[flo
 
 class _ClearWatch:
     """Step hook of the mitigated flight: true (end the flight) once every intruder is clear and
-    opening for `clear_time`, not before `not_before` s (the last closest approach)."""
+    opening for `clear_time`, not before `not_before` s (the last closest approach), and with
+    `goal` (3,) not before the ego has come within the cost's goal radius of it (so the cost of
+    avoiding sees when it arrives; the flight's duration still bounds it)."""
 
-    def __init__(self, separation: float, not_before: float, settings: CampaignSettings):
+    def __init__(self, separation: float, not_before: float, settings: CampaignSettings, goal=None):
         self.sep, self.not_before, self.s = separation, not_before, settings
+        self.goal = None if goal is None else np.asarray(goal, dtype=float)
+        self.arrived = self.goal is None
         self.clear_since = None
         self.last = None
 
@@ -66,7 +72,9 @@ class _ClearWatch:
         d = np.linalg.norm(p - world.ego_position, axis=1)
         opening = self.last is not None and bool(np.all(d > self.last))
         self.last = d
-        clear = t >= self.not_before and opening and bool(np.all(d > self.sep + self.s.clear_margin))
+        if not self.arrived:
+            self.arrived = bool(np.linalg.norm(world.ego_position - self.goal) <= CostSettings().goal_radius)
+        clear = t >= self.not_before and opening and self.arrived and bool(np.all(d > self.sep + self.s.clear_margin))
         if not clear:
             self.clear_since = None
         elif self.clear_since is None:
@@ -143,6 +151,8 @@ class _Flown:
 
 def _base_of(settings: CampaignSettings, base) -> _Base:
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
+    if settings.objective:
+        base_data = {**base_data, "design": {**(base_data.get("design") or {}), "objective": settings.objective}}
     dt = settings.physics_dt
     if scenario_level(base_data, base_dir) != "torque":
         dt = min(dt, MAX_PHYSICS_DT)   # the flight controller's loop needs its rate
@@ -181,7 +191,8 @@ def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: Cam
     avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
                           max_solves=settings.max_solves)
     plans = _PlanRecord()
-    watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings)
+    watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings,
+                        scenario.goal if settings.fly_to_goal else None)
     log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
               avoider=avoider, on_step=watch, on_plan=plans)
     return scenario, _Flown(log.times, log.ego, log.intruders, plans, log.stopped, time.perf_counter() - t0)
@@ -253,6 +264,8 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     out = _spec_row(spec)
     out.update(_distance_columns(intruders, nominal, mitigated, b.separation))
     out.update(_plan_columns(mitigated.plans, out["mitigated_closest_time"]))
+    out.update(cost_columns(mitigated.times, mitigated.ego, mitigated.intr, nominal.times, nominal.ego, scenario.goal,
+                            b.separation))
     out.update({"nominal_time_s": nominal.seconds, "mitigated_time_s": mitigated.seconds})
     out.update(alert_columns(mitigated.plans, mitigated.times, mitigated.ego, mitigated.intr,
                              [it["id"] for it in intruders], b.separation))

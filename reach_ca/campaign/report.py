@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reach_ca.campaign.cost import COST_COLUMNS, cost_lines, plot_cost
 from reach_ca.campaign.flight import ALERT_COLUMNS, NOMINAL_ALERT_COLUMNS
 from reach_ca.campaign.sampling import MAX_INTRUDERS
 from reach_ca.campaign.statistics import _rate
@@ -24,7 +25,7 @@ CSV_COLUMNS = (
        "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance",
        "first_unsafe_time", "first_unsafe_margin", "worst_verified_margin", "fallbacks", "previous_tubes",
        "all_plans_safe"]
-    + list(ALERT_COLUMNS) + NOMINAL_ALERT_COLUMNS
+    + list(ALERT_COLUMNS) + NOMINAL_ALERT_COLUMNS + list(COST_COLUMNS)
     + ["solve_time_mean", "solve_time_max", "plan_time_mean", "plan_time_max", "plans_over_0_2s", "nominal_time_s",
        "mitigated_time_s", "shadow_time_s", "wall_time_s", "first_unsafe_message", "worst_message", "error"]
 )
@@ -51,7 +52,8 @@ def _fmt(v):
 def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     """Six panels: nominal vs mitigated min distance; mitigated margins; violation rates with
     exact 95 percent intervals; plan wall times; how far ahead of each loss of separation each
-    alert level came; the alerts raised in encounters that never came near."""
+    alert level came; the alerts raised in encounters that never came near. Beside it, cost.png:
+    the cost of avoiding (campaign.cost.plot_cost), when the rows carry its columns."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -68,6 +70,7 @@ def plot_summary(rows: list[dict], summary: dict, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    plot_cost(ok, Path(path).with_name("cost.png"))
     return path
 
 
@@ -249,7 +252,8 @@ def format_summary(s: dict) -> str:
         f"other               {s['other_not_all_ok']['encounters']} (a WARN/ERROR plan, but no unsafe one before the "
         f"closest approach); "
         f"{s['other_not_all_ok']['lost_separation']} lost separation",
-    ] + _alert_lines(s.get("alerts")) + _alert_lines(s.get("alerts_nominal_shadow"), "alerts, nominal") + [
+    ] + _alert_lines(s.get("alerts")) + _alert_lines(s.get("alerts_nominal_shadow"), "alerts, nominal") \
+        + cost_lines(s.get("cost")) + [
         f"timing              {t['seconds_per_encounter_wall']:.2f} s per encounter on {t['workers']} workers "
         f"(per worker {t['seconds_per_encounter_worker_mean']:.2f} s); 3000 encounters ~ "
         f"{t['projection_3000_wall_h']:.2f} h",

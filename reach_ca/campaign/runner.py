@@ -296,8 +296,9 @@ def _read_csvs(paths: list[Path], what: str) -> tuple[list[tuple[str, list[dict]
         if got.torn is not None:
             notes.append(f"{path}: dropped an incomplete last line (a torn write, or a campaign still writing)")
         if got.schema_version < SCHEMA_VERSION:
-            notes.append(f"{path}: campaign schema {got.schema_version} (no alert columns): its {len(got.rows)} rows "
-                         "count in every statistic but the alerts'")
+            lacks = "no alert or cost columns" if got.schema_version < 2 else "no cost columns"
+            notes.append(f"{path}: campaign schema {got.schema_version} ({lacks}): its {len(got.rows)} rows "
+                         "count in every statistic but those")
         sources.append((str(path), got.rows))
     return sources, notes
 

@@ -20,8 +20,11 @@ class CampaignSettings:
     cpa_min: float = 3.5
     cpa_max: float = 5.0
     tail: float = 4.0               # nominal flight: s after the latest possible closest time
-    extra: float = 4.0              # mitigated flight: at most this much longer than the nominal
+    extra: float = 6.0              # mitigated flight: at most this much longer than the nominal (the goal
+    #                                 within the nominal time + 5 s must be seen)
     clear_margin: float = 1.0       # m beyond the separation for the early end of a flight
     clear_time: float = 1.0         # s the clear condition must hold
     base: str = ""                  # base scenario path ('' = the default)
     shadow_alerts: bool = False     # also run the avoider on the nominal flight (not flown) for its alerts
+    objective: str = ""             # the program's objective ('size' | 'progress'; '' = the base's)
+    fly_to_goal: bool = True        # the mitigated flight ends early only once the ego reached its goal

@@ -8,6 +8,7 @@ from dataclasses import asdict
 
 import numpy as np
 
+from reach_ca.campaign.cost import cost_summary
 from reach_ca.campaign.sampling import COUNT_PROBS, KINDS, KIND_PROBS, MAX_INTRUDERS, cpa_range, distribution_for
 from reach_ca.campaign.settings import CampaignSettings
 
@@ -190,6 +191,7 @@ def summarise(rows: list[dict], settings: CampaignSettings, workers: int, wall: 
                            "all_plans_safe", "declared_unsafe_in_advance", "first_unsafe_time",
                            "first_unsafe_message", "worst_message")}
         for r in ok if int(r["mitigated_violation"])][:50]
+    summary["cost"] = cost_summary(ok)
     summary.update(alerts=alert_summary(ok), alerts_nominal_shadow=alert_summary(ok, "nominal_"),
                    by_kind=_by_kind(ok), by_intruder_count=_by_intruder_count(ok), realised=_realised(ok))
     safe = summary["reported_safe"]

@@ -15,11 +15,12 @@ spaces), so a record is complete exactly when its line ends in a newline and has
 fields: a write torn by a crash can only be the last line, and it is detected and dropped.
 
 Schema versions (SCHEMA_VERSION, SCHEMA_COLUMNS): schema 1 has no graded-alert columns, schema 2
-(what this version writes) has them. campaign.json says its `schema_version`; one written before
-that key existed reads as schema 1 when its columns are schema 1's (and as 2 when they are this
-version's). An encounters.csv says its schema by its header (the columns of one schema). A schema
-1 file still merges (read_rows(..., any_schema=True)): its rows count in every statistic but the
-alerts', whose columns stay blank. It cannot be resumed: appended rows would not fit its header.
+has them, schema 3 (what this version writes) has the cost-of-avoiding columns (cost_*) too.
+campaign.json says its `schema_version`; one written before that key existed reads as schema 1
+when its columns are schema 1's (and as 2 or 3 when they are those). An encounters.csv says its
+schema by its header (the columns of one schema). A file of an earlier schema still merges
+(read_rows(..., any_schema=True)): its rows count in every statistic but those of the columns it
+lacks, which stay blank. It cannot be resumed: appended rows would not fit its header.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from reach_ca.core.base.errors import InvalidInput
+from reach_ca.campaign.cost import COST_COLUMNS
 from reach_ca.campaign.report import CSV_COLUMNS, TIMING_COLUMNS, _fmt
 from reach_ca.campaign.sampling import _base_dict, _default_base
 from reach_ca.campaign.settings import CampaignSettings
@@ -48,7 +50,8 @@ INT_COLUMNS = frozenset(
     ["index", "seed", "flight_seed", "n_intruders", "nominal_violation", "mitigated_violation", "ended_early",
      "plans", "plans_ok", "plans_warn", "plans_error", "unsafe_plans", "declared_unsafe_in_advance", "fallbacks",
      "previous_tubes", "all_plans_safe", "plans_over_0_2s", "preventive_raises", "corrective_raises",
-     "warning_raises", "nominal_preventive_raises", "nominal_corrective_raises", "nominal_warning_raises"])
+     "warning_raises", "nominal_preventive_raises", "nominal_corrective_raises", "nominal_warning_raises",
+     "cost_in_time"])
 TEXT_COLUMNS = frozenset(
     [c for c in CSV_COLUMNS if c.startswith("kind_")]
     + ["relative_speeds", "start_distances", "nominal_closest_intruder", "mitigated_closest_intruder",
@@ -60,8 +63,9 @@ OUTCOME_COLUMNS = tuple(c for c in CSV_COLUMNS if c not in TIMING_COLUMNS)
 ALERT_COLUMNS = tuple(c for c in CSV_COLUMNS if c.removeprefix("nominal_") in (
     "loss_time", "loss_intruder", "max_alert", "preventive_lead_s", "corrective_lead_s", "warning_lead_s",
     "preventive_raises", "corrective_raises", "warning_raises")) + ("shadow_time_s",)
-SCHEMA_VERSION = 2
-SCHEMA_COLUMNS = {1: tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS), 2: tuple(CSV_COLUMNS)}
+SCHEMA_VERSION = 3
+SCHEMA_COLUMNS = {1: tuple(c for c in CSV_COLUMNS if c not in ALERT_COLUMNS and c not in COST_COLUMNS),
+                  2: tuple(c for c in CSV_COLUMNS if c not in COST_COLUMNS), 3: tuple(CSV_COLUMNS)}
 
 
 def schema_of(columns) -> int | None:

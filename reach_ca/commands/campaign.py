@@ -23,7 +23,7 @@ HELP = "Monte Carlo encounters, nominal vs mitigated, on the closed loop without
 # value is used). The documented defaults are these.
 _DEFAULTS = {"encounters": 100, "seed": 0, "first": 0}
 _SETTING_OPTIONS = ("rate", "refine_iterations", "verify_samples", "deadline", "cpa_min", "cpa_max", "tail",
-                    "extra", "base", "shadow_alerts")
+                    "extra", "base", "shadow_alerts", "objective")
 
 
 def _nonnegative_float(text: str) -> float:
@@ -96,6 +96,10 @@ def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings
                         help="base scenario for everything not drawn, and with a campaign: section the distribution "
                              "(default config/scenarios/realistic_head_on.yaml; the paper's: "
                              "config/scenarios/head_on.yaml)")
+    parser.add_argument("--objective", choices=("size", "progress"), default=None,
+                        help="the program's objective for every encounter: 'size' (the paper's) or 'progress' (the "
+                             "sets kept near the goal-directed input, docs/math.md section 15; default: the base "
+                             "scenario's design: objective)")
     parser.add_argument("--shadow-alerts", action="store_const", const=True, default=None,
                         help="also run the avoider on every nominal flight without flying its tubes, and report "
                              "how far ahead of the nominal losses of separation its alerts came (nominal_* columns; "

@@ -19,7 +19,8 @@ import scipy.sparse as sp
 from reach_ca.core.base.errors import InvalidInput
 
 __all__ = ["Layout", "RowBlock", "Assembled", "CONES", "assemble", "lift_rows", "separation_rows", "static_rows",
-           "shortfall_rows", "size_bound_rows", "containment_rows", "smoothness_rows"]
+           "shortfall_rows", "size_bound_rows", "containment_rows", "smoothness_rows", "progress_rows",
+           "deviation_bound_rows"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,7 +29,9 @@ class Layout:
 
     z (N, m) the normalised centres (row-major), a (N,), slack (F, N, J) one per separation row,
     t the worst shortfall, y (F, N, p) the position offsets of each phase, r the epigraph of the
-    smoothness norm; `size` is the length of x. `tri` = (rows, steps) of the lower triangle
+    smoothness norm, d the epigraph of the progress objective's deviation norm (pinned at 0 by
+    `deviation_bound_rows` in a program without `progress_rows`); `size` is the length of x.
+    `tri` = (rows, steps) of the lower triangle
     (i <= r): the spread coefficients a separation row carries.
     """
 
@@ -45,6 +48,7 @@ class Layout:
     r: int
     size: int
     tri: tuple
+    d: int = -1
 
     @classmethod
     def of(cls, steps: int, m: int, phases: int, intruders: int, p: int) -> "Layout":
@@ -61,7 +65,8 @@ class Layout:
         t = int(take(1)[0])
         y = take(phases, steps, p)
         r = int(take(1)[0])
-        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps))
+        d = int(take(1)[0])
+        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps), d)
 
 
 CONES = ("zero", "nonneg", "soc")
@@ -207,6 +212,24 @@ def smoothness_rows(lay: Layout) -> list[RowBlock]:
         e = _Entries().put(0, [lay.r], -1.0).put(diff, lay.z[1:].ravel(), -1.0).put(diff, lay.z[:-1].ravel(), 1.0)
         blocks.append(e.block("soc", (1 + diff.size,)))
     return blocks
+
+
+def deviation_bound_rows(lay: Layout, progress: bool) -> RowBlock:
+    """With the progress objective -d <= 0 (nonnegative cone; the cone of `progress_rows` bounds
+    it below too); without, d = 0 (zero cone): the column is pinned, the program is the paper's."""
+    e = _Entries().put(0, [lay.d], -1.0)
+    return e.block("nonneg", (1,)) if progress else e.block("zero", (1,))
+
+
+def progress_rows(lay: Layout) -> RowBlock:
+    """(d, y - y_nominal) in SOC(1 + F N p): d bounds ||y - y_nominal||_F, how far the designed
+    centres move the ego's mean position at the row times from where the goal-directed input
+    would take it (docs/math.md section 15). Parametric: 'y_nominal' (the (F, N, p) nominal
+    offsets, row-major), written into b with its sign (the cone's rows are b - A x)."""
+    n = lay.y.size
+    rows = 1 + np.arange(n)
+    e = _Entries().put(0, [lay.d], -1.0).put(rows, lay.y.ravel(), -1.0)
+    return e.block("soc", (1 + n,), slots={"y_nominal": rows})
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,12 +26,12 @@ import numpy as np
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.design.directions import SetBatch, maximise_margin_batch, unit_rows
 from reach_ca.core.design.refinement import Budget, Refinement, Run
-from reach_ca.core.design.settings import CONSTRAINT_SPACING, DIRECTION_MODES, Design, DesignSettings
+from reach_ca.core.design.settings import CONSTRAINT_SPACING, DIRECTION_MODES, Design, DesignSettings, ProgressGoal
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.base.errors import InvalidInput, SolverFailure
 from reach_ca.core.tubes.intruder import IntruderTube
 from reach_ca.core.dynamics.models import LinearModel
-from reach_ca.core.design.program import ControlSetProgram, ProgramSolution, static_rows
+from reach_ca.core.design.program import ControlSetProgram, ProgramSolution, ProgressTerms, static_rows
 from reach_ca.core.tubes.reach import (AffineSupport, ReachTube, affine_support, grid_centers, grid_geometry,
                                       grid_sum_parts)
 
@@ -70,6 +70,7 @@ class ControlSetDesigner:
         self.families = tuple(families)
         self._written: dict[str, np.ndarray] = {}
         self._statics = None          # the static constraints of the design under way (design frame)
+        self._progress = None         # the ProgressTerms of the design under way (objective 'progress')
 
     def _lift(self, geom, ks) -> np.ndarray:
         """(N p, N m): z (row-major) -> position offset of the ego's mean at each row time."""
@@ -90,7 +91,8 @@ class ControlSetDesigner:
         if key not in self._programs:
             s = self.settings
             extra = self.families + ((static_rows(int(statics)),) if statics else ())
-            prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend, extra)
+            prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend, extra,
+                                     s.objective)
             for name, values in self._written.items():
                 prog.write(name, values)
             self._programs[key] = prog
@@ -134,7 +136,8 @@ class ControlSetDesigner:
     def design(self, ego_initial: Ellipsoid, intruders: list,
                directions: np.ndarray | None = None, warm: ControlTube | None = None,
                deadline: float | None = None, refine_iterations: int | None = None,
-               refine_when_short: bool = False, statics=None, max_solves: int | None = None) -> Design:
+               refine_when_short: bool = False, statics=None, max_solves: int | None = None,
+               goal: ProgressGoal | None = None) -> Design:
         """Solve for the control sets. `intruders`: IntruderTube (or ReachTube, read from its
         start) per intruder. `directions` (F, N, J, 3) replaces the paper's nominal ones (e.g. the
         previous update's, shifted). `warm`: a tube expected to be near the answer (the previous
@@ -165,8 +168,12 @@ class ControlSetDesigner:
         separation rows (docs/math.md section 13); the obstacles' directions are searched for
         the tube each solve starts from (the warm tube, the previous solve's, or Ubar held). With
         static constraints and no intruder, the sets are designed against the static constraints
-        alone (`binding` then names intruder -1)."""
+        alone (`binding` then names intruder -1).
+
+        `goal`: with objective 'progress', what the sets' centres are kept near (docs/math.md
+        section 15; None: the bound's centre is the goal-directed input, no preferred sense)."""
         self._statics = statics if statics else None
+        self._progress = self.progress_terms(ego_initial, goal) if self.settings.objective == "progress" else None
         try:
             if not intruders and self._statics is not None:
                 return self._design_static_only(ego_initial, warm, deadline, max_solves)
@@ -174,6 +181,32 @@ class ControlSetDesigner:
                                 (deadline, max_solves))
         finally:
             self._statics = None
+            self._progress = None
+
+    def progress_terms(self, ego_initial: Ellipsoid, goal: ProgressGoal | None) -> ProgressTerms:
+        """The progress objective's numbers (docs/math.md section 15) for a design from
+        `ego_initial`: the goal-directed path is the straight line from the ego's mean position
+        toward the goal at the cruise speed, stopping there (what the downstream MPC tracks when
+        nothing is in the way), as offsets from the mean path under the bound's centre; the pull
+        is sense_fraction of the weight to the preferred side and forward_fraction along the goal."""
+        s = self.settings
+        rows = self.row_times()                                                          # (F, N)
+        bound = self.bound_tube()
+        centres = np.stack([grid_centers(g, ego_initial, bound, self.C, ks)
+                            for g, ks in zip(self.geometries, self.row_ks)])                # (F, N, 3)
+        if goal is None or goal.speed <= 0:
+            return ProgressTerms(np.zeros_like(centres), s.progress_weight, np.zeros(3))
+        p0 = self.C @ ego_initial.center
+        to_goal = np.asarray(goal.goal) - p0
+        dist = float(np.linalg.norm(to_goal))
+        unit = to_goal / dist if dist > 1e-6 else np.zeros(3)
+        along = np.minimum(goal.speed * rows, dist)
+        y_nom = p0 + along[..., None] * unit - centres
+        right = np.cross(unit, (0.0, 0.0, 1.0))
+        norm = float(np.linalg.norm(right))
+        right = right / norm if norm > 1e-6 else np.zeros(3)
+        pull = s.progress_weight * (s.sense_fraction * goal.side * right + s.forward_fraction * unit)
+        return ProgressTerms(y_nom, s.progress_weight, pull)
 
     def _design_static_only(self, ego_initial: Ellipsoid, warm: ControlTube | None, deadline, max_solves) -> Design:
         """No intruder, only static rows: one solve (from `warm` or Ubar held), and with
@@ -296,7 +329,7 @@ class ControlSetDesigner:
         statics = self._statics
         program = self.program(len(intruders), 0 if statics is None else statics.rows)
         static = None if statics is None else self._write_static(program, ego_initial, statics, warm)
-        sol = program.solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit)
+        sol = program.solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit, self._progress)
         q, a = self.ubar.center + sol.z @ self.L.T, np.sqrt(np.clip(sol.a, 0, 1) ** 2)
         margins = near - s.separation - np.stack([e.evaluate_at(q, a) for e in egos])
         if static is not None:

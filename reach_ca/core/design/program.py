@@ -54,18 +54,46 @@ import scipy.sparse as sp
 
 from reach_ca.core.base.errors import InvalidInput, SolverFailure
 # The assembly's pieces are named here too, where callers of the program look for them.
-from reach_ca.core.design.assembly import (Layout, RowBlock, assemble, containment_rows, lift_rows,
-                                           separation_rows, shortfall_rows, size_bound_rows, smoothness_rows,
-                                           static_rows)
+from reach_ca.core.design.assembly import (Layout, RowBlock, assemble, containment_rows, deviation_bound_rows,
+                                           lift_rows, progress_rows, separation_rows, shortfall_rows,
+                                           size_bound_rows, smoothness_rows, static_rows)
 
-__all__ = ["ControlSetProgram", "ProgramSolution", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS", "Layout", "RowBlock",
-           "assemble", "static_rows"]
+__all__ = ["ControlSetProgram", "ProgramSolution", "ProgressTerms", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS",
+           "OBJECTIVES", "Layout", "RowBlock", "assemble", "static_rows"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
+# 'size': the paper's objective (the sets as large as possible); 'progress': the size less the
+# deviation of the ego's mean path from the goal-directed one (docs/math.md section 15).
+OBJECTIVES = ("size", "progress")
 BACKENDS = ("auto", "clarabel", "cvxpy")   # auto: assembled Clarabel for soc, CVXPY for lmi
 _TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 _CLARABEL_TRUSTED = ("Solved", "AlmostSolved")
+
+
+@dataclass(frozen=True)
+class ProgressTerms:
+    """The progress objective's numbers for one solve (docs/math.md section 15).
+
+    y_nominal (F, N, 3) m: where the goal-directed input puts the ego's mean at every row time,
+    as an offset from the mean under the bound's centre (the program's y). weight (1/m): the cost
+    of one metre of RMS deviation ||y - y_nominal||_F / sqrt(F N), against the size term mu'a / N
+    (about 1 for full sets). pull (3,) 1/m: a reward per metre of mean displacement along it
+    (the preferred sense: lateral to the chosen side, forward along the goal), ||pull|| < weight
+    so the nominal stays the optimum when nothing is in the way."""
+
+    y_nominal: np.ndarray
+    weight: float
+    pull: np.ndarray
+
+    def __post_init__(self):
+        pull = np.asarray(self.pull, dtype=float)
+        if pull.shape != (3,) or not np.all(np.isfinite(pull)) or not (np.isfinite(self.weight) and self.weight >= 0):
+            raise InvalidInput(f"ProgressTerms: expected pull (3,) finite and weight >= 0, got {pull.shape}, "
+                               f"{self.weight}")
+        if np.linalg.norm(pull) > self.weight * (1 + 1e-12):
+            raise InvalidInput(f"ProgressTerms: |pull| {np.linalg.norm(pull):.4g} must not exceed the weight "
+                               f"{self.weight:.4g} (the nominal path would stop being the optimum)")
 
 
 @dataclass(frozen=True)
@@ -92,13 +120,17 @@ class ControlSetProgram:
     to the position offsets of the ego's mean at that phase's N constraint times (p = 3).
     containment: 'soc' | 'lmi'. backend: 'auto' (assembled Clarabel for soc, CVXPY for lmi),
     'clarabel' (soc only) or 'cvxpy' (either form). Built once; `solve` pushes new numbers.
+    objective: one of OBJECTIVES; 'progress' adds the deviation cone (assembled form only), whose
+    numbers (ProgressTerms) every solve pushes like the others.
     extra_rows: more constraint families for the assembled form (functions Layout -> RowBlock
     or a list of them, see `separation_rows` for one with parametric entries); their parametric
     numbers are set with `write` and kept until written again.
     """
 
     def __init__(self, lifts: list[np.ndarray], m: int, intruders: int, containment: str = "soc",
-                 penalty: float = 1e3, backend: str = "auto", extra_rows=()):
+                 penalty: float = 1e3, backend: str = "auto", extra_rows=(), objective: str = "size"):
+        if objective not in OBJECTIVES:
+            raise InvalidInput(f"objective: expected one of {OBJECTIVES}, got {objective!r}")
         if containment not in CONTAINMENT_FORMS:
             raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {containment!r}")
         if backend not in BACKENDS:
@@ -115,8 +147,12 @@ class ControlSetProgram:
             ("cvxpy" if backend == "auto" else backend)
         if extra_rows and self.backend != "clarabel":
             raise InvalidInput("extra_rows: constraint families are assembled for the 'clarabel' backend only")
+        if objective != "size" and self.backend != "clarabel":
+            raise InvalidInput(f"objective {objective!r}: assembled for the 'clarabel' backend only")
+        self.objective = objective
         if self.backend == "clarabel":
-            self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows))
+            self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows),
+                                      objective == "progress")
         else:
             self._impl = _CvxpyProgram(lifts, int(m), int(intruders), containment, float(penalty))
 
@@ -128,7 +164,7 @@ class ControlSetProgram:
 
     def solve(self, ells: np.ndarray, spread: np.ndarray, b: np.ndarray, mu: np.ndarray,
               smooth: float, warm: tuple[np.ndarray, np.ndarray] | None = None,
-              time_limit: float | None = None) -> ProgramSolution:
+              time_limit: float | None = None, progress: ProgressTerms | None = None) -> ProgramSolution:
         """Push new numbers and solve.
 
         ells (F, N, J, 3) unit directions per phase, row and intruder; spread (F, N, J, N) with
@@ -136,7 +172,9 @@ class ControlSetProgram:
         right-hand sides (m); mu (N,) >= 0; smooth >= 0. `warm` = (z, a) seeds the solver where it
         supports warm starts (Clarabel, an interior-point method, does not: the assembled backend
         ignores it); `time_limit` (s) bounds the solver's own time (past it the solve fails with
-        SolverFailure). The returned slack is (F, N, J).
+        SolverFailure). The returned slack is (F, N, J). `progress`: the progress objective's
+        numbers (a program built with objective 'progress'; None there keeps only a 1e-6 weight
+        on the deviation, so the size decides).
         """
         want = (self.phases, self.steps, self.intruders)
         ells, spread, b = (np.asarray(x, dtype=float) for x in (ells, spread, b))
@@ -150,9 +188,18 @@ class ControlSetProgram:
         for name, arr in (("ells", ells), ("spread", spread), ("b", b), ("mu", mu)):
             if not np.all(np.isfinite(arr)):
                 raise InvalidInput(f"ControlSetProgram: parameter {name} has non-finite entries")
+        if progress is not None:
+            if self.objective != "progress":
+                raise InvalidInput("ControlSetProgram.solve: progress terms given to a program built with objective "
+                                   f"{self.objective!r}")
+            if np.shape(progress.y_nominal) != (self.phases, self.steps, 3) or \
+                    not np.all(np.isfinite(progress.y_nominal)):
+                raise InvalidInput(f"ControlSetProgram.solve: expected finite y_nominal {(self.phases, self.steps, 3)}, "
+                                   f"got {np.shape(progress.y_nominal)}")
         start = time.perf_counter()
+        args = (progress,) if self.backend == "clarabel" else ()
         z, raw_a, slack, shortfall, objective, status = self._impl.solve(ells, spread, b, mu, float(smooth), warm,
-                                                                         time_limit)
+                                                                         time_limit, *args)
         return ProgramSolution(
             z=z,
             a=np.clip(raw_a, 0.0, 1.0),
@@ -173,12 +220,14 @@ class _SocClarabel:
     them), placed by `assemble`. A family's parametric numbers are written with `write`.
     """
 
-    def __init__(self, lifts, m, intruders, containment, penalty, extra=()):
+    def __init__(self, lifts, m, intruders, containment, penalty, extra=(), progress: bool = False):
         steps = lifts[0].shape[1] // m
         lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps)
         self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
         blocks = [lift_rows(lay, lifts), separation_rows(lay), shortfall_rows(lay), size_bound_rows(lay),
-                  containment_rows(lay), smoothness_rows(lay)] + [family(lay) for family in extra]
+                  containment_rows(lay), smoothness_rows(lay), deviation_bound_rows(lay, progress)]
+        blocks += ([progress_rows(lay)] if progress else []) + [family(lay) for family in extra]
+        self.progress = progress
         asm = assemble(lay.size, blocks)
         self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
         self.q = np.zeros(lay.size)
@@ -205,9 +254,28 @@ class _SocClarabel:
         else:
             raise InvalidInput(f"control-set program: no parametric entry {name!r}")
 
-    def solve(self, ells, spread, b, mu, smooth, warm, time_limit):
+    def _progress(self, progress: ProgressTerms | None) -> float:
+        """Write the progress objective's numbers (section 15); returns the constant its linear
+        part leaves out of q'x (-pull' mean(y_nominal)), to add to the objective's value."""
+        lay = self.layout
+        self.q[lay.y.ravel()] = 0.0
+        if not self.progress:
+            return 0.0
+        rows = lay.y.size // lay.p
+        if progress is None:
+            self.q[lay.d] = 1e-6
+            return 0.0
+        y_nom = np.asarray(progress.y_nominal, dtype=float)
+        self.write("y_nominal", -y_nom.ravel())
+        self.q[lay.d] = progress.weight / np.sqrt(rows)
+        pull = np.asarray(progress.pull, dtype=float)
+        self.q[lay.y.ravel()] = np.tile(-pull / rows, rows)
+        return -float(pull @ y_nom.reshape(-1, lay.p).mean(axis=0))
+
+    def solve(self, ells, spread, b, mu, smooth, warm, time_limit, progress=None):
         started = time.perf_counter()
         lay = self.layout
+        offset = self._progress(progress)
         tri_r, tri_i = lay.tri
         self.write("ell", ells.transpose(0, 2, 1, 3).ravel())                       # (f, j, r, p)
         self.write("spread", spread[:, tri_r, :, tri_i].transpose(1, 2, 0).ravel())  # (f, j, tri)
@@ -230,7 +298,7 @@ class _SocClarabel:
                                     "iterative refinement (expected Solved)")
             status = f"{retried} (retried with iterative refinement after {status})"
         x = np.asarray(result.x)
-        return (x[lay.z], x[lay.a], x[lay.slack.ravel()], float(x[lay.t]), -float(result.obj_val), status)
+        return (x[lay.z], x[lay.a], x[lay.slack.ravel()], float(x[lay.t]), -float(result.obj_val) + offset, status)
 
     def _with(self, time_limit, refine: bool):
         self.settings.time_limit = float("inf") if time_limit is None else float(time_limit)

@@ -9,11 +9,11 @@ import numpy as np
 
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
-from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS
+from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS, OBJECTIVES
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import DEFAULT_NODES
 
-__all__ = ["DesignSettings", "Design", "DIRECTION_MODES", "CONSTRAINT_SPACING"]
+__all__ = ["DesignSettings", "Design", "ProgressGoal", "DIRECTION_MODES", "CONSTRAINT_SPACING", "OBJECTIVES"]
 
 DIRECTION_MODES = ("fixed", "refine")
 CONSTRAINT_SPACING = 0.125  # s: the largest gap between separation rows when chosen automatically
@@ -30,7 +30,13 @@ class DesignSettings:
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
     of shortfall), backend (the program's implementation, program.BACKENDS: 'auto' assembles the
-    SOC form for Clarabel and states the LMI form in CVXPY)."""
+    SOC form for Clarabel and states the LMI form in CVXPY). objective (program.OBJECTIVES):
+    'size', the paper's (the sets as large as possible), or 'progress' (docs/math.md section 15:
+    the size less progress_weight per metre of RMS deviation of the ego's mean path from the
+    goal-directed one, with the preferred sense as a pull of sense_fraction of that weight to the
+    chosen side and forward_fraction along the goal; sense_fraction^2 + forward_fraction^2 <= 1).
+    sense_hysteresis (m): the preferred side flips only once a design's mean path lies this far
+    on the other side (core.online.sense)."""
 
     dt: float = 0.25
     steps: int = 20
@@ -47,6 +53,11 @@ class DesignSettings:
     max_intruders: int = 8
     penalty: float = 1e3
     backend: str = "auto"
+    objective: str = "size"
+    progress_weight: float = 0.1
+    sense_fraction: float = 0.5
+    forward_fraction: float = 0.5
+    sense_hysteresis: float = 1.0
 
     def __post_init__(self):
         as_positive(self.dt, "dt")
@@ -69,6 +80,15 @@ class DesignSettings:
             raise InvalidInput(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if self.backend == "clarabel" and self.containment != "soc":
             raise InvalidInput("backend 'clarabel' assembles the SOC form only; containment 'lmi' needs 'cvxpy' or 'auto'")
+        if self.objective not in OBJECTIVES:
+            raise InvalidInput(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
+        if self.objective != "size" and self.backend == "cvxpy":
+            raise InvalidInput(f"objective {self.objective!r} is assembled for Clarabel: backend 'auto' or 'clarabel'")
+        for name in ("progress_weight", "sense_fraction", "forward_fraction", "sense_hysteresis"):
+            as_positive(getattr(self, name), name, allow_zero=True)
+        if self.sense_fraction ** 2 + self.forward_fraction ** 2 > 1 + 1e-12:
+            raise InvalidInput(f"sense_fraction^2 + forward_fraction^2 must be <= 1 (the nominal path stays the "
+                               f"optimum), got {self.sense_fraction}, {self.forward_fraction}")
         if self.directions not in DIRECTION_MODES:
             raise InvalidInput(f"directions: expected one of {DIRECTION_MODES}, got {self.directions!r}")
         mu = np.ones(self.steps) if len(self.mu) == 0 else np.asarray(self.mu, dtype=float)
@@ -89,6 +109,27 @@ class DesignSettings:
         """The constraint phases (s) within a step: 0, dt/F, ..., (F-1) dt/F."""
         f = self.rows_per_step
         return np.arange(f) * self.dt / f
+
+
+@dataclass(frozen=True)
+class ProgressGoal:
+    """What the progress objective aims at, in the design frame: goal (3,) m, the position the
+    downstream controller flies to; speed (m/s) its cruise speed toward it (0: no goal-directed
+    path is known, the bound's centre is taken as the goal-directed input); side: the preferred
+    lateral sense, +1 to the right of the goal direction, -1 to the left, 0 none."""
+
+    goal: tuple = (0.0, 0.0, 0.0)
+    speed: float = 0.0
+    side: int = 1
+
+    def __post_init__(self):
+        goal = np.asarray(self.goal, dtype=float)
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise InvalidInput(f"ProgressGoal: expected a finite goal (3,) m, got {self.goal}")
+        as_positive(self.speed, "ProgressGoal speed (m/s)", allow_zero=True)
+        if self.side not in (-1, 0, 1):
+            raise InvalidInput(f"ProgressGoal side: expected -1 (left), 0 or +1 (right), got {self.side}")
+        object.__setattr__(self, "goal", tuple(float(v) for v in goal))
 
 
 @dataclass(frozen=True, eq=False)

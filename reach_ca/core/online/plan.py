@@ -108,7 +108,9 @@ class Plan:
     settings: the AvoiderSettings snapshot the whole plan was made with (docs/math.md section 9).
     commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
     (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
-    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence."""
+    alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
+    sense: the preferred sense the design was asked for (core.online.sense; '' with the size
+    objective or without a goal)."""
 
     start: float
     tube: ControlTube | None
@@ -127,6 +129,7 @@ class Plan:
     commitment: object | None = None
     rules: tuple = ()
     alerts: tuple = ()
+    sense: str = ""
 
     @property
     def verified_margin(self) -> float | None:

@@ -58,6 +58,7 @@ from reach_ca.core.online.alerts import AlertFilter, assess
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        dropped_note, static_note, with_time)
+from reach_ca.core.online.sense import SenseKeeper
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
@@ -95,6 +96,7 @@ class RecedingHorizonAvoider:
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
         self.alert_filter = AlertFilter(settings.alerts)
+        self.sense = SenseKeeper()      # the goal and the preferred sense (objective 'progress')
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -156,6 +158,11 @@ class RecedingHorizonAvoider:
     def update_track(self, track: Track) -> None:
         self.tracks[track.track_id] = track
 
+    def set_goal(self, goal, speed: float) -> None:
+        """The downstream controller's goal (3,) m world frame and cruise speed (m/s): what the
+        progress objective keeps the sets' centres near (docs/math.md section 15)."""
+        self.sense.set_goal(goal, speed)
+
     # -- the loop ----------------------------------------------------------------------------
     def plan(self, now: float) -> Plan:
         """Plan at time `now` (s, the same clock as the stamps). Never raises for bad numbers in
@@ -189,6 +196,7 @@ class RecedingHorizonAvoider:
             return self._fallback(s, now, f"ego estimate unusable ({exc})", dropped)
         active = self._in_range(s, start, dropped)
         if not active:
+            self.sense.reset()
             return self._bound_plan(s, now, start, ego_initial, dropped, psi)
         return self._designed_plan(s, now, start, ego_initial, active, dropped, psi)
 
@@ -220,9 +228,11 @@ class RecedingHorizonAvoider:
             warm = None if searched else self._warm_tube(s, start)
             rounds = None if directions is None else s.warm_refine_iterations
             statics = self.statics.in_frame(psi)
+            goal = self.sense.goal_for(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
                                           refine_iterations=rounds, refine_when_short=searched, statics=statics,
-                                          max_solves=s.max_solves)
+                                          max_solves=s.max_solves, goal=goal)
+            self.sense.after(self.designer, design, ego_initial, goal, s.design.sense_hysteresis)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
@@ -247,7 +257,10 @@ class RecedingHorizonAvoider:
                    f"on {intruders[design.binding[1]].track_id})")
         return self._settle(s, now, ego_initial, Plan(
             start, design.controls, "designed", level, dropped_note(msg, dropped), check, tuple(active), dropped,
-            design, ego_tube, tuple(intruders), yaw=psi))
+            design, ego_tube, tuple(intruders), yaw=psi, sense=self._sense_declared(s)))
+
+    def _sense_declared(self, s: AvoiderSettings) -> str:
+        return self.sense.declared if s.design.objective == "progress" and self.sense.goal is not None else ""
 
     # -- what a cooperating avoider changes (core.cooperation) ---------------------------------
     def _families(self) -> tuple:

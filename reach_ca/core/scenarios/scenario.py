@@ -273,7 +273,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
     """The program's settings from `separation` and the `weights` and `design` sections."""
     weights = _section(data, "weights", ("mu", "smoothness"))
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
-                                       "constraint_phases", "penalty"))
+                                       "constraint_phases", "penalty", "objective", "progress_weight",
+                                       "sense_fraction", "forward_fraction", "sense_hysteresis"))
     defaults = DesignSettings()
     return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
@@ -285,6 +286,9 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
         buffer=_number(design, "buffer", "design", defaults.buffer),
         constraint_phases=int(_number(design, "constraint_phases", "design", defaults.constraint_phases)),
         penalty=_number(design, "penalty", "design", defaults.penalty),
+        objective=str(design.get("objective", defaults.objective)),
+        **{k: _number(design, k, "design", getattr(defaults, k))
+           for k in ("progress_weight", "sense_fraction", "forward_fraction", "sense_hysteresis")},
         max_intruders=max(defaults.max_intruders, intruders),
     )
 

@@ -105,9 +105,14 @@ def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrid
     design, _ = inflated_design(scenario, measure_model)
     settings = replace(AvoiderSettings(design=design, confidence=scenario.confidence), **overrides)
     if scenario.level == "torque" and scenario.yaw == 0.0:
-        return RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings, statics=scenario.statics)
-    return RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
-                                              settings, scenario.trim_velocity, statics=scenario.statics)
+        avoider = RecedingHorizonAvoider(scenario.model, scenario.control_bound, settings, statics=scenario.statics)
+    else:
+        avoider = RecedingHorizonAvoider.for_vehicle(scenario.vehicle, scenario.bound_center,
+                                                     scenario.bound_semi_axes, settings, scenario.trim_velocity,
+                                                     statics=scenario.statics)
+    # The progress objective keeps the sets near the path the MPC flies to this goal (its speed).
+    avoider.set_goal(scenario.goal, scenario.cruise_speed)
+    return avoider
 
 
 def level_controller(scenario: Scenario, settings: MPCSettings = MPCSettings()) -> ControlSetMPC:

@@ -1,0 +1,92 @@
+#!/usr/bin/env python
+"""The cost of avoiding on the realistic encounters, in the core closed loop (no ROS).
+
+Each scenario is flown twice on core.sim.closed_loop.fly with the same seed: nominal (the same
+MPC inside the plain bound, no avoider) and mitigated (the avoider on), and the mitigated flight
+is measured against the nominal (core.sim.cost). With several --objective values every scenario
+is flown once per objective, side by side (the design's `objective` setting, docs/math.md
+section 15). Printed per flight: separation kept, closest approach over the separation, extra
+path, goal time and delay, largest deviation, distance flown away from the goal, time avoiding,
+the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
+more than 5 m away from the goal) as met or not.
+
+Run: .venv/bin/python bench/bench_cost.py [--objective size progress] [--scenarios NAME ...]
+                                          [--duration S] [--plant airframe|rotorpy] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from reach_ca.core.scenarios.scenario import load_scenario
+from reach_ca.core.sim.closed_loop import FlightSettings, fly
+from reach_ca.core.sim.cost import CostSettings, avoidance_cost, format_cost
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ("realistic_head_on", "realistic_crossing", "realistic_overtaking", "realistic_two_intruders")
+
+
+def _with_objective(scenario, objective: str):
+    if objective == "scenario":
+        return scenario
+    return replace(scenario, settings=replace(scenario.settings, objective=objective))
+
+
+def _with_plant(scenario, plant: str):
+    if plant == "scenario":
+        return scenario
+    return replace(scenario, simulation=replace(scenario.simulation, plant=plant))
+
+
+def fly_one(name: str, objective: str, duration: float | None, plant: str) -> dict:
+    scenario = _with_plant(_with_objective(load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml"), objective),
+                           plant)
+    t0 = time.perf_counter()
+    nominal = fly(scenario, FlightSettings(avoid=False, duration=duration))
+    flown = fly(scenario, FlightSettings(avoid=True, duration=duration))
+    cost = avoidance_cost(flown.times, flown.ego, flown.intruders, nominal.times, nominal.ego, scenario.goal,
+                          scenario.settings.separation, CostSettings())
+    levels = [p[1] for p in flown.plans]
+    return {"scenario": name, "objective": objective, "plant": plant, "cost": cost.as_dict(),
+            "plans": {lv: levels.count(lv) for lv in ("OK", "WARN", "ERROR")}, "unsafe_plans": flown.unsafe_plans,
+            "wall_s": time.perf_counter() - t0, "_cost": cost}
+
+
+def targets(c) -> dict:
+    return {"separation kept": c.closest >= c.separation, "closest <= 2 sep": c.closest_ratio <= 2.0,
+            "goal in nominal + 5 s": bool(c.in_time), "<= 5 m away from goal": c.away_from_goal <= 5.0}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--objective", nargs="+", default=["scenario"])
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--plant", default="scenario")
+    ap.add_argument("--json", default="")
+    args = ap.parse_args()
+    rows = []
+    for name in args.scenarios:
+        for objective in args.objective:
+            r = fly_one(name, objective, args.duration, args.plant)
+            c = r.pop("_cost")
+            met = targets(c)
+            r["targets"] = met
+            rows.append(r)
+            print(f"{name} [{objective}, plant {args.plant}] ({r['wall_s']:.0f} s wall; plans {r['plans']}, "
+                  f"unsafe {r['unsafe_plans']})")
+            print("\n".join(format_cost(c)))
+            print("  targets            " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in met.items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2, default=lambda v: None if isinstance(v, float)
+                                              and math.isnan(v) else v) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
