@@ -1,5 +1,6 @@
 """What `reach-ca demo` reports of one vehicle's flight over DDS: the summary (closest approach,
-separation kept or not, solve and update times, tubes published, the levels the avoider
+separation kept or not, the cost of avoiding against the flight without the avoider, solve and
+update times, tubes published, the levels the avoider
 reported, the alerts per track), its printed form, and the designed tubes the figure draws,
 rebuilt from what was on the wire. Also `jsonable`, the JSON form of both demos' summaries.
 """
@@ -10,6 +11,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from reach_ca.core.sim.cost import AvoidanceCost, avoidance_cost, format_cost
 
 __all__ = ["summarise", "format_summary", "designed_tubes", "alert_series", "alert_summary", "jsonable"]
 
@@ -137,6 +140,9 @@ def summarise(record, scenario, nominal=None) -> dict:
         out["nominal"] = {"closest_approach_m": nominal.min_distance, "closest_time_s": nominal.closest_time,
                           "separation_kept": bool(nominal.min_distance >= sep),
                           "how": "the same MPC inside the plain bound Ubar, no avoider (core closed loop)"}
+        if len(record.times) > 1:
+            out["cost"] = avoidance_cost(record.times, record.ego, record.intruders, nominal.times, nominal.ego,
+                                         scenario.goal, sep).as_dict()
     return out
 
 
@@ -197,6 +203,9 @@ def format_summary(summary: dict, out_dir: Path) -> str:
         n = s["nominal"]
         lines.append(f"  without avoider    {n['closest_approach_m']:.3f} m at t = {n['closest_time_s']:.2f} s "
                      f"({'kept' if n['separation_kept'] else 'lost'}; {n['how']})")
+    if s.get("cost") is not None:
+        lines.append("  cost of avoiding (against the flight without the avoider):")
+        lines += format_cost(AvoidanceCost(**s["cost"]), "    ")
     if s.get("goal_distance_end_m") is not None:
         lines.append(f"  goal               {s['goal_distance_end_m']:.2f} m from the goal at the end of the flight")
     if s.get("model_error_m") is not None:

@@ -23,7 +23,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from reach_ca.core.base.errors import InvalidInput
-from reach_ca.core.sim.fleet import FleetSettings, fly_fleet
+from reach_ca.core.base.jsonable import jsonable
+from reach_ca.core.sim.fleet import FleetSettings, fleet_cost, fly_fleet, fly_fleet_nominal
 from reach_ca.core.scenarios.fleet_scenario import load_fleet
 from reach_ca.figures.flight import fleet_figure
 
@@ -66,6 +67,11 @@ def format_summary(s: dict) -> str:
         f"plans               {s['plans']}, {s['unsafe_plans']} unsafe (ERROR)",
         "rules fired         " + (", ".join(f"{k} {v}" for k, v in sorted(s["rules"].items())) or "none"),
     ]
+    for c in s.get("cost", ()):
+        lines.append(f"cost {c['vehicle']:<14} extra path {c['extra_path']:.1f} m "
+                     f"({100 * c['extra_path_ratio']:.1f} %), delay {c['delay']:.1f} s, deviation at most "
+                     f"{c['max_deviation']:.1f} m, {c['away_from_goal']:.1f} m away from the goal at worst "
+                     "(against the fleet flown without avoiders)")
     if s["update_ms_median"] is not None:
         lines.append(f"update time         median {s['update_ms_median']:.1f} ms, p95 {s['update_ms_p95']:.1f} ms "
                      "(one process flies every vehicle)")
@@ -145,7 +151,8 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     summary = log.summary()
     summary["fleet"] = fleet.name
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary["cost"] = fleet_cost(log, fly_fleet_nominal(fleet, FleetSettings(seed=args.seed, duration=args.duration)))
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2, allow_nan=False) + "\n")
     fig = fleet_figure(log, out / "fleet.png", fleet.name)
     print(format_summary(summary))
     print(f"wrote {fig}, {out / 'summary.json'}")

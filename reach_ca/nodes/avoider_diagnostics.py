@@ -97,6 +97,8 @@ class AvoiderDiagnostics:
             "refinement cut": "" if design is None else (design.cut or "no"),   # why, when the budget cut it
             "update time ms": 1e3 * plan.update_time,
             "verified margin m": margin if margin is not None and math.isfinite(margin) else "",
+            "objective": node.config.settings.design.objective,
+            "preferred sense": plan.sense,
             "separation m": node.config.settings.design.separation,
             "input level": node.level,
             "model error m": node.model_error.value,

@@ -320,6 +320,19 @@ class Flight:
         """(wall receive time, start stamp s, msg) of every control_set received."""
         return [(w, stamp_to_seconds(m.header.stamp), m) for w, m in self.rec.tubes]
 
+    def cost(self) -> str:
+        """The cost of avoiding of the recorded flight (core.sim.cost) against the core loop's
+        nominal flight of the scenario (no avoider), as one line."""
+        from reach_ca.core.sim.closed_loop import FlightSettings, fly
+        from reach_ca.core.sim.cost import avoidance_cost
+        times, ego, intr, _ = self.rec.flight()
+        scenario = load_scenario(HEAD_ON)
+        nominal = fly(scenario, FlightSettings(avoid=False))
+        c = avoidance_cost(times - START, ego, intr, nominal.times, nominal.ego, scenario.goal,
+                           scenario.settings.separation)
+        return (f"closest {c.closest_ratio:.2f} separations, extra path {c.extra_path:.3f} m, deviation at most "
+                f"{c.max_deviation:.3f} m, {c.away_from_goal:.3f} m away from the goal")
+
     def distance(self) -> tuple[float, float]:
         """(closest approach m, its scenario time s) over the recorded truth."""
         times, ego, intr, _ = self.rec.flight()
@@ -448,7 +461,7 @@ def test_loss_keeps_separation_and_explains_every_error(lossy, record_property):
     f = lossy
     closest, when = f.distance()
     record_property("closest_approach_m", round(closest, 4))
-    print(f"loss: closest approach {closest:.3f} m at t = {when:.2f} s")
+    print(f"loss: closest approach {closest:.3f} m at t = {when:.2f} s; cost of avoiding: {f.cost()}")
     assert closest >= SEPARATION
     for d in f.avoider_diagnostics():
         if d["level"] == 2:
@@ -602,7 +615,7 @@ def test_late_tracks_are_predicted_forward_and_never_lose_separation_silently(la
     worst = min((float(d["values"]["verified margin m"]) for d in unsafe), default=math.nan)
     record_property("unsafe_plans", len(unsafe))
     print(f"late tracks: closest approach {closest:.3f} m at t = {when:.2f} s; {len(unsafe)} UNSAFE plans of "
-          f"{len(diags)}, worst verified margin {worst:+.3f} m")
+          f"{len(diags)}, worst verified margin {worst:+.3f} m; cost of avoiding: {f.cost()}")
     first_track = min(ns for ns, _ in f.relay.sent["intruders"]) / NS
     bound = [d for d in diags if d["values"].get("source") == "bound"]
     assert all(d["level"] == 0 and "no intruder in range" in d["message"] for d in bound)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from reach_ca.core.sim.closed_loop import Pilot, avoider_for, inflated_design
+from reach_ca.core.sim.cost import avoidance_cost
+from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.online.cooperation import RULES, CooperationSettings, CooperativeAvoider
 from reach_ca.core.design.directions import unit_rows
 from reach_ca.core.base.errors import InvalidInput
@@ -27,8 +29,8 @@ from reach_ca.core.online.receding import AvoiderSettings, RecedingHorizonAvoide
 from reach_ca.core.sim.loop import Craft, Timing, fly_loop
 from reach_ca.core.sim.world import IntruderState, World
 
-__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fleet_timing", "fleet_craft", "fleet_avoider",
-           "cooperation_settings", "GoalTrim"]
+__all__ = ["FleetSettings", "FleetLog", "fly_fleet", "fly_fleet_nominal", "fleet_cost", "fleet_timing", "fleet_craft",
+           "fleet_avoider", "cooperation_settings", "GoalTrim"]
 
 
 @dataclass(frozen=True)
@@ -283,3 +285,36 @@ def fly_fleet(fleet: FleetScenario, settings: FleetSettings = FleetSettings(), o
     goals = np.array([m.scenario.goal for m in fleet.members])
     return FleetLog(log.times, log.positions, log.intruders, goals, plans, fleet.separation, fleet.ids,
                     log.intruder_ids, cooperate, fleet.goal_tolerance)
+
+
+def fly_fleet_nominal(fleet: FleetScenario, settings: FleetSettings = FleetSettings()) -> FleetLog:
+    """The fleet's nominal flight: the same loop, seed and noise, every vehicle's MPC flying inside
+    its plain bound with no avoider (nobody avoids anybody): what each would fly if alone."""
+    timing = fleet_timing(fleet, settings)
+    crafts = []
+    for k, m in enumerate(fleet.members):
+        sc = m.scenario
+        world = World(sc)
+        world.intruders = []
+        pilot = Pilot(sc, settings.mpc)
+        pilot.tube = ControlTube.constant(sc.control_bound, sc.settings.dt, sc.settings.steps)
+        crafts.append(Craft(fleet.ids[k], world, pilot, None, flies_plans=False))
+    intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model, t.accel_sigma, t.beta)
+                 for t in fleet.intruders]
+    # The link runs as in the flight (its draws keep the random sequence the same), to nobody.
+    log = fly_loop(crafts, timing, np.random.default_rng(settings.seed), intruders=intruders, link=fleet.link)
+    goals = np.array([m.scenario.goal for m in fleet.members])
+    return FleetLog(log.times, log.positions, log.intruders, goals, [[] for _ in crafts], fleet.separation, fleet.ids,
+                    log.intruder_ids, False, fleet.goal_tolerance)
+
+
+def fleet_cost(log: FleetLog, nominal: FleetLog) -> list[dict]:
+    """Per vehicle, the cost of avoiding (core.sim.cost) of `log` against `nominal`
+    (fly_fleet_nominal): the closest approach to any other vehicle or intruder."""
+    out = []
+    for k in range(len(log.ids)):
+        others = np.concatenate([np.delete(log.positions, k, axis=0), log.intruders], axis=0)
+        c = avoidance_cost(log.times, log.positions[k], others, nominal.times, nominal.positions[k], log.goals[k],
+                           log.separation)
+        out.append({"vehicle": log.ids[k], **c.as_dict()})
+    return out
