@@ -43,6 +43,9 @@ setup(
         # read and write rosbag2 bags with rosbags (pure Python, Apache-2.0). An extra for the
         # same reason as the campaign's: no rosdep key for it, and the nodes never need it.
         'record': ['rosbags>=0.10'],
+        # An independent plant (reach_ca/core/sim/rotorpy_plant.py): the ego flown on rotorpy's
+        # multirotor with rotor aerodynamics (`plant: rotorpy`). Optional: its tests skip without it.
+        'rotorpy': ['rotorpy'],
     },
     tests_require=['pytest'],
     zip_safe=True,

@@ -109,6 +109,11 @@ fi
 say "installing reach_ca (editable) with extras test, bench, campaign and record"
 "${pip[@]}" --use-pep517 -e '.[test,bench,campaign,record]'
 
+# The independent plant (`plant: rotorpy`, an optional extra): installed when the package index
+# has it, so CI flies its tests; without it they skip, and nothing else needs it.
+say "installing the optional rotorpy extra (the independent plant)"
+"${pip[@]}" --use-pep517 -e '.[rotorpy]' || say "rotorpy did not install: the rotorpy plant's tests will skip"
+
 build_tools=(colcon-core colcon-ros colcon-python-setup-py)
 if [ "$ros_sourced" = 0 ]; then
     # With a sourced ROS these come from the ROS install (AMENT_PREFIX_PATH / PYTHONPATH).

@@ -54,7 +54,9 @@ __all__ = ["Scenario", "SimulationSettings", "load_scenario", "scenario_from_dic
 class SimulationSettings:
     """duration (s) of a closed-loop flight; rate (Hz) of odometry and tracks; position_noise (m)
     and velocity_noise (m/s): standard deviations of the published estimates; seed; wind (3,)
-    m/s, world frame, a steady wind the simulated vehicle's drag acts against."""
+    m/s, world frame, a steady wind the simulated vehicle's drag acts against. plant: what flies
+    the ego, 'airframe' (the package's, core.dynamics.airframe) or 'rotorpy' (rotorpy's
+    multirotor, core.sim.rotorpy_plant; rotorpy_vehicle names its parameter set)."""
 
     duration: float = 12.0
     rate: float = 10.0
@@ -62,6 +64,12 @@ class SimulationSettings:
     velocity_noise: float = 0.005
     seed: int = 0
     wind: tuple = (0.0, 0.0, 0.0)
+    plant: str = "airframe"
+    rotorpy_vehicle: str = "hummingbird"
+
+    def __post_init__(self):
+        if self.plant not in ("airframe", "rotorpy"):
+            raise InvalidInput(f"simulation.plant: expected 'airframe' or 'rotorpy', got {self.plant!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -297,9 +305,10 @@ def _simulation_of(data: dict) -> SimulationSettings:
     """The `simulation` section (every value typed as its default's, wind a 3-vector)."""
     sim = dict(_section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__)))
     wind = tuple(as_vector(sim.pop("wind", [0.0, 0.0, 0.0]), "simulation.wind", 3))
+    names = {k: str(sim.pop(k)) for k in ("plant", "rotorpy_vehicle") if k in sim}
     sim_defaults = SimulationSettings()
     return SimulationSettings(**{k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0))
-                                 for k in sim}, wind=wind)
+                                 for k in sim}, wind=wind, **names)
 
 
 def _read_yaml(path: Path) -> dict:

@@ -16,6 +16,7 @@ from reach_ca.core.dynamics import airframe
 from reach_ca.core.dynamics.models import Vehicle
 from reach_ca.core.dynamics.quadrotor import QuadrotorState, euler_zyx_from_rotation, to_hover_coordinates
 from reach_ca.core.scenarios.scenario import Scenario
+from reach_ca.core.sim.rotorpy_plant import make_plant
 from reach_ca.core.tubes.tracks import EgoEstimate, Track
 
 __all__ = ["IntruderState", "World", "EstimateNoise", "intruder_tracks"]
@@ -73,12 +74,20 @@ class World:
         self.intruders = [IntruderState(t.track_id, t.position.copy(), t.velocity.copy(), t.model,
                                         t.accel_sigma, t.beta) for t in scenario.tracks]
         self.t = 0.0
+        # None: the package's airframe flies the ego; else an independent plant (core.sim.rotorpy_plant).
+        self.plant = make_plant(sim.plant, self.vehicle, x0[0:3], x0[3:6], self.yaw_hold, self.wind,
+                                sim.rotorpy_vehicle)
+        if self.plant is not None:
+            self.ego = self.plant.vector()
 
     def step(self, dt: float, command) -> None:
         """Advance dt (s) with the ego's command (3,) at its input level held (core.airframe)."""
         # One RK4 step per 10 ms is accurate for the inner loop; the torque level keeps its two.
         sub = 2 if self.vehicle.input_level == "torque" else 1
-        self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=sub)
+        if self.plant is not None:
+            self.ego = self.plant.step(command, dt, self.yaw_hold, self.wind)
+        else:
+            self.ego = airframe.step(self.vehicle, self.ego, command, dt, self.yaw_hold, self.wind, substeps=sub)
         for it in self.intruders:
             it.step(self.t, dt)
         self.t += dt
