@@ -12,6 +12,8 @@ more than 5 m away from the goal) as met or not.
 
 Run: .venv/bin/python bench/bench_cost.py [--objective size progress] [--scenarios NAME ...]
                                           [--duration S] [--plant airframe|rotorpy] [--json FILE]
+
+With --plant rotorpy the ego flies rotorpy's multirotor (core.sim.rotorpy_plant; needs rotorpy).
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ import argparse
 import json
 import math
 import time
-from dataclasses import replace
 from pathlib import Path
 
-from reach_ca.core.scenarios.scenario import load_scenario
+import yaml
+
+from reach_ca.core.scenarios.scenario import scenario_from_dict
 from reach_ca.core.sim.closed_loop import FlightSettings, fly
 from reach_ca.core.sim.cost import CostSettings, avoidance_cost, format_cost
 
@@ -31,21 +34,22 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ("realistic_head_on", "realistic_crossing", "realistic_overtaking", "realistic_two_intruders")
 
 
-def _with_objective(scenario, objective: str):
-    if objective == "scenario":
-        return scenario
-    return replace(scenario, settings=replace(scenario.settings, objective=objective))
-
-
-def _with_plant(scenario, plant: str):
-    if plant == "scenario":
-        return scenario
-    return replace(scenario, simulation=replace(scenario.simulation, plant=plant))
+def load(name: str, objective: str, plant: str):
+    """The scenario `name`, with the objective (unless 'scenario') and on the plant: 'rotorpy'
+    flies rotorpy's Hummingbird with the vehicle file written from its parameters
+    (config/vehicles/rotorpy_hummingbird.yaml) and the thrust semi-axis scaled to its 0.5 kg."""
+    data = yaml.safe_load((ROOT / "config" / "scenarios" / f"{name}.yaml").read_text())
+    if objective != "scenario":
+        data["design"] = {**data.get("design", {}), "objective": objective}
+    if plant == "rotorpy":
+        data["vehicle_file"] = "../vehicles/rotorpy_hummingbird.yaml"
+        data["control_bound"]["semi_axes"][0] *= 0.5
+        data["simulation"] = {**data.get("simulation", {}), "plant": "rotorpy"}
+    return scenario_from_dict(data, ROOT / "config" / "scenarios")
 
 
 def fly_one(name: str, objective: str, duration: float | None, plant: str) -> dict:
-    scenario = _with_plant(_with_objective(load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml"), objective),
-                           plant)
+    scenario = load(name, objective, plant)
     t0 = time.perf_counter()
     nominal = fly(scenario, FlightSettings(avoid=False, duration=duration))
     flown = fly(scenario, FlightSettings(avoid=True, duration=duration))
@@ -67,7 +71,7 @@ def main() -> int:
     ap.add_argument("--objective", nargs="+", default=["scenario"])
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--duration", type=float, default=None)
-    ap.add_argument("--plant", default="scenario")
+    ap.add_argument("--plant", choices=("airframe", "rotorpy"), default="airframe")
     ap.add_argument("--json", default="")
     args = ap.parse_args()
     rows = []

@@ -14,7 +14,6 @@ Run: .venv/bin/python bench/bench_progress_weight.py [--weights 0 0.01 ...] [--f
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np

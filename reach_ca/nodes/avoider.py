@@ -169,8 +169,7 @@ class AvoiderNode(LifecycleNode):
         self.core = (self.fleet_member.core if self.fleet_member is not None else
                      RecedingHorizonAvoider.for_vehicle(cfg.vehicle, *cfg.bound, cfg.settings, cfg.trim_velocity,
                                                         statics=cfg.statics))
-        if cfg.scenario is not None and self.fleet_member is None:
-            # The progress objective keeps the sets near the path the mpc flies to the scenario's goal.
+        if cfg.scenario is not None and self.fleet_member is None:      # the progress objective's goal
             self.core.set_goal(cfg.scenario.goal, cfg.scenario.cruise_speed)
         self.diagnostics = AvoiderDiagnostics(self)
         self.model = self.core.model
