@@ -34,8 +34,10 @@ def reference_progress(lifts, ells, spread, b, mu, smooth, terms):
     dev = cp.hstack([lift @ cp.vec(z, order="C") - terms.y_nominal[f].ravel() for f, lift in enumerate(lifts)])
     mean_dev = sum(cp.reshape(dev[f * N * 3:(f + 1) * N * 3], (N, 3), order="C").sum(axis=0)
                    for f in range(F)) / (F * N)
+    g = np.asarray(terms.direction)
+    lag = cp.hstack([cp.pos(-(cp.reshape(dev[f * N * 3:(f + 1) * N * 3], (N, 3), order="C") @ g)) for f in range(F)])
     obj = (mu @ a / N - smooth * cp.norm(z[1:] - z[:-1], "fro") - terms.weight * cp.norm(dev, 2) / np.sqrt(F * N)
-           + terms.pull @ mean_dev)
+           + terms.pull @ mean_dev - terms.lag_weight * cp.sum(lag) / (F * N))
     prob = cp.Problem(cp.Maximize(obj), cons)
     prob.solve(solver=cp.CLARABEL)
     assert prob.status == cp.OPTIMAL
@@ -47,7 +49,9 @@ def test_progress_program_matches_an_independent_statement(seed):
     lifts = random_lifts(seed)
     numbers = random_numbers(seed + 10, lifts)
     rng = np.random.default_rng(seed)
-    terms = ProgressTerms(rng.normal(scale=0.5, size=(F, N, 3)), 0.3, np.array([0.1, -0.15, 0.05]))
+    g = rng.normal(size=3)
+    terms = ProgressTerms(rng.normal(scale=0.5, size=(F, N, 3)), 0.3, np.array([0.1, -0.15, 0.05]), 0.4,
+                          g / np.linalg.norm(g))
     prog = ControlSetProgram(lifts, M, J, "soc", objective="progress")
     size = prog.solve(*numbers)                     # no terms: the size decides (1e-6 on the deviation)
     sol = prog.solve(*numbers, progress=terms)
@@ -118,3 +122,27 @@ def test_the_preferred_side_decides_a_centred_head_on_and_stays_safe(head_on_cen
     assert sep_r.safe and sep_l.safe
     assert lat_r.min() < -2.0 and lat_r.max() < 0.5
     assert lat_l.max() > 2.0 and lat_l.min() > -0.5
+
+
+@pytest.mark.slow
+def test_the_realistic_head_on_sidesteps_right_once_and_keeps_its_mission():
+    """The core loop on the realistic head-on with the progress objective: every plan OK, the
+    preferred sense declared on every designed plan and never flipped, and against the flight
+    without the avoider: separation kept within 2 separations, never more than 5 m away from the
+    goal, and the path to the right of it (-y when flying +x) while avoiding."""
+    from reach_ca.core.scenarios.scenario import load_scenario
+    from reach_ca.core.sim.closed_loop import FlightSettings, fly
+    from reach_ca.core.sim.cost import avoidance_cost
+    scenario = load_scenario(ROOT / "config" / "scenarios" / "realistic_head_on.yaml")
+    scenario = dataclasses.replace(scenario, settings=dataclasses.replace(scenario.settings, objective="progress"))
+    senses = []
+    flown = fly(scenario, FlightSettings(avoid=True, duration=12.0),
+                on_plan=lambda t, k, p: senses.append(p.sense) if p.source == "designed" else None)
+    nominal = fly(scenario, FlightSettings(avoid=False, duration=12.0))
+    cost = avoidance_cost(flown.times, flown.ego, flown.intruders, nominal.times, nominal.ego, scenario.goal,
+                          scenario.settings.separation)
+    assert all(p[1] == "OK" for p in flown.plans)
+    assert senses and all(s.startswith("right") for s in senses)
+    assert scenario.settings.separation <= cost.closest <= 2 * scenario.settings.separation
+    assert cost.away_from_goal <= 5.0
+    assert flown.ego[:, 1].min() < -2.0 and flown.ego[:, 1].max() < 0.5

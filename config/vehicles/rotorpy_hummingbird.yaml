@@ -33,4 +33,4 @@ flight_controller:
   max_thrust: 50.1                   # N: 4 k_eta omega_max^2 = 4 x 5.57e-6 x 1500^2
   min_thrust: 0.1                    # N (rotorpy: 0; the package needs > 0)
   thrust_tau: 0.005                  # s: rotorpy's motor time constant tau_m
-  max_tilt_deg: 35.0
+  max_tilt_deg: 45.0                 # rotorpy limits no tilt; the package checks its bound against this

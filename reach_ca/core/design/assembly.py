@@ -29,8 +29,9 @@ class Layout:
 
     z (N, m) the normalised centres (row-major), a (N,), slack (F, N, J) one per separation row,
     t the worst shortfall, y (F, N, p) the position offsets of each phase, r the epigraph of the
-    smoothness norm, d the epigraph of the progress objective's deviation norm (pinned at 0 by
-    `deviation_bound_rows` in a program without `progress_rows`); `size` is the length of x.
+    smoothness norm, d the epigraph of the progress objective's deviation norm and lag (F, N) its
+    lag behind the goal-directed path at each row (both pinned at 0 by `deviation_bound_rows` in a
+    program without `progress_rows`); `size` is the length of x.
     `tri` = (rows, steps) of the lower triangle
     (i <= r): the spread coefficients a separation row carries.
     """
@@ -49,6 +50,7 @@ class Layout:
     size: int
     tri: tuple
     d: int = -1
+    lag: np.ndarray | None = None
 
     @classmethod
     def of(cls, steps: int, m: int, phases: int, intruders: int, p: int) -> "Layout":
@@ -66,7 +68,8 @@ class Layout:
         y = take(phases, steps, p)
         r = int(take(1)[0])
         d = int(take(1)[0])
-        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps), d)
+        lag = take(phases, steps)
+        return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps), d, lag)
 
 
 CONES = ("zero", "nonneg", "soc")
@@ -215,21 +218,31 @@ def smoothness_rows(lay: Layout) -> list[RowBlock]:
 
 
 def deviation_bound_rows(lay: Layout, progress: bool) -> RowBlock:
-    """With the progress objective -d <= 0 (nonnegative cone; the cone of `progress_rows` bounds
-    it below too); without, d = 0 (zero cone): the column is pinned, the program is the paper's."""
-    e = _Entries().put(0, [lay.d], -1.0)
-    return e.block("nonneg", (1,)) if progress else e.block("zero", (1,))
+    """With the progress objective -d <= 0 and -lag <= 0 (nonnegative cone; the cone of
+    `progress_rows` bounds d below too); without, d = 0 and lag = 0 (zero cone): the columns are
+    pinned, the program is the paper's."""
+    cols = np.r_[lay.d, lay.lag.ravel()]
+    e = _Entries().put(np.arange(cols.size), cols, -1.0)
+    return e.block("nonneg" if progress else "zero", (cols.size,))
 
 
-def progress_rows(lay: Layout) -> RowBlock:
-    """(d, y - y_nominal) in SOC(1 + F N p): d bounds ||y - y_nominal||_F, how far the designed
+def progress_rows(lay: Layout) -> list[RowBlock]:
+    """The progress objective's rows (docs/math.md section 15):
+
+    (d, y - y_nominal) in SOC(1 + F N p): d bounds ||y - y_nominal||_F, how far the designed
     centres move the ego's mean position at the row times from where the goal-directed input
-    would take it (docs/math.md section 15). Parametric: 'y_nominal' (the (F, N, p) nominal
-    offsets, row-major), written into b with its sign (the cone's rows are b - A x)."""
+    would take it; and per row (f, r) the lag behind it along the goal direction g,
+    g'(y_nominal - y) - lag <= 0 (nonnegative cone). Parametric: 'y_nominal' (the (F, N, p)
+    nominal offsets, row-major, written into the cone's b with their sign: its rows are b - A x),
+    'lag_dir' (-g per row, (f, r, p) order) and 'lag_b' (-g'y_nominal per row, (f, r) order)."""
     n = lay.y.size
     rows = 1 + np.arange(n)
-    e = _Entries().put(0, [lay.d], -1.0).put(rows, lay.y.ravel(), -1.0)
-    return e.block("soc", (1 + n,), slots={"y_nominal": rows})
+    cone = _Entries().put(0, [lay.d], -1.0).put(rows, lay.y.ravel(), -1.0)
+    lag_rows = np.arange(lay.lag.size)
+    lag = _Entries().put(lag_rows, lay.lag.ravel(), -1.0)
+    return [cone.block("soc", (1 + n,), slots={"y_nominal": rows}),
+            lag.block("nonneg", (lay.lag.size,),
+                      entries={"lag_dir": (np.repeat(lag_rows, lay.p), lay.y.ravel())}, slots={"lag_b": lag_rows})]
 
 
 @dataclass(frozen=True, eq=False)

@@ -188,7 +188,8 @@ class ControlSetDesigner:
         `ego_initial`: the goal-directed path is the straight line from the ego's mean position
         toward the goal at the cruise speed, stopping there (what the downstream MPC tracks when
         nothing is in the way), as offsets from the mean path under the bound's centre; the pull
-        is sense_fraction of the weight to the preferred side and forward_fraction along the goal."""
+        is sense_fraction of the weight to the preferred side and forward_fraction along the goal,
+        and lag_fraction of the weight prices the mean lag behind the path along the goal."""
         s = self.settings
         rows = self.row_times()                                                          # (F, N)
         bound = self.bound_tube()
@@ -206,7 +207,7 @@ class ControlSetDesigner:
         norm = float(np.linalg.norm(right))
         right = right / norm if norm > 1e-6 else np.zeros(3)
         pull = s.progress_weight * (s.sense_fraction * goal.side * right + s.forward_fraction * unit)
-        return ProgressTerms(y_nom, s.progress_weight, pull)
+        return ProgressTerms(y_nom, s.progress_weight, pull, s.progress_weight * s.lag_fraction, unit)
 
     def _design_static_only(self, ego_initial: Ellipsoid, warm: ControlTube | None, deadline, max_solves) -> Design:
         """No intruder, only static rows: one solve (from `warm` or Ubar held), and with

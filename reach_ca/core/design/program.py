@@ -80,17 +80,25 @@ class ProgressTerms:
     of one metre of RMS deviation ||y - y_nominal||_F / sqrt(F N), against the size term mu'a / N
     (about 1 for full sets). pull (3,) 1/m: a reward per metre of mean displacement along it
     (the preferred sense: lateral to the chosen side, forward along the goal), ||pull|| < weight
-    so the nominal stays the optimum when nothing is in the way."""
+    so the nominal stays the optimum when nothing is in the way. lag_weight (1/m) on the mean lag
+    behind the goal-directed path along `direction` (3,) unit (the goal's; zeros: none), so that
+    flying backwards costs more than stepping aside and flying ahead earns nothing."""
 
     y_nominal: np.ndarray
     weight: float
     pull: np.ndarray
+    lag_weight: float = 0.0
+    direction: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         pull = np.asarray(self.pull, dtype=float)
         if pull.shape != (3,) or not np.all(np.isfinite(pull)) or not (np.isfinite(self.weight) and self.weight >= 0):
             raise InvalidInput(f"ProgressTerms: expected pull (3,) finite and weight >= 0, got {pull.shape}, "
                                f"{self.weight}")
+        direction = np.asarray(self.direction, dtype=float)
+        if direction.shape != (3,) or not np.all(np.isfinite(direction)) or not self.lag_weight >= 0:
+            raise InvalidInput(f"ProgressTerms: expected direction (3,) finite and lag_weight >= 0, got "
+                               f"{direction.shape}, {self.lag_weight}")
         if np.linalg.norm(pull) > self.weight * (1 + 1e-12):
             raise InvalidInput(f"ProgressTerms: |pull| {np.linalg.norm(pull):.4g} must not exceed the weight "
                                f"{self.weight:.4g} (the nominal path would stop being the optimum)")
@@ -226,7 +234,7 @@ class _SocClarabel:
         self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
         blocks = [lift_rows(lay, lifts), separation_rows(lay), shortfall_rows(lay), size_bound_rows(lay),
                   containment_rows(lay), smoothness_rows(lay), deviation_bound_rows(lay, progress)]
-        blocks += ([progress_rows(lay)] if progress else []) + [family(lay) for family in extra]
+        blocks += (progress_rows(lay) if progress else []) + [family(lay) for family in extra]
         self.progress = progress
         asm = assemble(lay.size, blocks)
         self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
@@ -263,13 +271,17 @@ class _SocClarabel:
             return 0.0
         rows = lay.y.size // lay.p
         if progress is None:
-            self.q[lay.d] = 1e-6
+            self.q[lay.d], self.q[lay.lag.ravel()] = 1e-6, 0.0
             return 0.0
         y_nom = np.asarray(progress.y_nominal, dtype=float)
         self.write("y_nominal", -y_nom.ravel())
         self.q[lay.d] = progress.weight / np.sqrt(rows)
         pull = np.asarray(progress.pull, dtype=float)
         self.q[lay.y.ravel()] = np.tile(-pull / rows, rows)
+        g = np.asarray(progress.direction, dtype=float)
+        self.write("lag_dir", np.tile(-g, rows))
+        self.write("lag_b", -(y_nom.reshape(-1, lay.p) @ g))
+        self.q[lay.lag.ravel()] = progress.lag_weight / rows
         return -float(pull @ y_nom.reshape(-1, lay.p).mean(axis=0))
 
     def solve(self, ells, spread, b, mu, smooth, warm, time_limit, progress=None):

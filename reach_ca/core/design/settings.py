@@ -34,7 +34,8 @@ class DesignSettings:
     'size', the paper's (the sets as large as possible), or 'progress' (docs/math.md section 15:
     the size less progress_weight per metre of RMS deviation of the ego's mean path from the
     goal-directed one, with the preferred sense as a pull of sense_fraction of that weight to the
-    chosen side and forward_fraction along the goal; sense_fraction^2 + forward_fraction^2 <= 1).
+    chosen side and forward_fraction along the goal, sense_fraction^2 + forward_fraction^2 <= 1,
+    and lag_fraction of the weight per metre of mean lag behind the goal-directed path).
     sense_hysteresis (m): the preferred side flips only once a design's mean path lies this far
     on the other side (core.online.sense)."""
 
@@ -56,7 +57,8 @@ class DesignSettings:
     objective: str = "size"
     progress_weight: float = 0.1
     sense_fraction: float = 0.5
-    forward_fraction: float = 0.5
+    forward_fraction: float = 0.0
+    lag_fraction: float = 1.0
     sense_hysteresis: float = 1.0
 
     def __post_init__(self):
@@ -84,7 +86,7 @@ class DesignSettings:
             raise InvalidInput(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
         if self.objective != "size" and self.backend == "cvxpy":
             raise InvalidInput(f"objective {self.objective!r} is assembled for Clarabel: backend 'auto' or 'clarabel'")
-        for name in ("progress_weight", "sense_fraction", "forward_fraction", "sense_hysteresis"):
+        for name in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis"):
             as_positive(getattr(self, name), name, allow_zero=True)
         if self.sense_fraction ** 2 + self.forward_fraction ** 2 > 1 + 1e-12:
             raise InvalidInput(f"sense_fraction^2 + forward_fraction^2 must be <= 1 (the nominal path stays the "
