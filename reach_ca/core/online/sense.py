@@ -3,10 +3,9 @@
 For a head-on or converging encounter the rules of the air turn to the right; failing that a
 climb or a descent; never backwards while a lateral resolution exists. The progress objective
 (core.design.designer.progress_terms) prices a metre of the ego's mean displacement from the
-goal-directed path at progress_weight (1 - sense_fraction) to the preferred side,
+goal-directed path at about progress_weight (1 - sense_fraction) to the preferred side,
 progress_weight to climb or descend, progress_weight (1 + sense_fraction) to the other side and
-progress_weight (1 + forward_fraction) backwards (at the default fractions 0.5: 0.5, 1, 1.5,
-1.5). `SenseKeeper` holds the side between plans: it starts on the right and changes only when
+progress_weight (1 + lag_fraction) backwards (at the defaults: 0.5, 1, 1.5, 2). `SenseKeeper` holds the side between plans: it starts on the right and changes only when
 a design's mean path lies more than `sense_hysteresis` metres on the other side (the encounter
 left no cheaper way), and it returns to the right once no intruder is in range. So a resolution
 does not flip from plan to plan.
