@@ -326,9 +326,10 @@ class Flight:
         from reach_ca.core.sim.closed_loop import FlightSettings, fly
         from reach_ca.core.sim.cost import avoidance_cost
         times, ego, intr, _ = self.rec.flight()
+        keep = times >= START - 1e-9                 # the flight itself, from the sim's start on
         scenario = load_scenario(HEAD_ON)
         nominal = fly(scenario, FlightSettings(avoid=False))
-        c = avoidance_cost(times - START, ego, intr, nominal.times, nominal.ego, scenario.goal,
+        c = avoidance_cost(times[keep] - START, ego[keep], intr[:, keep], nominal.times, nominal.ego, scenario.goal,
                            scenario.settings.separation)
         return (f"closest {c.closest_ratio:.2f} separations, extra path {c.extra_path:.3f} m, deviation at most "
                 f"{c.max_deviation:.3f} m, {c.away_from_goal:.3f} m away from the goal")
