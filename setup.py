@@ -37,15 +37,23 @@ setup(
         # The encounter campaign's engine and progress bar (docs/campaign.md). An extra, not
         # install_requires: package.xml does not declare them (every install_requires needs its
         # rosdep key there) and the campaign is an optional command; without them only
-        # `reach-ca campaign --workers 0` runs, and the rest says how to install them.
-        'campaign': ['dask[distributed]', 'tqdm'],
+        # `reach-ca campaign --workers 0` runs, and the rest says how to install them. `cma`
+        # (CMA-ES) is `reach-ca falsify --method cma`'s optimiser.
+        'campaign': ['dask[distributed]', 'tqdm', 'cma'],
         # Recorded flights (docs/recording.md): `reach-ca demo --record` and `reach-ca replay`
         # read and write rosbag2 bags with rosbags (pure Python, Apache-2.0). An extra for the
         # same reason as the campaign's: no rosdep key for it, and the nodes never need it.
         'record': ['rosbags>=0.10'],
-        # An independent plant (reach_ca/core/sim/rotorpy_plant.py): the ego flown on rotorpy's
-        # multirotor with rotor aerodynamics (`plant: rotorpy`). Optional: its tests skip without it.
-        'rotorpy': ['rotorpy'],
+        # Flight logs (docs/levels.md): `reach-ca identify` and `model-check` read PX4 ULog files
+        # with pyulog (pure Python, BSD-3). An extra for the same reason: package.xml has no
+        # rosdep key for pyulog, and only the .ulg reader needs it (ulog2csv CSV files and
+        # rosbag2 recordings are read without it).
+        'logs': ['pyulog>=1.0'],
+        # rotorpy, an independent multirotor simulator with rotor aerodynamics: the logs the
+        # identification is measured on (test_identify_rotorpy.py) and the independent plant
+        # (reach_ca/core/sim/rotorpy_plant.py, `plant: rotorpy`); their tests skip without it.
+        # No rosdep key either.
+        'rotorpy': ['rotorpy>=2.0'],
     },
     tests_require=['pytest'],
     zip_safe=True,

@@ -5,7 +5,7 @@ Each scenario is flown twice on core.sim.closed_loop.fly with the same seed: nom
 MPC inside the plain bound, no avoider) and mitigated (the avoider on), and the mitigated flight
 is measured against the nominal (core.sim.cost). With several --objective values every scenario
 is flown once per objective, side by side (the design's `objective` setting, docs/math.md
-section 15). Printed per flight: separation kept, closest approach over the separation, extra
+section 17). Printed per flight: separation kept, closest approach over the separation, extra
 path, goal time and delay, largest deviation, distance flown away from the goal, time avoiding,
 the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
 more than 5 m away from the goal) as met or not.

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The trade of the progress objective (docs/math.md section 15): set size against detour over
+"""The trade of the progress objective (docs/math.md section 17): set size against detour over
 the weight, on one design of the realistic head-on with the intruder 40 m ahead (closest in 4 s).
 
 For each progress_weight (and the paper's size objective beside them) one design from the same

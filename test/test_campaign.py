@@ -185,7 +185,7 @@ def test_small_campaign_end_to_end(tmp_path, capsys):
     rows, summary = cm.campaign(4, 11, 0, tmp_path, s, progress=True)       # serial, in this process
     assert "4/4" in capsys.readouterr().err                                  # not a terminal: progress lines
     assert {p.name for p in tmp_path.iterdir()} == {"campaign.json", "encounters.csv", "summary.json",
-                                                    "summary.png", ".lock"}
+                                                    "summary.png", "cost.png", ".lock"}
     with open(tmp_path / "encounters.csv") as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == 4 and list(table[0]) == cm.CSV_COLUMNS

@@ -1,4 +1,4 @@
-"""The progress objective and the preferred sense (docs/math.md section 15).
+"""The progress objective and the preferred sense (docs/math.md section 17).
 
 References: the objective written again in CVXPY without Parameters (hard separation rows), the
 designed tube's mean path computed from its own support function, and the verifier."""

@@ -13,14 +13,16 @@
           <topics publish="ALLOW">
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
             <topic>~/tubes</topic>
             <topic>diagnostics</topic>
             <topic>~/transition_event</topic>
           </topics>
-          <!-- the ego estimate and the tracks -->
+          <!-- the ego estimate, the tracks, and the commands flown (its wind estimate) -->
           <topics subscribe="ALLOW">
             <topic>odom</topic>
             <topic>intruders</topic>
+            <topic>cmd</topic>
           </topics>
           <!-- its lifecycle (docs/ros.md, Lifecycle) -->
           <services reply="ALLOW">
@@ -104,6 +106,7 @@
             <topic>odom</topic>
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
           </topics>
           <!-- every node: its log and its parameter changes -->
           <topics publish="ALLOW">
@@ -139,6 +142,7 @@
             <topic>truth/intruders</topic>
             <topic>control_set</topic>
             <topic>control_set/shape</topic>
+            <topic>control_set/feedback</topic>
             <topic>avoider/tubes</topic>
             <topic>cmd</topic>
             <topic>diagnostics</topic>

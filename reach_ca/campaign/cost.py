@@ -1,4 +1,4 @@
-"""The cost of avoiding in a campaign (core.sim.cost, docs/math.md section 15): its columns per
+"""The cost of avoiding in a campaign (core.sim.cost, docs/math.md section 17): its columns per
 encounter, their distributions in summary.json, the printed lines and the figure DIR/cost.png.
 
 Every encounter's mitigated flight is measured against its own nominal flight (the same seed and

@@ -98,7 +98,7 @@ def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings
                              "config/scenarios/head_on.yaml)")
     parser.add_argument("--objective", choices=("size", "progress"), default=None,
                         help="the program's objective for every encounter: 'size' (the paper's) or 'progress' (the "
-                             "sets kept near the goal-directed input, docs/math.md section 15; default: the base "
+                             "sets kept near the goal-directed input, docs/math.md section 17; default: the base "
                              "scenario's design: objective)")
     parser.add_argument("--shadow-alerts", action="store_const", const=True, default=None,
                         help="also run the avoider on every nominal flight without flying its tubes, and report "

@@ -42,10 +42,13 @@ EXIT_SAFE, EXIT_UNSAFE, EXIT_INVALID, EXIT_FAILURE = 0, 1, 2, 3
 PLUGINS: tuple[tuple[str, str], ...] = (
     ("demo", "reach_ca.commands.demo"),          # a scenario or a fleet file over DDS (make demo, make fleet-demo)
     ("campaign", "reach_ca.commands.campaign"),  # random encounters, nominal and mitigated (make campaign)
+    ("falsify", "reach_ca.commands.falsify"),    # search for failures: CMA-ES, cross-entropy, random
     ("params", "reach_ca.commands.paramdoc"),    # the node parameter tables of docs/ros.md
     ("replay", "reach_ca.commands.replay"),      # a recorded flight (rosbag2) into a fresh avoider, compared
     ("fleet", "reach_ca.commands.fleet"),        # a cooperating fleet on the core loop (docs/fleet.md)
     ("fleet-demo", "reach_ca.commands.fleet_demo"),  # an alias of demo
+    ("identify", "reach_ca.commands.identify"),  # a vehicle file from flight logs (docs/levels.md)
+    ("model-check", "reach_ca.commands.model_check"),  # a vehicle file's tube against flight logs
 )
 
 from reach_ca.core.dynamics.levels import UNIT_OF_INPUT as INPUT_UNITS  # noqa: E402
@@ -123,7 +126,14 @@ def _model_line(report) -> str:
         return "model error        not measured"
     inflated = (f"; the design kept {report.design_separation:g} m (separation + model error)"
                 if report.design_separation is not None and report.design_separation > sc.settings.separation else "")
-    return f"model error        {me.describe()}, input level {sc.level}{inflated}"
+    line = f"model error        {me.describe()}, input level {sc.level}{inflated}"
+    dist = report.to_dict()
+    if "disturbance_width_m" in dist:
+        how = "with the ancillary feedback" if dist["feedback"] else "open loop (feedback off)"
+        line += (f"\ndisturbance        W adds {dist['disturbance_width_m']:.3f} m to the 5 s tube half-width {how} "
+                 f"({dist['disturbance_width_open_loop_m']:.3f} m open loop); the feedback takes up to "
+                 f"{dist['feedback_beta_max']:.2f} of the bound")
+    return line
 
 
 def format_verification(report) -> str:

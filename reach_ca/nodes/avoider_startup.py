@@ -26,7 +26,7 @@ def model_error(cfg: AvoiderConfig, log):
     logged on `log`; ModelInvalid (after a fatal log line) beyond its tolerance."""
     s = cfg.settings.design
     t0 = time.perf_counter()
-    error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes)
+    error = measure_model_error(cfg.vehicle, *cfg.bound, s.dt, s.steps, cfg.validity, nodes=s.nodes, feedback=s.feedback)
     if not error.within_tolerance:
         log.fatal(f"refusing to start: {error.describe()}")
         error.require()
@@ -36,9 +36,10 @@ def model_error(cfg: AvoiderConfig, log):
     return error
 
 
-def warm_up(core, cfg: AvoiderConfig, log) -> None:
+def warm_up(core, cfg: AvoiderConfig, log, goal: bool = False) -> None:
     """One throw-away design and tube check of `core` (a RecedingHorizonAvoider) on made-up
-    inputs, before any message is taken.
+    inputs, before any message is taken; with `goal` and a scenario, the scenario's goal and
+    cruise speed become the progress objective's goal (core.online.sense) after it.
 
     The core builds the one-intruder program up front, but the intruder model's and the
     verifier's grid geometries are built (and cached) on first use, which takes longer than a
@@ -59,6 +60,8 @@ def warm_up(core, cfg: AvoiderConfig, log) -> None:
         log.warning(f"warm-up design failed ({type(exc).__name__}: {exc}); the first update "
                     "may overrun its deadline")
     log.debug(f"warm-up took {time.perf_counter() - t0:.2f} s")
+    if goal and cfg.scenario is not None:
+        core.sense.set_goal(cfg.scenario.goal, cfg.scenario.cruise_speed)
 
 
 def _without_attitude_bounds(validator: dict) -> dict:

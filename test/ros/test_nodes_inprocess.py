@@ -10,6 +10,7 @@ test/test_paramdoc.py's job.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -403,3 +404,116 @@ def test_unmanaged_is_active_at_once_and_managed_waits_unconfigured(ros_domain, 
         for node in nodes:
             node.destroy_node()
         ctx.try_shutdown()
+
+
+def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_domain, scenario_path):
+    """The mpc node (on its timer) picks each input for the time until its next command: the
+    timer's next tick, or the tube's next step boundary when that comes first, where it then
+    commands again (a one-shot timer). A command off the timer's grid (a tube's arrival, a late
+    tick) right before a boundary is so chosen inside U_k alone and replaced at the boundary: no
+    hold crosses it (where U_k and U_k+1 do not meet, a crossing hold has no input in both)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.time import Time
+
+    from reach_ca.core.sets.ellipsoid import Ellipsoid
+    from reach_ca.core.tubes.control_tube import ControlTube
+    from reach_ca.core.tubes.tracks import EgoEstimate
+    from reach_ca.nodes.mpc import MpcNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    node = None
+    try:
+        node = MpcNode(context=ctx, parameter_overrides=[
+            Parameter("scenario", value=scenario_path("head_on")), Parameter("use_sim_time", value=True)])
+        clock = node.get_clock()
+        clock.set_ros_time_override(Time(nanoseconds=10 * 10**9))
+        ubar = node.config.ubar
+        # Sets that do not meet at any boundary: a point at a different corner of Ubar per step.
+        steps, dt = 8, 0.25
+        corners = ubar.center + 0.8 * np.sqrt(np.diag(ubar.shape)) * np.array([[1, 1, -1], [-1, 1, 1]] * 4)[:steps]
+        tube = ControlTube(dt, corners, np.full(steps, 1e-6), ubar.shape)
+        node.tube, node.tube_start, node.shape = tube, 10.0, ubar.shape
+        holds = []
+        real = node.controller.command
+
+        def recording(x0, goal, tube_, start, now, hold):
+            holds.append((now, hold))
+            return real(x0, goal, tube_, start, now, hold)
+
+        node.controller.command = recording
+        for now in (10.0, 10.03, 10.23, 10.24, 10.499, 10.51):
+            clock.set_ros_time_override(Time(nanoseconds=int(round(now * 1e9))))
+            node._timer.reset()                # a tick of the timer now (late: off its grid), the next one period on
+            node.estimate = EgoEstimate(now, np.r_[-1.0, 0.5, 0.0, 0.2, np.zeros(6)], 1e-6 * np.eye(10), 0.0)
+            cmd = node.step()
+            _, hold = holds[-1]
+            k0, k_end = tube.index_at(now - 10.0), tube.index_at(now + hold - 10.0 - 1e-9)
+            assert k0 == k_end, f"at {now}: held {hold:.3f} s, from U_{k0} into U_{k_end}"
+            assert hold <= node.config.period + 1e-9
+            boundary = 10.0 + (k0 + 1) * dt
+            assert hold == pytest.approx(min(node.config.period, boundary - now), abs=1e-6), (now, hold)
+            if boundary - now < node.config.period - 1e-6:      # the next command: at the boundary
+                assert node._boundary_timer is not None
+                assert node._boundary_timer.timer_period_ns == pytest.approx((boundary - now) * 1e9, abs=1e3)
+            assert Ellipsoid(tube.centers[k0], tube.alpha[k0] * tube.shape).contains(cmd.u, tol=1e-6), (now, cmd)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        ctx.try_shutdown()
+
+
+def _axes(value: str) -> np.ndarray:
+    """A '[x, y, z]' KeyValue back to numbers (an empty entry is NaN)."""
+    return np.array([float(x) if x.strip() else np.nan for x in value.strip("[]").split(",")])
+
+
+@pytest.mark.slow      # the avoider's start-up model error of the attitude level: 5 to 20 s
+def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess_loop, scenario_path, tmp_path):
+    """The avoider takes the mpc's commands on `cmd`, estimates the 4 m/s headwind the sim flies
+    in (the scenario tells the avoider nothing), and says so on /diagnostics; a bad command is
+    rejected and counted."""
+    import yaml
+    from sensor_msgs.msg import JointState
+
+    data = yaml.safe_load(open(scenario_path("realistic_head_on")))
+    data["vehicle_file"] = str((Path(scenario_path("realistic_head_on")).parent / data["vehicle_file"]).resolve())
+    data["simulation"]["wind"] = [-4.0, 0.0, 0.0]
+    path = tmp_path / "windy_head_on.yaml"
+    path.write_text(yaml.safe_dump(data))
+    loop = inprocess_loop(str(path))
+    probe = loop.add_node(Probe(context=loop.context))
+    cmd_pub = probe.create_publisher(JointState, "cmd", 10)
+    loop.step()
+    loop.spin_until(lambda: len(probe.diagnostics) >= 1, "the first plan's diagnostics")
+    first = {kv.key: kv.value for kv in probe.diagnostics[0].values}
+    # no input flown known yet: the vehicle file's W (none) widened by the estimator's prior
+    assert first["wind estimator status"] in ("no_odometry", "no_commands")
+    assert first["wind estimate used"] == "true"
+    prior = 3.368 * loop.avoider.config.settings.wind.prior_sigma[0]       # sqrt(chi2_3(0.99)) sigma
+    assert np.allclose(_axes(first["disturbance bound m/s^2"]), prior, rtol=1e-3)
+    bad = JointState(name=["thrust", "roll"], position=[9.81, 0.0])
+    bad.header.stamp = loop.sim.get_clock().now().to_msg()
+    cmd_pub.publish(bad)
+    loop.spin_until(lambda: loop.avoider.rejected["cmd"]["joint_names"] == 1, "the rejection of a bad cmd")
+    for _ in range(30):            # 3 s: the estimate converges within about 1 s of commands
+        loop.step()
+    loop.spin_until(lambda: len(probe.diagnostics) >= loop.avoider.stats["plans"], "every plan's diagnostics")
+    values = probe.last_values()
+    plan = loop.avoider.last_plan
+    assert values["wind estimator status"] == "converged", values["wind estimator message"]
+    assert int(values["commands accepted"]) >= 25 and values["rejected cmd joint_names"] == "1"
+    wind = _axes(values["wind estimate m/s"])
+    assert np.allclose(wind[:2], [-4.0, 0.0], atol=0.5), wind
+    d = _axes(values["disturbance estimate m/s^2"])
+    assert np.allclose(d[:2], [-1.6, 0.0], atol=0.2), d           # D w_air, D = 0.4 1/s
+    assert np.allclose(_axes(values["disturbance centre m/s^2"]), d, atol=1e-5)
+    bound = _axes(values["disturbance bound m/s^2"])
+    assert np.allclose(bound, np.sqrt(np.diag(plan.disturbance.shape)), rtol=1e-5) and np.all(bound > 0)
+    assert np.all(_axes(values["wind sigma m/s"]) > 0)
+    # what the tube added for the disturbance: only where the plan reports it
+    assert ("disturbance width m" in values) == (getattr(plan, "disturbance_width_m", None) is not None)
+    # the mpc's own estimate (its odometry, the commands it sent) agrees with the avoider's
+    mine = loop.mpc.wind.estimate
+    assert mine.converged and np.allclose(mine.disturbance, plan.wind.disturbance, atol=0.1)

@@ -196,14 +196,16 @@ def size_bound_rows(lay: Layout) -> RowBlock:
 
 
 def containment_rows(lay: Layout) -> RowBlock:
-    """(1 - a_k, z_k) in SOC(m + 1) for every step: U_k inside Ubar."""
+    """(c_k - a_k, z_k) in SOC(m + 1) for every step: U_k inside c_k Ubar's size about its centre,
+    c_k = 1 (U_k inside Ubar) unless written: the right-hand sides 'containment_cap' (N,), 1 - beta_k
+    with the ancillary feedback (core.tubes.disturbance_term.tightening)."""
     width = lay.m + 1
     e = _Entries()
     e.put(width * np.arange(lay.steps), lay.a, 1.0)
     e.put(width * np.arange(lay.steps)[:, None] + 1 + np.arange(lay.m), lay.z, -1.0)
     rhs = np.zeros(width * lay.steps)
     rhs[::width] = 1.0
-    return e.block("soc", (width,) * lay.steps, rhs=rhs)
+    return e.block("soc", (width,) * lay.steps, rhs=rhs, slots={"containment_cap": width * np.arange(lay.steps)})
 
 
 def smoothness_rows(lay: Layout) -> list[RowBlock]:
@@ -227,7 +229,7 @@ def deviation_bound_rows(lay: Layout, progress: bool) -> RowBlock:
 
 
 def progress_rows(lay: Layout) -> list[RowBlock]:
-    """The progress objective's rows (docs/math.md section 15):
+    """The progress objective's rows (docs/math.md section 17):
 
     (d, y - y_nominal) in SOC(1 + F N p): d bounds ||y - y_nominal||_F, how far the designed
     centres move the ego's mean position at the row times from where the goal-directed input

@@ -3,12 +3,13 @@ designer is core.design.designer; why the constraint rows sit where they do: its
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.design.feedback import FeedbackSettings
 from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS, OBJECTIVES
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import DEFAULT_NODES
@@ -30,14 +31,16 @@ class DesignSettings:
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
     of shortfall), backend (the program's implementation, program.BACKENDS: 'auto' assembles the
-    SOC form for Clarabel and states the LMI form in CVXPY). objective (program.OBJECTIVES):
-    'size', the paper's (the sets as large as possible), or 'progress' (docs/math.md section 15:
-    the size less progress_weight per metre of RMS deviation of the ego's mean path from the
-    goal-directed one, with the preferred sense as a pull of sense_fraction of that weight to the
-    chosen side and forward_fraction along the goal, sense_fraction^2 + forward_fraction^2 <= 1,
-    and lag_fraction of the weight per metre of mean lag behind the goal-directed path).
-    sense_hysteresis (m): the preferred side flips only once a design's mean path lies this far
-    on the other side (core.online.sense)."""
+    SOC form for Clarabel and states the LMI form in CVXPY). feedback: the ancillary feedback
+    of the disturbance's rigid tube (core.design.feedback.FeedbackSettings: on by default
+    whenever the vehicle's disturbance W is not zero, 'off' for the open-loop term).
+    objective (program.OBJECTIVES): 'size', the paper's (the sets as large as possible), or
+    'progress' (docs/math.md section 17: the size less progress_weight per metre of RMS deviation
+    of the ego's mean path from the goal-directed one, with the preferred sense as a pull of
+    sense_fraction of that weight to the chosen side and forward_fraction along the goal,
+    sense_fraction^2 + forward_fraction^2 <= 1, and lag_fraction of the weight per metre of mean
+    lag behind the goal-directed path). sense_hysteresis (m): the preferred side flips only once
+    a design's mean path lies this far on the other side (core.online.sense)."""
 
     dt: float = 0.25
     steps: int = 20
@@ -54,6 +57,7 @@ class DesignSettings:
     max_intruders: int = 8
     penalty: float = 1e3
     backend: str = "auto"
+    feedback: FeedbackSettings = field(default_factory=FeedbackSettings)
     objective: str = "size"
     progress_weight: float = 0.1
     sense_fraction: float = 0.5

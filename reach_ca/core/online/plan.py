@@ -11,17 +11,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.design.designer import Design, DesignSettings
 from reach_ca.core.design.static import StaticReport
 from reach_ca.core.design.verify import SeparationReport
 from reach_ca.core.online.alerts import AlertSettings
+from reach_ca.core.online.wind import WindSettings
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import ReachTube
 
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "LEVELS", "SOURCES", "CHECK_EXACT_BELOW", "with_time",
-           "static_note", "dropped_note"]
+           "static_note", "dropped_note", "row_directions", "drop_stale"]
 
 LEVELS = ("OK", "WARN", "ERROR")
 SOURCES = ("designed", "bound", "previous", "fallback", "committed")
@@ -46,7 +49,10 @@ class AvoiderSettings:
     update starts from the directions its tube check found for the previous tube (step 5 of the
     module docstring of core.online.receding), so the alternation of docs/math.md section 7 goes
     on across updates at one solve and one search each; a solve that then falls short of its rows
-    gets one round anyway. alerts: the graded alerts' settings (core.alerts)."""
+    gets one round anyway. alerts: the graded alerts' settings (core.alerts). wind: the
+    in-flight disturbance estimator's settings (core.online.wind); estimate_wind: use its
+    disturbance set for the tubes and its wind for the trim (False: the vehicle file's W and the
+    ground speed, the estimator still runs and is reported)."""
 
     design: DesignSettings = field(default_factory=DesignSettings)
     confidence: float = 0.997
@@ -60,6 +66,8 @@ class AvoiderSettings:
     warm_refine_iterations: int = 0
     trim_resolution: float = 1.0
     alerts: AlertSettings = field(default_factory=AlertSettings)
+    wind: WindSettings = field(default_factory=WindSettings)
+    estimate_wind: bool = True
 
     def __post_init__(self):
         for name in ("track_timeout", "odom_timeout", "deadline", "max_track_range", "trim_resolution"):
@@ -109,6 +117,14 @@ class Plan:
     commitment: the core.commitment.Commitment a cooperating avoider publishes with this plan
     (None: nothing new to publish); rules: the cooperation rules that fired (core.cooperation).
     alerts: the graded alert shown per track (core.alerts.Alert), after hysteresis and persistence.
+    disturbance_width_m: the metres the disturbance W (through the ancillary feedback's error set,
+    or open loop when it is off) adds to the ego tube's half-width at 5 s (None: no disturbance);
+    disturbance_width_open_loop_m: the same without the feedback, for comparison. feedback: the
+    core.online.ancillary.AncillaryFeedback the tube assumes (None: none): the controller that flies
+    it applies u = v + K (x - z); a previous tube flown on keeps its own.
+    disturbance: the W (core.dynamics.disturbance.Disturbance, world frame) the plan was made with;
+    wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle;
+    trim_note: why the attitude level's trim is not the airspeed's ('' when it is, or no trim).
     sense: the preferred sense the design was asked for (core.online.sense; '' with the size
     objective or without a goal)."""
 
@@ -129,6 +145,12 @@ class Plan:
     commitment: object | None = None
     rules: tuple = ()
     alerts: tuple = ()
+    disturbance_width_m: float | None = None
+    disturbance_width_open_loop_m: float | None = None
+    feedback: object | None = None
+    disturbance: object | None = None
+    wind: object | None = None
+    trim_note: str = ""
     sense: str = ""
 
     @property
@@ -156,3 +178,27 @@ def static_note(check: TubeCheck) -> str:
 def dropped_note(msg: str, dropped: dict) -> str:
     """`msg`, with the dropped tracks (id -> reason) named after it."""
     return msg if not dropped else f"{msg}; dropped {len(dropped)} track(s): " + ", ".join(sorted(dropped))
+
+
+def row_directions(check: TubeCheck, rows: np.ndarray) -> np.ndarray | None:
+    """The check's separating directions at the program's row times `rows` (F, N) s, as
+    (F, N, J, 3), or None when the check did not sample every row time (verify_samples not a
+    multiple of the rows per step) or did not run."""
+    sep = check.separation
+    if sep is None or not np.all(np.isfinite(sep.directions)):
+        return None
+    at = np.clip(np.searchsorted(sep.times, rows.ravel() - 1e-9), 0, len(sep.times) - 1)
+    if np.any(np.abs(sep.times[at] - rows.ravel()) > 1e-9):
+        return None
+    return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
+
+
+def drop_stale(tracks: dict, s: AvoiderSettings, now: float) -> dict:
+    """Remove from `tracks` (id -> Track) those older than s.track_timeout at `now` (s); returns
+    id -> why, for the plan."""
+    dropped = {}
+    for tid, tr in list(tracks.items()):
+        if now - tr.stamp > s.track_timeout:
+            dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {s.track_timeout} s)"
+            del tracks[tid]
+    return dropped

@@ -35,9 +35,14 @@ Input levels (core.levels). Built with `for_vehicle`, the avoider maps every ego
 the state of the vehicle's input level in its design frame (the heading frame at the estimate's
 yaw, or the world for the acceleration level), rotates the tracks into that frame, and designs
 with the level's model and bound; the attitude level's are linearised about the trim of the
-current speed along the heading rounded to `trim_resolution` (one designer per trim point, the
-16 most recent kept, so a cruising vehicle re-solves one built program). Plans carry the frame's yaw, so their
-tubes can be drawn in the world.
+current airspeed along the heading rounded to `trim_resolution` (one designer per trim point, the
+16 most recent kept). Plans carry the frame's yaw, so their tubes can be drawn in the world.
+
+Disturbance and wind. Every plan's ego tube carries the acceleration disturbance W (world axes;
+the vehicle file's until `set_disturbance`) with the ancillary feedback of DesignSettings.feedback
+(docs/math.md section 15). `record_command` takes the inputs flown; every `update_ego` updates the
+wind estimator (core.online.wind, section 16), whose W each plan then uses, holding airspeed
+against its wind. Plans carry W, the wind, the metres W adds and the feedback their flyer applies.
 """
 
 from __future__ import annotations
@@ -49,15 +54,20 @@ import numpy as np
 
 from reach_ca.core.base.errors import InvalidInput, ReachCaError
 from reach_ca.core.design.designer import ControlSetDesigner
+from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
 from reach_ca.core.design.verify import verify_separation
-from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, heading_rotation, level_model,
-                                           level_state, rotate_track, trim_point)
+from reach_ca.core.dynamics.disturbance import Disturbance
+from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, level_model, level_state,
+                                           rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.online.alerts import AlertFilter, assess
+from reach_ca.core.online.ancillary import feedback_of_plan
+from reach_ca.core.online.disturbance_inputs import DisturbanceInputs
+from reach_ca.core.online.wind import WindEstimator, trim_within
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
-                                       dropped_note, static_note, with_time)
+                                       drop_stale, dropped_note, row_directions, static_note, with_time)
 from reach_ca.core.online.sense import SenseKeeper
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.control_tube import ControlTube
@@ -68,11 +78,12 @@ from reach_ca.core.tubes.tracks import EgoEstimate, Track
 __all__ = ["AvoiderSettings", "Plan", "TubeCheck", "RecedingHorizonAvoider", "LEVELS", "SOURCES"]
 
 
-class RecedingHorizonAvoider:
+class RecedingHorizonAvoider(DisturbanceInputs):
     """See the module docstring. `model` and `ubar`: a fixed linear model whose state is the
     estimate's hover coordinates (the torque level at yaw 0); `for_vehicle` follows a vehicle's
     input level instead. `statics`: the geofence, altitude limits and obstacles (world frame,
-    core.static), rows of every design and part of every tube check."""
+    core.static), rows of every design and part of every tube check. DisturbanceInputs
+    (core.online.disturbance_inputs) gives `record_command` and `set_disturbance`."""
 
     def __init__(self, model: LinearModel, ubar: Ellipsoid, settings: AvoiderSettings,
                  vehicle: Vehicle | None = None, bound: tuple | None = None,
@@ -96,7 +107,10 @@ class RecedingHorizonAvoider:
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
         self._last_good: Plan | None = None         # the newest designed tube that passed its check
         self.alert_filter = AlertFilter(settings.alerts)
-        self.sense = SenseKeeper()      # the goal and the preferred sense (objective 'progress')
+        # W (world frame) of the next plan; the in-flight estimate of it (core.online.wind)
+        self.disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
+        self.wind = None if vehicle is None else WindEstimator(vehicle, settings.wind)
+        self.sense = SenseKeeper()      # the goal (sense.set_goal) and the preferred sense (objective 'progress')
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -127,15 +141,19 @@ class RecedingHorizonAvoider:
         if self.vehicle is None:
             return ego.state, ego.covariance, 0.0
         psi = frame_yaw(self.vehicle, ego.yaw)
+        s = self.settings if settings is None else settings
         if self.vehicle.input_level == "attitude":
-            # The trim follows the speed along the heading only: lateral and vertical manoeuvres
-            # would otherwise move the operating point on every update of an avoidance, and the
-            # tilt they add is small next to the cruise tilt (the model error measures the rest).
-            forward = float(heading_rotation(psi)[:, 0] @ ego.state[3:6])
-            tv = trim_point(forward, (self.settings if settings is None else settings).trim_resolution)
+            # The trim holds the airspeed along the heading against the estimated wind, and its
+            # cross-heading part (core.online.wind.airspeed_trim): lateral and vertical
+            # manoeuvres would otherwise move the operating point on every update of an
+            # avoidance, and the tilt they add is small next to the cruise tilt.
+            wind = self.wind.air_wind() if s.estimate_wind else np.zeros(3)
+            tv, self.trim_note = trim_within(self.vehicle, self.bound, ego.state[3:6], wind, psi, s.trim_resolution)
             model = level_model(self.vehicle, tv)
             if model is not self.model:
                 self._use(model, control_bound(self.vehicle, *self.bound, tv))
+        elif self.vehicle.input_level == "acceleration" and s.estimate_wind:
+            self.follow_wind()      # the bound's centre holds its cruise against the disturbance
         x, cov = level_state(self.vehicle, self.model, ego.state, ego.covariance, ego.yaw)
         return x, cov, psi
 
@@ -149,19 +167,16 @@ class RecedingHorizonAvoider:
         if center.shape != self.ubar.center.shape or not np.all(np.isfinite(center)):
             raise InvalidInput(f"retrim: expected a finite centre of {self.ubar.dim} inputs, got {center}")
         self.retrim_reason = str(why)
-        self._use(self.model, Ellipsoid(center, self.ubar.shape))
+        self._use(self.model, Ellipsoid(center + self.wind_offset, self.ubar.shape))
 
     # -- inputs ----------------------------------------------------------------------------
     def update_ego(self, estimate: EgoEstimate) -> None:
+        """The newest ego estimate; it also updates the wind estimator (with the inputs flown)."""
         self.ego = estimate
+        self.update_wind(estimate)
 
     def update_track(self, track: Track) -> None:
         self.tracks[track.track_id] = track
-
-    def set_goal(self, goal, speed: float) -> None:
-        """The downstream controller's goal (3,) m world frame and cruise speed (m/s): what the
-        progress objective keeps the sets' centres near (docs/math.md section 15)."""
-        self.sense.set_goal(goal, speed)
 
     # -- the loop ----------------------------------------------------------------------------
     def plan(self, now: float) -> Plan:
@@ -172,8 +187,12 @@ class RecedingHorizonAvoider:
         must not mix the old and the new values, so a change takes effect at the next plan."""
         t0 = time.perf_counter()
         settings = self.settings
+        self.before_plan(settings)
         plan = self._plan(now, settings)
-        plan = replace(plan, alerts=self._alerts(plan, now, settings))
+        widths = self.disturbance_widths() if plan.ego_tube is not None else (None, None)
+        fb = plan.feedback or feedback_of_plan(plan, self.ubar, self.designer.beta)   # what the flyer applies
+        plan = replace(plan, alerts=self._alerts(plan, now, settings), disturbance_width_m=widths[0],
+                       disturbance_width_open_loop_m=widths[1], feedback=fb, **self.disturbance_of_plan())
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
@@ -188,15 +207,19 @@ class RecedingHorizonAvoider:
         if age > s.odom_timeout:
             return self._fallback(s, now, f"ego odometry is {age:.2f} s old (odom_timeout {s.odom_timeout} s)")
         start = self.ego.stamp
-        dropped = self._drop_stale(s, now)
+        dropped = drop_stale(self.tracks, s, now)
         try:
             x, cov, psi = self.operating_point(self.ego, s)
             ego_initial = Ellipsoid(x, self._kappa2 * cov)
         except ReachCaError as exc:
             return self._fallback(s, now, f"ego estimate unusable ({exc})", dropped)
-        active = self._in_range(s, start, dropped)
+        try:   # this plan's W in the design frame, and its feedback (refused when beta_k >= 1)
+            self.designer.use_disturbance(frame_disturbance(self.model, self.ubar.shape, self.disturbance, psi,
+                                                            s.design.feedback))
+        except ReachCaError as exc:
+            return self._fallback(s, now, f"the disturbance cannot be carried ({exc})", dropped)
+        active = self.sense.watch(self._in_range(s, start, dropped))     # none in range: the sense resets
         if not active:
-            self.sense.reset()
             return self._bound_plan(s, now, start, ego_initial, dropped, psi)
         return self._designed_plan(s, now, start, ego_initial, active, dropped, psi)
 
@@ -213,7 +236,7 @@ class RecedingHorizonAvoider:
             ("ERROR", "the control bound itself failed the tube check" + static_note(check))
         return self._settle(s, now, ego_initial, Plan(
             start, tube, "bound", level, dropped_note(msg, dropped), check, (), dropped,
-            ego_tube=ReachTube(self.model, ego_initial, tube, s.design.nodes), yaw=psi))
+            ego_tube=self._ego_tube(s, ego_initial, tube), yaw=psi))
 
     def _designed_plan(self, s: AvoiderSettings, now: float, start: float, ego_initial: Ellipsoid, active: list,
                        dropped: dict, psi: float) -> Plan:
@@ -228,18 +251,16 @@ class RecedingHorizonAvoider:
             warm = None if searched else self._warm_tube(s, start)
             rounds = None if directions is None else s.warm_refine_iterations
             statics = self.statics.in_frame(psi)
-            goal = self.sense.goal_for(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
                                           refine_iterations=rounds, refine_when_short=searched, statics=statics,
-                                          max_solves=s.max_solves, goal=goal)
-            self.sense.after(self.designer, design, ego_initial, goal, s.design.sense_hysteresis)
+                                          max_solves=s.max_solves, goal=self.sense.goal_for(psi))
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
-        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        ego_tube = self._ego_tube(s, ego_initial, design.controls)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
         check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s, statics=statics)
-        self._last_design = (start, tuple(active), design, self._row_directions(check))
+        self._last_design = (start, tuple(active), design, row_directions(check, self.designer.row_times()))
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
         sep = check.separation
@@ -257,10 +278,7 @@ class RecedingHorizonAvoider:
                    f"on {intruders[design.binding[1]].track_id})")
         return self._settle(s, now, ego_initial, Plan(
             start, design.controls, "designed", level, dropped_note(msg, dropped), check, tuple(active), dropped,
-            design, ego_tube, tuple(intruders), yaw=psi, sense=self._sense_declared(s)))
-
-    def _sense_declared(self, s: AvoiderSettings) -> str:
-        return self.sense.declared if s.design.objective == "progress" and self.sense.goal is not None else ""
+            design, ego_tube, tuple(intruders), yaw=psi, sense=self.sense.declare(self.designer, design, ego_initial)))
 
     # -- what a cooperating avoider changes (core.cooperation) ---------------------------------
     def _families(self) -> tuple:
@@ -289,7 +307,7 @@ class RecedingHorizonAvoider:
                                           statics=statics, max_solves=s.max_solves)
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"static-only design failed: {exc}", dropped)
-        ego_tube = ReachTube(self.model, ego_initial, design.controls, s.design.nodes)
+        ego_tube = self._ego_tube(s, ego_initial, design.controls)
         check = self.check(design.controls, ego_initial, [], ego_tube, settings=s, statics=statics)
         self._last_design = (start, (), design, None)
         if not (check.finite and check.inside_bound):
@@ -316,14 +334,16 @@ class RecedingHorizonAvoider:
         if not finite:
             return TubeCheck(False, float("inf"), None)
         z = np.linalg.solve(np.linalg.cholesky(self.ubar.shape), (tube.centers - self.ubar.center).T).T
-        containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a))
+        # With the ancillary feedback the sets must leave beta_k of the bound to it.
+        beta = self.designer.beta if len(self.designer.beta) == tube.steps else 0.0
+        containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a + beta))
         static = None
         if statics:
-            ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+            ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
             static = verify_static(ego_tube, statics, s.verify_samples)
         if not intruders:
             return TubeCheck(True, containment, None, static)
-        ego_tube = ego_tube or ReachTube(self.model, ego_initial, tube, s.design.nodes)
+        ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
         sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints,
                                 exact_below=CHECK_EXACT_BELOW)
         return TubeCheck(True, containment, sep, static)
@@ -334,7 +354,8 @@ class RecedingHorizonAvoider:
         self.alert_filter.settings = s.alerts
         assessed = {}
         if plan.intruder_tubes and plan.ego_tube is not None:
-            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes)
+            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes,
+                              plan.ego_tube.disturbance)
             # Whether and when the full bound loses separation is all the levels need: no overlap
             # restarts (an overlap's depth does not matter here; a positive margin is proven).
             before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
@@ -345,13 +366,9 @@ class RecedingHorizonAvoider:
         return self.alert_filter.update(now, assessed, self.tracks)
 
     # -- pieces ----------------------------------------------------------------------------
-    def _drop_stale(self, s: AvoiderSettings, now: float) -> dict:
-        dropped = {}
-        for tid, tr in list(self.tracks.items()):
-            if now - tr.stamp > s.track_timeout:
-                dropped[tid] = f"stale: {now - tr.stamp:.2f} s old (track_timeout {s.track_timeout} s)"
-                del self.tracks[tid]
-        return dropped
+    def _ego_tube(self, s: AvoiderSettings, ego_initial: Ellipsoid, controls: ControlTube) -> ReachTube:
+        """The ego's tube under `controls`, carrying this plan's disturbance (and feedback)."""
+        return ReachTube(self.model, ego_initial, controls, s.design.nodes, self.designer.disturbance)
 
     def _in_range(self, s: AvoiderSettings, start: float, dropped: dict) -> list[str]:
         """Track ids to design against, nearest first, at most max_intruders; others are noted."""
@@ -391,19 +408,6 @@ class RecedingHorizonAvoider:
             return None, False
         return np.concatenate([d[:, k:], np.repeat(d[:, -1:], k, axis=1)], axis=1), checked is not None
 
-    def _row_directions(self, check: TubeCheck) -> np.ndarray | None:
-        """The check's separating directions at the program's row times, (F, N, J, 3), or None
-        when the check did not sample every row time (verify_samples not a multiple of the rows
-        per step) or did not run."""
-        sep = check.separation
-        if sep is None or not np.all(np.isfinite(sep.directions)):
-            return None
-        rows = self.designer.row_times()
-        at = np.clip(np.searchsorted(sep.times, rows.ravel() - 1e-9), 0, len(sep.times) - 1)
-        if np.any(np.abs(sep.times[at] - rows.ravel()) > 1e-9):
-            return None
-        return sep.directions[at].reshape(rows.shape + sep.directions.shape[1:])
-
     def _warm_tube(self, s: AvoiderSettings, start: float) -> ControlTube | None:
         """The previous design's tube shifted to `start`, its last set repeated at the end."""
         if self._last_design is None:
@@ -429,7 +433,7 @@ class RecedingHorizonAvoider:
                 new_start = prev.start + k * s.design.dt
                 msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
                 return Plan(new_start, tube, "previous", "WARN", dropped_note(msg, dropped), prev.check,
-                            prev.tracks_used, dropped)
+                            prev.tracks_used, dropped, feedback=prev.feedback)
         return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
     def fallback(self, now: float, why: str) -> Plan:

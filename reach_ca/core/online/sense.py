@@ -1,4 +1,4 @@
-"""The preferred sense of a resolution, as pilots use it, kept between plans (docs/math.md section 15).
+"""The preferred sense of a resolution, as pilots use it, kept between plans (docs/math.md section 17).
 
 For a head-on or converging encounter the rules of the air turn to the right; failing that a
 climb or a descent; never backwards while a lateral resolution exists. The progress objective
@@ -35,6 +35,7 @@ class SenseKeeper:
         self.side = 1
         self.note = "right (the rules of the air)"
         self.lateral = 0.0
+        self.asked: ProgressGoal | None = None
 
     def set_goal(self, goal, speed: float) -> None:
         """goal (3,) m world frame; speed (m/s) >= 0: the downstream controller's cruise speed
@@ -45,10 +46,10 @@ class SenseKeeper:
         self.goal, self.speed = goal, float(speed)
 
     def goal_for(self, psi: float) -> ProgressGoal | None:
-        """The goal in the design frame at yaw psi (None: no goal set)."""
-        if self.goal is None:
-            return None
-        return ProgressGoal(tuple(heading_rotation(psi).T @ self.goal), self.speed, self.side)
+        """The goal in the design frame at yaw psi (None: no goal set), kept for `after`."""
+        self.asked = None if self.goal is None else ProgressGoal(tuple(heading_rotation(psi).T @ self.goal),
+                                                                 self.speed, self.side)
+        return self.asked
 
     def reset(self) -> None:
         """No intruder in range: the next resolution starts on the right again."""
@@ -56,10 +57,11 @@ class SenseKeeper:
             self.side, self.note = 1, "right (the rules of the air; the last resolution is over)"
         self.lateral = 0.0
 
-    def after(self, designer, design, ego_initial, goal: ProgressGoal | None, hysteresis: float) -> None:
-        """Hold or change the side after a design: the mean lateral displacement (m, + right)
-        of its mean path from the goal-directed one; beyond `hysteresis` on the other side,
-        the side follows the design."""
+    def after(self, designer, design, ego_initial, hysteresis: float) -> None:
+        """Hold or change the side after a design asked for the goal of the last `goal_for`: the
+        mean lateral displacement (m, + right) of its mean path from the goal-directed one;
+        beyond `hysteresis` on the other side, the side follows the design."""
+        goal = self.asked
         if goal is None or designer.settings.objective != "progress" or goal.side == 0:
             return
         terms = designer.progress_terms(ego_initial, goal)
@@ -77,7 +79,15 @@ class SenseKeeper:
             self.note = (f"{SIDES[self.side]} (the design passed {abs(self.lateral):.1f} m on that side, "
                          f"beyond the {hysteresis:g} m hysteresis)")
 
-    @property
-    def declared(self) -> str:
-        """The preferred sense as a plan declares it."""
-        return self.note
+    def watch(self, active: list) -> list:
+        """The tracks a plan designs against, passed through; with none in range, reset."""
+        if not active:
+            self.reset()
+        return active
+
+    def declare(self, designer, design, ego_initial) -> str:
+        """After a design: hold or change the side (`after`, the designer's sense_hysteresis),
+        and the preferred sense as the plan declares it ('' with the size objective or without
+        a goal)."""
+        self.after(designer, design, ego_initial, designer.settings.sense_hysteresis)
+        return self.note if designer.settings.objective == "progress" and self.goal is not None else ""

@@ -19,6 +19,8 @@ import numpy as np
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.scenarios.encounter import model_error_of
 from reach_ca.core.dynamics.levels import heading_rotation, level_model, level_state
+from reach_ca.core.dynamics.models import LinearModel
+from reach_ca.core.online.ancillary import FeedbackTracker
 from reach_ca.core.online.mpc import ControlSetMPC, MPCSettings
 from reach_ca.core.design.designer import DesignSettings
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
@@ -111,7 +113,7 @@ def avoider_for(scenario: Scenario, measure_model: bool | None = None, **overrid
                                                      scenario.bound_semi_axes, settings, scenario.trim_velocity,
                                                      statics=scenario.statics)
     # The progress objective keeps the sets near the path the MPC flies to this goal (its speed).
-    avoider.set_goal(scenario.goal, scenario.cruise_speed)
+    avoider.sense.set_goal(scenario.goal, scenario.cruise_speed)
     return avoider
 
 
@@ -132,7 +134,9 @@ def mpc_state(scenario: Scenario, estimate) -> tuple[np.ndarray, np.ndarray]:
 class Pilot:
     """One vehicle's MPC and the tube it flies: `command` recomputes the input on every estimate
     tick and on every step boundary of the tube, and holds it until the next of those events, so
-    a held input never crosses into a step whose set it was not chosen for."""
+    a held input never crosses into a step whose set it was not chosen for. `disturbance` (3,)
+    m/s^2, world: the centre of the W the tube it flies was planned with (the loop sets both), a
+    known acceleration in the MPC's prediction (None: zero)."""
 
     def __init__(self, scenario: Scenario, settings: MPCSettings = MPCSettings()):
         if settings.cruise_speed == 0.0 and scenario.cruise_speed > 0:
@@ -142,8 +146,23 @@ class Pilot:
         self.tube: ControlTube | None = None
         self.start_tick = 0
         self.u = np.zeros(scenario.model.m)
+        self.v = self.u                 # the set input flown (u without the ancillary feedback)
         self.next_tick = 0
         self.estimate = None
+        self.tracker: FeedbackTracker | None = None
+        self._tube_model = None
+        self.last_command = None
+        self.disturbance: np.ndarray | None = None   # (3,) m/s^2 world: the plan's W centre
+
+    def take(self, plan: Plan, start_tick: int) -> None:
+        """Fly `plan`'s tube from `start_tick`, with the ancillary feedback it assumes (a previous
+        tube flown on keeps its tracker; the fallback and a calm tube have none)."""
+        self.tube, self.start_tick = plan.tube, start_tick
+        fb = plan.feedback
+        if fb is None:
+            self.tracker = None
+        elif self.tracker is None or self.tracker.feedback is not fb:
+            self.tracker = FeedbackTracker(fb)
 
     def command(self, i: int, dt: float, period: int, step_len: int, measured: bool) -> np.ndarray:
         """The input at physics tick i (dt s per tick; estimates every `period` ticks, tube steps
@@ -154,8 +173,30 @@ class Pilot:
             hold = min(period - i % period, to_boundary)
             self.next_tick = i + hold
             x, goal = mpc_state(self.scenario, self.estimate)
-            self.u = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt).u
+            d = None
+            if self.disturbance is not None:
+                yaw = 0.0 if self.scenario.level == "acceleration" else self.estimate.yaw
+                d = heading_rotation(yaw).T @ self.disturbance
+            cmd = self.mpc.command(x, goal, self.tube, self.start_tick * dt, i * dt, hold * dt, d)
+            if self.tracker is not None and self.tube is not None:
+                # z moves on with the set input held since the last command; u = v + K (x - z).
+                self.tracker.advance(i * dt, self.v)
+                self.v = cmd.u
+                cmd = self.tracker.apply(cmd, self._tube_state(), i * dt)
+            else:
+                self.v = cmd.u
+            self.last_command = cmd
+            self.u = cmd.u
         return self.u
+
+    def _tube_state(self) -> np.ndarray:
+        """The estimate as the state of the tracked tube's model, in its design frame."""
+        f, v, est = self.tracker.feedback, self.scenario.vehicle, self.estimate
+        if self._tube_model is None or self._tube_model[0] is not f:
+            self._tube_model = (f, LinearModel(f.A, f.B, f.state_names))
+        yaw = est.yaw if v.input_level == "acceleration" else f.yaw
+        x, _ = level_state(v, self._tube_model[1], est.state, est.covariance, yaw)
+        return x
 
 
 def flight_timing(scenario: Scenario, settings: FlightSettings) -> Timing:

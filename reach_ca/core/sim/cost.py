@@ -1,4 +1,4 @@
-"""The cost of avoiding: what keeping the separation took from the mission (docs/math.md section 15).
+"""The cost of avoiding: what keeping the separation took from the mission (docs/math.md section 17).
 
 Every measure compares the flown (mitigated) path with the *nominal* flight: the same vehicle,
 the same MPC, the same seed and noise, flying inside the plain bound Ubar with no avoider (the
