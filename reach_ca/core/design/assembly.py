@@ -30,8 +30,8 @@ class Layout:
     z (N, m) the normalised centres (row-major), a (N,), slack (F, N, J) one per separation row,
     t the worst shortfall, y (F, N, p) the position offsets of each phase, r the epigraph of the
     smoothness norm, d the epigraph of the progress objective's deviation norm and lag (F, N) its
-    lag behind the goal-directed path at each row (both pinned at 0 by `deviation_bound_rows` in a
-    program without `progress_rows`); `size` is the length of x.
+    lag behind the goal-directed path at each row (both only in a program with `progress_rows`,
+    Layout.of(..., progress=True); otherwise d = -1 and lag empty); `size` is the length of x.
     `tri` = (rows, steps) of the lower triangle
     (i <= r): the spread coefficients a separation row carries.
     """
@@ -53,7 +53,7 @@ class Layout:
     lag: np.ndarray | None = None
 
     @classmethod
-    def of(cls, steps: int, m: int, phases: int, intruders: int, p: int) -> "Layout":
+    def of(cls, steps: int, m: int, phases: int, intruders: int, p: int, progress: bool = False) -> "Layout":
         at = 0
 
         def take(*shape):
@@ -67,8 +67,9 @@ class Layout:
         t = int(take(1)[0])
         y = take(phases, steps, p)
         r = int(take(1)[0])
-        d = int(take(1)[0])
-        lag = take(phases, steps)
+        # The progress objective's columns exist only in its program: the paper's is unchanged.
+        d = int(take(1)[0]) if progress else -1
+        lag = take(phases, steps) if progress else np.zeros((phases, 0), dtype=int)
         return cls(steps, m, phases, intruders, p, z, a, slack, t, y, r, at, np.tril_indices(steps), d, lag)
 
 

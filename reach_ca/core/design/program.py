@@ -238,11 +238,12 @@ class _SocClarabel:
 
     def __init__(self, lifts, m, intruders, containment, penalty, extra=(), progress: bool = False):
         steps = lifts[0].shape[1] // m
-        lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps)
+        lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps, progress)
         self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
         blocks = [lift_rows(lay, lifts), separation_rows(lay), shortfall_rows(lay), size_bound_rows(lay),
-                  containment_rows(lay), smoothness_rows(lay), deviation_bound_rows(lay, progress)]
-        blocks += (progress_rows(lay) if progress else []) + [family(lay) for family in extra]
+                  containment_rows(lay), smoothness_rows(lay)]
+        blocks += ([deviation_bound_rows(lay, True)] + progress_rows(lay) if progress else [])
+        blocks += [family(lay) for family in extra]
         self.progress = progress
         asm = assemble(lay.size, blocks)
         self.A, self.b, self.cones, self._positions, self._slots = asm.A, asm.b, asm.cones, asm.positions, asm.slots
