@@ -50,8 +50,9 @@ setup(
         # rosbag2 recordings are read without it).
         'logs': ['pyulog>=1.0'],
         # rotorpy, an independent multirotor simulator with rotor aerodynamics: the logs the
-        # identification is measured on (test_identify_rotorpy.py, skipped without it). No
-        # rosdep key either, and nothing but that test uses it.
+        # identification is measured on (test_identify_rotorpy.py) and the independent plant
+        # (reach_ca/core/sim/rotorpy_plant.py, `plant: rotorpy`); their tests skip without it.
+        # No rosdep key either.
         'rotorpy': ['rotorpy>=2.0'],
     },
     tests_require=['pytest'],

@@ -170,7 +170,7 @@ class AvoiderNode(LifecycleNode):
                                                         statics=cfg.statics))
         self.diagnostics = AvoiderDiagnostics(self)
         self.model = self.core.model
-        warm_up(self.core, cfg, self.get_logger())
+        warm_up(self.core, cfg, self.get_logger(), goal=self.fleet_member is None)
         self._ego_validator, self._track_validator = input_validators(cfg.validator)
         self._wake = threading.Event()
         self._stop = threading.Event()

@@ -36,9 +36,10 @@ def model_error(cfg: AvoiderConfig, log):
     return error
 
 
-def warm_up(core, cfg: AvoiderConfig, log) -> None:
+def warm_up(core, cfg: AvoiderConfig, log, goal: bool = False) -> None:
     """One throw-away design and tube check of `core` (a RecedingHorizonAvoider) on made-up
-    inputs, before any message is taken.
+    inputs, before any message is taken; with `goal` and a scenario, the scenario's goal and
+    cruise speed become the progress objective's goal (core.online.sense) after it.
 
     The core builds the one-intruder program up front, but the intruder model's and the
     verifier's grid geometries are built (and cached) on first use, which takes longer than a
@@ -59,6 +60,8 @@ def warm_up(core, cfg: AvoiderConfig, log) -> None:
         log.warning(f"warm-up design failed ({type(exc).__name__}: {exc}); the first update "
                     "may overrun its deadline")
     log.debug(f"warm-up took {time.perf_counter() - t0:.2f} s")
+    if goal and cfg.scenario is not None:
+        core.sense.set_goal(cfg.scenario.goal, cfg.scenario.cruise_speed)
 
 
 def _without_attitude_bounds(validator: dict) -> dict:

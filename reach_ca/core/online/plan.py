@@ -124,7 +124,9 @@ class Plan:
     it applies u = v + K (x - z); a previous tube flown on keeps its own.
     disturbance: the W (core.dynamics.disturbance.Disturbance, world frame) the plan was made with;
     wind: the wind estimate (core.online.wind.WindEstimate) at the plan, None without a vehicle;
-    trim_note: why the attitude level's trim is not the airspeed's ('' when it is, or no trim)."""
+    trim_note: why the attitude level's trim is not the airspeed's ('' when it is, or no trim).
+    sense: the preferred sense the design was asked for (core.online.sense; '' with the size
+    objective or without a goal)."""
 
     start: float
     tube: ControlTube | None
@@ -149,6 +151,7 @@ class Plan:
     disturbance: object | None = None
     wind: object | None = None
     trim_note: str = ""
+    sense: str = ""
 
     @property
     def verified_margin(self) -> float | None:

@@ -68,6 +68,7 @@ from reach_ca.core.online.wind import WindEstimator, trim_within
 # The plan's values live in core.online.plan; they are named here too, where callers look for them.
 from reach_ca.core.online.plan import (CHECK_EXACT_BELOW, LEVELS, SOURCES, AvoiderSettings, Plan, TubeCheck,
                                        drop_stale, dropped_note, row_directions, static_note, with_time)
+from reach_ca.core.online.sense import SenseKeeper
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.intruder import IntruderTube, PredictionSettings, confidence_scale, predict
@@ -109,6 +110,7 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         # W (world frame) of the next plan; the in-flight estimate of it (core.online.wind)
         self.disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
         self.wind = None if vehicle is None else WindEstimator(vehicle, settings.wind)
+        self.sense = SenseKeeper()      # the goal (sense.set_goal) and the preferred sense (objective 'progress')
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, center, semi_axes, settings: AvoiderSettings,
@@ -216,7 +218,7 @@ class RecedingHorizonAvoider(DisturbanceInputs):
                                                             s.design.feedback))
         except ReachCaError as exc:
             return self._fallback(s, now, f"the disturbance cannot be carried ({exc})", dropped)
-        active = self._in_range(s, start, dropped)
+        active = self.sense.watch(self._in_range(s, start, dropped))     # none in range: the sense resets
         if not active:
             return self._bound_plan(s, now, start, ego_initial, dropped, psi)
         return self._designed_plan(s, now, start, ego_initial, active, dropped, psi)
@@ -251,7 +253,7 @@ class RecedingHorizonAvoider(DisturbanceInputs):
             statics = self.statics.in_frame(psi)
             design = self.designer.design(ego_initial, intruders, directions, warm, deadline=s.deadline,
                                           refine_iterations=rounds, refine_when_short=searched, statics=statics,
-                                          max_solves=s.max_solves)
+                                          max_solves=s.max_solves, goal=self.sense.goal_for(psi))
         except (ReachCaError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._previous_or_fallback(s, now, start, f"design failed: {exc}", dropped)
         ego_tube = self._ego_tube(s, ego_initial, design.controls)
@@ -276,7 +278,7 @@ class RecedingHorizonAvoider(DisturbanceInputs):
                    f"on {intruders[design.binding[1]].track_id})")
         return self._settle(s, now, ego_initial, Plan(
             start, design.controls, "designed", level, dropped_note(msg, dropped), check, tuple(active), dropped,
-            design, ego_tube, tuple(intruders), yaw=psi))
+            design, ego_tube, tuple(intruders), yaw=psi, sense=self.sense.declare(self.designer, design, ego_initial)))
 
     # -- what a cooperating avoider changes (core.cooperation) ---------------------------------
     def _families(self) -> tuple:

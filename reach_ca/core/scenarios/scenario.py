@@ -77,7 +77,9 @@ class SimulationSettings:
     """duration (s) of a closed-loop flight; rate (Hz) of odometry and tracks; position_noise (m)
     and velocity_noise (m/s): standard deviations of the published estimates; seed; wind (3,)
     m/s, world frame, a steady wind the simulated vehicle's drag acts against; gusts
-    (GustSettings or None: none) added to it."""
+    (GustSettings or None: none) added to it. plant: what flies the ego, 'airframe' (the
+    package's, core.dynamics.airframe) or 'rotorpy' (rotorpy's multirotor,
+    core.sim.rotorpy_plant; rotorpy_vehicle names its parameter set)."""
 
     duration: float = 12.0
     rate: float = 10.0
@@ -86,6 +88,12 @@ class SimulationSettings:
     seed: int = 0
     wind: tuple = (0.0, 0.0, 0.0)
     gusts: GustSettings | None = None
+    plant: str = "airframe"
+    rotorpy_vehicle: str = "hummingbird"
+
+    def __post_init__(self):
+        if self.plant not in ("airframe", "rotorpy"):
+            raise InvalidInput(f"simulation.plant: expected 'airframe' or 'rotorpy', got {self.plant!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -298,7 +306,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
     """The program's settings from `separation` and the `weights` and `design` sections."""
     weights = _section(data, "weights", ("mu", "smoothness"))
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
-                                       "constraint_phases", "penalty"))
+                                       "constraint_phases", "penalty", "objective", "progress_weight",
+                                       "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis"))
     defaults = DesignSettings()
     return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
@@ -310,6 +319,9 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
         buffer=_number(design, "buffer", "design", defaults.buffer),
         constraint_phases=int(_number(design, "constraint_phases", "design", defaults.constraint_phases)),
         penalty=_number(design, "penalty", "design", defaults.penalty),
+        objective=str(design.get("objective", defaults.objective)),
+        **{k: _number(design, k, "design", getattr(defaults, k))
+           for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis")},
         max_intruders=max(defaults.max_intruders, intruders),
     )
 
@@ -320,10 +332,12 @@ def _simulation_of(data: dict) -> SimulationSettings:
     sim = dict(_section(data, "simulation", tuple(SimulationSettings.__dataclass_fields__)))
     wind = tuple(as_vector(sim.pop("wind", [0.0, 0.0, 0.0]), "simulation.wind", 3))
     gusts = sim.pop("gusts", None)
+    names = {k: str(sim.pop(k)) for k in ("plant", "rotorpy_vehicle") if k in sim}
     sim_defaults = SimulationSettings()
     values = {k: type(getattr(sim_defaults, k))(_number(sim, k, "simulation", 0)) for k in sim}
     seed = values.get("seed", sim_defaults.seed)
-    return SimulationSettings(**values, wind=wind, gusts=None if gusts is None else gust_settings(gusts, seed))
+    return SimulationSettings(**values, wind=wind, gusts=None if gusts is None else gust_settings(gusts, seed),
+                              **names)
 
 
 def gust_settings(gusts, default_seed: int = 0) -> GustSettings:
