@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 import re
 import sys
 from pathlib import Path
 
-from reach_ca.commands.argtypes import count, positive_float, positive_int
+from reach_ca.commands.argtypes import count, nonnegative_float, positive_float, positive_int
 from reach_ca.campaign.engine import EngineError
 from reach_ca.campaign.progress import MODES
 from reach_ca.campaign.report import format_summary
@@ -24,16 +23,6 @@ HELP = "Monte Carlo encounters, nominal vs mitigated, on the closed loop without
 _DEFAULTS = {"encounters": 100, "seed": 0, "first": 0}
 _SETTING_OPTIONS = ("rate", "refine_iterations", "verify_samples", "deadline", "cpa_min", "cpa_max", "tail",
                     "extra", "base", "shadow_alerts", "objective")
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
-    return value
 
 
 def _scheduler_address(text: str) -> str:
@@ -88,9 +77,9 @@ def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings
                         help=f"earliest nominal closest time (default {d.cpa_min:g} s)")
     parser.add_argument("--cpa-max", type=positive_float, default=None, metavar="SEC",
                         help=f"latest nominal closest time (default {d.cpa_max:g} s)")
-    parser.add_argument("--tail", type=_nonnegative_float, default=None, metavar="SEC",
+    parser.add_argument("--tail", type=nonnegative_float, default=None, metavar="SEC",
                         help=f"nominal flight time after --cpa-max (default {d.tail:g} s)")
-    parser.add_argument("--extra", type=_nonnegative_float, default=None, metavar="SEC",
+    parser.add_argument("--extra", type=nonnegative_float, default=None, metavar="SEC",
                         help=f"longest mitigated flight beyond the nominal one (default {d.extra:g} s)")
     parser.add_argument("--base", default=None, metavar="SCENARIO",
                         help="base scenario for everything not drawn, and with a campaign: section the distribution "
