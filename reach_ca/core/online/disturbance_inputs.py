@@ -15,7 +15,7 @@ from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.tubes.disturbance_term import widths
 from reach_ca.core.tubes.tracks import EgoEstimate
 
-__all__ = ["DisturbanceInputs"]
+__all__ = ["DisturbanceInputs", "predicted_acceleration"]
 
 
 class DisturbanceInputs:
@@ -56,9 +56,14 @@ class DisturbanceInputs:
             self.wind.estimate = replace(self.wind.estimate, message=f"restarted: the update failed ({exc})")
 
     def before_plan(self, settings) -> None:
-        """W for this plan from the estimator, when the settings (AvoiderSettings) use it and it
-        has converged; until then W stays what it was (the vehicle file's, or `set_disturbance`'s)."""
-        if self.wind is not None and settings.estimate_wind and self.wind.estimate.converged:
+        """W for this plan from the estimator, when the settings (AvoiderSettings) use it, it has
+        converged and the vehicle file states a disturbance; otherwise W stays what it was (the
+        vehicle file's, or `set_disturbance`'s). A vehicle file without one declares its model
+        exact (the paper's): the estimate then trims and is reported, but puts nothing in the
+        tube (the estimate's own uncertainty alone asked the paper's 6e-5 N m torque bound for
+        more than it has, and refused every plan)."""
+        if (self.wind is not None and settings.estimate_wind and self.wind.estimate.converged
+                and not self.wind.vehicle.disturbance.is_zero):
             self.set_disturbance(self.wind.disturbance_set())
 
     @property
@@ -87,3 +92,14 @@ class DisturbanceInputs:
         trim is not the airspeed's (`trim_note`, set by the operating point; '' when it is)."""
         return {"disturbance": self.disturbance, "wind": None if self.wind is None else self.wind.estimate,
                 "trim_note": getattr(self, "trim_note", "")}
+
+
+def predicted_acceleration(plan) -> np.ndarray:
+    """(3,) m/s^2 world: the steady acceleration a controller flying `plan` (core.online.plan.Plan)
+    predicts with: the converged wind estimate's d_hat when the plan's settings use the estimate
+    (also for a vehicle whose tube carries no W: its controller still holds ground speed against
+    the wind), else the centre of the plan's W."""
+    wind, s = plan.wind, plan.settings
+    if wind is not None and wind.converged and (s is None or s.estimate_wind):
+        return np.asarray(wind.disturbance, dtype=float)
+    return plan.disturbance.center

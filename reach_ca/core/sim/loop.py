@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reach_ca.core.online.disturbance_inputs import predicted_acceleration
 from reach_ca.core.scenarios.fleet_scenario import LinkSettings
 from reach_ca.core.sim.link import DelayLine, peer_track
 from reach_ca.core.sim.world import IntruderState, World, intruder_tracks
@@ -166,7 +167,7 @@ class _Loop:
             if plan.tube is not None and c.flies_plans:
                 c.pilot.take(plan, int(round(plan.start / self.timing.dt)))
                 if plan.disturbance is not None:
-                    c.pilot.disturbance = plan.disturbance.center
+                    c.pilot.disturbance = predicted_acceleration(plan)
             if self.cooperate and self.radio is not None and plan.commitment is not None:
                 for r in range(len(self.crafts)):
                     if r != k:
