@@ -3,7 +3,7 @@ description: >
   Two streams of three small quadrotors, 15 m apart in line, cross at right angles at 4 m/s:
   the streams meet at the crossing point and fly on, in line, to 30 m beyond it. Each flies
   acceleration setpoints and runs its own avoider.
-vehicle_file: ../vehicles/small_quad.yaml
+vehicle_file: ../vehicles/small_quad_calm.yaml
 input_level: acceleration
 # World-frame acceleration setpoints (m/s^2): 1.2 m/s^2 of authority horizontally and 0.8 vertically
 # about the centre, which the fleet moves to the cruise input toward the goal (drag x cruise

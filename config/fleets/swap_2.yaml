@@ -3,7 +3,7 @@ description: >
   Two small quadrotors on a 12 m circle swap antipodal points at 4 m/s, head on: the smallest
   fleet, short enough for the closed-loop DDS test. Each flies acceleration setpoints and runs
   its own avoider.
-vehicle_file: ../vehicles/small_quad.yaml
+vehicle_file: ../vehicles/small_quad_calm.yaml
 input_level: acceleration
 # World-frame acceleration setpoints (m/s^2): 1.2 m/s^2 of authority horizontally and 0.8 vertically
 # about the centre, which the fleet moves to the cruise input toward the goal (drag x cruise

@@ -3,7 +3,7 @@ description: >
   The four-drone swap with a non-cooperative drone crossing the circle at 5 m/s: it shares
   nothing (no commitment, no link), the cooperating vehicles track it with their own sensors
   and predict it at constant velocity.
-vehicle_file: ../vehicles/small_quad.yaml
+vehicle_file: ../vehicles/small_quad_calm.yaml
 input_level: acceleration
 # World-frame acceleration setpoints (m/s^2): 1.2 m/s^2 of authority horizontally and 0.8 vertically
 # about the centre, which the fleet moves to the cruise input toward the goal (drag x cruise

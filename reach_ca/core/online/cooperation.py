@@ -45,6 +45,7 @@ from reach_ca.core.tubes.intruder import IntruderTube, predict
 from reach_ca.core.dynamics.levels import control_bound, level_model, rotate_track
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints
+from reach_ca.core.tubes.disturbance_term import centre_drift
 from reach_ca.core.tubes.reach import ReachTube
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 
@@ -224,9 +225,19 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         c = self.cooperation
         commitment = Commitment(c.vehicle_id, self._sequence, plan.start,
                                 ReachTube(self.model, ego_initial, plan.tube, s.design.nodes), self.ubar, renewed,
-                                c.allowance, c.model_error, now)
+                                c.allowance, c.model_error + self._disturbance_excess(s), now)
         self.own = commitment
         return replace(plan, commitment=commitment, rules=tuple(rules))
+
+    def _disturbance_excess(self, s: AvoiderSettings) -> float:
+        """How far this vehicle may leave its committed tube, which the commitment message carries
+        without W's term (m): the W spread's width (the feedback's error set) plus the drift W's
+        centre gives the nominal; sent in the commitment's model_error, which receivers add to the
+        separation. 0 without a disturbance."""
+        td = self.designer.disturbance
+        if td is None:
+            return 0.0
+        return (self.disturbance_widths()[0] or 0.0) + centre_drift(self.model, td, s.design.dt, s.design.steps)
 
     def _renewed(self, s: AvoiderSettings, now: float, reason: str, rules: list) -> Plan:
         """Plan again without the nesting cones and commit the result as renewed."""

@@ -22,12 +22,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.models import LinearModel
 from reach_ca.core.tubes.geometry import GridGeometry, grid_geometry
 
-__all__ = ["TubeDisturbance", "DisturbanceGeometry", "disturbance_geometry", "disturbance_support",
+__all__ = ["centre_drift", "TubeDisturbance", "DisturbanceGeometry", "disturbance_geometry", "disturbance_support",
            "tightening", "disturbance_width", "widths", "WIDTH_TIME"]
 
 WIDTH_TIME = 5.0      # s: the time the reported disturbance width is measured at (or the horizon's end)
@@ -227,3 +228,18 @@ def widths(model: LinearModel, dist: TubeDisturbance | None, dt: float, steps: i
             _WIDTHS.clear()
         _WIDTHS[key] = tuple(disturbance_width(model, d, dt, steps, nodes) for d in (dist, dist.open_loop()))
     return _WIDTHS[key]
+
+
+def centre_drift(model: LinearModel, dist: TubeDisturbance, dt: float, steps: int) -> float:
+    """max over t_k = k dt (k <= steps) of ||C int_0^t_k Phi(t_k - s) E ds w_hat|| (m): how far W's
+    centre moves the nominal's positions from a tube that leaves W out (a committed tube as the
+    commitment message carries it)."""
+    n = model.n
+    aug = np.zeros((n + dist.E.shape[1],) * 2)
+    aug[:n, :n], aug[:n, n:] = model.A, dist.E
+    step = expm(aug * float(dt))
+    power, worst = np.eye(aug.shape[0]), 0.0
+    for _ in range(int(steps)):
+        power = step @ power
+        worst = max(worst, float(np.linalg.norm(model.C @ power[:n, n:] @ dist.center)))
+    return worst
