@@ -182,10 +182,12 @@ def test_airspeed_trim_holds_the_air_velocity_along_the_heading_and_the_cross_wi
 def test_a_trim_whose_bound_leaves_the_tilt_limit_falls_back_to_one_that_fits_and_says_why():
     v = quad()
     bound = ((0.0, 0.0, 0.0), (3.0, 0.2094, 0.2094))         # +-12 deg about the trim, max_tilt 35 deg
-    # 8 m/s in a 3 m/s crosswind: 18 deg of pitch and 7 deg of roll, each plus 12 deg, leave 35 deg
+    # 8 m/s in a 3 m/s crosswind: 18 deg of pitch and 7 deg of roll, each plus 12 deg, leave 35 deg.
+    # The cross wind stays trimmed (the vehicle keeps its line) and the forward airspeed gives way.
     tv, note = trim_within(v, bound, [8.0, 0.0, 0.0], [0.0, 3.0, 0.0], 0.0, 1.0)
-    assert np.allclose(tv, [8.0, 0.0, 0.0]) and "forward airspeed alone" in note and "max_tilt" in note
-    assert not envelope_problem(v, *bound, tv) and envelope_problem(v, *bound, [8.0, -3.0, 0.0])
+    assert tv[1] == -3.0 and tv[0] < 8.0 and "cross wind trimmed" in note and "max_tilt" in note
+    assert not envelope_problem(v, *bound, tv) and envelope_problem(v, *bound, [tv[0] + 1.0, -3.0, 0.0])
+    assert envelope_problem(v, *bound, [8.0, -3.0, 0.0])
     # 8 m/s into a 5 m/s headwind: 13 m/s of airspeed needs 28 deg of pitch; with the bound's 12 deg
     # of pitch and of roll its corner passes 35 deg. The fastest forward airspeed whose bound fits
     # is 9 m/s (20 deg: hypot(12, 32) = 34.3 deg), not the ground speed's 8

@@ -361,9 +361,11 @@ def trim_within(vehicle: Vehicle, bound: tuple, velocity, wind, psi: float, reso
     """The attitude level's operating point (3,) m/s (heading frame) for the bound (center,
     semi_axes) and why it is not the airspeed trim ('' when it is). The airspeed trim first; when
     that bound leaves the vehicle's tilt or thrust limits (core.levels.envelope_problem: the
-    cross-wind roll adds to the cruise pitch, a strong headwind asks for more pitch), the forward
-    airspeed alone, then the fastest forward airspeed between it and the ground speed, in steps
-    of `resolution`, whose bound fits. When none fits, the airspeed trim (the bound then refuses
+    cross-wind roll adds to the cruise pitch, a strong headwind asks for more pitch), the fastest
+    forward airspeed below it, in steps of `resolution`, whose bound fits with the cross-wind part
+    kept (slower, but on its line: dropping that part let the wind carry the vehicle 26 m sideways
+    in a 5 m/s head- and crosswind); then, without it, the fastest forward airspeed between the
+    airspeed's and the ground speed's. When none fits, the airspeed trim (the bound then refuses
     it with the reason, as without wind)."""
     full = airspeed_trim(velocity, wind, psi, resolution)
     center, semi = bound
@@ -373,11 +375,15 @@ def trim_within(vehicle: Vehicle, bound: tuple, velocity, wind, psi: float, reso
     ground = airspeed_trim(velocity, np.zeros(3), psi, resolution)[0]
     step = resolution if full[0] >= ground else -resolution
     speeds = np.arange(full[0], ground + 0.5 * step, -step) if full[0] != ground else np.array([full[0]])
-    for speed in speeds:
-        tv = np.array([float(speed), 0.0, 0.0]) + 0.0
-        if not envelope_problem(vehicle, center, semi, tv):
-            what = "the forward airspeed alone" if speed == full[0] else "the fastest forward airspeed that fits"
-            return tv, f"airspeed trim {full.tolist()} m/s refused ({problem}); trimmed for {what}, {tv.tolist()} m/s"
+    slower = np.arange(full[0], -0.5 * resolution, -resolution) if full[0] > 0 else np.array([full[0]])
+    for cross, candidates in ((full[1:], slower), (np.zeros(2), speeds)):
+        for speed in candidates:
+            tv = np.array([float(speed), *cross]) + 0.0
+            if not envelope_problem(vehicle, center, semi, tv):
+                what = "the fastest forward airspeed that fits" + (", the cross wind trimmed" if np.any(cross)
+                                                                   else ", no cross wind")
+                return tv, (f"airspeed trim {full.tolist()} m/s refused ({problem}); trimmed for {what}, "
+                            f"{tv.tolist()} m/s")
     return full, ""
 
 
