@@ -488,11 +488,11 @@ def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess
     loop.step()
     loop.spin_until(lambda: len(probe.diagnostics) >= 1, "the first plan's diagnostics")
     first = {kv.key: kv.value for kv in probe.diagnostics[0].values}
-    # no input flown known yet: the vehicle file's W (none) widened by the estimator's prior
+    # no input flown known yet: the vehicle file's W as it is
     assert first["wind estimator status"] in ("no_odometry", "no_commands")
     assert first["wind estimate used"] == "true"
-    prior = 3.368 * loop.avoider.config.settings.wind.prior_sigma[0]       # sqrt(chi2_3(0.99)) sigma
-    assert np.allclose(_axes(first["disturbance bound m/s^2"]), prior, rtol=1e-3)
+    own = np.sqrt(np.diag(loop.avoider.config.vehicle.disturbance.shape))
+    assert np.allclose(_axes(first["disturbance bound m/s^2"]), own, rtol=1e-3)
     bad = JointState(name=["thrust", "roll"], position=[9.81, 0.0])
     bad.header.stamp = loop.sim.get_clock().now().to_msg()
     cmd_pub.publish(bad)
