@@ -94,12 +94,15 @@ class _PlanRecord(list):
                      "message": p.message, "alerts": p.alerts})
 
 
-def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float) -> np.ndarray:
-    """The intruders' positions at `times`, stepped exactly as World.step steps them."""
+def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float, manoeuvres=None) -> np.ndarray:
+    """(J, T, 3) the intruders' positions at `times`, stepped exactly as World.step steps them;
+    `manoeuvres` (one per intruder, with `start` s and `accel` (3,) m/s^2; None: none)."""
     from reach_ca.core.sim.world import IntruderState
     out = []
-    for it in intruders:
-        st = IntruderState(it["id"], np.asarray(it["position"], float), np.asarray(it["velocity"], float))
+    for j, it in enumerate(intruders):
+        extra = {} if manoeuvres is None else {"manoeuvre_start": float(manoeuvres[j].start),
+                                                "manoeuvre_accel": np.asarray(manoeuvres[j].accel, float)}
+        st = IntruderState(it["id"], np.asarray(it["position"], float), np.asarray(it["velocity"], float), **extra)
         pos = []
         for i in range(len(times)):
             pos.append(st.position.copy())

@@ -16,15 +16,14 @@ import traceback
 import numpy as np
 
 from reach_ca.campaign.flight import (
-    _PlanRecord, _base_of, _ClearWatch, _distance_columns, _flight_settings, _plan_columns, _spec_row,
-    alert_columns,
+    _PlanRecord, _base_of, _ClearWatch, _distance_columns, _flight_settings, _nominal_intruders, _plan_columns,
+    _spec_row, alert_columns,
 )
 from reach_ca.campaign.sampling import _placeholders, place_intruders, scenario_dict
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.falsify.space import Case
 from reach_ca.core.scenarios.scenario import scenario_from_dict
 from reach_ca.core.sim.closed_loop import avoider_for, fly
-from reach_ca.core.sim.world import IntruderState
 
 # Evaluation k of search seed S is the campaign row (S, INDEX_BASE + k): never a campaign
 # encounter's index, so the rows of a search and of a campaign merge without colliding.
@@ -63,20 +62,6 @@ def case_dict(case: Case, intruders: list, b, duration: float, settings: Campaig
     return d
 
 
-def _stepped(intruders: list, manoeuvres, times: np.ndarray, dt: float) -> np.ndarray:
-    """(J, T, 3) the intruders' positions at `times`, stepped as World.step steps them."""
-    out = []
-    for it, m in zip(intruders, manoeuvres):
-        st = IntruderState(it["id"], np.asarray(it["position"], float), np.asarray(it["velocity"], float),
-                           manoeuvre_start=float(m.start), manoeuvre_accel=np.asarray(m.accel, float))
-        pos = []
-        for i in range(len(times)):
-            pos.append(st.position.copy())
-            st.step(i * dt, dt)
-        out.append(pos)
-    return np.array(out)
-
-
 def flight_record(case: Case, b, settings: CampaignSettings, duration: float, not_before: float) -> dict:
     """What a written scenario file needs besides itself to be flown again exactly."""
     return {"physics_dt": b.dt, "rate": settings.rate, "plan_every": settings.plan_every, "duration": duration,
@@ -97,7 +82,7 @@ def fly_case(case: Case, settings: CampaignSettings, base) -> dict:
                                b.directory, source="probe")
     nominal = fly(probe, replace(_flight_settings(case.spec, b, settings), **faults))
     intruders = place_intruders(case.spec, nominal.times, nominal.ego)
-    nom_intr = _stepped(intruders, case.manoeuvres, nominal.times, b.dt)
+    nom_intr = _nominal_intruders(intruders, nominal.times, b.dt, case.manoeuvres)
     nominal_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     duration = b.duration + settings.extra
