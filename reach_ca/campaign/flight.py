@@ -17,7 +17,7 @@ from reach_ca.campaign.sampling import (
     EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
     scenario_for, scenario_level
 )
-from reach_ca.campaign.cost import cost_columns
+from reach_ca.campaign.cost import COST_COLUMNS, cost_columns
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 from reach_ca.core.sim.cost import CostSettings
@@ -55,10 +55,11 @@ def _min_over(times: np.ndarray, ego: np.ndarray, intr: np.ndarray) -> tuple[flo
 
 
 class _ClearWatch:
-    """Step hook of the mitigated flight: true (end the flight) once every intruder is clear and
-    opening for `clear_time`, not before `not_before` s (the last closest approach), and with
-    `goal` (3,) not before the ego has come within the cost's goal radius of it (so the cost of
-    avoiding sees when it arrives; the flight's duration still bounds it)."""
+    """Step hook of the falsifier's mitigated flights and of the campaign's flown to the goal: true
+    (end the flight) once every intruder is clear and opening for `clear_time`, not before
+    `not_before` s (the last closest approach), and with `goal` (3,) not before the ego has come
+    within the cost's goal radius of it (so the cost of avoiding sees when it arrives; the
+    flight's duration still bounds it)."""
 
     def __init__(self, separation: float, not_before: float, settings: CampaignSettings, goal=None):
         self.sep, self.not_before, self.s = separation, not_before, settings
@@ -82,6 +83,47 @@ class _ClearWatch:
         elif t - self.clear_since >= self.s.clear_time:
             return True
         return False
+
+
+class _EncounterOver:
+    """The mitigated flight's on_plan and on_step: every plan recorded (a _PlanRecord), and the
+    flight ended once the encounter is over (docs/campaign.md, "When an encounter is over"): on
+    the first tick after a plan at which every intruder is past its closest approach (t at or
+    after `not_before`, the last nominal closest time), receding (its true position relative to
+    the ego's moves away: r . v_rel > 0) and beyond the horizon's reach (that plan's computed
+    alert for its track is 'none': the ego's tube under the full bound Ubar stays at least the
+    separation from the track's tube over the whole horizon). With `to_goal` (a _ClearWatch with
+    the goal, CampaignSettings.fly_to_goal) the flight goes on as before that rule: until the ego
+    has reached its goal and every intruder is clear; when the encounter was over is recorded
+    either way (over_time, s)."""
+
+    def __init__(self, not_before: float, to_goal: _ClearWatch | None = None):
+        self.not_before, self.to_goal = not_before, to_goal
+        self.plans = _PlanRecord()
+        self.seen = 0
+        self.over_time = None
+
+    def on_plan(self, t: float, k: int, p) -> None:
+        self.plans(t, k, p)
+
+    def __call__(self, world, t) -> bool:
+        if len(self.plans) != self.seen:    # the reach is the last plan's: judged once per plan
+            self.seen = len(self.plans)
+            if self.over_time is None and self._over(world, t):
+                self.over_time = t
+        if self.to_goal is not None:
+            return self.to_goal(world, t)
+        return self.over_time is not None
+
+    def _over(self, world, t) -> bool:
+        if t < self.not_before:
+            return False
+        computed = {a.track_id: a.computed for a in self.plans[-1]["alerts"]}
+        if not all(computed.get(it.track_id) == "none" for it in world.intruders):
+            return False
+        rel = np.array([it.position for it in world.intruders]) - world.ego_position
+        vel = np.array([it.velocity for it in world.intruders]) - world.ego[3:6]
+        return bool(np.all(np.einsum("ij,ij->i", rel, vel) > 0.0))
 
 
 class _PlanRecord(list):
@@ -142,7 +184,8 @@ class _Base:
 @dataclass(frozen=True, eq=False)
 class _Flown:
     """One flight as the campaign measures it: times (T,) s, ego (T, 3) and intruders (J, T, 3)
-    true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s)."""
+    true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s),
+    when the encounter was over (s; None: not within the flight, or not watched)."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -150,6 +193,7 @@ class _Flown:
     plans: list
     ended_early: bool
     seconds: float
+    over_time: float | None = None
 
 
 def _base_of(settings: CampaignSettings, base) -> _Base:
@@ -187,18 +231,19 @@ def _fly_nominal(spec: EncounterSpec, b: _Base, settings: CampaignSettings):
 
 
 def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings):
-    """The mitigated flight (avoider on, ended once every intruder is clear): (its scenario, the
-    flight as _Flown with its plans)."""
+    """The mitigated flight (avoider on, ended once the encounter is over, _EncounterOver): (its
+    scenario, the flight as _Flown with its plans)."""
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration + settings.extra, settings)
     avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
                           max_solves=settings.max_solves)
-    plans = _PlanRecord()
-    watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings,
-                        scenario.goal if settings.fly_to_goal else None)
+    not_before = max(it.cpa_time for it in spec.intruders)
+    over = _EncounterOver(not_before, _ClearWatch(b.separation, not_before, settings, scenario.goal)
+                          if settings.fly_to_goal else None)
     log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
-              avoider=avoider, on_step=watch, on_plan=plans)
-    return scenario, _Flown(log.times, log.ego, log.intruders, plans, log.stopped, time.perf_counter() - t0)
+              avoider=avoider, on_step=over, on_plan=over.on_plan)
+    return scenario, _Flown(log.times, log.ego, log.intruders, over.plans, log.stopped, time.perf_counter() - t0,
+                            over.over_time)
 
 
 def _plan_columns(plans: list, closest_time: float) -> dict:
@@ -267,8 +312,11 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     out = _spec_row(spec)
     out.update(_distance_columns(intruders, nominal, mitigated, b.separation))
     out.update(_plan_columns(mitigated.plans, out["mitigated_closest_time"]))
-    out.update(cost_columns(mitigated.times, mitigated.ego, mitigated.intr, nominal.times, nominal.ego, scenario.goal,
-                            b.separation))
+    if settings.fly_to_goal:
+        out.update(cost_columns(mitigated.times, mitigated.ego, mitigated.intr, nominal.times, nominal.ego,
+                                scenario.goal, b.separation))
+    else:       # not flown to the goal: no goal statistics (blank, not measured on a cut flight)
+        out.update(dict.fromkeys(COST_COLUMNS, ""))
     out.update({"nominal_time_s": nominal.seconds, "mitigated_time_s": mitigated.seconds})
     out.update(alert_columns(mitigated.plans, mitigated.times, mitigated.ego, mitigated.intr,
                              [it["id"] for it in intruders], b.separation))
@@ -277,7 +325,8 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     if keep_logs:
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nominal.intr),
                        "mitigated": (mitigated.times, mitigated.ego, mitigated.intr),
-                       "plans": mitigated.plans, "intruders": intruders, "scenario": scenario}
+                       "plans": mitigated.plans, "intruders": intruders, "scenario": scenario,
+                       "over_time": mitigated.over_time}
     return out
 
 

@@ -22,9 +22,14 @@ class CampaignSettings:
     tail: float = 4.0               # nominal flight: s after the latest possible closest time
     extra: float = 6.0              # mitigated flight: at most this much longer than the nominal (the goal
     #                                 within the nominal time + 5 s must be seen)
-    clear_margin: float = 1.0       # m beyond the separation for the early end of a flight
-    clear_time: float = 1.0         # s the clear condition must hold
+    clear_margin: float = 1.0       # m beyond the separation: the end of a flight flown to the goal
+    clear_time: float = 1.0         # s that clear condition must hold
     base: str = ""                  # base scenario path ('' = the default)
     shadow_alerts: bool = False     # also run the avoider on the nominal flight (not flown) for its alerts
     objective: str = ""             # the program's objective ('size' | 'progress'; '' = the base's)
-    fly_to_goal: bool = True        # the mitigated flight ends early only once the ego reached its goal
+    # The mitigated flight ends once the encounter is over (flight._EncounterOver); True: it flies on
+    # until the ego reached its goal and every intruder is clear by clear_margin for clear_time, so
+    # the cost_* columns (goal times, path lengths) are measured.
+    # False by default: a campaign is for the classification, which the rest of the flight to the
+    # goal does not change, and it costs a third more time (docs/campaign.md).
+    fly_to_goal: bool = False

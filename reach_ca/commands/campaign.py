@@ -22,7 +22,7 @@ HELP = "Monte Carlo encounters, nominal vs mitigated, on the closed loop without
 # value is used). The documented defaults are these.
 _DEFAULTS = {"encounters": 100, "seed": 0, "first": 0}
 _SETTING_OPTIONS = ("rate", "refine_iterations", "verify_samples", "deadline", "cpa_min", "cpa_max", "tail",
-                    "extra", "base", "shadow_alerts", "objective")
+                    "extra", "base", "shadow_alerts", "objective", "fly_to_goal")
 
 
 def _scheduler_address(text: str) -> str:
@@ -89,6 +89,10 @@ def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings
                         help="the program's objective for every encounter: 'size' (the paper's) or 'progress' (the "
                              "sets kept near the goal-directed input, docs/math.md section 17; default: the base "
                              "scenario's design: objective)")
+    parser.add_argument("--fly-to-goal", action="store_const", const=True, default=None,
+                        help="fly every mitigated flight on to the goal after the encounter is over, so the cost_* "
+                             "columns (goal times, path lengths, deviation) are measured (default: end it when the "
+                             "encounter is over; the classification is the same, the cost columns blank)")
     parser.add_argument("--shadow-alerts", action="store_const", const=True, default=None,
                         help="also run the avoider on every nominal flight without flying its tubes, and report "
                              "how far ahead of the nominal losses of separation its alerts came (nominal_* columns; "
