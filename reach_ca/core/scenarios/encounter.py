@@ -180,25 +180,18 @@ _MODEL_ERRORS: dict = {}
 
 def model_error_of(scenario: Scenario) -> ModelError:
     """The scenario's model error under its full bound (core.validity), at its validity speeds
-    and the ego's own; each speed measured once per vehicle, bound, horizon and validity
-    settings (a campaign re-uses the validity speeds for every encounter of one configuration
-    and measures only each encounter's own ego speed: every speed's flights are seeded alone, so
-    the value is the one measure_model_error gives for all the speeds at once)."""
+    and the ego's own; measured once per vehicle, bound, horizon and validity settings (a
+    campaign re-uses it for every encounter of one configuration)."""
     from dataclasses import replace
 
     s, v = scenario.settings, scenario.validity
     speed = float(np.linalg.norm(scenario.trim_velocity))
-    speeds = tuple(sorted(set(v.speeds) | {round(speed, 6)}))
-    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes,
-           replace(v, speeds=(0.0,)), s.feedback)
-    per = {}
-    for sp in speeds:
-        if (key, sp) not in _MODEL_ERRORS:
-            _MODEL_ERRORS[key, sp] = measure_model_error(scenario.vehicle, scenario.bound_center,
-                                                         scenario.bound_semi_axes, s.dt, s.steps,
-                                                         replace(v, speeds=(sp,)), s.nodes, s.feedback).per_speed[sp]
-        per[sp] = _MODEL_ERRORS[key, sp]
-    return ModelError(max(per.values()), per, v.tolerance)
+    v = replace(v, speeds=tuple(sorted(set(v.speeds) | {round(speed, 6)})))
+    key = (scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes, s.dt, s.steps, s.nodes, v, s.feedback)
+    if key not in _MODEL_ERRORS:
+        _MODEL_ERRORS[key] = measure_model_error(scenario.vehicle, scenario.bound_center, scenario.bound_semi_axes,
+                                                 s.dt, s.steps, v, s.nodes, s.feedback)
+    return _MODEL_ERRORS[key]
 
 
 def scenario_disturbance(scenario: Scenario):
