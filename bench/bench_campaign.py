@@ -15,10 +15,16 @@ and the row store alone (2000 rows appended with the fsync per row: rows per sec
 row, memory per row read back).
 On 2 cores shared with other work the 2-worker numbers are bounded by the cores actually free.
 
-Correctness (asserted, exit 1 on failure): the three clusters give the same rows
-(store.OUTCOME_COLUMNS) for every encounter.
+The end of an encounter, side by side: every round also flies its batch on the LocalCluster of 2
+with --fly-to-goal (every mitigated flight on to the goal, the campaign's rule before flights
+ended when the encounter was over); printed: the wall time per encounter on 2 workers with each
+rule, their ratio, and the target (at most 1.0 s per encounter with the default rule).
 
-Run: .venv/bin/python bench/bench_campaign.py [--rounds 3] [--batch 12] [--seed 0] [--cheap]
+Correctness (asserted, exit 1 on failure): the three clusters give the same rows
+(store.OUTCOME_COLUMNS) for every encounter; the two rules classify every encounter the same.
+
+Run: .venv/bin/python bench/bench_campaign.py [--rounds 3] [--batch 12] [--seed 0] [--cheap] [--base B]
+     [--no-scheduler]
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 
 import benchlib as bl
@@ -34,10 +42,12 @@ import numpy as np
 
 from reach_ca.campaign import CampaignSettings, DaskEngine
 from reach_ca.campaign.processes import LocalDaskProcesses
+from reach_ca.campaign.slice import classification
 from reach_ca.campaign.store import base_sha256, same_outcome
 
 EFFICIENCY_TARGET = 0.90
 OVERHEAD_TARGET = 0.05
+PER_ENCOUNTER_TARGET = 1.0          # s of wall per encounter on two local workers
 # --cheap: the paper's base (open-loop torque level at 20 Hz physics), the cheapest encounters.
 PAPER_BASE = str(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "head_on.yaml")
 CHEAP = CampaignSettings(rate=2.0, refine_iterations=0, tail=1.0, extra=0.0, cpa_min=3.5, cpa_max=3.6,
@@ -75,81 +85,115 @@ def row_store(rows: list[dict], directory: Path, count: int = 2000) -> tuple[flo
     return count / elapsed, path.stat().st_size / count, held / count / 1024
 
 
-def main() -> None:
+GOAL = "LocalCluster 2, --fly-to-goal"
+
+
+def _arguments():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--batch", type=int, default=12, help="encounters per cluster per round (default 12)")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     ap.add_argument("--cheap", action="store_true",
                     help="the test's cheap settings instead of the campaign's defaults")
-    args = ap.parse_args()
+    ap.add_argument("--base", default="", help="base scenario (default: the campaign's)")
+    ap.add_argument("--no-scheduler", action="store_true",
+                    help="leave out the separate scheduler + 2 workers (on a loaded machine: a third less time)")
+    return ap.parse_args()
+
+
+def _rounds(engines: dict, args, settings: CampaignSettings, sha: str, rng):
+    """Every round's batch on every engine, in a shuffled order: (batch times, rows) per engine."""
+    nxt = 10**6                                     # warm-up indices, far from the timed ones
+    for eng, w, st in engines.values():
+        fly(eng, args.seed, list(range(nxt, nxt + w)), st, sha)
+        nxt += w
+    times = {name: [] for name in engines}
+    rows = {name: {} for name in engines}
+    for rnd in range(args.rounds):
+        batch = list(range(rnd * args.batch, (rnd + 1) * args.batch))
+        for k in rng.permutation(len(engines)):
+            name = list(engines)[k]
+            eng, _, st = engines[name]
+            got, elapsed = fly(eng, args.seed, batch, st, sha)
+            times[name].append(elapsed)
+            rows[name].update(got)
+            print(f"  round {rnd + 1}: {name:<32} {len(batch) / elapsed:6.3f} enc/s", flush=True)
+    return times, rows
+
+
+def main() -> None:
+    args = _arguments()
     settings = CHEAP if args.cheap else CampaignSettings()
+    if args.base:
+        settings = replace(settings, base=str(Path(args.base).resolve()))
     sha = base_sha256(settings.base)
     rng = np.random.default_rng(args.seed)
     print("bench_campaign: campaign encounters per second on Dask (LocalCluster 1 and 2 workers, scheduler + 2 "
-          "workers)")
+          "workers), and the end of an encounter against flying on to the goal")
     print("env:", bl.environment())
     import dask
     import distributed
     print(f"dask {dask.__version__}, distributed {distributed.__version__}; settings: "
-          f"{'cheap (test)' if args.cheap else 'campaign defaults'}; {args.rounds} rounds of {args.batch} "
-          f"encounters per cluster, interleaved")
+          f"{'cheap (test)' if args.cheap else 'campaign defaults'}, base {settings.base or 'default'}; "
+          f"{args.rounds} rounds of {args.batch} encounters per cluster, interleaved")
 
     def quiet(text: str) -> None:
         """The engines' notes are not part of the benchmark's output."""
 
-    with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp, \
-            DaskEngine(None, 1, dashboard_address=None, note=quiet) as local1, \
-            DaskEngine(None, 2, dashboard_address=None, note=quiet) as local2, \
-            LocalDaskProcesses(Path(tmp)) as procs:
-        procs.start_worker(nanny=True)
-        procs.start_worker(nanny=True)
-        procs.wait_for_workers(2)
-        with DaskEngine(procs.address, note=quiet) as sched:
-            engines = {"LocalCluster 1 worker": (local1, 1), "LocalCluster 2 workers": (local2, 2),
-                       "scheduler + 2 workers": (sched, 2)}
-            nxt = 10**6                                     # warm-up indices, far from the timed ones
-            for eng, w in engines.values():
-                fly(eng, args.seed, list(range(nxt, nxt + w)), settings, sha)
-                nxt += w
-            times = {name: [] for name in engines}
-            rows = {name: {} for name in engines}
-            for rnd in range(args.rounds):
-                batch = list(range(rnd * args.batch, (rnd + 1) * args.batch))
-                for k in rng.permutation(len(engines)):
-                    name = list(engines)[k]
-                    got, elapsed = fly(engines[name][0], args.seed, batch, settings, sha)
-                    times[name].append(elapsed)
-                    rows[name].update(got)
-                    print(f"  round {rnd + 1}: {name:<24} {len(batch) / elapsed:6.3f} enc/s", flush=True)
-
+    with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp, ExitStack() as stack:
+        local1 = stack.enter_context(DaskEngine(None, 1, dashboard_address=None, note=quiet))
+        local2 = stack.enter_context(DaskEngine(None, 2, dashboard_address=None, note=quiet))
+        engines = {"LocalCluster 1 worker": (local1, 1, settings), "LocalCluster 2 workers": (local2, 2, settings),
+                   GOAL: (local2, 2, replace(settings, fly_to_goal=True))}
+        if not args.no_scheduler:
+            procs = stack.enter_context(LocalDaskProcesses(Path(tmp)))
+            procs.start_worker(nanny=True)
+            procs.start_worker(nanny=True)
+            procs.wait_for_workers(2)
+            engines["scheduler + 2 workers"] = (stack.enter_context(DaskEngine(procs.address, note=quiet)), 2,
+                                                settings)
+        times, rows = _rounds(engines, args, settings, sha, rng)
         store = row_store(list(rows[list(engines)[0]].values()), Path(tmp))
-    names = list(engines)
+    _report(args, times, rows, store)
+
+
+def _report(args, times: dict, rows: dict, store) -> None:
+    names = [n for n in times if n != GOAL]
     bl.check(True, f"every batch flown completely on every cluster ({args.rounds} rounds)")
     differ = [(n, i) for n in names[1:] for i in rows[names[0]] if same_outcome(rows[names[0]][i], rows[n][i])]
-    bl.check(not differ, f"the three clusters give the same rows for all {len(rows[names[0]])} encounters"
+    bl.check(not differ, f"the {len(names)} clusters give the same rows for all {len(rows[names[0]])} encounters"
                          + (f" (differ: {differ[:5]})" if differ else ""))
+    other = [i for i in rows[names[0]] if classification(rows[names[0]][i]) != classification(rows[GOAL][i])]
+    bl.check(not other, f"ended when over and flown to the goal classify all {len(rows[GOAL])} encounters the same"
+                        + (f" (differ: {other[:5]})" if other else ""))
     rate = {n: args.batch / float(np.median(t)) for n, t in times.items()}
     print()
-    for n in names:
+    for n in times:
         med, p90 = bl.stats_ms(times[n])
-        print(f"{n:<24} {rate[n]:7.3f} enc/s  (batch of {args.batch}: median {med / 1e3:6.2f} s, p90 "
+        print(f"{n:<32} {rate[n]:7.3f} enc/s  (batch of {args.batch}: median {med / 1e3:6.2f} s, p90 "
               f"{p90 / 1e3:6.2f} s, n={len(times[n])})")
     cost = np.median([float(r["wall_time_s"]) for r in rows[names[0]].values()])
     per_enc_1 = 1.0 / rate[names[0]]
     eff = rate[names[1]] / (2 * rate[names[0]])
-    overhead = rate[names[1]] / rate[names[2]] - 1.0
     print(f"cost per encounter: {per_enc_1:.3f} worker-s from the 1-worker rate (median row wall_time_s "
           f"{cost:.3f} s)")
+    flown = [(float(rows[names[1]][i]["flight_time"]), float(rows[GOAL][i]["flight_time"])) for i in rows[GOAL]]
+    print(f"end of the encounter: {1 / rate[names[1]]:.3f} s of wall per encounter on 2 workers against "
+          f"{1 / rate[GOAL]:.3f} s flown to the goal (ratio {rate[GOAL] / rate[names[1]]:.2f}); mitigated flight "
+          f"time {np.mean([a for a, _ in flown]):.2f} s against {np.mean([b for _, b in flown]):.2f} s (mean)")
     wh = 1e6 * per_enc_1 / 3600
     print(f"10^6 encounters: {wh:.0f} worker-hours at this cost; for a one-hour run {np.ceil(wh):.0f} single-thread "
           f"workers on dedicated cores, {np.ceil(wh / max(eff, 1e-9)):.0f} at this run's 1 -> 2 scaling efficiency")
     print(f"row store (encounters.csv, fsync per row): {store[0]:.0f} rows/s, {store[1]:.0f} bytes per row on disk, "
           f"{store[2]:.1f} KiB per row read back into memory; 10^6 rows in one hour need {1e6 / 3600:.0f} rows/s")
+    bl.target(1 / rate[names[1]] <= PER_ENCOUNTER_TARGET,
+              f"wall per encounter on 2 local workers {1 / rate[names[1]]:.3f} s <= {PER_ENCOUNTER_TARGET:g} s")
     bl.target(eff >= EFFICIENCY_TARGET, f"scaling 1 -> 2 workers: efficiency {100 * eff:.1f}% >= "
                                         f"{100 * EFFICIENCY_TARGET:.0f}%")
-    bl.target(overhead <= OVERHEAD_TARGET, f"scheduler + 2 workers against LocalCluster 2 workers: overhead "
-                                           f"{100 * overhead:+.1f}% <= {100 * OVERHEAD_TARGET:.0f}%")
+    if len(names) > 2:
+        overhead = rate[names[1]] / rate[names[2]] - 1.0
+        bl.target(overhead <= OVERHEAD_TARGET, f"scheduler + 2 workers against LocalCluster 2 workers: overhead "
+                                               f"{100 * overhead:+.1f}% <= {100 * OVERHEAD_TARGET:.0f}%")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
     reach-ca campaign [--encounters N] [--seed S] [--first I] [--workers W | --scheduler tcp://HOST:PORT]
                       [--out DIR | --resume DIR] [--overwrite] [--time-limit SEC] [--rate HZ]
                       [--refine-iterations R] [--verify-samples S] [--deadline SEC] [--cpa-min SEC]
-                      [--cpa-max SEC] [--tail SEC] [--extra SEC] [--base SCENARIO]
+                      [--cpa-max SEC] [--tail SEC] [--extra SEC] [--base SCENARIO] [--fly-to-goal]
                       [--progress auto|bar|lines|none] [--progress-every N] [--quiet]
     reach-ca campaign report DIR [DIR ...] [--out DIR]   (one summary over campaign directories)
     reach-ca campaign --seed S --replay I           (fly encounter I again, print every plan)
@@ -78,8 +78,10 @@ one). The nominal ego path does not depend on where the intruders are (without
 the avoider nothing reads them), so the nominal flight is flown once with as many far-away stand-ins
 (the track noise comes from the same generator) and the intruders are placed against its path
 afterwards, their nominal positions stepped as world.IntruderState.step steps them (test_campaign
-checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends early
-once every intruder is past its closest time, more than separation + 1 m away and opening, for 1 s.
+checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends when
+the encounter is over: every intruder past its closest time, receding, and beyond the reach of the
+ego's full-bound tube over the horizon (its computed alert 'none'); --fly-to-goal flies it on to
+the goal for the cost_* columns (docs/campaign.md, "When an encounter is over").
 
 Distances are centre to centre, minimised over the piecewise-linear path between physics steps. An
 encounter is a violation when that minimum is below the separation. Plans are classified:
