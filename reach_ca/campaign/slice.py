@@ -26,7 +26,7 @@ import argparse
 import csv
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 
 from reach_ca.campaign.flight import (
@@ -88,6 +88,15 @@ def _read(path) -> dict:
         return {int(r["index"]): {c: r[c] for c in CLASS_COLUMNS} for r in csv.DictReader(fh)}
 
 
+def _line(r: dict, recorded: dict) -> str:
+    if r["error"]:
+        return f"{r['index']}: error {r['error']}"
+    rec = "" if not recorded or recorded.get(r["index"]) == r["reference"] else f", recorded {recorded.get(r['index'])}"
+    ended = "same" if r["reference"] == r["ended"] else r["ended"]
+    return (f"{r['index']}: reference {r['reference']} ({float(r['reference_time']):.2f} s), ended {ended} "
+            f"({r['ended_time']:.2f} s), wall {r['wall_time_s']:.1f} s{rec}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--encounters", type=int, default=200)
@@ -101,29 +110,25 @@ def main(argv=None) -> int:
     settings = CampaignSettings(base=args.base)
     jobs = [(args.seed, i, settings) for i in range(args.first, args.first + args.encounters)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max(1, args.workers)) as pool:
-        results = sorted(pool.map(_one, jobs), key=lambda r: r["index"])
     recorded = _read(args.check) if args.check else {}
-    differ, errors, saved, flown = [], 0, 0.0, 0.0
-    for r in results:
-        if r["error"]:
-            errors += 1
-            print(f"{r['index']}: error {r['error']}")
-            continue
-        saved += float(r["reference_time"]) - r["ended_time"]
-        flown += float(r["reference_time"])
-        same = r["reference"] == r["ended"] and (not recorded or recorded.get(r["index"]) == r["reference"])
-        if not same:
-            differ.append(r["index"])
-        print(f"{r['index']}: reference {r['reference']} ({float(r['reference_time']):.2f} s), ended "
-              f"{'same' if r['reference'] == r['ended'] else r['ended']} ({r['ended_time']:.2f} s)"
-              + ("" if not recorded or recorded.get(r["index"]) == r["reference"] else
-                 f", recorded {recorded.get(r['index'])}"))
+    differ, errors, saved, flown, results = [], 0, 0.0, 0.0, []
+    with ProcessPoolExecutor(max(1, args.workers)) as pool:
+        for fut in as_completed([pool.submit(_one, job) for job in jobs]):
+            r = fut.result()
+            results.append(r)
+            print(_line(r, recorded), flush=True)
+            if r["error"]:
+                errors += 1
+                continue
+            saved += float(r["reference_time"]) - r["ended_time"]
+            flown += float(r["reference_time"])
+            if r["reference"] != r["ended"] or (recorded and recorded.get(r["index"]) != r["reference"]):
+                differ.append(r["index"])
     if args.record:
         with open(args.record, "w", newline="") as fh:
             w = csv.DictWriter(fh, ("index",) + CLASS_COLUMNS, lineterminator="\n")
             w.writeheader()
-            for r in results:
+            for r in sorted(results, key=lambda r: r["index"]):
                 if not r["error"]:
                     w.writerow({"index": r["index"], **r["reference"]})
     ok = len(results) - errors
