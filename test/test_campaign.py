@@ -180,8 +180,9 @@ def test_paired_bootstrap_ratio():
 @pytest.mark.slow
 def test_small_campaign_end_to_end(tmp_path, capsys):
     # Cheaper than the real settings (2 Hz plans, short tails) so the test stays quick; the
-    # code path is the same.
-    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8)
+    # code path is the same. Flown on to the goal, so the cost columns and cost.png are made.
+    s = cm.CampaignSettings(rate=2.0, refine_iterations=0, tail=2.0, extra=0.5, cpa_min=3.5, cpa_max=3.8,
+                            fly_to_goal=True)
     rows, summary = cm.campaign(4, 11, 0, tmp_path, s, progress=True)       # serial, in this process
     assert "4/4" in capsys.readouterr().err                                  # not a terminal: progress lines
     assert {p.name for p in tmp_path.iterdir()} == {"campaign.json", "encounters.csv", "summary.json",
