@@ -3,6 +3,7 @@ ended flight is the prefix of the flight flown on to the goal, classified the sa
 slice of encounters keeps its recorded classification."""
 
 import csv
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +33,8 @@ def test_the_ended_flight_is_the_reference_prefix_and_is_classified_the_same():
     b, ref, ended = _ended_and_reference(0, 0, CHEAP)
     t, ego, intr = ended["logs"]["mitigated"]
     t_ref, ego_ref, intr_ref = ref["logs"]["mitigated"]
-    # It ended early, when the reference flight (on to the goal) says the encounter was over.
-    assert ended["ended_early"] == 1 and ended["flight_time"] < ref["flight_time"] - 1.0
+    # It ended early, when the reference flight (until both ends) says the encounter was over.
+    assert ended["ended_early"] == 1 and ended["flight_time"] < ref["logs"]["goal_time"] - 1.0
     assert ended["logs"]["over_time"] == pytest.approx(ref["logs"]["over_time"])
     assert t[-1] == pytest.approx(ended["logs"]["over_time"])
     # The watch only observes: the ended flight is the reference flight's prefix, bit for bit.
@@ -46,11 +47,16 @@ def test_the_ended_flight_is_the_reference_prefix_and_is_classified_the_same():
     assert np.all(np.linalg.norm(rel, axis=1) > b.separation)
     assert {a.computed for a in ended["logs"]["plans"][-1]["alerts"]} == {"none"}
     # Classified as the reference, and as the cut of the reference flight.
-    cut, end = classify_cut(ref, b.separation)
-    assert classification(ended) == classification(ref) == cut and end == pytest.approx(t[-1])
+    cut, end = classify_cut(ref, b.separation, ref["logs"]["over_time"])
+    assert classification(ended) == cut and end == pytest.approx(t[-1])
+    goal = replace(CHEAP, fly_to_goal=True)
+    to_goal = run_encounter(sample_encounter(0, 0, b.separation, goal), goal, (b.data, b.directory), keep_logs=True)
+    assert classify_cut(ref, b.separation, ref["logs"]["goal_time"]) == (classification(to_goal),
+                                                                         to_goal["flight_time"])
+    assert classification(to_goal) == classification(ended)
     # Not flown to the goal: no goal statistics; the reference has them.
     assert all(ended[c] == "" for c in COST_COLUMNS)
-    assert ref["cost_closest_ratio"] != "" and ref["cost_goal_time"] != ""
+    assert to_goal["cost_closest_ratio"] != "" and to_goal["cost_goal_time"] != ""
 
 
 @pytest.mark.slow

@@ -95,13 +95,15 @@ class _EncounterOver:
     separation from the track's tube over the whole horizon). With `to_goal` (a _ClearWatch with
     the goal, CampaignSettings.fly_to_goal) the flight goes on as before that rule: until the ego
     has reached its goal and every intruder is clear; when the encounter was over is recorded
-    either way (over_time, s)."""
+    either way (over_time, s), and when the flight to the goal would end (goal_time, s). With
+    `both` the flight ends only once both have come (campaign.slice: one flight holds both
+    flights as prefixes)."""
 
-    def __init__(self, not_before: float, to_goal: _ClearWatch | None = None):
-        self.not_before, self.to_goal = not_before, to_goal
+    def __init__(self, not_before: float, to_goal: _ClearWatch | None = None, both: bool = False):
+        self.not_before, self.to_goal, self.both = not_before, to_goal, both
         self.plans = _PlanRecord()
         self.seen = 0
-        self.over_time = None
+        self.over_time = self.goal_time = None
 
     def on_plan(self, t: float, k: int, p) -> None:
         self.plans(t, k, p)
@@ -111,9 +113,11 @@ class _EncounterOver:
             self.seen = len(self.plans)
             if self.over_time is None and self._over(world, t):
                 self.over_time = t
-        if self.to_goal is not None:
-            return self.to_goal(world, t)
-        return self.over_time is not None
+        if self.to_goal is None:
+            return self.over_time is not None
+        if self.goal_time is None and self.to_goal(world, t):
+            self.goal_time = t
+        return self.goal_time is not None and (self.over_time is not None or not self.both)
 
     def _over(self, world, t) -> bool:
         if t < self.not_before:
@@ -154,13 +158,14 @@ def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float, mano
 
 
 def run_encounter(spec: EncounterSpec, settings: CampaignSettings = CampaignSettings(),
-                  base: tuple | None = None, keep_logs: bool = False) -> dict:
+                  base: tuple | None = None, keep_logs: bool = False, both_ends: bool = False) -> dict:
     """Fly one encounter nominal and mitigated; the CSV row (a dict, CSV_COLUMNS), plus 'logs'
-    when keep_logs."""
+    when keep_logs. both_ends (with settings.fly_to_goal): the mitigated flight goes on until the
+    encounter is over and the flight to the goal would have ended (campaign.slice)."""
     t_wall = time.perf_counter()
     row = _spec_row(spec)
     try:
-        row.update(_fly_encounter(spec, settings, base, keep_logs))
+        row.update(_fly_encounter(spec, settings, base, keep_logs, both_ends))
         row["error"] = ""
     except Exception as exc:  # noqa: BLE001 - a crash is a finding, reported in the row
         row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
@@ -185,7 +190,8 @@ class _Base:
 class _Flown:
     """One flight as the campaign measures it: times (T,) s, ego (T, 3) and intruders (J, T, 3)
     true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s),
-    when the encounter was over (s; None: not within the flight, or not watched)."""
+    when the encounter was over and when the flight to the goal would have ended (s; None: not
+    within the flight, or not watched)."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -194,6 +200,7 @@ class _Flown:
     ended_early: bool
     seconds: float
     over_time: float | None = None
+    goal_time: float | None = None
 
 
 def _base_of(settings: CampaignSettings, base) -> _Base:
@@ -230,7 +237,7 @@ def _fly_nominal(spec: EncounterSpec, b: _Base, settings: CampaignSettings):
     return spec, intruders, flown
 
 
-def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings):
+def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings, both: bool = False):
     """The mitigated flight (avoider on, ended once the encounter is over, _EncounterOver): (its
     scenario, the flight as _Flown with its plans)."""
     t0 = time.perf_counter()
@@ -239,11 +246,11 @@ def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: Cam
                           max_solves=settings.max_solves)
     not_before = max(it.cpa_time for it in spec.intruders)
     over = _EncounterOver(not_before, _ClearWatch(b.separation, not_before, settings, scenario.goal)
-                          if settings.fly_to_goal else None)
+                          if settings.fly_to_goal else None, both)
     log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
               avoider=avoider, on_step=over, on_plan=over.on_plan)
     return scenario, _Flown(log.times, log.ego, log.intruders, over.plans, log.stopped, time.perf_counter() - t0,
-                            over.over_time)
+                            over.over_time, over.goal_time)
 
 
 def _plan_columns(plans: list, closest_time: float) -> dict:
@@ -304,11 +311,11 @@ def _shadow_columns(spec: EncounterSpec, intruders: list, b: _Base, settings: Ca
     return out
 
 
-def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
+def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool, both_ends: bool = False) -> dict:
     """The measured columns of one encounter (and 'logs' when keep_logs)."""
     b = _base_of(settings, base)
     spec, intruders, nominal = _fly_nominal(spec, b, settings)
-    scenario, mitigated = _fly_mitigated(spec, intruders, b, settings)
+    scenario, mitigated = _fly_mitigated(spec, intruders, b, settings, both_ends)
     out = _spec_row(spec)
     out.update(_distance_columns(intruders, nominal, mitigated, b.separation))
     out.update(_plan_columns(mitigated.plans, out["mitigated_closest_time"]))
@@ -326,7 +333,7 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nominal.intr),
                        "mitigated": (mitigated.times, mitigated.ego, mitigated.intr),
                        "plans": mitigated.plans, "intruders": intruders, "scenario": scenario,
-                       "over_time": mitigated.over_time}
+                       "over_time": mitigated.over_time, "goal_time": mitigated.goal_time}
     return out
 
 

@@ -4,12 +4,12 @@ over does not change it (docs/campaign.md, "When an encounter is over").
 An encounter's classification is CLASS_COLUMNS of its row: nominal and mitigated violation,
 reported safe (every plan OK), declared unsafe in advance, and the highest alert shown. The
 reference flies every mitigated flight on to the goal (CampaignSettings.fly_to_goal), as the
-campaign did before flights ended when the encounter was over; its flight also records when the
-encounter was over (flight._EncounterOver.over_time). A flight is deterministic and the watch
-only observes, so the flight ended there is the reference flight's prefix: `classify_cut` takes
-the reference flight up to that tick and classifies it as the ended flight's row would be, which
-the campaign's tests check against a real ended flight. One reference flight per encounter thus
-gives both classifications.
+campaign did before flights ended when the encounter was over. A flight is deterministic and its
+watch only observes, so both flights are prefixes of one flight flown until both rules have
+ended it (run_encounter's both_ends; its logs say when each would have: goal_time, over_time):
+`classify_cut` classifies that flight up to either end as the row of the flight ended there
+would be (test_campaign_stop checks this against real ended flights). One flight per encounter
+thus gives both classifications.
 
     python -m reach_ca.campaign.slice --encounters 200 [--seed 0] [--base B] [--workers 2] \\
         [--record FILE] [--check FILE]
@@ -44,17 +44,15 @@ def classification(row: dict) -> dict:
     return {c: str(row[c]) for c in CLASS_COLUMNS}
 
 
-def classify_cut(row: dict, separation: float) -> tuple[dict, float]:
-    """The classification of the reference flight in `row` (a run_encounter row with its logs)
-    ended when its encounter was over, and that flight's end (s; the reference's own end when the
-    encounter was never over within it)."""
+def classify_cut(row: dict, separation: float, end: float | None) -> tuple[dict, float]:
+    """The classification of the flight in `row` (a run_encounter row with its logs) ended at
+    `end` s (None: at its own end), and that end (s)."""
     logs = row["logs"]
     times, ego, intr = logs["mitigated"]
-    over = logs["over_time"]
-    if over is None:
-        return classification(row), float(times[-1])
-    n = int((times <= over + 1e-9).sum())
-    plans = [p for p in logs["plans"] if p["t"] < over - 1e-9]
+    if end is None:
+        end = float(times[-1])
+    n = int((times <= end + 1e-9).sum())
+    plans = [p for p in logs["plans"] if p["t"] < end - 1e-9]
     nominal = _Flown(*logs["nominal"], [], False, 0.0)
     cut = _Flown(times[:n], ego[:n], intr[:, :n], plans, True, 0.0)
     out = _distance_columns(logs["intruders"], nominal, cut, separation)
@@ -65,21 +63,22 @@ def classify_cut(row: dict, separation: float) -> tuple[dict, float]:
 
 
 def reference_row(seed: int, index: int, settings: CampaignSettings) -> dict:
-    """Encounter `index` of `seed` flown with the reference rule (on to the goal), with its logs."""
+    """Encounter `index` of `seed` flown until both the reference rule (on to the goal) and the
+    end of the encounter have ended it, with its logs (over_time and goal_time: the two ends)."""
     ref = replace(settings, fly_to_goal=True)
     b = _base_of(ref, None)
     spec = sample_encounter(seed, index, b.separation, ref)
-    return run_encounter(spec, ref, (b.data, b.directory), keep_logs=True)
+    return run_encounter(spec, ref, (b.data, b.directory), keep_logs=True, both_ends=True)
 
 
 def _one(job) -> dict:
     seed, index, settings = job
     row = reference_row(seed, index, settings)
-    out = {"index": index, "error": row["error"], "reference_time": row.get("flight_time", ""),
-           "wall_time_s": row["wall_time_s"]}
+    out = {"index": index, "error": row["error"], "wall_time_s": row["wall_time_s"]}
     if not row["error"]:
-        cut, end = classify_cut(row, float(row["separation"]))
-        out.update(reference=classification(row), ended=cut, ended_time=end)
+        sep = float(row["separation"])
+        out["reference"], out["reference_time"] = classify_cut(row, sep, row["logs"]["goal_time"])
+        out["ended"], out["ended_time"] = classify_cut(row, sep, row["logs"]["over_time"])
     return out
 
 
