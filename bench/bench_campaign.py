@@ -23,8 +23,13 @@ rule, their ratio, and the target (at most 1.0 s per encounter with the default 
 Correctness (asserted, exit 1 on failure): the three clusters give the same rows
 (store.OUTCOME_COLUMNS) for every encounter; the two rules classify every encounter the same.
 
+--profile N: instead, N encounters flown serially in this process under cProfile (after one
+warm-up encounter), and the table of where their time goes (docs/campaign.md, "Where an
+encounter's time goes"); with --fly-to-goal as the campaign flew them before flights ended when
+the encounter was over.
+
 Run: .venv/bin/python bench/bench_campaign.py [--rounds 3] [--batch 12] [--seed 0] [--cheap] [--base B]
-     [--no-scheduler]
+     [--no-scheduler] [--profile N [--fly-to-goal]]
 """
 
 from __future__ import annotations
@@ -98,7 +103,67 @@ def _arguments():
     ap.add_argument("--base", default="", help="base scenario (default: the campaign's)")
     ap.add_argument("--no-scheduler", action="store_true",
                     help="leave out the separate scheduler + 2 workers (on a loaded machine: a third less time)")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="profile N encounters serially instead (cProfile), and print where their time goes")
+    ap.add_argument("--fly-to-goal", action="store_true", help="with --profile: every flight on to the goal")
     return ap.parse_args()
+
+
+# (label, file, function, only where called from this function or None): the parts of an encounter.
+PARTS = (("encounter (run_encounter)", "campaign/flight.py", "run_encounter", None),
+         ("model-error measurement (measure_model_error)", "design/validity.py", "measure_model_error", None),
+         ("- its nonlinear flights (boundary_trajectories)", "nonlinear_check.py", "boundary_trajectories", None),
+         ("- their excursion outside the tube (maximise_margin)", "directions.py", "maximise_margin", "check_nonlinear"),
+         ("nominal flight (_fly_nominal)", "campaign/flight.py", "_fly_nominal", None),
+         ("mitigated flight (_fly_mitigated)", "campaign/flight.py", "_fly_mitigated", None),
+         ("plans (RecedingHorizonAvoider.plan)", "online/receding.py", "plan", None),
+         ("MPC commands, both flights (ControlSetMPC.command)", "online/mpc.py", "command", None),
+         ("airframe physics, both flights (World.step)", "sim/world.py", "step", None),
+         ("cost columns (cost_columns)", "campaign/cost.py", "cost_columns", None))
+
+
+def _cumulative(stats, path: str, func: str, caller: str | None) -> float:
+    """Cumulative seconds of `func` in a file ending with `path` (only its calls from `caller`
+    when given)."""
+    total = 0.0
+    for (file, _, name), (_, _, _, ct, callers) in stats.stats.items():
+        if name != func or not file.endswith(path):
+            continue
+        if caller is None:
+            total += ct
+        else:
+            total += sum(v[3] for (_, _, cname), v in callers.items() if cname == caller)
+    return total
+
+
+def profile(args, settings: CampaignSettings) -> None:
+    """args.profile encounters serially under cProfile; the table of PARTS."""
+    import cProfile
+    import pstats
+    from reach_ca.campaign import run_encounter, sample_encounter
+    from reach_ca.campaign.flight import _base_of
+    if args.fly_to_goal:
+        settings = replace(settings, fly_to_goal=True)
+    b = _base_of(settings, None)
+    base = (b.data, b.directory)
+    run_encounter(sample_encounter(args.seed, 10**6, b.separation, settings), settings, base)   # warm-up
+    prof = cProfile.Profile()
+    rows = []
+    for i in range(args.profile):
+        spec = sample_encounter(args.seed, i, b.separation, settings)
+        prof.enable()
+        rows.append(run_encounter(spec, settings, base))
+        prof.disable()
+    stats = pstats.Stats(prof)
+    total = _cumulative(stats, *PARTS[0][1:])
+    rule = "flown to the goal" if args.fly_to_goal else "ended when over"
+    print(f"profile: {args.profile} encounters of seed {args.seed}, {rule}; mitigated flight time "
+          f"{np.mean([float(r['flight_time']) for r in rows]):.2f} s (mean)")
+    print("env:", bl.environment())
+    for label, path, func, caller in PARTS:
+        t = _cumulative(stats, path, func, caller)
+        print(f"  {label:<56} {t:8.2f} s  {100 * t / total:5.1f} %")
+    print(f"  per encounter: {total / args.profile:.2f} s (profiled)")
 
 
 def _rounds(engines: dict, args, settings: CampaignSettings, sha: str, rng):
@@ -126,6 +191,8 @@ def main() -> None:
     settings = CHEAP if args.cheap else CampaignSettings()
     if args.base:
         settings = replace(settings, base=str(Path(args.base).resolve()))
+    if args.profile:
+        return profile(args, settings)
     sha = base_sha256(settings.base)
     rng = np.random.default_rng(args.seed)
     print("bench_campaign: campaign encounters per second on Dask (LocalCluster 1 and 2 workers, scheduler + 2 "
