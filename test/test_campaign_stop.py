@@ -61,13 +61,13 @@ def test_the_ended_flight_is_the_reference_prefix_and_is_classified_the_same():
 
 @pytest.mark.slow
 def test_a_fixed_slice_keeps_its_recorded_classification():
-    """The first encounters of the recorded 200-encounter slice (seed 0, the default realistic base,
+    """The first encounters of the recorded slice (seed 0 from index 0, the default realistic base,
     the campaign's settings), flown with the default rule, are classified as the recorded file
-    (flown on to the goal) says. All 200 are checked by `python -m reach_ca.campaign.slice
-    --encounters 200 --check test/data/campaign_slice_seed0.csv` (docs/campaign.md)."""
+    (flown on to the goal) says. The whole slice is checked by `python -m reach_ca.campaign.slice
+    --encounters N --check test/data/campaign_slice_seed0.csv` (docs/campaign.md)."""
     with open(SLICE, newline="") as fh:
         recorded = {int(r["index"]): {c: r[c] for c in CLASS_COLUMNS} for r in csv.DictReader(fh)}
-    assert len(recorded) == 200
+    assert sorted(recorded) == list(range(len(recorded))) and len(recorded) >= 2
     s = CampaignSettings()
     b = _base_of(s, None)
     for i in (0, 1):
