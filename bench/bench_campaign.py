@@ -28,8 +28,12 @@ warm-up encounter), and the table of where their time goes (docs/campaign.md, "W
 encounter's time goes"); with --fly-to-goal as the campaign flew them before flights ended when
 the encounter was over.
 
+--serial N: instead, N encounters flown serially in this process with each rule, interleaved
+(after one warm-up): wall and CPU seconds (process_time) per encounter and their ratios; CPU time
+is what a dedicated core would take, so it stays meaningful on a loaded machine.
+
 Run: .venv/bin/python bench/bench_campaign.py [--rounds 3] [--batch 12] [--seed 0] [--cheap] [--base B]
-     [--no-scheduler] [--profile N [--fly-to-goal]]
+     [--no-scheduler] [--profile N [--fly-to-goal]] [--serial N]
 """
 
 from __future__ import annotations
@@ -106,6 +110,8 @@ def _arguments():
     ap.add_argument("--profile", type=int, default=0, metavar="N",
                     help="profile N encounters serially instead (cProfile), and print where their time goes")
     ap.add_argument("--fly-to-goal", action="store_true", help="with --profile: every flight on to the goal")
+    ap.add_argument("--serial", type=int, default=0, metavar="N",
+                    help="N encounters serially with each rule instead: wall and CPU seconds per encounter")
     return ap.parse_args()
 
 
@@ -134,6 +140,38 @@ def _cumulative(stats, path: str, func: str, caller: str | None) -> float:
         else:
             total += sum(v[3] for (_, _, cname), v in callers.items() if cname == caller)
     return total
+
+
+def serial(args, settings: CampaignSettings) -> None:
+    """args.serial encounters with the default rule and flown to the goal, interleaved: wall and
+    CPU seconds per encounter, the ratios, and the classification of each compared."""
+    from reach_ca.campaign import run_encounter, sample_encounter
+    from reach_ca.campaign.flight import _base_of
+    rules = {"ended when over": settings, "flown to the goal": replace(settings, fly_to_goal=True)}
+    b = _base_of(settings, None)
+    base = (b.data, b.directory)
+    run_encounter(sample_encounter(args.seed, 10**6, b.separation, settings), settings, base)   # warm-up
+    wall = {k: [] for k in rules}
+    cpu = {k: [] for k in rules}
+    rows = {k: [] for k in rules}
+    for i in range(args.serial):
+        for name, st in rules.items():
+            spec = sample_encounter(args.seed, i, b.separation, st)
+            w0, c0 = time.perf_counter(), time.process_time()
+            rows[name].append(run_encounter(spec, st, base))
+            wall[name].append(time.perf_counter() - w0)
+            cpu[name].append(time.process_time() - c0)
+            print(f"  encounter {i} {name:<18} wall {wall[name][-1]:7.2f} s  cpu {cpu[name][-1]:6.2f} s  flight "
+                  f"{float(rows[name][-1]['flight_time']):5.2f} s", flush=True)
+    print("env:", bl.environment())
+    for name in rules:
+        print(f"{name:<18} per encounter: wall {np.mean(wall[name]):.2f} s, cpu {np.mean(cpu[name]):.2f} s (mean of "
+              f"{args.serial}); mitigated flight {np.mean([float(r['flight_time']) for r in rows[name]]):.2f} s")
+    a, g = rules
+    print(f"ratio ended / to the goal: cpu {np.sum(cpu[a]) / np.sum(cpu[g]):.3f}, "
+          f"wall {np.sum(wall[a]) / np.sum(wall[g]):.3f}")
+    same = [classification(x) == classification(y) for x, y in zip(rows[a], rows[g])]
+    bl.check(all(same), f"the two rules classify {sum(same)} of {len(same)} encounters the same")
 
 
 def profile(args, settings: CampaignSettings) -> None:
@@ -193,6 +231,8 @@ def main() -> None:
         settings = replace(settings, base=str(Path(args.base).resolve()))
     if args.profile:
         return profile(args, settings)
+    if args.serial:
+        return serial(args, settings)
     sha = base_sha256(settings.base)
     rng = np.random.default_rng(args.seed)
     print("bench_campaign: campaign encounters per second on Dask (LocalCluster 1 and 2 workers, scheduler + 2 "
