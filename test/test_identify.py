@@ -14,12 +14,13 @@ from scipy.integrate import quad
 
 from reach_ca.commands.cli import main
 from reach_ca.core.dynamics.disturbance import Disturbance
-from reach_ca.core.dynamics.levels import level_model
+from reach_ca.core.dynamics.levels import disturbance_input, level_model
 from reach_ca.core.dynamics.models import Vehicle, discretise
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
 from reach_ca.core.identify.identify import IdentifyOptions, identify
 from reach_ca.core.identify.series import LogStreams, Stream, align, segments
-from reach_ca.core.identify.windows import _gains, disturbance_support, model_check
+from reach_ca.core.identify.windows import model_check
+from reach_ca.core.tubes.disturbance_term import TubeDisturbance, disturbance_geometry, disturbance_support
 from reach_ca.logs.csvlog import read_csv_log, write_px4_csv
 from reach_ca.logs.px4 import px4_streams, px4_topics
 
@@ -212,18 +213,26 @@ def test_identify_writes_a_vehicle_file_the_package_loads(tmp_path, capsys, log)
     assert "# drag: fitted on" in out.read_text()
 
 
-def test_the_disturbance_support_matches_adaptive_quadrature():
+def test_the_disturbance_support_model_check_uses_matches_adaptive_quadrature():
+    """model-check's tube: the tubes' disturbance support with three nodes per sample, along
+    position directions fixed over time and along one direction per time."""
     model = level_model(dataclasses.replace(SMALL_QUAD, drag=(0.4, 0.4, 0.2)), (3.0, 1.0, 0.0))
     dt, steps = 0.02, 100
-    g = _gains(model, dt, steps)
     root = np.diag([0.3, 0.2, 0.4])
+    dg = disturbance_geometry(model, TubeDisturbance(disturbance_input(model), np.zeros(3), root @ root), dt, steps,
+                              0.0, 3)
     dirs = np.array([[1.0, 0.0, 0.0], [0.6, 0.8, 0.0], [0.0, 0.6, -0.8]])
-    rho = disturbance_support(g.pos, g.weights, g.step, root, dirs, steps)
+    lifted = dirs @ model.C
+    ks = np.array([steps // 2, steps])
+    rho = disturbance_support(dg, np.zeros(3), lifted, ks)
+    per_time = disturbance_support(dg, np.zeros(3), np.stack([lifted, lifted]), ks)
+    np.testing.assert_allclose(per_time, rho, rtol=1e-12)
     from scipy.linalg import expm
-    for j, l in enumerate(dirs):
-        exact, _ = quad(lambda s, l=l: np.linalg.norm(root @ (expm(model.A * s)[0:3, 3:6].T @ l)), 0.0,
-                        steps * dt, epsabs=1e-12, epsrel=1e-10)
-        assert rho[-1, j] == pytest.approx(exact, rel=1e-6)
+    for i, k in enumerate(ks):
+        for j, l in enumerate(dirs):
+            exact, _ = quad(lambda s, l=l: np.linalg.norm(root @ (expm(model.A * s)[0:3, 3:6].T @ l)), 0.0,
+                            k * dt, epsabs=1e-12, epsrel=1e-10)
+            assert rho[i, j] == pytest.approx(exact, rel=1e-6)
 
 
 def _level_log(w_scale: float, seed: int = 0, duration: float = 30.0) -> tuple[LogStreams, Vehicle]:

@@ -5,9 +5,10 @@ start the level model (core.dynamics.levels: the attitude level linearised about
 the start's velocity, in the heading frame of the start's yaw)
 is flown on the logged inputs held per sample (exact zero-order-hold discretisation), with the
 disturbance's centre w_hat added, from the logged state. The tube around that nominal path is the
-disturbance's reachable set S(t) = int_0^t Phi(t - s) E (W - w_hat) ds, its support computed by
-`disturbance_support`. A window is covered when the logged velocity and (where the position is
-valid over the whole window) the logged position stay in the tube at every sample.
+disturbance's reachable set S(t) = int_0^t Phi(t - s) E (W - w_hat) ds, its support the tube's own
+(core.tubes.disturbance_term.disturbance_support, open loop: the log's inputs are the ones
+flown). A window is covered when the logged velocity and (where the position is valid over the
+whole window) the logged position stay in the tube at every sample.
 """
 
 from __future__ import annotations
@@ -16,22 +17,23 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm
 from scipy.stats import chi2
 
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
-from reach_ca.core.dynamics.levels import bias_index, heading_rotation, level_model
+from reach_ca.core.dynamics.levels import bias_index, disturbance_input, heading_rotation, level_model
 from reach_ca.core.dynamics.models import LinearModel, Vehicle, discretise
 from reach_ca.core.identify.fit import thrust_direction
 from reach_ca.core.identify.identify import LogRefused
 from reach_ca.core.identify.series import FlightSeries, segments
+from reach_ca.core.tubes.disturbance_term import TubeDisturbance, disturbance_geometry, disturbance_support
 
-__all__ = ["WindowCheck", "ModelCheck", "model_check", "disturbance_support", "sphere_directions", "noise_sigma",
-           "Flown", "fly_window", "level_residuals"]
+__all__ = ["WindowCheck", "ModelCheck", "model_check", "sphere_directions", "noise_sigma", "Flown", "fly_window",
+           "level_residuals"]
 
-_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
-
+# Gauss-Legendre nodes per sample of the disturbance's quadrature (exact for integrands of degree
+# 5 on each sample; the tests bound the error against adaptive quadrature).
+_NODES = 3
 
 def sphere_directions(count: int = 98) -> np.ndarray:
     """(count + 6, 3) unit vectors: a Fibonacci lattice on the sphere plus the six axis directions."""
@@ -41,58 +43,6 @@ def sphere_directions(count: int = 98) -> np.ndarray:
     phi = np.pi * (1.0 + 5.0**0.5) * i
     fib = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
     return np.vstack([fib, np.eye(3), -np.eye(3)])
-
-
-@dataclass(frozen=True, eq=False)
-class _Gains:
-    """A model's disturbance factors at the quadrature nodes: pos, vel (J, 3, 3) = C Phi(tau_j) E
-    for the position and velocity rows, weights (J,), step (J,) the step each node lies in."""
-
-    pos: np.ndarray
-    vel: np.ndarray
-    weights: np.ndarray
-    step: np.ndarray
-
-
-@lru_cache(maxsize=64)
-def _gains(model: LinearModel, dt: float, steps: int) -> _Gains:
-    """Three Gauss-Legendre nodes per step of dt over `steps` steps (exact for integrands of
-    degree 5 on each step; the tests bound the error against adaptive quadrature). Phi at node
-    (i + c) dt is Phi(c dt) Phi(dt)^i: three exponentials and a product per step."""
-    powers = _powers(model, dt, steps)                             # (steps + 1, n, n)
-    local = np.stack([expm(model.A * (0.5 * (1.0 + x) * dt)) for x in _GAUSS_X])
-    phi = np.einsum("gab,ibc->igac", local, powers[:steps]).reshape(-1, model.n, model.n)
-    e_rows = phi[:, :, 3:6]                                       # Phi(tau) E, E on the velocity rows
-    return _Gains(np.ascontiguousarray(e_rows[:, 0:3, :]), np.ascontiguousarray(e_rows[:, 3:6, :]),
-                  np.tile(0.5 * dt * _GAUSS_W, steps), np.repeat(np.arange(steps), 3))
-
-
-@lru_cache(maxsize=64)
-def _powers(model: LinearModel, dt: float, steps: int) -> np.ndarray:
-    """Phi(k dt) (steps + 1, n, n) for k = 0..steps."""
-    step = expm(model.A * dt)
-    out = np.empty((steps + 1, model.n, model.n))
-    out[0] = np.eye(model.n)
-    for k in range(steps):
-        out[k + 1] = step @ out[k]
-    return out
-
-
-def disturbance_support(gain: np.ndarray, weights: np.ndarray, step: np.ndarray, root: np.ndarray,
-                        directions: np.ndarray, steps: int) -> np.ndarray:
-    """rho(l | S(t_k)) for k = 0..steps: the support of S(t) = int_0^t M(tau) E(0, Q) dtau along
-    each direction l (P, 3), as (steps + 1, P). gain (J, 3, 3) holds M at the nodes, root = Q^(1/2).
-    rho(l | S(t)) = int_0^t ||Q^(1/2) M(tau)' l|| dtau (the support of E(0, Q) is ||Q^(1/2) l||,
-    and the support of an integral of sets is the integral of the supports). The disturbance's
-    centre is not here: it is flown with the nominal path in closed form.
-
-    This is the term a tube of x' = A x + B u + E w gains; the same quadrature as the control
-    tube's spread (core.tubes.reach), written for the lag from the window's start."""
-    rm = gain @ root                                              # (J, 3, 3): l' M Q^(1/2) per node
-    vals = np.linalg.norm(directions @ rm, axis=-1) * weights[:, None]      # ||Q^(1/2) M' l|| at each node
-    per_step = np.zeros((steps, directions.shape[0]))
-    np.add.at(per_step, step, vals)
-    return np.vstack([np.zeros((1, directions.shape[0])), np.cumsum(per_step, axis=0)])
 
 
 @dataclass(frozen=True)
@@ -272,11 +222,11 @@ def _window(series: FlightSeries, vehicle: Vehicle, i0: int, steps: int, dirs: n
             check_position: bool, noise: _Allowance) -> WindowCheck:
     f = fly_window(series, vehicle, i0, steps)
     ev, ep = f.ev, f.ep
-    g = _gains(f.model, series.dt, steps)
-    powers = _powers(f.model, series.dt, steps)
-    root = _psd_root(vehicle.disturbance.rotated(f.rot).shape)
-    rv = _ratio(g.vel, g, root, dirs, ev, powers[:, 3:6, :], noise, noise.velocity)
-    pv = _ratio(g.pos, g, root, dirs, ep, powers[:, 0:3, :], noise, noise.position) if check_position else float("nan")
+    dist = TubeDisturbance(disturbance_input(f.model), np.zeros(3), vehicle.disturbance.rotated(f.rot).shape)
+    dg = disturbance_geometry(f.model, dist, float(series.dt), steps, 0.0, _NODES)
+    powers = dg.spread_geometry.phi                                # Phi(k dt), k = 0..steps (open loop)
+    rv = _ratio(dg, 3, dirs, ev, powers[:, 3:6, :], noise, noise.velocity)
+    pv = _ratio(dg, 0, dirs, ep, powers[:, 0:3, :], noise, noise.position) if check_position else float("nan")
     inside = rv <= 1.0 + 1e-9 and (not check_position or pv <= 1.0 + 1e-9)
     return WindowCheck(series.source, float(series.t[i0]), float(np.max(np.linalg.norm(ev, axis=1))),
                        float(np.max(np.linalg.norm(ep, axis=1))) if check_position else float("nan"), rv, pv, inside)
@@ -290,28 +240,31 @@ def _noise_support(rows: np.ndarray, dirs_k: np.ndarray, noise: _Allowance, own:
     return noise.chi * (np.linalg.norm(flown, axis=-1) + own * np.linalg.norm(dirs_k, axis=-1))
 
 
-def _ratio(gain, g: _Gains, root, dirs, err, rows, noise: _Allowance, own: float) -> float:
+def _lift(dirs: np.ndarray, first: int, n: int) -> np.ndarray:
+    """Directions (..., 3) on the states first..first+2 as directions (..., n) of the state."""
+    out = np.zeros(dirs.shape[:-1] + (n,))
+    out[..., first:first + 3] = dirs
+    return out
+
+
+def _ratio(dg, first: int, dirs, err, rows, noise: _Allowance, own: float) -> float:
     """max over samples and directions of l'e / rho(l): along the fixed directions and the
-    error's own. rows (steps + 1, 3, n): the checked rows of Phi(k dt)."""
+    error's own, on the states first..first+2 (0 position, 3 velocity). rho: the disturbance's
+    support (core.tubes.disturbance_term, W's centre flown with the nominal, so 0 here) plus the
+    noise allowance. rows (steps + 1, 3, n): the checked rows of Phi(k dt)."""
     steps = err.shape[0] - 1
+    n = rows.shape[-1]
     tiny = 1e-12
+    ks = np.arange(1, steps + 1)
+    zero = np.zeros(3)
     fixed_dirs = np.broadcast_to(dirs, (steps,) + dirs.shape)
-    rho = disturbance_support(gain, g.weights, g.step, root, dirs, steps)[1:] + _noise_support(
-        rows[1:], fixed_dirs, noise, own)
+    rho = disturbance_support(dg, zero, _lift(dirs, first, n), ks) + _noise_support(rows[1:], fixed_dirs, noise, own)
     fixed = np.max((err[1:] @ dirs.T) / np.maximum(rho, tiny))
     norm = np.linalg.norm(err[1:], axis=1)
     unit = err[1:] / np.maximum(norm, tiny)[:, None]
-    rho_own = _own_support(gain, g, root, unit) + _noise_support(rows[1:], unit[:, None, :], noise, own)[:, 0]
+    rho_own = (disturbance_support(dg, zero, _lift(unit[:, None, :], first, n), ks)[:, 0]
+               + _noise_support(rows[1:], unit[:, None, :], noise, own)[:, 0])
     return float(max(fixed, np.max(norm / np.maximum(rho_own, tiny))))
-
-
-def _own_support(gain, g: _Gains, root, own) -> np.ndarray:
-    """rho(own_k | S(t_{k+1})) (K,) for the error direction at each sample k + 1."""
-    k = own.shape[0]
-    rm = gain @ root
-    vals = np.linalg.norm(np.einsum("kc,jca->kja", own, rm, optimize=True), axis=-1) * g.weights[None, :]
-    done = g.step[None, :] < (np.arange(k) + 1)[:, None]
-    return np.sum(vals * done, axis=1)
 
 
 @lru_cache(maxsize=128)
@@ -329,11 +282,6 @@ def _disturbance_gain_cached(model: LinearModel, dt: float) -> np.ndarray:
 def _disturbance_gain(model: LinearModel, dt: float) -> np.ndarray:
     """int_0^dt Phi(s) E ds (n, 3), exact (Van Loan): the held centre's effect over one step."""
     return _disturbance_gain_cached(model, float(dt))
-
-
-def _psd_root(q: np.ndarray) -> np.ndarray:
-    vals, vecs = np.linalg.eigh(q)
-    return (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
 
 
 def model_check(series_list: list[FlightSeries], vehicle: Vehicle, horizon: float = 5.0, stride: float = 1.0,

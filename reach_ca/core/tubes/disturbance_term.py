@@ -149,9 +149,20 @@ def _time_weights(dg: DisturbanceGeometry, ks: np.ndarray) -> np.ndarray:
 
 def disturbance_support(dg: DisturbanceGeometry, center: np.ndarray, directions: np.ndarray,
                         ks: np.ndarray) -> np.ndarray:
-    """rho_W(l, t_k) (T, P) for directions (T, P, n) at time indices ks (T,) (module docstring)."""
+    """rho_W(l, t_k) (T, P) for directions (T, P, n), one set per time, or (P, n), the same set at
+    every time, at time indices ks (T,) (module docstring)."""
     ls = np.asarray(directions, dtype=float)
     ks = np.asarray(ks, dtype=int)
+    if ls.ndim == 2:
+        # One set for all times: the weighted norms at the quadrature points once, summed per lag
+        # and accumulated over the lags (the points with lag < k, the [0, phase] ones at lag -1).
+        mean = (dg.mean_gain[ks] @ np.asarray(center, dtype=float)) @ ls.T
+        proj = (ls @ dg.factor).reshape(ls.shape[0], -1, 3)
+        vals = np.sqrt(np.einsum("pdr,pdr->dp", proj, proj)) * dg.weight[:, None]       # (D, P)
+        steps = dg.mean_gain.shape[0] - 1
+        per_lag = np.zeros((steps + 1, ls.shape[0]))
+        np.add.at(per_lag, dg.lag + 1, vals)
+        return mean + np.cumsum(per_lag, axis=0)[ks]
     t_count, p_count, n = ls.shape
     mean = np.einsum("tpn,tn->tp", ls, dg.mean_gain[ks] @ np.asarray(center, dtype=float))
     proj = (ls.reshape(-1, n) @ dg.factor).reshape(t_count, p_count, -1, 3)
