@@ -63,6 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None, help="the vehicle's name (default: the output file's stem)")
     p.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
                    help="resampling rate (default: the slowest needed topic's, 10 to 100 Hz)")
+    p.add_argument("--translation-fit", choices=("filter-error", "least-squares"), default="filter-error",
+                   help="thrust and drag: the filter error method (a Kalman filter on a disturbance state: right in "
+                        "gusts) or least squares on velocity increments (steady air only) (default filter-error)")
     p.add_argument("--min-airborne", type=positive_float, default=20.0, metavar="S",
                    help="refuse logs with less usable airborne time (default 20)")
 
@@ -140,7 +143,8 @@ def run(args) -> int:
         base = _load_base(args.base)
         series = load_series(args.logs, args.level, args.rate)
         opts = IdentifyOptions(level=args.level, order=args.order, quantile=args.quantile,
-                               bound_window=args.bound_window, min_airborne=args.min_airborne)
+                               bound_window=args.bound_window, min_airborne=args.min_airborne,
+                               translation=args.translation_fit)
         identified = identify_vehicle(series, opts, base, args.mass, args.name or out.stem, args.horizon)
     except LogRefused as exc:
         print(f"refused: {exc}; nothing written", file=sys.stderr)

@@ -13,10 +13,15 @@ Thrust and drag, on velocity increments over h (default 0.2 s; increments, not d
 noise): with b = R e3 the thrust direction from the logged attitude and T the logged thrust,
   dvz = s int(T b_z) - g h - D_z int(vz) + c_z h
   dvj = kappa_j s int(T b_j) - D_j int(vj) + c_j h      (j = x, y; world axes)
-linear least squares per axis. s is the thrust scale (1/kg for thrust in N: the mass the thrust
+per axis. s is the thrust scale (1/kg for thrust in N: the mass the thrust
 accelerates is 1 / s; m/s^2 per unit for normalised thrust), kappa the thrust-direction gain (1
 when the logged attitude is the thrust's direction), D the drag, c the steady acceleration the
-model leaves (wind through drag, a bias).
+model leaves (wind through drag, a bias). Fitted by the filter error method (core.identify.
+filter_error: the equation's error as a disturbance state of a Kalman filter, its innovations'
+likelihood maximised), the default, or by linear least squares on the increments, which is
+exact in steady air but biased low when gusts push through the drag: the velocity and the
+thrust answer the gust through the flight controller, so the regressors are correlated with the
+equation's error (measured in docs/levels.md).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from scipy.signal import cont2discrete, lfilter, lfiltic
 
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.quadrotor import rotation_from_euler_zyx
+from reach_ca.core.identify.filter_error import fit_axis
 from reach_ca.core.identify.series import FlightSeries
 
 __all__ = ["LoopFit", "TranslationFit", "fit_loop", "fit_translation", "thrust_direction", "increments",
@@ -165,22 +171,46 @@ def _translation_data(series: FlightSeries, pieces: list[slice], h: int):
     return np.vstack(dv), np.vstack(fi), np.vstack(vi)
 
 
-def fit_translation(series: FlightSeries, pieces: list[slice], g: float = 9.81, h_s: float = 0.2) -> TranslationFit:
-    """The thrust scale, direction gain, drag and steady acceleration on `pieces` (module docstring)."""
+def fit_translation(series: FlightSeries, pieces: list[slice], g: float = 9.81, h_s: float = 0.2,
+                    method: str = "filter-error") -> TranslationFit:
+    """The thrust scale, direction gain, drag and steady acceleration on `pieces` (module
+    docstring): by the filter error method (core.identify.filter_error: consistent when gusts
+    push through the drag and the flight controller answers them) or by least squares on the
+    increments (exact in steady air, biased low in gusts). rms: the increments' residual."""
+    if method not in ("filter-error", "least-squares"):
+        raise InvalidInput(f"thrust and drag fit: expected method filter-error or least-squares, got {method!r}")
     h = max(int(round(h_s / series.dt)), 1)
     dv, fi, vi = _translation_data(series, pieces, h)
     hs = h * series.dt
     ones = np.full(len(dv), hs)
-    coef, rms = [], []
-    for j in (2, 0, 1):
-        x = np.column_stack([fi[:, j], -vi[:, j], ones])
-        y = dv[:, j] + (g * hs if j == 2 else 0.0)
-        beta, *_ = np.linalg.lstsq(x, y, rcond=None)
-        coef.append(beta)
-        rms.append(float(np.sqrt(np.mean((y - x @ beta) ** 2))) / hs)
+    coef = [_least_squares(dv[:, j] + (g * hs if j == 2 else 0.0), fi[:, j], vi[:, j], ones) for j in (2, 0, 1)]
+    if method == "filter-error":
+        coef = _filter_error(series, pieces, g, drags=[c[1] for c in coef])
     (sz, dz, cz), (gx, dx, cx), (gy, dy, cy) = coef
     if not np.isfinite(sz) or sz <= 0:
         raise InvalidInput(f"thrust and drag fit: the thrust does not explain the vertical motion (scale {sz:.3g}); "
                            "expected a log whose thrust command moves the vehicle up and down")
+    rms = []
+    for j, (a, d, c) in zip((0, 1, 2), ((gx, dx, cx), (gy, dy, cy), (sz, dz, cz))):
+        y = dv[:, j] + (g * hs if j == 2 else 0.0)
+        rms.append(float(np.sqrt(np.mean((y - a * fi[:, j] + d * vi[:, j] - c * ones) ** 2))) / hs)
     return TranslationFit(float(sz), (float(gx / sz), float(gy / sz)), (float(dx), float(dy), float(dz)),
-                          (float(cx), float(cy), float(cz)), (rms[1], rms[2], rms[0]), hs, len(dv))
+                          (float(cx), float(cy), float(cz)), tuple(rms), hs, len(dv))
+
+
+def _least_squares(y, f_int, v_int, ones) -> tuple[float, float, float]:
+    beta, *_ = np.linalg.lstsq(np.column_stack([f_int, -v_int, ones]), y, rcond=None)
+    return float(beta[0]), float(beta[1]), float(beta[2])
+
+
+def _filter_error(series: FlightSeries, pieces: list[slice], g: float, drags) -> list[tuple[float, float, float]]:
+    """(gain, drag, steady acceleration) per axis z, x, y by the filter error method, each search
+    started from the least-squares drag."""
+    force = series.thrust[:, None] * thrust_direction(series.attitude)
+    out = []
+    for j, drag0 in zip((2, 0, 1), drags):
+        data = [(series.velocity[s, j], force[s, j], np.full(s.stop - s.start, -g if j == 2 else 0.0))
+                for s in pieces]
+        fit = fit_axis(data, series.dt, drag0=drag0)
+        out.append((fit.gain, fit.drag, fit.bias))
+    return out

@@ -32,7 +32,9 @@ __all__ = ["LogRefused", "IdentifyOptions", "Identification", "identify", "resid
 class IdentifyOptions:
     """level: "attitude" or "acceleration"; order: 1 or 2 (attitude inner loop); quantile in (0, 1]
     of the disturbance bound; bound_window (s); min_segment (s): shorter airborne runs are not
-    used; min_airborne (s): less in total is refused; increment (s) of the thrust and drag fit."""
+    used; min_airborne (s): less in total is refused; increment (s) of the thrust and drag fit's
+    residual (and of its least-squares form); translation: "filter-error" (the default: right in
+    gusts) or "least-squares" on the increments (fit.fit_translation)."""
 
     level: str = "attitude"
     order: int = 1
@@ -42,6 +44,7 @@ class IdentifyOptions:
     min_airborne: float = 20.0
     increment: float = 0.2
     g: float = 9.81
+    translation: str = "filter-error"
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,14 +162,14 @@ def _pooled_translation(pieces, opts: IdentifyOptions) -> TranslationFit:
     of each at the same rate; the increments are pooled by stacking the logs)."""
     if len(pieces) == 1:
         series, segs = pieces[0]
-        return fit_translation(series, segs, opts.g, opts.increment)
+        return fit_translation(series, segs, opts.g, opts.increment, opts.translation)
     dts = {round(s.dt, 9) for s, _ in pieces}
     if len(dts) > 1:
         raise InvalidInput(f"identify: the logs were aligned at different rates ({sorted(dts)} s); expected one rate")
     stacked = _concatenate([s.slice(g) for s, segs in pieces for g in segs])
     bounds = np.cumsum([0] + [g.stop - g.start for _, segs in pieces for g in segs])
     return fit_translation(stacked, [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])], opts.g,
-                           opts.increment)
+                           opts.increment, opts.translation)
 
 
 def _concatenate(parts: list[FlightSeries]) -> FlightSeries:

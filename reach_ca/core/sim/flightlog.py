@@ -4,7 +4,7 @@ identification did not make.
 The vehicle (core.dynamics.airframe: rigid body, cascaded attitude controller, motor lag, drag
 against the air) flies attitude setpoints from a velocity-tracking outer loop that knows nothing of
 the wind, towards random velocity targets (new every `hold` seconds), with a small random
-excitation on the setpoints as a system-identification flight has, and its held yaw turning slowly
+excitation on the setpoints and the thrust as a system-identification flight has, and its held yaw turning slowly
 through +-180 deg. It starts and ends on the ground (landed, at rest). What the log holds is what a
 flight controller logs: the estimate (true state plus noise) at `log_rate`, the attitude at twice
 that, the setpoints and the commanded thrust as sent, and the land detector.
@@ -29,6 +29,9 @@ __all__ = ["LogFlight", "fly_log"]
 class LogFlight:
     """duration (s, airborne part), wind (3,) m/s steady, gust: optional t -> (3,) m/s added to it;
     speed (m/s, the largest horizontal target), hold (s), excitation (rad, setpoint steps),
+    thrust_excitation (thrust steps, a fraction of the hover thrust, with the setpoint steps:
+    without them the thrust moves only with the feedback, and in gusts the vertical thrust scale
+    cannot be told from the gust the feedback answers),
     yaw_rate (rad/s), physics (Hz), control (Hz), log_rate (Hz), noise: position (m), velocity
     (m/s), attitude (rad) standard deviations, ground (s) on the ground before and after."""
 
@@ -38,6 +41,7 @@ class LogFlight:
     speed: float = 6.0
     hold: float = 4.0
     excitation: float = 0.05
+    thrust_excitation: float = 0.05
     accel: float = 1.5
     yaw_rate: float = 0.15
     physics: float = 200.0
@@ -85,7 +89,8 @@ def fly_log(vehicle: Vehicle, flight: LogFlight = LogFlight(), seed: int = 0, so
         t = i * h
         if i % per_control == 0:
             if i % (per_control * 10) == 0:
-                kick = np.concatenate([[0.0], rng.normal(0.0, flight.excitation, 2)])
+                kick = np.concatenate([[rng.normal(0.0, flight.thrust_excitation * vehicle.hover_thrust)],
+                                       rng.normal(0.0, flight.excitation, 2)])
             target = targets[int(t / flight.hold)]
             if t > flight.duration - 6.0:
                 target = np.array([0.0, 0.0, -1.0]) if x[2] > 0.2 else np.zeros(3)
