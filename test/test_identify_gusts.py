@@ -91,7 +91,7 @@ def test_least_squares_on_increments_is_biased_low_in_gusts(series):
 
 
 def test_the_filter_error_method_recovers_drag_and_thrust_scale_in_gusts(series):
-    ident = identify([series], IdentifyOptions(min_airborne=20.0))
+    ident = identify([series], IdentifyOptions(min_airborne=20.0, translation="filter-error"))
     tr = ident.translation
     np.testing.assert_allclose(tr.drag, TRUTH["drag"], rtol=0.15)
     assert tr.thrust_scale == pytest.approx(1.0 / TRUTH["mass"], rel=0.05)

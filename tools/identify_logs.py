@@ -5,7 +5,7 @@
 Writes, as ulog2csv CSV files (PX4 topic names, NED, normalised thrust):
 - sim1, sim3: the package's airframe (small_quad) in a steady wind (3, -1, 0) m/s, 120 s each,
   different seeds; sim2: the same in a wind (-2, 4, 0) m/s; Dryden gusts of --gusts sigma on
-  top (core.sim.gusts, low altitude);
+  top (core.sim.gusts, low altitude), identified then by the filter error method;
 - rp0, rp1: rotorpy's Hummingbird (the `rotorpy` extra) in a wind (2, 1, 0) m/s, 70 s each;
 then identifies sim1 and rp0 and model-checks each identified file on its own log and the others,
 printing the fits beside the truth (docs/levels.md, "From your flight logs to a vehicle file").
@@ -83,9 +83,11 @@ def main(argv=None) -> int:
     print("truth (sim): omega_n = sqrt(attitude_p rate_p) = 9.487 rad/s, zeta = rate_p / (2 omega_n) = 1.054, "
           "tau = 2 zeta / omega_n = 1 / attitude_p = 0.2222 s, drag 0.4, 0.4, 0.2 1/s, wind (3, -1, 0) m/s")
     # Order 1 for its tau, order 2 (the airframe's loop is second order: attitude P, rate P) for the file checked.
-    cli(["identify", str(out / "sim1"), "--out", str(out / "sim_order1.yaml")])
+    # In gusts least squares on the increments is biased: the filter error method there.
+    fit = ["--translation-fit", "filter-error" if args.gusts > 0 else "least-squares"]
+    cli(["identify", str(out / "sim1"), "--out", str(out / "sim_order1.yaml")] + fit)
     cli(["identify", str(out / "sim1"), "--order", "2", "--out", str(out / "sim.yaml"), "--figure",
-         str(out / "sim_identify.png")])
+         str(out / "sim_identify.png")] + fit)
     for log in ("sim1", "sim3", "sim2"):
         cli(["model-check", str(out / log), "--vehicle", str(out / "sim.yaml"), "--figure", str(out / f"{log}_check.png")])
     if args.no_rotorpy or importlib.util.find_spec("rotorpy") is None:

@@ -63,9 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None, help="the vehicle's name (default: the output file's stem)")
     p.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
                    help="resampling rate (default: the slowest needed topic's, 10 to 100 Hz)")
-    p.add_argument("--translation-fit", choices=("filter-error", "least-squares"), default="filter-error",
-                   help="thrust and drag: the filter error method (a Kalman filter on a disturbance state: right in "
-                        "gusts) or least squares on velocity increments (steady air only) (default filter-error)")
+    p.add_argument("--translation-fit", choices=("least-squares", "filter-error"), default="least-squares",
+                   help="thrust and drag: least squares on velocity increments (steady air) or the filter error method "
+                        "(a Kalman filter on a disturbance state: for logs flown in gusts) (default least-squares)")
     p.add_argument("--min-airborne", type=positive_float, default=20.0, metavar="S",
                    help="refuse logs with less usable airborne time (default 20)")
 

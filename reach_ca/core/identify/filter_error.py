@@ -33,7 +33,17 @@ from scipy.signal import lfilter, ss2tf
 
 from reach_ca.core.base.errors import InvalidInput
 
-__all__ = ["AxisFit", "fit_axis"]
+__all__ = ["AxisFit", "fit_axis", "BETA_MAX", "R_MIN"]
+
+# The disturbance state is the slow part of what the model leaves (wind, gusts of seconds and
+# longer): its rate beta at most 1/s. Faster unexplained acceleration is the white w_v, which
+# the filter cannot carry from one sample to the next: without the bound, on a log whose thrust
+# steps the model times imperfectly (a motor lag of a fraction of a sample), the likelihood
+# prefers a fast d that follows every step and the thrust gain collapses (rotorpy: half).
+BETA_MAX = 1.0
+# The velocity estimate's noise variance is at least (1 mm/s)^2: a simulator's exact velocity
+# would otherwise make every innovation a one-sample difference.
+R_MIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -190,8 +200,8 @@ def fit_axis(pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]], dt: float,
     if not pieces:
         raise InvalidInput("thrust and drag fit: no segment longer than 10 samples")
     start = np.array([max(drag0, 0.05), np.log(1e-2), np.log(1e-2), np.log(max(r0, 1e-8)), np.log(0.1)])
-    bounds = [(0.0, 10.0), (np.log(1e-8), np.log(1e3)), (np.log(1e-8), np.log(1e3)), (np.log(1e-10), np.log(1.0)),
-              (np.log(1e-4), np.log(10.0))]
+    bounds = [(0.0, 10.0), (np.log(1e-8), np.log(1e3)), (np.log(1e-8), np.log(1e3)), (np.log(R_MIN), np.log(1.0)),
+              (np.log(1e-4), np.log(BETA_MAX))]
     sol = minimize(_cost, start, args=(pieces, dt), method="L-BFGS-B", bounds=bounds)
     f = _filter(sol.x, dt)
     eps, lin, x0 = _solve(f, pieces)

@@ -18,10 +18,12 @@ accelerates is 1 / s; m/s^2 per unit for normalised thrust), kappa the thrust-di
 when the logged attitude is the thrust's direction), D the drag, c the steady acceleration the
 model leaves (wind through drag, a bias). Fitted by the filter error method (core.identify.
 filter_error: the equation's error as a disturbance state of a Kalman filter, its innovations'
-likelihood maximised), the default, or by linear least squares on the increments, which is
+likelihood maximised) or by linear least squares on the increments (the default), which is
 exact in steady air but biased low when gusts push through the drag: the velocity and the
 thrust answer the gust through the flight controller, so the regressors are correlated with the
-equation's error (measured in docs/levels.md).
+equation's error. Neither is right everywhere (measured in docs/levels.md): the filter error
+method needs the model's structure to hold at the log's rate (on rotorpy's blade-element
+vertical forces it is worse than least squares).
 """
 
 from __future__ import annotations
@@ -172,7 +174,7 @@ def _translation_data(series: FlightSeries, pieces: list[slice], h: int):
 
 
 def fit_translation(series: FlightSeries, pieces: list[slice], g: float = 9.81, h_s: float = 0.2,
-                    method: str = "filter-error") -> TranslationFit:
+                    method: str = "least-squares") -> TranslationFit:
     """The thrust scale, direction gain, drag and steady acceleration on `pieces` (module
     docstring): by the filter error method (core.identify.filter_error: consistent when gusts
     push through the drag and the flight controller answers them) or by least squares on the

@@ -33,8 +33,8 @@ class IdentifyOptions:
     """level: "attitude" or "acceleration"; order: 1 or 2 (attitude inner loop); quantile in (0, 1]
     of the disturbance bound; bound_window (s); min_segment (s): shorter airborne runs are not
     used; min_airborne (s): less in total is refused; increment (s) of the thrust and drag fit's
-    residual (and of its least-squares form); translation: "filter-error" (the default: right in
-    gusts) or "least-squares" on the increments (fit.fit_translation)."""
+    residual (and of its least-squares form); translation: "least-squares" on the increments (the
+    default: exact in steady air) or "filter-error" (for gusty logs; fit.fit_translation)."""
 
     level: str = "attitude"
     order: int = 1
@@ -44,7 +44,7 @@ class IdentifyOptions:
     min_airborne: float = 20.0
     increment: float = 0.2
     g: float = 9.81
-    translation: str = "filter-error"
+    translation: str = "least-squares"
 
 
 @dataclass(frozen=True, eq=False)
