@@ -31,5 +31,6 @@ class CampaignSettings:
     # until the ego reached its goal and every intruder is clear by clear_margin for clear_time, so
     # the cost_* columns (goal times, path lengths) are measured.
     # False by default: a campaign is for the classification, which the rest of the flight to the
-    # goal does not change, and it costs a third more time (docs/campaign.md).
+    # goal does not change, and that rest is a third of the mitigated flight, an eighth of an
+    # encounter's CPU time (docs/campaign.md).
     fly_to_goal: bool = False
