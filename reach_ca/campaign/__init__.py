@@ -104,7 +104,7 @@ rows on disk stay, --resume continues).
 # encounter, nominal and mitigated, measured), statistics (intervals, risk ratio, the summary),
 # report (CSV, JSON, figure, text), store (the campaign directory: manifest, streamed rows, merge),
 # engine (serial or Dask), progress (bar or lines), runner (a campaign, resume, re-summaries, report,
-# replay), command (CLI).
+# replay), slice (the classification of a fixed slice under both ends of a flight), command (CLI).
 
 from reach_ca.campaign.flight import run_encounter, segment_min_distance
 from reach_ca.campaign.report import CSV_COLUMNS, format_summary, plot_summary, write_csv
