@@ -54,6 +54,11 @@ setup(
         # (reach_ca/core/sim/rotorpy_plant.py, `plant: rotorpy`); their tests skip without it.
         # No rosdep key either.
         'rotorpy': ['rotorpy>=2.0'],
+        # The design program's generated solver (`design: solver: generated`, docs/math.md section
+        # 6): qocogen (QOCO's code generator, pure Python, BSD-3) writes C for the program's
+        # structure, which the machine's C compiler builds. An extra for the same reason as the
+        # others: no rosdep key, and without it the avoider runs on Clarabel and says so once.
+        'codegen': ['qocogen>=0.1.9'],
     },
     tests_require=['pytest'],
     zip_safe=True,

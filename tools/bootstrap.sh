@@ -8,7 +8,7 @@
 #     rclpy and messages are used; no ROS wheels are installed;
 #   * otherwise: ROS 2 Jazzy's Python side is installed from the package index as wheels
 #     (ros-jazzy-rclpy[fastrtps], ros-jazzy-common-interfaces).
-# Then this package is installed editable with its test, bench, campaign, record, logs and rotorpy extras, plus colcon and the
+# Then this package is installed editable with its test, bench, campaign, record, logs, rotorpy and codegen extras, plus colcon and the
 # ament index (for the colcon-build test in test/test_packaging.py).
 #
 # Environment: VENV (default .venv), PYTHON (an interpreter to try first).
@@ -106,8 +106,8 @@ fi
 # (no pyproject.toml here) runs the legacy `setup.py develop`, which obeys setup.cfg's
 # [develop] script_dir and puts them in $VENV/lib/reach_ca instead (and which setuptools >= 80
 # refuses outright: "command 'develop' has no such option 'script_dir'").
-say "installing reach_ca (editable) with extras test, bench, campaign (dask, tqdm, cma), record, logs and rotorpy"
-"${pip[@]}" --use-pep517 -e '.[test,bench,campaign,record,logs,rotorpy]'
+say "installing reach_ca (editable) with extras test, bench, campaign (dask, tqdm, cma), record, logs, rotorpy and codegen"
+"${pip[@]}" --use-pep517 -e '.[test,bench,campaign,record,logs,rotorpy,codegen]'
 
 build_tools=(colcon-core colcon-ros colcon-python-setup-py)
 if [ "$ros_sourced" = 0 ]; then

@@ -72,6 +72,7 @@ class AvoiderDiagnostics:
             stats = dict(node.stats)
             ego_stamp = node._last_ego_stamp
         values = self._plan_values(plan, published)
+        values.update(solver_values(node.core))
         values.update(wind_values(plan, node.config.settings.estimate_wind))
         values.update(_track_values(plan, now))
         values.update(self._stamp_values(plan, published))
@@ -162,6 +163,13 @@ class AvoiderDiagnostics:
         # tube status by its name's prefix keeps reading that one.
         return diagnostic_status(f"alert: {alert.track_id} ({self._name})", self.node.config.body_frame,
                                  _ALERT_LEVEL[alert.level], alert.describe(), values)
+
+
+def solver_values(core) -> dict:
+    """The design program's solver: the one asked for, the one that solved the last plan and, when
+    Clarabel stood in for a generated solver, why ("solver fallback", '' when it did not)."""
+    designer = getattr(core, "designer", None)
+    return designer.solver_values() if designer is not None else {}
 
 
 def _track_values(plan: Plan, now: float) -> dict:

@@ -68,6 +68,7 @@ class ControlSetDesigner:
         self.lifts = [self._lift(g, ks) for g, ks in zip(self.geometries, self.row_ks)]
         self._bound: ControlTube | None = None
         self._programs: dict = {}
+        self._last_program: ControlSetProgram | None = None
         self.families = tuple(families)
         self._written: dict[str, np.ndarray] = {}
         self._statics = None          # the static constraints of the design under way (design frame)
@@ -96,13 +97,19 @@ class ControlSetDesigner:
             s = self.settings
             extra = self.families + ((static_rows(int(statics)),) if statics else ())
             prog = ControlSetProgram(self.lifts, self.model.m, intruders, s.containment, s.penalty, s.backend, extra,
-                                     s.objective)
+                                     s.objective, s.solver)
             for name, values in self._written.items():
                 prog.write(name, values)
             if np.any(self.beta):
                 prog.set_input_cap(1.0 - self.beta)
             self._programs[key] = prog
         return self._programs[key]
+
+    def solver_values(self) -> dict:
+        """For /diagnostics: the solver of the program solved last (program.solver_values), or of
+        the one-intruder program before any solve."""
+        last = self._last_program or self.program(1)
+        return last.solver_values()
 
     def write(self, name: str, values) -> None:
         """Set the parametric numbers `name` of a constraint family in every program, built or
@@ -363,7 +370,7 @@ class ControlSetDesigner:
         if time_limit is not None and time_limit <= 0:
             raise SolverFailure("deadline passed before the solve started")
         statics = self._statics
-        program = self.program(len(intruders), 0 if statics is None else statics.rows)
+        program = self._last_program = self.program(len(intruders), 0 if statics is None else statics.rows)
         static = None if statics is None else self._write_static(program, ego_initial, statics, warm)
         sol = program.solve(ells, spread, b, np.asarray(s.mu), s.smoothness, warm, time_limit, self._progress)
         q, a = self.ubar.center + sol.z @ self.L.T, np.sqrt(np.clip(sol.a, 0, 1) ** 2)

@@ -15,8 +15,8 @@ Rows live at the grid times t_k (phase 0, the paper's constraints) and, with mor
 phases, also inside the steps, where the paper does not look and the tube can dip between two
 safe grid points. ell, c (the spread coefficients, lower triangular in (r, i)), b, mu and w_smooth
 are cvxpy Parameters (DPP): the problem is canonicalised once and every update pushes numbers.
-Holding y as its own variable keeps each separation row at 3 + r nonzeros instead of a dense
-row over all of z (measured: N = 20 with 80 dense rows took 18 ms in Clarabel, 3 ms with 20).
+Holding y as its own variable keeps each separation row at 3 + r nonzeros instead of a dense row
+over all of z (measured: N = 20 with 80 dense rows took 18 ms in Clarabel, 3 ms with 20).
 
 The slack is an exact penalty for the worst shortfall: with the penalty above the largest
 separation multiplier the optimum has t = 0 whenever the hard program is feasible, and when it is
@@ -24,22 +24,18 @@ not, the first thing the optimum buys is the smallest worst shortfall (the large
 The caller never trusts t alone: the independent verifier decides safe or unsafe.
 
 Two implementations, one program. The SOC form, the one the avoider re-solves on every update,
-is assembled here once as Clarabel's matrices (`_SocClarabel`) by core.design.assembly: a
-`Layout` says where each variable lives in x, one builder per constraint family returns its rows
-(`RowBlock`: entries of A, b, cone sizes, and where its parametric numbers go) and `assemble`
-places them in cone order, so a new family (a geofence, another vehicle's committed tube) is one
-new builder. The sparsity pattern
-is fixed, and an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros at precomputed
-positions and hands them to the same Clarabel solver object (its data update keeps the symbolic
-factorisation). The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP) and can state
-the SOC form too, which the tests use to check the assembly. Measured on the head-on update
-(bench/bench_update.py, one run): the assembled solve takes 4.0 ms, the same program through
-CVXPY 8.3 ms (its parameter update and unpacking, and Clarabel's iterative refinement, which the
-assembled backend turns on only to retry a solve that did not end Solved).
+is assembled once as Clarabel's matrices (`_SocClarabel`) by core.design.assembly (a `Layout` of
+x, one `RowBlock` builder per constraint family, `assemble` in cone order). The pattern is fixed:
+an update writes the new ell, c, b, mu and w_smooth into the stored nonzeros and hands them to the
+same solver object (Clarabel's data update keeps the symbolic factorisation; with `solver:
+generated`, core.design.solver_generated's solver made for the pattern, Clarabel the fallback).
+The LMI form (the paper's) is stated in CVXPY (`_CvxpyProgram`, DPP), which can state the SOC
+form too (the tests check the assembly against it). Measured on the head-on update
+(bench/bench_update.py, one run): the assembled solve 4.0 ms, through CVXPY 8.3 ms (its parameter
+update and unpacking, and iterative refinement, which the assembled form uses only for a retry).
 
-In normalised coordinates ||W (q_{k+1} - q_k)||_F with W = diag(Mbar)^-1/2 is ||z_{k+1} - z_k||_F
-exactly when Mbar is diagonal (the usual case); for a general Mbar we use the normalised form,
-which weighs every direction of the input space by the bound it has.
+In normalised coordinates ||W (q_{k+1} - q_k)||_F with W = diag(Mbar)^-1/2 is ||z_{k+1} - z_k||_F exactly
+when Mbar is diagonal (the usual case); for a general Mbar the normalised form weighs every input direction by its bound.
 """
 
 from __future__ import annotations
@@ -54,11 +50,12 @@ import scipy.sparse as sp
 
 from reach_ca.core.base.errors import InvalidInput, SolverFailure
 # The assembly's pieces are named here too, where callers of the program look for them.
+from reach_ca.core.design.solver_generated import SOLVED as GENERATED_SOLVED, Dispatch
 from reach_ca.core.design.assembly import (Layout, RowBlock, assemble, containment_rows, deviation_bound_rows,
                                            lift_rows, progress_rows, separation_rows, shortfall_rows,
                                            size_bound_rows, smoothness_rows, static_rows)
 
-__all__ = ["ControlSetProgram", "ProgramSolution", "ProgressTerms", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS",
+__all__ = ["ControlSetProgram", "ProgramSolution", "ProgressTerms", "SOLVER", "SOLVERS", "CONTAINMENT_FORMS", "BACKENDS",
            "OBJECTIVES", "Layout", "RowBlock", "assemble", "static_rows"]
 
 SOLVER = cp.CLARABEL
@@ -67,8 +64,8 @@ CONTAINMENT_FORMS = ("soc", "lmi")
 # deviation of the ego's mean path from the goal-directed one (docs/math.md section 17).
 OBJECTIVES = ("size", "progress")
 BACKENDS = ("auto", "clarabel", "cvxpy")   # auto: assembled Clarabel for soc, CVXPY for lmi
-_TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-_CLARABEL_TRUSTED = ("Solved", "AlmostSolved")
+SOLVERS = ("clarabel", "generated")   # the assembled form's: Clarabel, or one made for its structure
+_TRUSTED, _CLARABEL_TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE), ("Solved", "AlmostSolved")
 
 
 @dataclass(frozen=True)
@@ -132,13 +129,17 @@ class ControlSetProgram:
     numbers (ProgressTerms) every solve pushes like the others.
     extra_rows: more constraint families for the assembled form (functions Layout -> RowBlock
     or a list of them, see `separation_rows` for one with parametric entries); their parametric
-    numbers are set with `write` and kept until written again.
+    numbers are set with `write` and kept until written again. solver (SOLVERS, assembled form):
+    'clarabel' or 'generated' (see solver_generated.Dispatch; `solver_values` says which solved).
     """
 
     def __init__(self, lifts: list[np.ndarray], m: int, intruders: int, containment: str = "soc",
-                 penalty: float = 1e3, backend: str = "auto", extra_rows=(), objective: str = "size"):
+                 penalty: float = 1e3, backend: str = "auto", extra_rows=(), objective: str = "size",
+                 solver: str = "clarabel"):
         if objective not in OBJECTIVES:
             raise InvalidInput(f"objective: expected one of {OBJECTIVES}, got {objective!r}")
+        if solver not in SOLVERS:
+            raise InvalidInput(f"solver: expected one of {SOLVERS}, got {solver!r}")
         if containment not in CONTAINMENT_FORMS:
             raise InvalidInput(f"containment: expected one of {CONTAINMENT_FORMS}, got {containment!r}")
         if backend not in BACKENDS:
@@ -160,9 +161,14 @@ class ControlSetProgram:
         self.objective = objective
         if self.backend == "clarabel":
             self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows),
-                                      objective == "progress")
+                                      objective == "progress", solver)
         else:
             self._impl = _CvxpyProgram(lifts, int(m), int(intruders), containment, float(penalty))
+
+    def solver_values(self) -> dict:
+        """The solver asked for, the one that solved last and any fallback (solver_generated.Dispatch)."""
+        cvxpy = {"solver requested": "cvxpy", "solver": "cvxpy", "solver fallback": "", "solver fallback solves": 0}
+        return self._impl.dispatch.values() if self.backend == "clarabel" else cvxpy
 
     def write(self, name: str, values) -> None:
         """Set the parametric numbers `name` of an extra constraint family (assembled form)."""
@@ -236,7 +242,8 @@ class _SocClarabel:
     them), placed by `assemble`. A family's parametric numbers are written with `write`.
     """
 
-    def __init__(self, lifts, m, intruders, containment, penalty, extra=(), progress: bool = False):
+    def __init__(self, lifts, m, intruders, containment, penalty, extra=(), progress: bool = False,
+                 solver: str = "clarabel"):
         steps = lifts[0].shape[1] // m
         lay = self.layout = Layout.of(steps, m, len(lifts), intruders, lifts[0].shape[0] // steps, progress)
         self.steps, self.m, self.intruders, self.phases, self.nx = steps, m, intruders, lay.phases, lay.size
@@ -260,6 +267,7 @@ class _SocClarabel:
         # again for one retry when a solve ends in anything but Solved / AlmostSolved.
         self.settings.iterative_refinement_enable = False
         self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, self.cones, self.settings)
+        self.dispatch = Dispatch(solver, self.A, self.cones)
 
     def set_input_cap(self, cap: np.ndarray) -> None:
         self.write("containment_cap", cap)
@@ -306,6 +314,15 @@ class _SocClarabel:
         self.write("b", b.ravel())
         self.q[lay.a] = -mu / self.steps
         self.q[lay.r] = smooth
+        generated = self.dispatch.ready(self.q, self.A.data, self.b)
+        if generated is not None:
+            status, x, _, _ = generated.solve(self.q, self.A.data, self.b)
+            if status in GENERATED_SOLVED:
+                self.dispatch.name = "generated"
+                return (x[lay.z], x[lay.a], x[lay.slack.ravel()], float(x[lay.t]), -float(self.q @ x) + offset,
+                        f"{status} (generated)")
+            self.dispatch.handed_back(status)
+        self.dispatch.name = "clarabel"
         self.solver.update(q=self.q, A=self.A.data, b=self.b, settings=self._with(time_limit, refine=False))
         result = self.solver.solve()
         status = str(result.status)

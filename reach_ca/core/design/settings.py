@@ -10,7 +10,7 @@ import numpy as np
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.design.feedback import FeedbackSettings
-from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS, OBJECTIVES
+from reach_ca.core.design.program import BACKENDS, CONTAINMENT_FORMS, OBJECTIVES, SOLVERS
 from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.tubes.reach import DEFAULT_NODES
 
@@ -31,7 +31,9 @@ class DesignSettings:
     CONSTRAINT_SPACING apart), nodes (Gauss-Legendre points per step),
     max_intruders (the most intruders one design takes), penalty (exact-penalty weight per metre
     of shortfall), backend (the program's implementation, program.BACKENDS: 'auto' assembles the
-    SOC form for Clarabel and states the LMI form in CVXPY). feedback: the ancillary feedback
+    SOC form for Clarabel and states the LMI form in CVXPY). solver (program.SOLVERS): the assembled
+    form's solver, 'clarabel' or 'generated' (one made for the program's structure, built and cached
+    on first use, Clarabel meanwhile and as the fallback; docs/math.md section 6). feedback: the ancillary feedback
     of the disturbance's rigid tube (core.design.feedback.FeedbackSettings: on by default
     whenever the vehicle's disturbance W is not zero, 'off' for the open-loop term).
     objective (program.OBJECTIVES): 'size', the paper's (the sets as large as possible), or
@@ -57,6 +59,7 @@ class DesignSettings:
     max_intruders: int = 8
     penalty: float = 1e3
     backend: str = "auto"
+    solver: str = "clarabel"
     feedback: FeedbackSettings = field(default_factory=FeedbackSettings)
     objective: str = "size"
     progress_weight: float = 0.1
@@ -86,6 +89,8 @@ class DesignSettings:
             raise InvalidInput(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if self.backend == "clarabel" and self.containment != "soc":
             raise InvalidInput("backend 'clarabel' assembles the SOC form only; containment 'lmi' needs 'cvxpy' or 'auto'")
+        if self.solver not in SOLVERS:
+            raise InvalidInput(f"solver: expected one of {SOLVERS}, got {self.solver!r}")
         if self.objective not in OBJECTIVES:
             raise InvalidInput(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
         if self.objective != "size" and self.backend == "cvxpy":

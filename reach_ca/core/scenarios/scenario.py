@@ -16,7 +16,7 @@ Schema (units SI; vectors are lists; every key is documented in README.md "Scena
   confidence: probability mass of every initial set (kappa^2 = chi2 quantile in the set's dimension)
   weights: {mu: {start, end} (linear over the steps) or a list of N numbers, smoothness}
   design: {containment: soc|lmi, directions: fixed|refine, refine_iterations, nodes, buffer (m),
-           constraint_phases, penalty}
+           constraint_phases, penalty, solver: clarabel|generated}
   simulation: {duration, rate, position_noise, velocity_noise, seed, wind,
                gusts: {sigma, scale, seed, altitude, airspeed}}   (sim node and closed loop)
   validity: {tolerance, speeds, samples, wind, inflate, sigmas}   the model-error guard (core.validity)
@@ -307,7 +307,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
     weights = _section(data, "weights", ("mu", "smoothness"))
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
                                        "constraint_phases", "penalty", "objective", "progress_weight",
-                                       "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis"))
+                                       "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis",
+                                       "solver"))
     defaults = DesignSettings()
     return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
@@ -320,6 +321,7 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
         constraint_phases=int(_number(design, "constraint_phases", "design", defaults.constraint_phases)),
         penalty=_number(design, "penalty", "design", defaults.penalty),
         objective=str(design.get("objective", defaults.objective)),
+        solver=str(design.get("solver", defaults.solver)),
         **{k: _number(design, k, "design", getattr(defaults, k))
            for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis")},
         max_intruders=max(defaults.max_intruders, intruders),
