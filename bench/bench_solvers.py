@@ -17,6 +17,11 @@ times over the whole set):
              computed from the instance's own numbers, not from the pattern's placeholder zeros
   ecos       ECOS, set up per instance (its Python interface has no data update)
   scs        SCS at eps 1e-9, per instance, on --scs instances, at most 3 s each (reference only)
+  generated  the solver generated for the program's structure (core.design.solver_generated:
+             qocogen's C, compiled here, long cones split exactly), as the avoider runs it with
+             `solver: generated`: Clarabel's data mapped onto its pattern, one C call. Built (or
+             loaded from the cache) for every pattern before the timing, build times printed;
+             left out with --no-generated or where qocogen or a compiler is missing
 Reference: Clarabel at tight tolerances (1e-10, iterative refinement on), built per instance.
 
 Per solver: median and p99 of the wall time of (data update +) solve, iterations, failures (a
@@ -26,7 +31,10 @@ worst shortfall t (t <= 1e-6 m) or shortfall, compared with the reference's on e
 Decision rule (printed): a solver replaces Clarabel only if it is faster on the median AND the
 p99 AND classifies every instance as the reference does.
 
+Speed-up: the ratio of Clarabel's median (and p99) to each solver's, measured interleaved.
+
 Run: .venv/bin/python bench/bench_solvers.py [--repeats 3] [--scs 40] [--duration S]
+     [--scenarios head_on realistic_head_on] [--no-generated]
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ import clarabel
 
 from reach_ca import load_scenario
 from reach_ca.core.design import program as program_mod
+from reach_ca.core.design import solver_generated as gen
 from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 
 SHORT = 1e-6            # m: worst shortfall above this is "shortfall"
@@ -68,6 +77,7 @@ class Pattern:
         self.eq_pos = number[:self.zero].tocsc().data.astype(int) - 1
         self.cone_pos = number[self.zero:].tocsc().data.astype(int) - 1
         self.qoco = None
+        self.generated = None
 
     def matrix(self, data) -> sp.csc_matrix:
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
@@ -77,8 +87,8 @@ def _dim(cone) -> int:
     return int(str(cone).split("(")[-1].rstrip(")"))
 
 
-def collect(duration: float | None) -> list[tuple]:
-    """Fly every shipped scenario; (scenario name, Pattern, q, A data, b) per solve."""
+def collect(duration: float | None, scenarios=SCENARIOS) -> list[tuple]:
+    """Fly every scenario given; (scenario name, Pattern, q, A data, b) per solve."""
     patterns, out = {}, []
     solve = program_mod._SocClarabel.solve
     current = {"name": ""}
@@ -92,7 +102,7 @@ def collect(duration: float | None) -> list[tuple]:
 
     program_mod._SocClarabel.solve = recording
     try:
-        for path in SCENARIOS:
+        for path in scenarios:
             sc = load_scenario(path)
             current["name"] = sc.name
             fly(sc, FlightSettings(duration=duration), avoider_for(sc))
@@ -164,12 +174,37 @@ def run_scs(pat, q, a, b):
     return str(r["info"]["status"]), np.asarray(r["x"]), float(r["info"]["pobj"]), int(r["info"]["iter"])
 
 
+def run_generated(pat, q, a, b):
+    status, x, _, its = pat.generated.solve(q, a, b)
+    return status, x, float(q @ x), its
+
+
+def prepare_generated(inst) -> None:
+    """Build (or load from the cache) the generated solver of every pattern, outside the timing."""
+    for rec in inst:
+        pat = rec[1]
+        if pat.generated is None:
+            structure = gen.Structure.of(pat.impl.A, pat.cones)
+            t0 = time.perf_counter()
+            pat.generated = gen.load(structure)
+            how = "loaded from the cache"
+            if pat.generated is None:
+                pat.generated, how = gen.build(structure, *rec[2:]), "generated and compiled"
+            print(f"generated solver {structure.key} ({pat.shape[0]} rows, {pat.shape[1]} columns): {how} in "
+                  f"{time.perf_counter() - t0:.1f} s")
+
+
 SOLVERS = {"clarabel": run_clarabel, "clarabel-fresh": run_clarabel_fresh, "qoco": run_qoco, "ecos": run_ecos,
            "scs": run_scs}
 
 
-def available() -> dict:
+def available(generated: bool) -> dict:
     out = {"clarabel": run_clarabel, "clarabel-fresh": run_clarabel_fresh}
+    why = gen.generator_available() if generated else "--no-generated"
+    if why is None:
+        out["generated"] = run_generated
+    else:
+        print(f"generated: left out ({why})")
     for name in ("qoco", "ecos", "scs"):
         try:
             __import__(name)
@@ -185,17 +220,22 @@ def main() -> None:
     ap.add_argument("--scs", type=int, default=12, help="instances SCS is run on (evenly spread)")
     ap.add_argument("--duration", type=float, default=None, help="s per flight (default: each scenario's)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenarios", nargs="*", default=None, help="scenario names (default: every shipped one)")
+    ap.add_argument("--no-generated", action="store_true", help="leave the generated solver out")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     print("bench_solvers: the assembled SOC program under several solvers, on recorded closed-loop instances")
     print("env:", bl.environment())
     t0 = time.perf_counter()
-    inst = collect(args.duration)
+    paths = SCENARIOS if not args.scenarios else [bl.ROOT / "config" / "scenarios" / f"{n}.yaml" for n in args.scenarios]
+    inst = collect(args.duration, paths)
     by_name = defaultdict(int)
     for rec in inst:
         by_name[rec[0]] += 1
-    print(f"{len(inst)} instances from {len(SCENARIOS)} scenarios in {time.perf_counter() - t0:.1f} s: {dict(by_name)}")
-    solvers = available()
+    print(f"{len(inst)} instances from {len(paths)} scenarios in {time.perf_counter() - t0:.1f} s: {dict(by_name)}")
+    solvers = available(not args.no_generated)
+    if "generated" in solvers:
+        prepare_generated(inst)
     scs_set = set(np.linspace(0, len(inst) - 1, min(args.scs, len(inst))).astype(int).tolist())
 
     ref = [run_reference(*rec[1:]) for rec in inst]
@@ -229,13 +269,15 @@ def main() -> None:
 
     print()
     print(f"{'solver':<15} {'median ms':>10} {'p99 ms':>9} {'iters med':>9} {'fails':>6} {'max rel obj diff':>17} "
-          f"{'misclassified':>14}  (n solves)")
+          f"{'misclassified':>14} {'speed-up med':>12} {'p99':>6}  (n solves)")
     med, p99 = {}, {}
     for name in solvers:
         arr = np.asarray(times[name]) * 1e3
         med[name], p99[name] = float(np.median(arr)), float(np.percentile(arr, 99))
+    for name in solvers:
         print(f"{name:<15} {med[name]:10.3f} {p99[name]:9.3f} {np.median(iters[name]):9.0f} {fails[name]:6d} "
-              f"{diff[name]:17.2e} {misclass[name]:14d}  ({len(arr)})")
+              f"{diff[name]:17.2e} {misclass[name]:14d} {med['clarabel'] / med[name]:11.2f}x "
+              f"{p99['clarabel'] / p99[name]:5.2f}x  ({len(times[name])})")
     print("(objective difference against Clarabel at tolerances 1e-10 with iterative refinement; "
           "qoco/clarabel times include the data update, ecos/scs their whole set-up)")
     winners = [n for n in solvers if n not in ("clarabel", "clarabel-fresh", "scs") and med[n] < med["clarabel"]
@@ -245,6 +287,12 @@ def main() -> None:
     else:
         print("DECISION: Clarabel stays: no other solver is faster on the median AND the p99 with the same "
               "classification on every instance and no failure")
+    if "generated" in solvers:
+        g = "generated"
+        met = min(med["clarabel"] / med[g], p99["clarabel"] / p99[g]) >= 3.0 and misclass[g] == 0 and fails[g] == 0
+        print(f"TARGET generated >= 3x Clarabel on median and p99, same classification, no failure: "
+              f"{'met' if met else 'missed'} ({med['clarabel'] / med[g]:.2f}x median, {p99['clarabel'] / p99[g]:.2f}x p99, "
+              f"{misclass[g]} misclassified, {fails[g]} failures)")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,12 @@ the one-thread run gives the same optimum.
 Targets (reported only): ours median <= 2.5 ms, >= 50x faster than the fresh-LMI baseline, and
 <= 1.5x Clarabel's own solve time inside it (the solver's floor; medians of the same run).
 
-Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw]
+Also, where qocogen and a C compiler are there (not with --no-generated): ours (fixed) with the
+program's generated solver (`solver: generated`, core.design.solver_generated), built or loaded
+from the cache before the timing; its optimum must equal Clarabel's (1e-6 relative) on every
+update. Its targets: one update at most 2.5 ms at the torque level, 4 ms at the attitude level.
+
+Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw] [--no-generated]
 """
 
 from __future__ import annotations
@@ -207,6 +212,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-raw", action="store_true", help="skip the raw-units baseline attempt")
+    ap.add_argument("--no-generated", action="store_true", help="leave the generated solver out")
     ap.add_argument("--scenario", default=None, metavar="FILE",
                     help="scenario file (default config/scenarios/head_on.yaml, the torque level; e.g. "
                          "config/scenarios/realistic_head_on.yaml for the attitude level, N = 25)")
@@ -237,6 +243,18 @@ def main() -> None:
     print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
           f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
           f"{ours['disturbed'].beta.max():.3f}")
+    from reach_ca.core.design import solver_generated as gen
+    why = "--no-generated" if args.no_generated else gen.generator_available()
+    if why is None:
+        ours["generated"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
+                                                                                        solver="generated"))
+        impl = ours["generated"].program(1)._impl
+        t1 = time.perf_counter()
+        impl.dispatch.wait = True
+        impl.dispatch.ready(impl.q, impl.A.data, impl.b)
+        print(f"generated solver ready (built or loaded from {gen.cache_root()}): {time.perf_counter() - t1:.1f} s")
+    else:
+        print(f"generated solver left out: {why}")
     for d in ours.values():
         d.program(1)
     print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
@@ -250,6 +268,9 @@ def main() -> None:
     times = {"ours fixed": [], "ours refine": [], "ours cvxpy": [], "ours disturbed": [], "baseline": []}
     if bl.set_blas_threads(blas_default):
         times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
+    if "generated" in ours:
+        times["ours generated"] = []
+    gen_solve = []
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
     ours_solve, cvxpy_solve, clarabel_own, gains, worst_rel, worst_a = [], [], [], [], 0.0, 0.0
     statuses = Counter()
@@ -279,6 +300,11 @@ def main() -> None:
         fixed, refine = res["ours fixed"], res["ours refine"]
         if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
+        got = res.get("ours generated")
+        if got is not None and abs(got.objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
+            raise bl.CheckFailed(f"update {rep}: generated solver's objective {got.objective} != {fixed.objective}")
+        if got is not None and rep >= args.warmup:
+            gen_solve.append(got.solve_time)
         one_thread = res.get("ours fixed 1T")
         if one_thread is not None and abs(one_thread.objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
@@ -322,6 +348,10 @@ def main() -> None:
           f"{bl.stats_ms(cvxpy_solve)[0]:.2f} ms")
     floor = bl.stats_ms(clarabel_own)[0]
     print(f"  ours fixed, Clarabel's own solve (DefaultSolver.solve alone): median {floor:.2f} ms")
+    if gen_solve:
+        print(f"  ours generated, program solve (numbers written + mapped + the generated solver): median "
+              f"{bl.stats_ms(gen_solve)[0]:.2f} ms; RATIO program solve Clarabel / generated: "
+              f"{bl.stats_ms(ours_solve)[0] / bl.stats_ms(gen_solve)[0]:.2f}x")
     print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
           "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
@@ -344,6 +374,10 @@ def main() -> None:
     bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
                                                 f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
 
+    if "ours generated" in med:
+        limit_g = 2.5 if sc.level == "torque" else 4.0
+        bl.target(med["ours generated"] <= limit_g, f"ours (generated solver) median {med['ours generated']:.2f} ms "
+                                                    f"<= {limit_g:g} ms")
     print()
     plan_ratio(sc, max(10, args.repeats // 3), rng)
 
