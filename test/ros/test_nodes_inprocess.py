@@ -239,8 +239,11 @@ def test_diagnostics_carry_the_promised_values(inprocess_loop, scenario_path):
     values = probe.last_values()
     for key in ("status", "level", "source", "solve time ms", "update time ms", "verified margin m",
                 "tracks used", "tracks used ids", "tracks dropped", "rejected odom", "rejected intruders",
-                "last odometry age s", "odometry accepted", "odometry superseded", "tubes published"):
+                "last odometry age s", "odometry accepted", "odometry superseded", "tubes published",
+                "solver requested", "solver", "solver fallback", "solver fallback solves"):
         assert key in values, key
+    # the default solver, Clarabel, solved the plan, and no fallback is declared
+    assert (values["solver requested"], values["solver"], values["solver fallback"]) == ("clarabel", "clarabel", "")
     assert status.level == DiagnosticStatus.OK and status.message.startswith("safe")
     assert values["status"] == "safe" and values["source"] == "designed"
     assert float(values["solve time ms"]) > 0 and float(values["update time ms"]) >= float(values["solve time ms"])
