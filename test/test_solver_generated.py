@@ -118,3 +118,20 @@ def test_the_generated_solver_finds_clarabels_optimum_is_cached_and_hands_back_f
     assert handed.status == "Solved" and again.solver_values()["solver"] == "clarabel"
     assert again.solver_values()["solver fallback solves"] == 1
     assert handed.objective == pytest.approx(clar.solve(*numbers).objective, rel=1e-9)
+
+
+def test_the_scenario_file_chooses_the_solver_and_a_wrong_name_is_refused():
+    """`design: solver:` in a scenario reaches the designer's programs; a name that is not a solver
+    is refused with the choices."""
+    import yaml
+
+    from reach_ca.core.base.errors import InvalidInput
+    from reach_ca.core.scenarios.scenario import scenario_from_dict
+    from test_program import HEAD_ON, SCENARIOS
+
+    data = yaml.safe_load(HEAD_ON.read_text())
+    data.setdefault("design", {})["solver"] = "generated"
+    assert scenario_from_dict(data, SCENARIOS).settings.solver == "generated"
+    data["design"]["solver"] = "osqp"
+    with pytest.raises(InvalidInput, match="solver: expected one of .*clarabel.*generated"):
+        scenario_from_dict(data, SCENARIOS)
