@@ -24,12 +24,12 @@ Clarabel meanwhile.
 from __future__ import annotations
 
 import ctypes
-import contextlib
 import hashlib
 import logging
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 from dataclasses import dataclass
@@ -66,6 +66,17 @@ int rc_solve(double* c, double* A, double* b, double* G, double* h, double* x, d
     info[0] = W.sol.obj; info[1] = W.sol.iters;
     return W.sol.status;
 }
+"""
+
+
+# qocogen run in a child process on the arrays `build` saved (argv[1]: the work directory).
+_GENERATE = """
+import sys, numpy as np, scipy.sparse as sp, qocogen
+d = np.load(sys.argv[1] + '/data.npz')
+n, m, p, nonneg = (int(v) for v in d['dims'])
+mat = lambda k, rows: sp.csc_matrix((d[k + '_data'], d[k + '_indices'], d[k + '_indptr']), shape=(rows, n))
+qocogen.generate_solver(n, m, p, None, d['c'], mat('A', p), d['b'], mat('G', m), d['h'], nonneg, len(d['soc']),
+                        d['soc'], output_dir=sys.argv[1], name='qoco_custom')
 """
 
 
@@ -241,14 +252,12 @@ def load(structure: Structure) -> GeneratedSolver | None:
     return GeneratedSolver(structure, path) if path.exists() else None
 
 
-def build(structure: Structure, q: np.ndarray, adata: np.ndarray, b: np.ndarray, log=None) -> GeneratedSolver:
+def build(structure: Structure, q: np.ndarray, adata: np.ndarray, b: np.ndarray) -> GeneratedSolver:
     """Generate and compile the solver of `structure` (numbers q, adata, b: any instance, they seed
     the generated code's default data only) into the cache, and load it. Minutes."""
     reason = generator_available()
     if reason:
         raise InvalidInput(f"generated solver: {reason}")
-    import qocogen
-
     target = _cached(structure)
     target.parent.parent.mkdir(parents=True, exist_ok=True)
     sp_ = structure.split
@@ -257,12 +266,16 @@ def build(structure: Structure, q: np.ndarray, adata: np.ndarray, b: np.ndarray,
     soc = [d for k, d in sp_.cones if k == "soc"]
     nonneg = sum(d for k, d in sp_.cones if k == "nonneg")
     with tempfile.TemporaryDirectory(dir=target.parent.parent) as work:
-        quiet = open(os.devnull, "w") if log is None else log
-        with contextlib.redirect_stdout(quiet):
-            qocogen.generate_solver(full.shape[1], full.shape[0] - sp_.zero, sp_.zero, None,
-                                    np.r_[q, np.zeros(sp_.extra)], full[:sp_.zero].tocsc(), rhs[:sp_.zero],
-                                    full[sp_.zero:].tocsc(), rhs[sp_.zero:], nonneg, len(soc), np.array(soc),
-                                    output_dir=work, name="qoco_custom")
+        eq, cone = full[:sp_.zero].tocsc(), full[sp_.zero:].tocsc()
+        np.savez(Path(work) / "data.npz", c=np.r_[q, np.zeros(sp_.extra)], b=rhs[:sp_.zero], h=rhs[sp_.zero:],
+                 soc=np.array(soc), dims=np.array([full.shape[1], full.shape[0] - sp_.zero, sp_.zero, nonneg]),
+                 **{f"{k}_{part}": getattr(m, part) for k, m in (("A", eq), ("G", cone))
+                    for part in ("data", "indices", "indptr")})
+        # In a child process: qocogen prints as it goes (a redirect here would silence every other
+        # thread of this process for minutes) and holds large tables while it generates.
+        done = subprocess.run([sys.executable, "-c", _GENERATE, work], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise InvalidInput(f"generated solver: qocogen failed: {done.stderr[-2000:]}")
         src = Path(work) / "qoco_custom"
         (src / "rc_shim.c").write_text(_SHIM)
         _compile(src)
