@@ -234,6 +234,8 @@ def main() -> None:
         by_name[rec[0]] += 1
     print(f"{len(inst)} instances from {len(paths)} scenarios in {time.perf_counter() - t0:.1f} s: {dict(by_name)}")
     solvers = available(not args.no_generated)
+    if args.scs <= 0:
+        solvers.pop("scs", None)          # --scs 0: no instance for it, no row
     if "generated" in solvers:
         prepare_generated(inst)
     scs_set = set(np.linspace(0, len(inst) - 1, min(args.scs, len(inst))).astype(int).tolist())
