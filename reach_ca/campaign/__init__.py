@@ -80,8 +80,9 @@ the avoider nothing reads them), so the nominal flight is flown once with as man
 afterwards, their nominal positions stepped as world.IntruderState.step steps them (test_campaign
 checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends when
 the encounter is over: every intruder past its closest time, receding, and beyond the reach of the
-ego's full-bound tube over the horizon (its computed alert 'none'); --fly-to-goal flies it on to
-the goal for the cost_* columns (docs/campaign.md, "When an encounter is over").
+ego's full-bound tube over the horizon (its computed alert 'none'), at the latest once the ego is
+at its goal and every intruder clear by 1 m and opening for 1 s; --fly-to-goal flies it on to
+that end for the cost_* columns (docs/campaign.md, "When an encounter is over").
 
 Distances are centre to centre, minimised over the piecewise-linear path between physics steps. An
 encounter is a violation when that minimum is below the separation. Plans are classified:

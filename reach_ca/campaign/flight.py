@@ -92,15 +92,15 @@ class _EncounterOver:
     after `not_before`, the last nominal closest time), receding (its true position relative to
     the ego's moves away: r . v_rel > 0) and beyond the horizon's reach (that plan's computed
     alert for its track is 'none': the ego's tube under the full bound Ubar stays at least the
-    separation from the track's tube over the whole horizon). With `to_goal` (a _ClearWatch with
-    the goal, CampaignSettings.fly_to_goal) the flight goes on as before that rule: until the ego
-    has reached its goal and every intruder is clear; when the encounter was over is recorded
-    either way (over_time, s), and when the flight to the goal would end (goal_time, s). With
-    `both` the flight ends only once both have come (campaign.slice: one flight holds both
-    flights as prefixes)."""
+    separation from the track's tube over the whole horizon), and at the latest where the flight
+    to the goal would end (`to_goal`, a _ClearWatch with the goal: the ego at its goal and every
+    intruder clear), so a flight never lasts longer than before the rule. With `fly_to_goal`
+    (CampaignSettings.fly_to_goal) the flight goes on as before the rule, to that end. Either
+    way the two ends are recorded (over_time, goal_time, s). With `both` (and fly_to_goal) the
+    flight ends only once both have come (campaign.slice: one flight holds both as prefixes)."""
 
-    def __init__(self, not_before: float, to_goal: _ClearWatch | None = None, both: bool = False):
-        self.not_before, self.to_goal, self.both = not_before, to_goal, both
+    def __init__(self, not_before: float, to_goal: _ClearWatch, fly_to_goal: bool = False, both: bool = False):
+        self.not_before, self.to_goal, self.fly_to_goal, self.both = not_before, to_goal, fly_to_goal, both
         self.plans = _PlanRecord()
         self.seen = 0
         self.over_time = self.goal_time = None
@@ -113,11 +113,11 @@ class _EncounterOver:
             self.seen = len(self.plans)
             if self.over_time is None and self._over(world, t):
                 self.over_time = t
-        if self.to_goal is None:
-            return self.over_time is not None
         if self.goal_time is None and self.to_goal(world, t):
             self.goal_time = t
-        return self.goal_time is not None and (self.over_time is not None or not self.both)
+        if self.fly_to_goal:
+            return self.goal_time is not None and (self.over_time is not None or not self.both)
+        return self.over_time is not None or self.goal_time is not None
 
     def _over(self, world, t) -> bool:
         if t < self.not_before:
@@ -245,8 +245,8 @@ def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: Cam
     avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
                           max_solves=settings.max_solves)
     not_before = max(it.cpa_time for it in spec.intruders)
-    over = _EncounterOver(not_before, _ClearWatch(b.separation, not_before, settings, scenario.goal)
-                          if settings.fly_to_goal else None, both)
+    over = _EncounterOver(not_before, _ClearWatch(b.separation, not_before, settings, scenario.goal),
+                          settings.fly_to_goal, both)
     log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
               avoider=avoider, on_step=over, on_plan=over.on_plan)
     return scenario, _Flown(log.times, log.ego, log.intruders, over.plans, log.stopped, time.perf_counter() - t0,

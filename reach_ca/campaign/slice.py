@@ -78,7 +78,8 @@ def _one(job) -> dict:
     if not row["error"]:
         sep = float(row["separation"])
         out["reference"], out["reference_time"] = classify_cut(row, sep, row["logs"]["goal_time"])
-        out["ended"], out["ended_time"] = classify_cut(row, sep, row["logs"]["over_time"])
+        ends = [t for t in (row["logs"]["over_time"], row["logs"]["goal_time"]) if t is not None]
+        out["ended"], out["ended_time"] = classify_cut(row, sep, min(ends) if ends else None)
     return out
 
 
