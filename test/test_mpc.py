@@ -1,6 +1,6 @@
 """The MPC's promise (core.online.mpc): `ControlSetMPC.command` returns an input inside U_k, and
 inside U_k+1 too when the hold crosses into it, whatever its solver returned: a solution it calls
-OPTIMAL_INACCURATE that lies outside the sets, no solution (infeasible), a raised SolverError. A
+optimal_inaccurate that lies outside the sets, no solution (infeasible), a raised SolverFailure. A
 solved input inside the sets is flown as the solver gave it; `source` says which happened.
 
 Tolerance: TOL = 1e-9 in normalised units w = L^-1 (u - c) (Mbar = L L^T), i.e. a billionth of
@@ -16,6 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from reach_ca.core.base.errors import SolverFailure
 from reach_ca.core.dynamics.levels import level_model
 from reach_ca.core.online.mpc import INSIDE_TOLERANCE, ControlSetMPC, project_onto_balls
 from reach_ca.core.scenarios.scenario import load_scenario
@@ -62,27 +63,26 @@ def _tube(mpc: ControlSetMPC, z: np.ndarray, a: np.ndarray) -> ControlTube:
 
 
 def _forced(mpc: ControlSetMPC, mode: str, push: float, seen: dict):
-    """A stand-in for mpc.problem.solve: the real solve, then the answer `mode` asks for. 'real'
-    keeps it; 'inaccurate' reports OPTIMAL_INACCURATE with w_0 moved `push` outside U_k0;
-    'infeasible' reports INFEASIBLE with no solution; 'error' raises cvxpy's SolverError."""
-    real = mpc.problem.solve
+    """A stand-in for mpc.qp.solve: the real solve, then the answer `mode` asks for. 'real'
+    keeps it; 'inaccurate' reports optimal_inaccurate with w_0 moved `push` outside U_k0;
+    'infeasible' reports infeasible with no solution; 'error' raises SolverFailure."""
+    real = mpc.qp.solve
 
-    def solve(*args, **kwargs):
+    def solve(x0, drift, reference, zc, a, next_ball):
         if mode == "error":
-            raise cp.error.SolverError("forced by the test")
-        real(*args, **kwargs)
+            raise SolverFailure("forced by the test")
+        status, w, seconds = real(x0, drift, reference, zc, a, next_ball)
         if mode == "infeasible":
-            mpc.problem._status = cp.INFEASIBLE
-            mpc.w.value = None
-        elif mode == "inaccurate" and mpc.w.value is not None:
-            w = np.array(mpc.w.value)
-            zc, r = mpc.zc.value[0], float(mpc.a.value[0])
-            away = w[0] - zc if np.linalg.norm(w[0] - zc) > 1e-9 else np.array([1.0, 0.0, 0.0])
-            w[0] = zc + (r + push) * away / np.linalg.norm(away)
-            mpc.w.value = w
-            mpc.problem._status = cp.OPTIMAL_INACCURATE
-        seen["w0"] = None if mpc.w.value is None else np.array(mpc.w.value[0])
-        seen["status"] = mpc.problem.status
+            status, w = "infeasible", None
+        elif mode == "inaccurate" and w is not None:
+            w = np.array(w)
+            z0, r = zc[0], float(a[0])
+            away = w[0] - z0 if np.linalg.norm(w[0] - z0) > 1e-9 else np.array([1.0, 0.0, 0.0])
+            w[0] = z0 + (r + push) * away / np.linalg.norm(away)
+            status = "optimal_inaccurate"
+        seen["w0"] = None if w is None else np.array(w[0])
+        seen["status"] = status
+        return status, w, seconds
 
     return solve
 
@@ -98,7 +98,7 @@ def test_every_command_is_inside_its_sets_whatever_the_solver_returned(controlle
     x0[:6] = state
     seen = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(mpc.problem, "solve", _forced(mpc, mode, push, seen))
+        mp.setattr(mpc.qp, "solve", _forced(mpc, mode, push, seen))
         cmd = mpc.command(x0, goal, tube, 0.0, t, hold)
     k0, k_end = tube.index_at(t), tube.index_at(t + hold - 1e-9)
     ks = sorted({k0, k_end})
@@ -127,10 +127,10 @@ def test_a_solved_command_is_left_as_the_solver_gave_it(controller):
     tube = ControlTube.constant(mpc.ubar, mpc.dt, STEPS)
     seen = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(mpc.problem, "solve", _forced(mpc, "real", 0.0, seen))
+        mp.setattr(mpc.qp, "solve", _forced(mpc, "real", 0.0, seen))
         x0 = np.zeros(mpc.model.n)
         cmd = mpc.command(x0, np.array([3.0, 1.0, 0.5]), tube, 0.0, 0.2 * mpc.dt, 0.5 * mpc.dt)
-    assert seen["status"] == cp.OPTIMAL
+    assert seen["status"] == "optimal"
     assert cmd.source == "solved" and cmd.status == "tracking", cmd
     assert np.array_equal(cmd.u, mpc.ubar.center + mpc.L @ seen["w0"])
     assert np.linalg.norm(seen["w0"]) > 1e-3, "the goal must ask for an input off the centre: nothing was tested"
@@ -144,7 +144,7 @@ def test_an_inaccurate_solution_outside_one_set_is_projected_onto_it_exactly(con
     tube = _tube(mpc, z, np.full(STEPS, 0.3))
     seen = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(mpc.problem, "solve", _forced(mpc, "inaccurate", 0.2, seen))
+        mp.setattr(mpc.qp, "solve", _forced(mpc, "inaccurate", 0.2, seen))
         cmd = mpc.command(np.zeros(mpc.model.n), np.array([20.0, 5.0, 0.0]), tube, 0.0, 0.2 * mpc.dt, 0.5 * mpc.dt)
     zc = z[0]
     expected = zc + 0.3 * (seen["w0"] - zc) / np.linalg.norm(seen["w0"] - zc)
@@ -180,3 +180,66 @@ def test_the_projection_onto_two_balls_is_the_nearest_point_of_their_intersectio
     assert np.linalg.norm(got - c1) <= r1 + INSIDE_TOLERANCE and np.linalg.norm(got - c2) <= r2 + INSIDE_TOLERANCE
     assert prob.status == cp.OPTIMAL
     assert np.linalg.norm(got - p) <= np.linalg.norm(x.value - p) + 1e-6
+
+
+def _terms(mpc: ControlSetMPC, goal):
+    """(discrete Phi, Gamma, state weights, terminal P) of the MPC's cost, from the model."""
+    from scipy.linalg import solve_discrete_are
+
+    from reach_ca.core.dynamics.models import discretise
+    phi, gamma = discretise(mpc.model, mpc.dt)
+    q = mpc._state_weights(mpc.model)
+    p_term = solve_discrete_are(phi, gamma @ mpc.L, np.diag(q), mpc.settings.effort_weight * np.eye(mpc.model.m))
+    return phi, gamma, q, 0.5 * (p_term + p_term.T)
+
+
+def _reference_w(mpc: ControlSetMPC, x0, goal, zc, a, next_ball, drift) -> np.ndarray:
+    """The MPC's program written out with the states as variables (CVXPY, Clarabel): the
+    independent formulation the condensed one must agree with."""
+    n, m, h = mpc.model.n, mpc.model.m, mpc.settings.horizon
+    phi, gamma, q, p_term = _terms(mpc, goal)
+    w, x = cp.Variable((h, m)), cp.Variable((h + 1, n))
+    u = mpc.ubar.center + w @ mpc.L.T
+    err = x[1:] - mpc._reference(x0, goal)
+    cost = (cp.sum_squares(err @ np.diag(np.sqrt(q))) + mpc.settings.effort_weight * cp.sum_squares(w)
+            + cp.quad_form(err[h - 1], p_term))
+    cons = [x[0] == x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T + np.tile(drift, (h, 1)),
+            cp.norm(w - zc, 2, axis=1) <= a, cp.norm(w[0] - next_ball[0], 2) <= next_ball[1]]
+    cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL, canon_backend=cp.SCIPY_CANON_BACKEND)
+    return np.array(w.value)
+
+
+def _flown_cost(mpc: ControlSetMPC, x0, goal, drift, w) -> float:
+    """The cost of inputs w (h, m) by flying the discrete model step by step."""
+    phi, gamma, q, p_term = _terms(mpc, goal)
+    ref, x, cost = mpc._reference(x0, goal), np.array(x0, dtype=float), 0.0
+    for i in range(mpc.settings.horizon):
+        x = phi @ x + gamma @ (mpc.ubar.center + mpc.L @ w[i]) + drift
+        e = x - ref[i]
+        cost += e @ (q * e) + mpc.settings.effort_weight * w[i] @ w[i]
+    return float(cost + e @ p_term @ e)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(situations())
+def test_the_condensed_program_has_the_optimum_of_the_program_with_states(controller, situation):
+    """The command's program (states eliminated) against the program with the states as
+    variables: inside every set, and a cost (flown step by step) no larger, to the solvers'
+    accuracy, wherever both solve."""
+    z, a, t, hold, state, goal, _, _ = situation
+    mpc = controller
+    h = mpc.settings.horizon
+    x0 = np.zeros(mpc.model.n)
+    x0[:6] = state
+    zc, scales = np.resize(z, (h, 3)), np.resize(a, h)
+    scales[0] = max(scales[0], 0.05)
+    drift = mpc._drift_gain @ np.array([0.3, -0.2, 0.1])
+    next_ball = (zc[0] + 0.5 * scales[0] * np.array([1.0, 0.0, 0.0]), scales[0])
+    status, w, _ = mpc.qp.solve(x0, drift, mpc._reference(x0, goal), zc, scales, next_ball)
+    assert status == "optimal", status
+    ref = _reference_w(mpc, x0, goal, zc, scales, next_ball, drift)
+    assert np.all(np.linalg.norm(w - zc, axis=1) <= scales + 1e-7)
+    assert np.linalg.norm(w[0] - next_ball[0]) <= next_ball[1] + 1e-7
+    mine, theirs = _flown_cost(mpc, x0, goal, drift, w), _flown_cost(mpc, x0, goal, drift, ref)
+    assert mine <= theirs + 1e-6 * (1.0 + abs(theirs)), (mine, theirs)
+    np.testing.assert_allclose(w[0], ref[0], atol=1e-3)

@@ -71,7 +71,13 @@ class SetBatch:
         ego_parts: (centers (T, d), init (T, d, d), classes (C, d, d), weights (T, 1 + C)), as
         ReachTube.sum_parts gives: the ego's classes become the batch's one shared group.
         intruders: per intruder its stacked sets (centers (T, d), shapes (T, P_j, d, d), weights
-        (T, P_j)); each row's own terms are the ego's initial image and the intruder's terms."""
+        (T, P_j)); each row's own terms are the ego's initial image and the intruder's terms.
+        An intruder given in parts instead, as ReachTube.sum_parts gives them (centers (T, d),
+        init (T, d, d), classes (C_j, d, d), weights (T, 1 + C_j)), keeps its classes shared too:
+        its rows are one group whose shapes are the ego's classes and its own, so a peer's tube
+        with many classes costs a product per group, not its shapes copied into every row."""
+        if intruders and all(len(parts) == 4 for parts in intruders):
+            return cls._ego_minus_parts(ego_parts, intruders)
         c, init, classes, w = ego_parts
         own = [(np.concatenate([init[:, None], q], axis=1), np.concatenate([w[:, :1], wj], axis=1))
                for _, q, wj in intruders]
@@ -81,6 +87,30 @@ class SetBatch:
         return cls(np.concatenate([c - ci for ci, _, _ in intruders]), np.concatenate([q for q, _ in own]),
                    np.concatenate([wq for _, wq in own]), classes[None], np.zeros(count * len(c), dtype=int),
                    np.tile(w[:, 1:], (count, 1)))
+
+    @classmethod
+    def _ego_minus_parts(cls, ego_parts: tuple, intruders: list[tuple]) -> "SetBatch":
+        """ego_minus_intruders with every intruder in parts: rows (j, t), own terms the two
+        initial images, group j the ego's classes followed by intruder j's (zero-padded)."""
+        c, init, classes, w = ego_parts
+        t_count, count = len(c), len(intruders)
+        ps = classes.shape[0] + max(ci.shape[0] for _, _, ci, _ in intruders)
+        d = c.shape[1]
+        shared = np.zeros((count, ps, d, d))
+        shared_w = np.zeros((count, t_count, ps))
+        shared[:, :classes.shape[0]] = classes
+        shared_w[:, :, :classes.shape[0]] = w[:, 1:]
+        own = np.empty((count, t_count, 2, d, d))
+        own_w = np.empty((count, t_count, 2))
+        own[:, :, 0], own_w[:, :, 0] = init, w[:, 0]
+        for j, (_, ij, cj, wj) in enumerate(intruders):
+            at = classes.shape[0]
+            shared[j, at:at + cj.shape[0]] = cj
+            shared_w[j, :, at:at + cj.shape[0]] = wj[:, 1:]
+            own[j, :, 1], own_w[j, :, 1] = ij, wj[:, 0]
+        centers = np.concatenate([c - cj for cj, _, _, _ in intruders])
+        return cls(centers, own.reshape(-1, 2, d, d), own_w.reshape(-1, 2), shared,
+                   np.repeat(np.arange(count), t_count), shared_w.reshape(-1, ps))
 
     @property
     def size(self) -> int:

@@ -1,8 +1,10 @@
 """The downstream controller (the paper's step 2): fly toward a goal with every input inside U_k.
 
 A linear MPC on the input level's model (at hover: its tracking, not its safety, depends on that
-model, since every input it may fly lies inside the published sets), built once as a DPP program
-(cvxpy, Clarabel) and re-solved with new numbers: x_{i+1} = Phi x_i + Gamma u_i over `horizon` steps
+model, since every input it may fly lies inside the published sets), built once and re-solved
+with new numbers (`CondensedMPCProblem`: the states eliminated, a dense quadratic in the inputs
+under one second-order cone per set, handed to Clarabel directly; the data update is a vector
+product, so a command costs the solve and little else): x_{i+1} = Phi x_i + Gamma u_i over `horizon` steps
 of the tube's dt, each u_i in the set U_{k0+i} of the published tube (the exact ellipsoid, in
 normalised coordinates a second-order cone), minimising position error to the goal, speed and input
 effort. Only u_0 is flown; it is held for `hold` seconds, so when that interval runs into the next
@@ -25,8 +27,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cvxpy as cp
+import clarabel
 import numpy as np
+import scipy.sparse as sp
 from scipy.linalg import solve_discrete_are
 
 from reach_ca.core.base.checks import as_positive
@@ -34,9 +37,10 @@ from reach_ca.core.tubes.control_tube import ControlTube
 from reach_ca.core.sets.ellipsoid import Ellipsoid
 from reach_ca.core.dynamics.levels import bias_index
 from reach_ca.core.dynamics.models import LinearModel, discretise
-from reach_ca.core.design.program import SOLVER
+from reach_ca.core.base.errors import SolverFailure
 
-__all__ = ["MPCSettings", "MPCCommand", "ControlSetMPC", "COMMAND_SOURCES", "INSIDE_TOLERANCE", "project_onto_balls"]
+__all__ = ["MPCSettings", "MPCCommand", "ControlSetMPC", "CondensedMPCProblem", "COMMAND_SOURCES",
+           "INSIDE_TOLERANCE", "project_onto_balls"]
 
 COMMAND_SOURCES = ("solved", "projected", "fallback", "none", "feedback_clipped")
 # How far (normalised units: fractions of Ubar's size) an input may sit outside a ball and still
@@ -92,39 +96,19 @@ class ControlSetMPC:
         model = _without_bias(model)
         self.model, self.ubar, self.dt, self.settings = model, ubar, float(dt), settings
         phi, gamma = discretise(model, dt)
-        n, m, h = model.n, model.m, int(settings.horizon)
+        n, m = model.n, model.m
         self.L = np.linalg.cholesky(ubar.shape)
-        linv = np.linalg.inv(self.L)
-        self.x0 = cp.Parameter(n, name="x0")
-        self.zc = cp.Parameter((h, m), name="set_centres")          # normalised centres of U_{k0+i}
-        self.a = cp.Parameter(h, nonneg=True, name="set_scales")
-        self.zc_next = cp.Parameter(m, name="next_centre")
-        self.a_next = cp.Parameter(nonneg=True, name="next_scale")
-        self.w = cp.Variable((h, m), name="w")                        # normalised inputs
-        x = cp.Variable((h + 1, n), name="x")
-        u = self.ubar.center + self.w @ self.L.T
+        self._linv = np.linalg.inv(self.L)
         # A known acceleration d (m/s^2, the model's frame) on the velocities, held over a step:
         # the disturbance estimate (core.online.wind), so the MPC tracks without an offset.
         e = np.zeros((n, 3))
         e[3:6] = np.eye(3)
         self._drift_gain = LinearModel(model.A, e).input_gain(dt)
-        self.drift = cp.Parameter(n, name="drift", value=np.zeros(n))
-        drift = np.ones((h, 1)) @ cp.reshape(self.drift, (1, n), order="C")    # the same every step
-        cons = [x[0] == self.x0, x[1:] == x[:-1] @ phi.T + u @ gamma.T + drift,
-                cp.norm(self.w - self.zc, 2, axis=1) <= self.a,
-                cp.norm(self.w[0] - self.zc_next, 2) <= self.a_next]
         q_diag = self._state_weights(model)
-        gl = gamma @ self.L
-        p_term = solve_discrete_are(phi, gl, np.diag(q_diag), settings.effort_weight * np.eye(m))
+        p_term = solve_discrete_are(phi, gamma @ self.L, np.diag(q_diag), settings.effort_weight * np.eye(m))
         p_half = np.linalg.cholesky(0.5 * (p_term + p_term.T) + 1e-12 * np.eye(n)).T
-        # Error from the reference: positions and velocities of states 0..5, everything else zero.
-        self.reference = cp.Parameter((h, n), name="reference")
-        err = x[1:] - self.reference
-        cost = (cp.sum_squares(err @ np.diag(np.sqrt(q_diag))) + settings.effort_weight * cp.sum_squares(self.w)
-                + cp.sum_squares(p_half @ err[h - 1]))
-        self.problem = cp.Problem(cp.Minimize(cost), cons)
-        assert self.problem.is_dcp(dpp=True)
-        self._linv = linv
+        self.qp = CondensedMPCProblem(phi, gamma, self.L, ubar.center, q_diag, p_half.T @ p_half,
+                                      settings.effort_weight, int(settings.horizon))
 
     def _state_weights(self, model: LinearModel) -> np.ndarray:
         """By state name: positions, velocities, tilts (phi, theta; the acceleration level's
@@ -181,30 +165,23 @@ class ControlSetMPC:
         x0 = np.asarray(x0, dtype=float)
         if self._bias is not None and x0.shape == (self.model.n + 1,):
             x0 = np.delete(x0, self._bias)
-        self.x0.value = x0
         d = np.zeros(3) if disturbance is None else np.asarray(disturbance, dtype=float).reshape(3)
-        self.drift.value = self._drift_gain @ d
-        self.reference.value = self._reference(x0, np.asarray(goal, dtype=float))
-        self.zc.value, self.a.value = np.array(zc), np.array(a)
         nz, na = self._normalised(tube, k_end)
-        self.zc_next.value, self.a_next.value = nz, na
         balls = [(np.array(zc[0]), a[0])] + ([(nz, na)] if k_end != k0 else [])
-        w0, why, t = self._solve()
+        w0, why, t = self._solve(x0, self._drift_gain @ d, self._reference(x0, np.asarray(goal, dtype=float)),
+                                 np.array(zc), np.array(a), (nz, na))
         return self._kept_inside(tube, (k0, k_end), balls, w0, why, t)
 
-    def _solve(self) -> tuple[np.ndarray | None, str, float]:
-        """Solve with the numbers set: (w_0 or None when there is no usable solution, the status or
+    def _solve(self, x0, drift, reference, zc, a, next_ball) -> tuple[np.ndarray | None, str, float]:
+        """Solve with these numbers: (w_0 or None when there is no usable solution, the status or
         the error, solver time s)."""
         try:
-            # The SciPy canonicaliser takes every shape of this problem (the C++ one not all of them).
-            self.problem.solve(solver=SOLVER, canon_backend=cp.SCIPY_CANON_BACKEND)
-        except cp.error.SolverError as exc:
+            status, w, seconds = self.qp.solve(x0, drift, reference, zc, a, next_ball)
+        except SolverFailure as exc:
             return None, f"solver error: {exc}", 0.0
-        status, w = self.problem.status, self.w.value
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or w is None or not np.all(np.isfinite(w[0])):
+        if status not in ("optimal", "optimal_inaccurate") or w is None or not np.all(np.isfinite(w[0])):
             return None, f"status {status}", 0.0
-        stats = self.problem.solver_stats
-        return np.array(w[0], dtype=float), f"status {status}", float((stats.solve_time if stats else 0.0) or 0.0)
+        return np.array(w[0], dtype=float), f"status {status}", seconds
 
     def _kept_inside(self, tube: ControlTube, ks: tuple[int, int], balls: list, w0, why: str,
                      t: float) -> MPCCommand:
@@ -289,3 +266,75 @@ def _without_bias(model: LinearModel) -> LinearModel:
     keep = [j for j in range(model.n) if j != i]
     return LinearModel(model.A[np.ix_(keep, keep)], model.B[keep], tuple(model.state_names[j] for j in keep),
                        model.input_names, model.position, model.name)
+
+
+# Clarabel's statuses in the words the commands' reasons use (cvxpy's, as before).
+_STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+           "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
+           "AlmostDualInfeasible": "unbounded_inaccurate"}
+
+
+class CondensedMPCProblem:
+    """The MPC's program with the states eliminated, built once per (model, dt, bound, weights).
+
+    With normalised inputs w_i (u_i = c + L w_i) the states are affine in w: X = (x_1..x_h) =
+    F x0 + S (Gamma c + drift) + G w, F's blocks Phi^(i+1), S's sum_{j<=i} Phi^(i-j), G's
+    Phi^(i-j) Gamma L (j <= i). The cost sum_i (x_i - r_i)' Q_i (x_i - r_i) + rho ||w||^2 (Q_i =
+    diag(q), the last one plus the terminal P) is then 1/2 w' P w + g' w + const with P = 2 (G' Q
+    G + rho I) fixed and g = 2 G' Q (X_0 - R) new each command (X_0 the states at w = 0). Each set
+    ||w_i - z_i|| <= a_i is one second-order cone, the hold's later set one more on w_0; only the
+    linear term g and the cones' right-hand sides change, written into the Clarabel solver built
+    at construction."""
+
+    def __init__(self, phi, gamma, L, center, q_diag, terminal, effort: float, horizon: int):
+        n, m, h = phi.shape[0], gamma.shape[1], int(horizon)
+        self.n, self.m, self.h = n, m, h
+        powers = [np.eye(n)]
+        for _ in range(h):
+            powers.append(phi @ powers[-1])
+        self.free = np.concatenate(powers[1:])                                    # F (h n, n)
+        sums = np.cumsum(np.stack(powers[:h]), axis=0)                            # sum_{j<=i} Phi^(i-j)
+        self.offset = sums.reshape(h * n, n)                                      # S (h n, n)
+        self.hover = gamma @ np.asarray(center, dtype=float)                      # Gamma c
+        gl = gamma @ L
+        G = np.zeros((h * n, h * m))
+        for i in range(h):
+            for j in range(i + 1):
+                G[i * n:(i + 1) * n, j * m:(j + 1) * m] = powers[i - j] @ gl
+        Q = np.kron(np.eye(h), np.diag(q_diag))
+        Q[-n:, -n:] += terminal
+        self._gq = 2.0 * G.T @ Q                                                  # g = _gq (X_0 - R)
+        P = 2.0 * (G.T @ Q @ G + float(effort) * np.eye(h * m))
+        rows = []
+        for i in list(range(h)) + [0]:                  # the h sets, then the hold's later set on w_0
+            block = np.zeros((m + 1, h * m))
+            block[1:, i * m:(i + 1) * m] = -np.eye(m)
+            rows.append(block)
+        self.A = sp.csc_matrix(np.vstack(rows))
+        self.cones = [clarabel.SecondOrderConeT(m + 1)] * (h + 1)
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.presolve_enable = False           # data updates need the problem as given
+        self.b = np.zeros((h + 1) * (m + 1))
+        self.solver = clarabel.DefaultSolver(sp.triu(sp.csc_matrix(0.5 * (P + P.T))).tocsc(), np.zeros(h * m),
+                                             self.A, self.b, self.cones, self.settings)
+
+    def solve(self, x0, drift, reference, zc, a, next_ball) -> tuple[str, np.ndarray | None, float]:
+        """(status, w (h, m) or None, solver time s) for state x0 (n,), drift (n,) per step,
+        reference (h, n), set centres zc (h, m) and scales a (h,) (normalised), and the hold's
+        later set (centre (m,), scale). SolverFailure when Clarabel raises."""
+        x_zero = self.free @ x0 + self.offset @ (self.hover + drift)
+        g = self._gq @ (x_zero - np.asarray(reference, dtype=float).ravel())
+        b = self.b.reshape(self.h + 1, self.m + 1)
+        b[:self.h, 0], b[:self.h, 1:] = a, -np.asarray(zc, dtype=float)
+        b[self.h, 0], b[self.h, 1:] = next_ball[1], -np.asarray(next_ball[0], dtype=float)
+        try:
+            self.solver.update(q=g, b=self.b)
+            result = self.solver.solve()
+        except BaseException as exc:        # noqa: BLE001 - Clarabel's panics are not Exceptions
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                raise
+            raise SolverFailure(f"Clarabel: {exc}") from exc
+        name = str(result.status).split(".")[-1]
+        w = np.asarray(result.x, dtype=float).reshape(self.h, self.m) if name in ("Solved", "AlmostSolved") else None
+        return _STATUS.get(name, name.lower()), w, float(result.solve_time)

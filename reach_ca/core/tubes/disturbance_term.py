@@ -234,12 +234,32 @@ def centre_drift(model: LinearModel, dist: TubeDisturbance, dt: float, steps: in
     """max over t_k = k dt (k <= steps) of ||C int_0^t_k Phi(t_k - s) E ds w_hat|| (m): how far W's
     centre moves the nominal's positions from a tube that leaves W out (a committed tube as the
     commitment message carries it)."""
-    n = model.n
-    aug = np.zeros((n + dist.E.shape[1],) * 2)
-    aug[:n, :n], aug[:n, n:] = model.A, dist.E
-    step = expm(aug * float(dt))
-    power, worst = np.eye(aug.shape[0]), 0.0
-    for _ in range(int(steps)):
-        power = step @ power
-        worst = max(worst, float(np.linalg.norm(model.C @ power[:n, n:] @ dist.center)))
-    return worst
+    gains = _drift_gains(model, dist.E, float(dt), int(steps))
+    if not len(gains):
+        return 0.0
+    return float(np.max(np.linalg.norm(gains @ dist.center, axis=1)))
+
+
+_DRIFT: dict = {}
+
+
+def _drift_gains(model: LinearModel, e: np.ndarray, dt: float, steps: int) -> np.ndarray:
+    """(steps, p, 3): C int_0^{k dt} Phi(s) E ds for k = 1..steps, the map from w_hat to the
+    nominal's position drift: the configuration's numbers alone (not w_hat), so kept."""
+    key = (model.A.tobytes(), tuple(model.position), e.tobytes(), model.n, e.shape[1], dt, steps)
+    out = _DRIFT.get(key)
+    if out is None:
+        if len(_DRIFT) > 128:
+            _DRIFT.clear()
+        n, c = model.n, model.C
+        aug = np.zeros((n + e.shape[1],) * 2)
+        aug[:n, :n], aug[:n, n:] = model.A, e
+        step = expm(aug * dt)
+        power, gains = np.eye(aug.shape[0]), []
+        for _ in range(steps):
+            power = step @ power
+            gains.append(c @ power[:n, n:])
+        out = np.array(gains).reshape(steps, c.shape[0], e.shape[1])
+        out.setflags(write=False)
+        _DRIFT[key] = out
+    return out

@@ -94,6 +94,22 @@ class IntruderTube:
         shifted, kk = self._shift(phase, ks)
         return self.tube.stacked_sets(shifted, kk, self.tube.model.C)
 
+    def sum_parts(self, phase: float, ks):
+        """The position sets of `stacked_sets` in parts (ReachTube.sum_parts: centers (T, 3), init
+        (T, 3, 3), classes (C, 3, 3), weights (T, 1 + C)), kept on this tube per (phase, ks): a
+        plan's tube check, its alerts and a recheck ask for the same ones (read-only arrays)."""
+        ks = np.asarray(ks, dtype=int)
+        key = (float(phase), ks.tobytes())
+        memo = self.__dict__.setdefault("_parts", {})
+        parts = memo.get(key)
+        if parts is None:
+            shifted, kk = self._shift(phase, ks)
+            parts = self.tube.sum_parts(shifted, kk, self.tube.model.C)
+            for arr in parts:
+                arr.setflags(write=False)
+            memo[key] = parts
+        return parts
+
 
 def predict(track: Track, start: float, dt: float, steps: int, settings: PredictionSettings) -> IntruderTube:
     """The tube of `track` over the design horizon [start, start + steps dt] (s, caller's clock).
