@@ -212,6 +212,11 @@ def _value_grad(batch: _Prepared, ell):
     return -rho, -grad, -hess
 
 
+# Relative first-order gain (of a row's scale, m) below which a search row counts as converged:
+# the margin it leaves is below 1e-11 of the sets' size (1e-10 m for sets of 10 m).
+CONVERGED = 1e-11
+
+
 def maximise_margin(centers: np.ndarray, shapes: np.ndarray, weights: np.ndarray,
                     starts: np.ndarray, iterations: int = 40, tol: float = 1e-10):
     """max over unit ell of f(ell) = -rho(ell | D_b), for each of B sets D_b.
@@ -237,7 +242,9 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
 
     stop_above: a row whose f reaches it stops there: its direction proves the sets at least
     that far apart, which is all a caller that only needs "apart by more than this" asks, and the
-    reported f is then a lower bound of the maximum (the search only rises).
+    reported f is then a lower bound of the maximum (the search only rises). A scalar, or one
+    value per problem (B,). A start of NaNs is no start (the first start of every problem must
+    be one): batches of problems with different numbers of starts are searched together.
     """
     s_count, b_count, dim = starts.shape
     prep = _Prepared(batch)
@@ -245,24 +252,26 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
                             axis=1)
     scale = np.linalg.norm(prep.c, axis=1) + np.sum(prep.w * np.sqrt(np.maximum(traces, 0)), axis=1)
     scale = np.maximum(scale, 1e-12)
-    first = unit_rows(starts.reshape(-1, dim)).reshape(s_count, b_count, dim)
+    stop = np.broadcast_to(np.asarray(stop_above, dtype=float), (b_count,))
+    valid = np.all(np.isfinite(starts), axis=2)                      # (S, B)
+    first = unit_rows(np.where(valid[..., None], starts, 1.0).reshape(-1, dim)).reshape(s_count, b_count, dim)
     # Rows of the search: (start, problem) pairs, all starts where no start is apart yet.
     if s_count > 1:
-        f0 = np.stack([_value(prep, first[k]) for k in range(s_count)])
+        f0 = np.where(valid, np.stack([_value(prep, first[k]) for k in range(s_count)]), -np.inf)
         lead = np.argmax(f0, axis=0)
         apart = f0[lead, np.arange(b_count)] > 0
-        keep = (np.arange(s_count)[:, None] == lead[None, :]) | ~apart[None, :]
+        keep = (np.arange(s_count)[:, None] == lead[None, :]) | (~apart[None, :] & valid)
         which, prob = np.nonzero(keep)
     else:
         which, prob = np.zeros(b_count, dtype=int), np.arange(b_count)
     ell = first[which, prob]
     single = s_count == 1
     if not single:
-        prep, scale = prep.take(prob), scale[prob]
+        prep, scale, stop = prep.take(prob), scale[prob], stop[prob]
     f, g, h = _value_grad(prep, ell)
     step = 0.5 / scale
     eye = np.eye(dim)
-    idx = np.flatnonzero(f < stop_above)                              # rows still moving
+    idx = np.flatnonzero(f < stop)                                    # rows still moving
     for _ in range(iterations):
         if idx.size == 0:
             break
@@ -283,6 +292,15 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
         v = np.einsum("bij,bj->bi", vec, coef)
         v = np.where(np.all(np.isfinite(v), axis=1)[:, None], v, step[idx, None] * rg)
         predicted = np.sum(v * rg, axis=1)                          # first-order gain of the step
+        # A row whose step would gain less than CONVERGED of its scale is at its maximum: from
+        # there Newton's next gain is below rounding (quadratic convergence), so it is not tried.
+        settled = predicted <= CONVERGED * scale[idx]
+        if np.any(settled):
+            keep = ~settled
+            idx, e, gi, hi, rg, fi, v, predicted = (idx[keep], e[keep], gi[keep], hi[keep], rg[keep], fi[keep],
+                                                    v[keep], predicted[keep])
+            if idx.size == 0:
+                break
         trial = unit_rows(e + v)
         ft, gt, ht = _value_grad(prep.take(idx), trial)
         ok = ft > fi
@@ -302,7 +320,7 @@ def maximise_margin_batch(batch: SetBatch, starts: np.ndarray, iterations: int =
         done = np.zeros(len(idx), dtype=bool)
         tiny = 1e-12 * (np.abs(fi) + scale[idx])
         done[~ok] = (predicted[~ok] <= tiny[~ok]) | (step[idx[~ok]] * np.linalg.norm(rg[~ok], axis=1) < 1e-9)
-        done[ok] = (gain <= 1e-3 * tiny[ok]) | (ft[ok] >= stop_above)
+        done[ok] = (gain <= 1e-3 * tiny[ok]) | (ft[ok] >= stop[upd])
         idx = idx[~done]
     if single:
         return ell, f

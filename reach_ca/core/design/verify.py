@@ -23,7 +23,7 @@ from reach_ca.core.design.directions import SetBatch, axis_starts, maximise_marg
 from reach_ca.core.tubes.intruder import IntruderTube
 from reach_ca.core.tubes.reach import ReachTube
 
-__all__ = ["SeparationReport", "verify_separation"]
+__all__ = ["SeparationReport", "Verification", "verify_separation", "verify_many"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,12 +59,59 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
     exact_below (m): a margin the search has proven above this stops there, so margins above it
     are lower bounds (each with its direction) and those below it exact; the worst margin is
     exact whenever it is below exact_below. 0 is enough to say whether separation holds."""
+    return verify_many([Verification(ego, intruders, hints, overlap_starts, exact_below, horizon_steps)],
+                       separation, samples_per_step, tolerance)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """One tube's check for `verify_many`: the ego tube, the intruders, and the arguments of
+    verify_separation of the same names."""
+
+    ego: ReachTube
+    intruders: list
+    hints: dict | None = None
+    overlap_starts: bool = True
+    exact_below: float = np.inf
+    horizon_steps: int | None = None
+
+
+def verify_many(checks: list[Verification], separation: float, samples_per_step: int = 8,
+                tolerance: float = 1e-6) -> list[SeparationReport]:
+    """verify_separation of several tubes in one batched search (each row's search is its own,
+    so every report is what verify_separation gives for it alone): a plan's tube check and its
+    alerts' full-bound check cost one search's overhead, not two."""
+    parts = [_problem(c, samples_per_step) for c in checks]
+    batch = SetBatch.join([p[0] for p in parts])
+    starts = np.concatenate([p[1] if len(p[1]) == 2 else np.concatenate([p[1], np.full_like(p[1], np.nan)])
+                             for p in parts], axis=1)
+    if not any(c.hints for c in checks):
+        starts = starts[:1]
+    sizes = [p[0].size for p in parts]
+    stop = np.repeat([separation + c.exact_below for c in checks], sizes)
+    ell, f = maximise_margin_batch(batch, starts, stop_above=stop)
+    restart = np.repeat([c.overlap_starts for c in checks], sizes)
+    overlap = np.flatnonzero((f <= 0) & restart)
+    if overlap.size:
+        dim = ell.shape[1]
+        more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, dim)])
+        ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more, stop_above=stop[overlap])
+    out, at = [], 0
+    for (_, _, times, count), size in zip(parts, sizes):
+        out.append(_report(ell[at:at + size], f[at:at + size], times, count, separation, tolerance))
+        at += size
+    return out
+
+
+def _problem(check: Verification, samples_per_step: int):
+    """(SetBatch, starts (1 or 2, B, d), sample times per phase, intruder count) of one check:
+    every (sample time, intruder) pair is one row, ordered (phase, intruder, time); the ego's
+    input-term shapes are stored once per phase, and so are the intruders'."""
+    ego, intruders, hints = check.ego, check.intruders, check.hints
     dt = ego.controls.dt
-    steps = ego.controls.steps if horizon_steps is None else int(horizon_steps)
+    steps = ego.controls.steps if check.horizon_steps is None else int(check.horizon_steps)
     rows = ego.model.C
     count = len(intruders)
-    # Every (sample time, intruder) pair is one problem of a single batched search, ordered
-    # (phase, intruder, time); the ego's input-term shapes are stored once per phase.
     times, batches, toward, hinted = [], [], [], []
     for phase in np.arange(samples_per_step) * dt / samples_per_step:
         ks = np.arange(0, steps + 1) if phase == 0 else np.arange(0, steps)
@@ -77,14 +124,12 @@ def verify_separation(ego: ReachTube, intruders: list[IntruderTube], separation:
         hinted.append(toward[-1] if hint is None else
                       np.where(np.isnan(hint), near.transpose(1, 0, 2), hint).transpose(1, 0, 2).reshape(-1, 3))
         times.append(ks * dt + phase)
-    batch = SetBatch.join(batches)
     starts = np.stack([np.concatenate(toward), np.concatenate(hinted)])
-    stop = separation + exact_below
-    ell, f = maximise_margin_batch(batch, starts if hints else starts[:1], stop_above=stop)
-    overlap = np.flatnonzero(f <= 0) if overlap_starts else np.zeros(0, dtype=int)
-    if overlap.size:
-        more = np.concatenate([ell[None, overlap], axis_starts(overlap.size, rows.shape[0])])
-        ell[overlap], f[overlap] = maximise_margin_batch(batch.rows(overlap), more, stop_above=stop)
+    return SetBatch.join(batches), starts if hints else starts[:1], times, count
+
+
+def _report(ell, f, times, count, separation, tolerance) -> SeparationReport:
+    """The report of one check from its rows' directions and values, sorted by time."""
     margins, dirs, at = [], [], 0
     for ts in times:
         size = len(ts) * count

@@ -30,8 +30,10 @@ import numpy as np
 
 from reach_ca.core.base.checks import as_positive
 from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.design.verify import SeparationReport, Verification, verify_many
 
-__all__ = ["ALERT_LEVELS", "AlertSettings", "Assessment", "Alert", "assess", "AlertFilter", "level_rank"]
+__all__ = ["ALERT_LEVELS", "AlertSettings", "Assessment", "Alert", "assess", "AlertFilter", "level_rank",
+           "full_bound_check", "full_bound_report"]
 
 ALERT_LEVELS = ("none", "preventive", "corrective", "warning")
 
@@ -133,6 +135,25 @@ def assess(track_ids, bound_report, design_report=None, mean_alpha: float | None
         out[tid] = Assessment(tid, level, ttl, float(b_worst[j]), None if d_worst is None else float(d_worst[j]),
                               mean_alpha)
     return out
+
+
+def full_bound_check(bound_tube, intruders) -> Verification:
+    """The full-bound check of the levels (bound_tube: the ego's ReachTube under Ubar). Whether
+    and when the full bound loses separation is all they need: no overlap restarts (an overlap's
+    depth does not matter here; a positive margin is proven by its direction) and each margin's
+    search stops once it is proven positive."""
+    return Verification(bound_tube, list(intruders), overlap_starts=False, exact_below=0.0)
+
+
+def full_bound_report(check, initial, intruders, separation: float, samples: int, bound_tube) -> SeparationReport:
+    """The full-bound report of a plan: the one its tube check ran in the same search (check:
+    core.online.plan.TubeCheck or None) when that was for this initial set and these very
+    intruder tubes, else verified now (bound_tube: a callable giving the ego's tube under Ubar)."""
+    held = None if check is None else check.full_bound
+    if held is not None and held[0] is initial and len(held[1]) == len(intruders) \
+            and all(a is b for a, b in zip(held[1], intruders)):
+        return held[2]
+    return verify_many([full_bound_check(bound_tube(), intruders)], separation, samples)[0]
 
 
 @dataclass

@@ -260,7 +260,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
             return None
         last = controls.set(controls.steps - 1)
         tube = controls.shifted(k, Ellipsoid(last.center, np.zeros_like(last.shape)))
-        check = self.check(tube, ego_initial, list(plan.intruder_tubes), settings=s)
+        check = self.check(tube, ego_initial, list(plan.intruder_tubes), settings=s, full_bound=True)
         if not check.safe:
             return None
         msg = f"holding the commitment ({why}; {left} steps left)"

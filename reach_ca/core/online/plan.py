@@ -88,12 +88,15 @@ class AvoiderSettings:
 class TubeCheck:
     """What the independent check of a tube found: finite numbers, containment in Ubar (largest
     ||z_k|| + a_k, <= 1 inside), the verifier's report (None when there was no intruder) and the
-    static constraints' (None when there is none)."""
+    static constraints' (None when there is none). full_bound: (the ego's initial set, the
+    intruders' tubes, the verifier's report of the full bound Ubar's tube against them) when the
+    alerts' full-bound check ran in the same search (None: it did not)."""
 
     finite: bool
     containment: float
     separation: SeparationReport | None
     static: StaticReport | None = None
+    full_bound: tuple | None = None
 
     @property
     def inside_bound(self) -> bool:

@@ -56,12 +56,12 @@ from reach_ca.core.base.errors import InvalidInput, ReachCaError
 from reach_ca.core.design.designer import ControlSetDesigner
 from reach_ca.core.design.feedback import frame_disturbance
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints, verify_static
-from reach_ca.core.design.verify import verify_separation
+from reach_ca.core.design.verify import Verification, verify_many
 from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.dynamics.levels import (bias_index, control_bound, frame_yaw, level_model, level_state,
                                            rotate_track, trim_point)
 from reach_ca.core.dynamics.models import LinearModel, Vehicle
-from reach_ca.core.online.alerts import AlertFilter, assess
+from reach_ca.core.online.alerts import AlertFilter, assess, full_bound_check, full_bound_report
 from reach_ca.core.online.ancillary import feedback_of_plan
 from reach_ca.core.online.disturbance_inputs import DisturbanceInputs
 from reach_ca.core.online.wind import WindEstimator, trim_within
@@ -259,7 +259,8 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         ego_tube = self._ego_tube(s, ego_initial, design.controls)
         hints = {float(g.phase): (ks, design.directions[f])
                  for f, (g, ks) in enumerate(zip(self.designer.geometries, self.designer.row_ks))}
-        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s, statics=statics)
+        check = self.check(design.controls, ego_initial, intruders, ego_tube, hints, settings=s, statics=statics,
+                           full_bound=True)
         self._last_design = (start, tuple(active), design, row_directions(check, self.designer.row_times()))
         if not (check.finite and check.inside_bound):
             return self._previous_or_fallback(s, now, start, "designed tube failed the finite/bound check", dropped)
@@ -324,11 +325,13 @@ class RecedingHorizonAvoider(DisturbanceInputs):
 
     def check(self, tube: ControlTube, ego_initial: Ellipsoid, intruders: list[IntruderTube],
               ego_tube: ReachTube | None = None, hints: dict | None = None,
-              settings: AvoiderSettings | None = None, statics: StaticConstraints | None = None) -> TubeCheck:
+              settings: AvoiderSettings | None = None, statics: StaticConstraints | None = None,
+              full_bound: bool = False) -> TubeCheck:
         """The independent check of a tube before it goes out (hints: starting directions for the
         verifier's search, e.g. the program's; they cannot make a margin larger than it is).
         settings: the plan's snapshot (default: the current `self.settings`). statics: static
-        constraints in the design frame to check the tube against (core.static)."""
+        constraints in the design frame to check the tube against (core.static). full_bound: also
+        check the full bound's tube from `ego_initial` for the alerts, in the same search."""
         s = self.settings if settings is None else settings
         finite = bool(np.all(np.isfinite(tube.centers)) and np.all(np.isfinite(tube.alpha)))
         if not finite:
@@ -337,16 +340,16 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         # With the ancillary feedback the sets must leave beta_k of the bound to it.
         beta = self.designer.beta if len(self.designer.beta) == tube.steps else 0.0
         containment = float(np.max(np.linalg.norm(z, axis=1) + tube.a + beta))
-        static = None
-        if statics:
-            ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
-            static = verify_static(ego_tube, statics, s.verify_samples)
+        ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
+        static = verify_static(ego_tube, statics, s.verify_samples) if statics else None
         if not intruders:
             return TubeCheck(True, containment, None, static)
-        ego_tube = ego_tube or self._ego_tube(s, ego_initial, tube)
-        sep = verify_separation(ego_tube, intruders, s.design.separation, s.verify_samples, hints=hints,
-                                exact_below=CHECK_EXACT_BELOW)
-        return TubeCheck(True, containment, sep, static)
+        checks = [Verification(ego_tube, intruders, hints, exact_below=CHECK_EXACT_BELOW)]
+        if full_bound:
+            checks.append(full_bound_check(self._ego_tube(s, ego_initial, self.designer.bound_tube()), intruders))
+        reports = verify_many(checks, s.design.separation, s.verify_samples)
+        held = (ego_initial, tuple(intruders), reports[1]) if full_bound else None
+        return TubeCheck(True, containment, reports[0], static, held)
 
     def _alerts(self, plan: Plan, now: float, s: AvoiderSettings) -> tuple:
         """The graded alerts of `plan` (core.alerts): the full-bound tube from the plan's ego
@@ -354,12 +357,9 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         self.alert_filter.settings = s.alerts
         assessed = {}
         if plan.intruder_tubes and plan.ego_tube is not None:
-            bound = ReachTube(plan.ego_tube.model, plan.ego_tube.initial, self.designer.bound_tube(), s.design.nodes,
-                              plan.ego_tube.disturbance)
-            # Whether and when the full bound loses separation is all the levels need: no overlap
-            # restarts (an overlap's depth does not matter here; a positive margin is proven).
-            before = verify_separation(bound, list(plan.intruder_tubes), s.design.separation, s.verify_samples,
-                                       overlap_starts=False, exact_below=0.0)
+            et, full = plan.ego_tube, self.designer.bound_tube()
+            before = full_bound_report(plan.check, et.initial, plan.intruder_tubes, s.design.separation, s.verify_samples,
+                                       lambda: ReachTube(et.model, et.initial, full, s.design.nodes, et.disturbance))
             after = plan.check.separation if plan.check is not None else None
             alpha = float(plan.tube.alpha.mean()) if plan.design is not None else None
             assessed = assess([it.track_id for it in plan.intruder_tubes], before, after, alpha, s.alerts)

@@ -335,13 +335,7 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
         # takes every remaining term with its shape, one comparison per class (a constant-velocity
         # intruder has one class, whatever the number of terms). A zero term (merge weight 0)
         # joins class 0.
-        first, label = [], np.zeros(len(each), dtype=int)
-        left = np.flatnonzero(scale > 0)
-        while left.size:
-            same = np.max(np.abs(flat[left] - flat[left[0]]), axis=1) <= 1e-12
-            label[left[same]] = len(first)
-            first.append(left[0])
-            left = left[~same]
+        first, label = _classes(flat, np.flatnonzero(scale > 0), len(each))
         reps = [unit[d] for d in first] or [np.zeros(each.shape[1:])]
         merge = np.zeros((len(each), len(reps)))
         merge[np.arange(len(each)), label] = np.sqrt(scale)
@@ -350,6 +344,30 @@ def _terms(geom: GridGeometry, shape: np.ndarray, rows: np.ndarray) -> _Terms:
         terms.merge.setflags(write=False)
         entry = _TERMS[key] = (geom, terms)   # holding the geometry keeps its id from reuse
     return entry[1]
+
+
+def _classes(flat: np.ndarray, left: np.ndarray, count: int) -> tuple[list, np.ndarray]:
+    """The classes of `_terms`: (first term of each class, label (count,) of every term) for the
+    unit shapes `flat` (count, p p) of the terms `left`, each joining the first class opened
+    before it whose shape is its own (to 1e-12), a term matching none opening one. The pairwise
+    comparison is one array operation; where "the first term my shape matches" is not a class
+    opener itself (closeness not transitive at the tolerance), the classes are opened one by one."""
+    label = np.zeros(count, dtype=int)
+    if 0 < left.size <= 512:          # (L, L, p p) comparisons: at most ~19 MB
+        fl = flat[left]
+        close = np.max(np.abs(fl[:, None, :] - fl[None, :, :]), axis=2) <= 1e-12     # (L, L)
+        opener = np.argmax(close, axis=0)                     # the first term each one's shape matches
+        if np.all(opener[opener] == opener):
+            heads = np.flatnonzero(opener == np.arange(left.size))
+            label[left] = np.searchsorted(heads, opener)
+            return list(left[heads]), label
+    first = []
+    while left.size:
+        same = np.max(np.abs(flat[left] - flat[left[0]]), axis=1) <= 1e-12
+        label[left[same]] = len(first)
+        first.append(left[0])
+        left = left[~same]
+    return first, label
 
 
 def grid_sums(geom: GridGeometry, initial: Ellipsoid, controls: ControlTube, rows, ks, disturbance=None):
