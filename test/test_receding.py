@@ -249,7 +249,7 @@ def test_settings_swapped_during_a_plan_take_effect_at_the_next_plan(scenario, m
     assert (first.deadline, first.verify_samples) != (other.deadline, other.verify_samples)
     given: list[dict] = []                    # per plan: the values its pieces were handed
     in_design, swapped = threading.Event(), threading.Event()
-    real_design, real_verify = avoider.designer.design, receding.verify_separation
+    real_design, real_verify = avoider.designer.design, receding.verify_many
 
     def design(*args, deadline, **kwargs):
         given[-1]["deadline"] = deadline
@@ -258,12 +258,12 @@ def test_settings_swapped_during_a_plan_take_effect_at_the_next_plan(scenario, m
         swapped.clear()
         return real_design(*args, deadline=deadline, **kwargs)
 
-    def verify(ego_tube, intruders, separation, samples, **kwargs):
+    def verify(checks, separation, samples, **kwargs):
         given[-1]["verify_samples"] = samples
-        return real_verify(ego_tube, intruders, separation, samples, **kwargs)
+        return real_verify(checks, separation, samples, **kwargs)
 
     monkeypatch.setattr(avoider.designer, "design", design)
-    monkeypatch.setattr(receding, "verify_separation", verify)
+    monkeypatch.setattr(receding, "verify_many", verify)
     plans_to_run = 4
     stop = threading.Event()
 

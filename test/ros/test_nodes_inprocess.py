@@ -160,7 +160,7 @@ def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inpro
     new_deadline = old.deadline + 4.0                     # the harness's deadline is its own
     assert old.verify_samples == 2
     given: list[dict] = []
-    real_design, real_verify = avoider.core.designer.design, receding.verify_separation
+    real_design, real_verify = avoider.core.designer.design, receding.verify_many
 
     def design(*args, deadline, **kwargs):
         given.append({"deadline": deadline})
@@ -171,12 +171,12 @@ def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inpro
             assert avoider.core.settings is not old        # swapped while this design runs
         return real_design(*args, deadline=deadline, **kwargs)
 
-    def verify(ego_tube, intruders, separation, samples, **kwargs):
+    def verify(checks, separation, samples, **kwargs):
         given[-1]["verify_samples"] = samples
-        return real_verify(ego_tube, intruders, separation, samples, **kwargs)
+        return real_verify(checks, separation, samples, **kwargs)
 
     avoider.core.designer.design = design
-    receding.verify_separation = verify
+    receding.verify_many = verify
     try:
         for _ in range(10):                               # odometry comes every other command period
             loop.step()
@@ -190,7 +190,7 @@ def test_a_parameter_set_while_a_design_runs_takes_effect_at_the_next_plan(inpro
         after = avoider.last_plan
     finally:
         avoider.core.designer.design = real_design
-        receding.verify_separation = real_verify
+        receding.verify_many = real_verify
     assert during.source == after.source == "designed", (during.message, after.message)
     assert during.settings is old and given[0] == {"deadline": old.deadline, "verify_samples": 2}, given
     assert (after.settings.deadline, after.settings.verify_samples) == (new_deadline, 4)

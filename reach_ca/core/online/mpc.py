@@ -331,7 +331,7 @@ class CondensedMPCProblem:
         try:
             self.solver.update(q=g, b=self.b)
             result = self.solver.solve()
-        except BaseException as exc:        # noqa: BLE001 - Clarabel's panics are not Exceptions
+        except BaseException as exc:        # Clarabel's panics (pyo3) are not Exceptions
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
             raise SolverFailure(f"Clarabel: {exc}") from exc
