@@ -414,7 +414,7 @@ class ControlSetDesigner:
         return best.reshape(len(obstacles), len(ks), 3).transpose(1, 0, 2)
 
     def _intruder_sets(self, intruders: list) -> list:
-        return [[t.stacked_sets(g.phase, ks) for t in intruders] for g, ks in zip(self.geometries, self.row_ks)]
+        return [[t.sum_parts(g.phase, ks) for t in intruders] for g, ks in zip(self.geometries, self.row_ks)]
 
     def _best_directions(self, ego_initial, intr_sets, controls: ControlTube, ells) -> np.ndarray:
         """For the tube `controls`, the direction of largest margin at every row (section 7),

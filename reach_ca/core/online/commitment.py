@@ -84,10 +84,21 @@ class Commitment:
     def prediction(self, start: float, steps: int, padding: float = 0.0) -> IntruderTube:
         """The sender's tube as an intruder of a design over [start, start + steps dt] (s), its
         position sets grown by a ball of `padding` (m). A start before the commitment's (a
-        receiver's clock behind) reads it from its start."""
+        receiver's clock behind) reads it from its start. Kept per (start, steps, padding): every
+        receiver planning at the same time reads the same tube, and its sets (IntruderTube.sum_parts)
+        are then computed once for all of them."""
         if not np.isfinite(start) or padding < 0:
             raise InvalidInput(f"commitment {self.vehicle_id}: expected a finite start and padding >= 0, "
                                f"got {start}, {padding}")
+        key = (float(start), int(steps), float(padding))
+        memo = self.__dict__.setdefault("_predictions", {})
+        if key not in memo:
+            if len(memo) >= 8:
+                memo.clear()
+            memo[key] = self._prediction(start, steps, padding)
+        return memo[key]
+
+    def _prediction(self, start: float, steps: int, padding: float) -> IntruderTube:
         offset = max(0.0, float(start) - self.start)
         dt = self.dt
         need = int(np.ceil((offset + steps * dt) / dt - 1e-9)) + 1
