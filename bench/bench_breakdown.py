@@ -30,6 +30,11 @@ Paths (--paths, default all):
             avoider's plans, the MPC's commands, the airframe's steps; bookkeeping is the rest
             (the loop, the sensors, the columns of the row).
 
+Clock (--clock): cpu (default) times each piece in this process's CPU time
+(time.process_time), which on a machine shared with other work is what the piece costs a free
+core; wall (time.perf_counter) is the wall time, which on a loaded machine also holds the time
+the process waited for a core.
+
 Printed: per piece the median and p90 over updates (ms) and its share of the summed time; per
 path the update's median, its ratio to the solve's median, and the targets (reported, never
 asserted): single head_on whole plan <= 1.5 x the solve; a fleet member's plan median <= 12 ms;
@@ -37,7 +42,7 @@ the MPC command median <= 1 ms. Comparisons with another version of the code are
 running this same script on both, alternately (docs/benchmarks.md says how).
 
 Run: .venv/bin/python bench/bench_breakdown.py [SCENARIO.yaml ...] [--paths single fleet mpc campaign]
-     [--flights 2] [--fleet-duration 30] [--encounters 2]
+     [--flights 2] [--fleet-duration 30] [--encounters 2] [--clock cpu|wall]
 """
 
 from __future__ import annotations
@@ -61,6 +66,8 @@ FLEET = ROOT / "config" / "fleets" / "swap_8.yaml"
 PIECES = ("prediction", "rows", "numbers", "solve", "directions", "design other", "ego sets", "intruder sets",
           "search", "check", "alerts", "cooperation", "other")
 RATIO_TARGET, FLEET_TARGET_MS, MPC_TARGET_MS = 1.5, 12.0, 1.0
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = time.process_time           # set from --clock in main()
 
 
 class Timers:
@@ -76,12 +83,12 @@ class Timers:
         if self._stack and self._stack[-1][0] == name:      # a piece re-entered (recursion): one piece
             yield
             return
-        t0 = time.perf_counter()
+        t0 = clock()
         self._stack.append([name, 0.0])
         try:
             yield
         finally:
-            elapsed = time.perf_counter() - t0
+            elapsed = clock() - t0
             _, inner = self._stack.pop()
             self.current[name] += elapsed - inner
             if self._stack:
@@ -160,9 +167,9 @@ def time_plans(timers: Timers, on_plan=None) -> None:
 
     def timed_plan(self, now):
         timers.current = defaultdict(float)
-        t0 = time.perf_counter()
+        t0 = clock()
         plan = plan_fn(self, now)
-        total = time.perf_counter() - t0
+        total = clock() - t0
         if plan.source in ("designed", "committed") or plan.design is not None:
             parts = dict(timers.current)
             parts["other"] = total - sum(parts.values())
@@ -210,12 +217,12 @@ def single(paths: list[str], flights: int, warmup: int, mpc_times: list) -> None
         time_plans(timers)
         if i == 0:
             def timed_command(self, *args, **kwargs):
-                t0 = time.perf_counter()
+                t0 = clock()
                 cmd = command(self, *args, **kwargs)
-                mpc_times.append((time.perf_counter() - t0, cmd.solve_time))
+                mpc_times.append((clock() - t0, cmd.solve_time))
                 return cmd
             mpc_mod.ControlSetMPC.command = timed_command
-        t0 = time.perf_counter()
+        t0 = clock()
         for seed in range(flights):
             fly(scenario, FlightSettings(seed=seed), avoider_for(scenario))
             if seed == 0:
@@ -223,7 +230,7 @@ def single(paths: list[str], flights: int, warmup: int, mpc_times: list) -> None
         mpc_mod.ControlSetMPC.command = command
         print(f"\n== single: {scenario.name}: n = {scenario.model.n}, m = {scenario.model.m}, N = {s.steps}, "
               f"dt = {s.dt} s, {len(scenario.tracks)} intruder(s), static constraints: "
-              f"{'yes' if scenario.statics else 'no'}; {flights} flight(s) in {time.perf_counter() - t0:.1f} s")
+              f"{'yes' if scenario.statics else 'no'}; {flights} flight(s) in {clock() - t0:.1f} s")
         med_up, med_solve = table(f"single vehicle, {scenario.name}", timers.updates)
         if i == 0 and med_solve > 0:
             bl.target(med_up <= RATIO_TARGET * med_solve, f"{scenario.name}: whole plan median {med_up:.2f} ms <= "
@@ -238,9 +245,9 @@ def fleet(duration: float) -> None:
     timers = Timers()
     instrument(timers)
     time_plans(timers)
-    t0 = time.perf_counter()
+    t0 = clock()
     log = fly_fleet(load_fleet(FLEET), FleetSettings(duration=duration))
-    print(f"\n== fleet: {FLEET.name}, {duration:.0f} s flown in {time.perf_counter() - t0:.1f} s; smallest pair "
+    print(f"\n== fleet: {FLEET.name}, {duration:.0f} s flown in {clock() - t0:.1f} s; smallest pair "
           f"distance {float(np.min(log.smallest_pair_distance())):.2f} m (separation {log.separation} m)")
     med_up, _ = table("a fleet member's plan (swap_8)", timers.updates)
     bl.target(med_up <= FLEET_TARGET_MS, f"a fleet member's plan median {med_up:.2f} ms <= {FLEET_TARGET_MS} ms")
@@ -255,8 +262,8 @@ def mpc(times: list) -> None:
     med, p90 = bl.stats_ms(cmd)
     smed, sp90 = bl.stats_ms(solver)
     print(f"\n== mpc: ControlSetMPC.command over the single path's first scenario ({len(cmd)} commands)\n"
-          f"{'command':<14} {med:10.3f} {p90:9.3f}\n{'solver':<14} {smed:10.3f} {sp90:9.3f}\n"
-          f"{'around it':<14} {med - smed:10.3f}")
+          f"{'command':<14} {med:10.3f} {p90:9.3f}\n{'solver':<14} {smed:10.3f} {sp90:9.3f}   (the solver's own "
+          "report of its solve, wall time)")
     bl.target(med <= MPC_TARGET_MS, f"the MPC command median {med:.3f} ms <= {MPC_TARGET_MS} ms")
 
 
@@ -278,9 +285,9 @@ def campaign(encounters: int) -> None:
     rows = []
     for index in range(encounters):
         timers.current = defaultdict(float)
-        t0 = time.perf_counter()
+        t0 = clock()
         row = engine.fly_one(0, index, settings, sha)
-        total = time.perf_counter() - t0
+        total = clock() - t0
         parts = dict(timers.current)
         parts["bookkeeping"] = total - sum(parts.values())
         parts["encounter"] = total
@@ -332,8 +339,11 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3, help="updates of the first flight left out")
     ap.add_argument("--fleet-duration", type=float, default=30.0, help="s of the swap flown")
     ap.add_argument("--encounters", type=int, default=2, help="campaign encounters (indices 0..)")
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="cpu", help="cpu: process CPU time; wall: wall time")
     args = ap.parse_args()
-    print("bench_breakdown: where every millisecond goes, per path")
+    global clock
+    clock = CLOCKS[args.clock]
+    print(f"bench_breakdown: where every millisecond goes, per path ({args.clock} clock)")
     print("env:", bl.environment())
     _remember()
     mpc_times: list = []
