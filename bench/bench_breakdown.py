@@ -281,7 +281,7 @@ def campaign(encounters: int) -> None:
     timers.wrap(mpc_mod.ControlSetMPC, "command", "MPC")
     timers.wrap(world_mod.World, "step", "airframe")
     settings = CampaignSettings()
-    sha = base_sha256(settings)
+    sha = base_sha256(settings.base)
     rows = []
     for index in range(encounters):
         timers.current = defaultdict(float)
