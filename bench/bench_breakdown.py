@@ -94,8 +94,9 @@ class Timers:
             if self._stack:
                 self._stack[-1][1] += elapsed
 
-    def wrap(self, owner, attr: str, name: str) -> None:
-        """Time owner.attr as piece `name` (skipped where this version of the code lacks it)."""
+    def wrap(self, owner, attr: str, name: str, unless_in: tuple = ()) -> None:
+        """Time owner.attr as piece `name` (skipped where this version of the code lacks it), and
+        as part of the enclosing piece when called inside one of `unless_in`."""
         fn = owner.__dict__.get(attr) if isinstance(owner, type) else getattr(owner, attr, None)
         if fn is None:
             return
@@ -103,6 +104,8 @@ class Timers:
             return
 
         def timed(*args, **kwargs):
+            if unless_in and any(entry[0] in unless_in for entry in self._stack):
+                return fn(*args, **kwargs)
             with self.piece(name):
                 return fn(*args, **kwargs)
 
@@ -124,7 +127,7 @@ def instrument(timers: Timers) -> None:
     timers.wrap(av, "_warm_directions", "directions")
     timers.wrap(des, "design", "design other")
     timers.wrap(program_mod.ControlSetProgram, "solve", "numbers")
-    timers.wrap(reach_mod.ReachTube, "sum_parts", "ego sets")
+    timers.wrap(reach_mod.ReachTube, "sum_parts", "ego sets", unless_in=("intruder sets",))
     timers.wrap(intruder_mod.IntruderTube, "sum_parts", "intruder sets")
     timers.wrap(intruder_mod.IntruderTube, "stacked_sets", "intruder sets")
     timers.wrap(verify_mod, "maximise_margin_batch", "search")
