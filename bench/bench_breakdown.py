@@ -26,9 +26,10 @@ Paths (--paths, default all):
   mpc       `ControlSetMPC.command` over the single path's first scenario's flights: the whole
             command and Clarabel's solve inside it.
   campaign  --encounters encounters of the realistic campaign (seed 0, the campaign engine's
-            fly_one): per encounter the nominal flight, the mitigated flight, and in them the
-            avoider's plans, the MPC's commands, the airframe's steps; bookkeeping is the rest
-            (the loop, the sensors, the columns of the row).
+            fly_one): per encounter the nominal flight and the mitigated flight (each the loop's
+            own work outside the pieces in it), and in them the avoider's plans, its wind
+            estimator (update_ego), the MPC's commands, the airframe's steps (World.step) and the
+            sensors (World.ego_estimate); bookkeeping is the rest (the row's columns).
 
 Clock (--clock): cpu (default) times each piece in this process's CPU time
 (time.process_time), which on a machine shared with other work is what the piece costs a free
@@ -283,6 +284,8 @@ def campaign(encounters: int) -> None:
     timers.wrap(receding_mod.RecedingHorizonAvoider, "plan", "avoider")
     timers.wrap(mpc_mod.ControlSetMPC, "command", "MPC")
     timers.wrap(world_mod.World, "step", "airframe")
+    timers.wrap(world_mod.World, "ego_estimate", "sensors")
+    timers.wrap(receding_mod.RecedingHorizonAvoider, "update_ego", "wind estimator")
     settings = CampaignSettings()
     sha = base_sha256(settings.base)
     rows = []
@@ -296,8 +299,8 @@ def campaign(encounters: int) -> None:
         parts["encounter"] = total
         rows.append(parts)
         bl.check(not row.get("error"), f"encounter {index} flew ({row.get('error') or 'no error'})")
-    names = ("nominal flight", "mitigated flight", "shadow flight", "avoider", "MPC", "airframe", "bookkeeping",
-             "encounter")
+    names = ("nominal flight", "mitigated flight", "shadow flight", "avoider", "wind estimator", "MPC", "airframe",
+             "sensors", "bookkeeping", "encounter")
     print(f"\n== campaign: {encounters} realistic encounter(s) (seed 0)\n{'piece':<18} "
           + " ".join(f"{'#' + str(i):>9}" for i in range(encounters)) + "   (s; shares of the encounter)")
     for name in names:
