@@ -33,12 +33,16 @@ def _faulty(scenario):
 def test_the_single_vehicle_flight_repeats_the_loop_it_replaced(head_on):
     """Values of this faulty flight (loss and delay, so every kind of draw is in it) measured on
     the single-vehicle loop before the core had one loop for fleets and single vehicles: the
-    same draws in the same order give the same flight to the last bit."""
+    same draws in the same order give the same flight to the last bit. Measured again when the
+    MPC's program was condensed and handed to Clarabel directly (its optimum is CVXPY's form's to
+    the solver's tolerance): the flight before that agrees to 3e-7 m (minimum distance
+    1.1837946602451297 m, final position [-0.3701920393598127, 0.8993982773490095,
+    -0.0040230452991319625])."""
     _, log = _faulty(head_on)
-    assert log.min_distance == 1.1837946602451297 and log.closest_time == 2.96
+    assert log.min_distance == 1.1837946834873954 and log.closest_time == 2.96
     assert len(log.plans) == len(log.tubes) == 31 and all(p[1] == "OK" for p in log.plans)
-    assert log.ego[-1].tolist() == [-0.3701920393598127, 0.8993982773490095, -0.0040230452991319625]
-    assert log.commands[-1].tolist() == [0.00044742767278628027, 3.7295870150454953e-05, 1.9689317363788556e-06]
+    assert log.ego[-1].tolist() == [-0.3701922959121246, 0.8993980878532248, -0.004022923733533046]
+    assert log.commands[-1].tolist() == [0.00044743321749062096, 3.729572645572874e-05, 1.968859614806457e-06]
 
 
 def test_a_fleet_of_one_on_the_loop_is_the_single_vehicle_flight(head_on):

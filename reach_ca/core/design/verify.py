@@ -117,7 +117,9 @@ def _problem(check: Verification, samples_per_step: int):
         ks = np.arange(0, steps + 1) if phase == 0 else np.arange(0, steps)
         ego_parts = ego.sum_parts(phase, ks, rows)
         hint = _hint(hints, phase, ks, count)
-        isets = [intr.sum_parts(phase, ks) for intr in intruders]
+        # An intruder's tube in parts (its classes shared in the batch); other sets (obstacles) stacked.
+        parts = all(hasattr(intr, "sum_parts") for intr in intruders)
+        isets = [intr.sum_parts(phase, ks) if parts else intr.stacked_sets(phase, ks) for intr in intruders]
         batches.append(SetBatch.ego_minus_intruders(ego_parts, isets))
         near = unit_rows(np.stack([s[0] for s in isets]) - ego_parts[0][None])           # (J, T, 3)
         toward.append(near.reshape(-1, near.shape[-1]))
