@@ -51,6 +51,7 @@ import cvxpy as cp
 from reach_ca import ControlSetDesigner, predict
 from reach_ca.core.design.designer import support_along
 from reach_ca.core.design.feedback import frame_disturbance
+from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.tubes.reach import affine_support
 
@@ -166,16 +167,17 @@ def raw_units_attempt(designer, ego, intruders, reference: float) -> None:
 
 # -- the whole plan, calm and with the disturbance ----------------------------------------------
 
-def plan_ratio(sc, repeats: int, rng) -> None:
+def plan_ratio(sc, w, repeats: int, rng) -> None:
     """The avoider's whole update (design, tube check, alerts: RecedingHorizonAvoider.plan) of the
-    scenario flown forward at its speed, calm and with W and the feedback, interleaved; prints the
-    medians and their ratio (reported beside the design's; target <= 1.3x)."""
+    scenario flown forward at its speed, calm and with W (the disturbed designer's) and the
+    feedback, interleaved; prints the medians and their ratio (reported beside the design's;
+    target <= 1.3x). Only plans that designed are timed: a plan refused before its design would
+    time nothing, so the bench stops if either variant designs none."""
     from dataclasses import replace
 
     from reach_ca.core.sim.closed_loop import avoider_for
     from reach_ca.core.tubes.tracks import EgoEstimate
 
-    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
     avs = {"calm": avoider_for(sc, measure_model=False), "W+K": avoider_for(sc, measure_model=False)}
     avs["calm"].set_disturbance(Disturbance.none())
     avs["W+K"].set_disturbance(w)
@@ -192,8 +194,10 @@ def plan_ratio(sc, repeats: int, rng) -> None:
             for tr in sc.tracks:
                 av.update_track(replace(tr, stamp=t, position=tr.position + tr.velocity * t))
             plan, dt_s = bl.timed(av.plan, t)
-            if i >= 3:
+            if i >= 3 and plan.design is not None:
                 times[k].append(dt_s)
+    for k, v in times.items():
+        bl.check(len(v) > 0, f"whole update ({k}): {len(v)} of {repeats} plans designed (timed)")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
     paired = np.median(np.asarray(times["W+K"]) / np.asarray(times["calm"]))
     print(f"whole avoider update (plan: design, tube check, alerts), {repeats} updates interleaved: calm "
@@ -205,6 +209,25 @@ def plan_ratio(sc, repeats: int, rng) -> None:
 
 
 # -- the run -------------------------------------------------------------------------------------
+
+def disturbed_designer(sc, model, base):
+    """The fixed-direction designer with W and the ancillary feedback, and the W it carries.
+
+    The vehicle file's W, or 0.6/0.6/0.4 m/s^2 for a calm vehicle; where the feedback needs all of
+    the control bound for that W (beta >= 1, refused by the designer), the bound halves until it
+    fits, and the bench says so: the cost measured is the term's, whatever its size.
+    """
+    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
+    designer = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed"))
+    for _ in range(6):
+        try:
+            designer.use_disturbance(frame_disturbance(model, sc.control_bound.shape, w, sc.yaw, base.feedback))
+            return designer, w
+        except InvalidInput as err:
+            print(f"disturbed variant: {err}; halving W's bound")
+            w = Disturbance(w.center / 2.0, w.shape / 4.0, w.quantile)
+    raise SystemExit("disturbed variant: no W down to 1/64 of the bound leaves input to design")
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -237,9 +260,7 @@ def main() -> None:
                                                                                 backend="cvxpy"))
     # The same update with the disturbance W (the vehicle file's, or 0.6/0.6/0.4 m/s^2 for a
     # calm vehicle) and the ancillary feedback: its term in every row, the tightened containment.
-    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
-    ours["disturbed"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed"))
-    ours["disturbed"].use_disturbance(frame_disturbance(model, sc.control_bound.shape, w, sc.yaw, base.feedback))
+    ours["disturbed"], w = disturbed_designer(sc, model, base)
     print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
           f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
           f"{ours['disturbed'].beta.max():.3f}")
@@ -379,7 +400,7 @@ def main() -> None:
         bl.target(med["ours generated"] <= limit_g, f"ours (generated solver) median {med['ours generated']:.2f} ms "
                                                     f"<= {limit_g:g} ms")
     print()
-    plan_ratio(sc, max(10, args.repeats // 3), rng)
+    plan_ratio(sc, w, max(10, args.repeats // 3), rng)
 
     if not args.no_raw and sc.level == "torque":
         print()
