@@ -82,6 +82,41 @@ def test_path_distance_and_segment_minimum_match_dense_sampling(seed):
         assert seg[k] == pytest.approx(np.linalg.norm(fine, axis=1).min(), abs=2e-3)
 
 
+def test_a_flight_cut_short_is_charged_the_way_it_still_had_to_go():
+    """Nominal: straight to a goal 50 m ahead. Flown: a 4 m sidestep, then hovering at (20, 4)
+    until the flight ends. Its path to the goal is what it flew plus the straight 30.3 m left, so
+    the extra path is the sidestep's, never the negative 'shorter flight' of a path cut short."""
+    t = np.arange(0, 20.001, 0.1)
+    goal = np.array([50.0, 0.0, 20.0])
+    nominal = straight(t, stop=50.0)
+    x = np.interp(t, [0, 4, 20], [0.0, 20.0, 20.0])
+    y = np.interp(t, [0, 2, 20], [0.0, 4.0, 4.0])
+    flown = np.stack([x, y, np.full_like(t, 20.0)], 1)
+    far = np.full((1, len(t), 3), 1e3)
+    c = avoidance_cost(t, flown, far, t, nominal, goal, 5.0, CostSettings(goal_radius=1.0))
+    assert math.isnan(c.goal_time) and c.in_time is False
+    flown_length = np.linalg.norm(np.diff(dense(flown), axis=0), axis=1).sum()
+    assert c.path_length == pytest.approx(flown_length + math.hypot(30.0, 4.0), rel=1e-9)
+    assert c.nominal_path_length == pytest.approx(49.0, abs=0.51)     # up to its arrival within 1 m
+    assert c.extra_path > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_an_unfinished_flight_never_comes_out_shorter_than_the_straight_line(seed):
+    """Whatever a flight that never reaches the goal does, its path to the goal is at least the
+    straight distance from its start (triangle inequality), so against a straight nominal that
+    arrives its extra path is at least minus the goal radius."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, 10.001, 0.5)
+    goal = np.array([60.0, 0.0, 20.0])
+    flown = np.cumsum(np.r_[[[0.0, 0.0, 20.0]], rng.normal(scale=2.0, size=(len(t) - 1, 3))], axis=0)
+    flown[:, 0] = np.minimum(flown[:, 0], 50.0)                       # never within 1 m of the goal
+    c = avoidance_cost(t, flown, np.full((1, len(t), 3), 1e3), t, straight(t, speed=8.0, stop=60.0), goal, 5.0)
+    assert math.isnan(c.goal_time)
+    assert c.extra_path >= -1.0 - 1e-9
+
+
 def test_bad_input_is_refused():
     t = np.arange(3.0)
     with pytest.raises(InvalidInput, match="expected times"):

@@ -8,8 +8,11 @@ positions sampled on the loop's clock and read as piecewise linear.
 
 - closest: the least distance to any intruder over the piecewise-linear paths (m), and over the
   separation (`closest_ratio`);
-- extra_path: path length flown minus the nominal's over the same time span, up to the goal when
-  both reach it (m, and over the nominal's: `extra_path_ratio`);
+- extra_path: the path length to the goal flown minus the nominal's (m, and over the nominal's:
+  `extra_path_ratio`). A flight's path length to the goal is its length up to its first arrival
+  within `goal_radius`; for a flight that never arrives, its whole length plus the straight
+  distance from where it ended to the goal (the least it still had to fly), so a flight cut short
+  far from the goal is not counted as shorter than one that got there;
 - goal_time / nominal_goal_time: the first time within `goal_radius` of the goal (s, NaN when
   never); delay = goal_time - nominal_goal_time; in_time: the goal reached within the nominal
   time plus `allowance` (None when the nominal flight itself does not reach the goal);
@@ -108,6 +111,14 @@ def _length(path: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0
 
 
+def _to_goal_length(times: np.ndarray, path: np.ndarray, goal: np.ndarray, t_goal: float) -> float:
+    """The path length to the goal (m): up to the first arrival at t_goal, or, never arriving
+    (t_goal NaN), the whole path plus the straight distance from its end to the goal."""
+    if not math.isnan(t_goal):
+        return _length(path[times <= t_goal + 1e-9])
+    return _length(path) + float(np.linalg.norm(goal - path[-1]))
+
+
 def avoidance_cost(times: np.ndarray, ego: np.ndarray, intruders: np.ndarray, nominal_times: np.ndarray,
                    nominal_ego: np.ndarray, goal, separation: float,
                    settings: CostSettings = CostSettings()) -> AvoidanceCost:
@@ -126,10 +137,8 @@ def avoidance_cost(times: np.ndarray, ego: np.ndarray, intruders: np.ndarray, no
                   default=math.inf)
     t_goal = _goal_time(times, ego, goal, settings.goal_radius)
     t_nom = _goal_time(nominal_times, nominal_ego, goal, settings.goal_radius)
-    # Path lengths over the same span: up to the goal when both reach it, else up to the shorter end.
-    end = min(t_goal, t_nom) if not (math.isnan(t_goal) or math.isnan(t_nom)) else min(times[-1], nominal_times[-1])
-    length = _length(ego[times <= (t_goal if not math.isnan(t_goal) else end) + 1e-9])
-    nominal_length = _length(nominal_ego[nominal_times <= (t_nom if not math.isnan(t_nom) else end) + 1e-9])
+    length = _to_goal_length(times, ego, goal, t_goal)
+    nominal_length = _to_goal_length(nominal_times, nominal_ego, goal, t_nom)
     deviation = path_distance(ego, nominal_ego)
     dt = np.diff(times, append=times[-1])
     to_goal = np.linalg.norm(ego - goal, axis=1)
