@@ -25,10 +25,11 @@ from test_program import F, J, M, N, random_lifts, random_numbers, rows
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def reference_progress(lifts, ells, spread, b, mu, smooth, terms):
-    """mu'a/N - smooth ||dz||_F - w ||y - y_nom||_F / sqrt(F N) + pull' mean(y - y_nom), hard rows."""
+def reference_progress(lifts, ells, spread, b, mu, smooth, terms, floor=None):
+    """mu'a/N - smooth ||dz||_F - w ||y - y_nom||_F / sqrt(F N) + pull' mean(y - y_nom), hard rows
+    (and with `floor` (N,), a >= floor)."""
     z, a = cp.Variable((N, M)), cp.Variable(N)
-    cons = [cp.norm(z, 2, axis=1) + a <= 1, a >= 0, a <= 1]
+    cons = [cp.norm(z, 2, axis=1) + a <= 1, a >= (0 if floor is None else floor), a <= 1]
     for f, per_j in enumerate(rows(lifts, ells, spread, z, a)):
         cons += [lhs <= b[f, :, j] for j, lhs in enumerate(per_j)]
     dev = cp.hstack([lift @ cp.vec(z, order="C") - terms.y_nominal[f].ravel() for f, lift in enumerate(lifts)])
@@ -63,6 +64,31 @@ def test_progress_program_matches_an_independent_statement(seed):
     # The size program's optimum is the paper's, whatever the progress family holds.
     paper = ControlSetProgram(lifts, M, J, "soc").solve(*numbers)
     assert size.objective == pytest.approx(paper.objective, rel=1e-5, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lexicographic_keeps_the_largest_sets_then_the_smallest_deviation(seed):
+    """The lexicographic form: the size objective's optimum a*, then the progress objective with
+    a_k >= (1 - tol) a*_k, against the same two stages stated in CVXPY; the size rows are put back
+    after (a progress solve after it is a fresh one's)."""
+    lifts = random_lifts(seed)
+    numbers = random_numbers(seed + 10, lifts)
+    rng = np.random.default_rng(seed)
+    g = rng.normal(size=3)
+    terms = ProgressTerms(rng.normal(scale=0.5, size=(F, N, 3)), 0.3, np.array([0.1, -0.15, 0.05]), 0.4,
+                          g / np.linalg.norm(g))
+    prog = ControlSetProgram(lifts, M, J, "soc", objective="lexicographic")
+    largest = prog.solve(*numbers).a
+    lex = prog.solve(*numbers, progress=dataclasses.replace(terms, floor_tolerance=0.1))
+    assert np.all(lex.a >= 0.9 * largest - 1e-6)
+    ref_obj, ref_z, ref_a = reference_progress(lifts, *numbers, terms, floor=0.9 * largest)
+    assert lex.objective == pytest.approx(ref_obj, rel=1e-5, abs=1e-6)
+    np.testing.assert_allclose(lex.a, ref_a, atol=5e-4)
+    again = prog.solve(*numbers, progress=terms)
+    fresh = ControlSetProgram(lifts, M, J, "soc", objective="progress").solve(*numbers, progress=terms)
+    assert again.objective == pytest.approx(fresh.objective, rel=1e-6, abs=1e-7)
+    with pytest.raises(InvalidInput, match="floor_tolerance"):
+        dataclasses.replace(terms, floor_tolerance=1.0)
 
 
 def test_progress_terms_and_settings_are_checked():

@@ -190,10 +190,11 @@ def shortfall_rows(lay: Layout) -> RowBlock:
 
 
 def size_bound_rows(lay: Layout) -> RowBlock:
-    """-a <= 0, a <= 1 (nonnegative cone)."""
+    """-a <= -floor, a <= 1 (nonnegative cone); 'size_floor' (N,) the right-hand sides -floor
+    (0: a >= 0), written by the lexicographic objective (core.design.objective)."""
     n = lay.steps
     e = _Entries().put(np.arange(n), lay.a, -1.0).put(n + np.arange(n), lay.a, 1.0)
-    return e.block("nonneg", (2 * n,), rhs=np.r_[np.zeros(n), np.ones(n)])
+    return e.block("nonneg", (2 * n,), rhs=np.r_[np.zeros(n), np.ones(n)], slots={"size_floor": np.arange(n)})
 
 
 def containment_rows(lay: Layout) -> RowBlock:

@@ -208,7 +208,7 @@ class ControlSetDesigner:
         `goal`: with objective 'progress', what the sets' centres are kept near (docs/math.md
         section 17; None: the bound's centre is the goal-directed input, no preferred sense)."""
         self._statics = statics if statics else None
-        self._progress = self.progress_terms(ego_initial, goal) if self.settings.objective == "progress" else None
+        self._progress = self.progress_terms(ego_initial, goal) if self.settings.objective != "size" else None
         try:
             if not intruders and self._statics is not None:
                 return self._design_static_only(ego_initial, warm, deadline, max_solves)
@@ -231,7 +231,8 @@ class ControlSetDesigner:
         centres = np.stack([grid_centers(g, ego_initial, bound, self.C, ks)
                             for g, ks in zip(self.geometries, self.row_ks)])                # (F, N, 3)
         if goal is None or goal.speed <= 0:
-            return ProgressTerms(np.zeros_like(centres), s.progress_weight, np.zeros(3))
+            return ProgressTerms(np.zeros_like(centres), s.progress_weight, np.zeros(3), floor_tolerance=(
+                s.lexicographic_tolerance if s.objective == "lexicographic" else None))
         p0 = self.C @ ego_initial.center
         to_goal = np.asarray(goal.goal) - p0
         dist = float(np.linalg.norm(to_goal))
@@ -242,7 +243,8 @@ class ControlSetDesigner:
         norm = float(np.linalg.norm(right))
         right = right / norm if norm > 1e-6 else np.zeros(3)
         pull = s.progress_weight * (s.sense_fraction * goal.side * right + s.forward_fraction * unit)
-        return ProgressTerms(y_nom, s.progress_weight, pull, s.progress_weight * s.lag_fraction, unit)
+        return ProgressTerms(y_nom, s.progress_weight, pull, s.progress_weight * s.lag_fraction, unit,
+                             s.lexicographic_tolerance if s.objective == "lexicographic" else None)
 
     def _design_static_only(self, ego_initial: Ellipsoid, warm: ControlTube | None, deadline, max_solves) -> Design:
         """No intruder, only static rows: one solve (from `warm` or Ubar held), and with

@@ -57,51 +57,17 @@ from reach_ca.core.base.errors import InvalidInput, SolverFailure
 from reach_ca.core.design.assembly import (Layout, RowBlock, assemble, containment_rows, deviation_bound_rows,
                                            lift_rows, progress_rows, separation_rows, shortfall_rows,
                                            size_bound_rows, smoothness_rows, static_rows)
+# The objectives (the paper's size, progress, lexicographic) and their numbers: core.design.objective.
+from reach_ca.core.design.objective import OBJECTIVES, ProgressTerms, lexicographic_solve
 
 __all__ = ["ControlSetProgram", "ProgramSolution", "ProgressTerms", "SOLVER", "CONTAINMENT_FORMS", "BACKENDS",
            "OBJECTIVES", "Layout", "RowBlock", "assemble", "static_rows"]
 
 SOLVER = cp.CLARABEL
 CONTAINMENT_FORMS = ("soc", "lmi")
-# 'size': the paper's objective (the sets as large as possible); 'progress': the size less the
-# deviation of the ego's mean path from the goal-directed one (docs/math.md section 17).
-OBJECTIVES = ("size", "progress")
 BACKENDS = ("auto", "clarabel", "cvxpy")   # auto: assembled Clarabel for soc, CVXPY for lmi
 _TRUSTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 _CLARABEL_TRUSTED = ("Solved", "AlmostSolved")
-
-
-@dataclass(frozen=True)
-class ProgressTerms:
-    """The progress objective's numbers for one solve (docs/math.md section 17).
-
-    y_nominal (F, N, 3) m: where the goal-directed input puts the ego's mean at every row time,
-    as an offset from the mean under the bound's centre (the program's y). weight (1/m): the cost
-    of one metre of RMS deviation ||y - y_nominal||_F / sqrt(F N), against the size term mu'a / N
-    (about 1 for full sets). pull (3,) 1/m: a reward per metre of mean displacement along it
-    (the preferred sense: lateral to the chosen side, forward along the goal), ||pull|| < weight
-    so the nominal stays the optimum when nothing is in the way. lag_weight (1/m) on the mean lag
-    behind the goal-directed path along `direction` (3,) unit (the goal's; zeros: none), so that
-    flying backwards costs more than stepping aside and flying ahead earns nothing."""
-
-    y_nominal: np.ndarray
-    weight: float
-    pull: np.ndarray
-    lag_weight: float = 0.0
-    direction: tuple = (0.0, 0.0, 0.0)
-
-    def __post_init__(self):
-        pull = np.asarray(self.pull, dtype=float)
-        if pull.shape != (3,) or not np.all(np.isfinite(pull)) or not (np.isfinite(self.weight) and self.weight >= 0):
-            raise InvalidInput(f"ProgressTerms: expected pull (3,) finite and weight >= 0, got {pull.shape}, "
-                               f"{self.weight}")
-        direction = np.asarray(self.direction, dtype=float)
-        if direction.shape != (3,) or not np.all(np.isfinite(direction)) or not self.lag_weight >= 0:
-            raise InvalidInput(f"ProgressTerms: expected direction (3,) finite and lag_weight >= 0, got "
-                               f"{direction.shape}, {self.lag_weight}")
-        if np.linalg.norm(pull) > self.weight * (1 + 1e-12):
-            raise InvalidInput(f"ProgressTerms: |pull| {np.linalg.norm(pull):.4g} must not exceed the weight "
-                               f"{self.weight:.4g} (the nominal path would stop being the optimum)")
 
 
 @dataclass(frozen=True)
@@ -160,7 +126,7 @@ class ControlSetProgram:
         self.objective = objective
         if self.backend == "clarabel":
             self._impl = _SocClarabel(lifts, int(m), int(intruders), containment, float(penalty), tuple(extra_rows),
-                                      objective == "progress")
+                                      objective != "size")
         else:
             self._impl = _CvxpyProgram(lifts, int(m), int(intruders), containment, float(penalty))
 
@@ -205,7 +171,7 @@ class ControlSetProgram:
             if not np.all(np.isfinite(arr)):
                 raise InvalidInput(f"ControlSetProgram: parameter {name} has non-finite entries")
         if progress is not None:
-            if self.objective != "progress":
+            if self.objective == "size":
                 raise InvalidInput("ControlSetProgram.solve: progress terms given to a program built with objective "
                                    f"{self.objective!r}")
             if np.shape(progress.y_nominal) != (self.phases, self.steps, 3) or \
@@ -297,6 +263,8 @@ class _SocClarabel:
         return -float(pull @ y_nom.reshape(-1, lay.p).mean(axis=0))
 
     def solve(self, ells, spread, b, mu, smooth, warm, time_limit, progress=None):
+        if progress is not None and progress.floor_tolerance is not None:
+            return lexicographic_solve(self, ells, spread, b, mu, smooth, warm, time_limit, progress)
         started = time.perf_counter()
         lay = self.layout
         offset = self._progress(progress)

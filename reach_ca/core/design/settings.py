@@ -40,7 +40,10 @@ class DesignSettings:
     sense_fraction of that weight to the chosen side and forward_fraction along the goal,
     sense_fraction^2 + forward_fraction^2 <= 1, and lag_fraction of the weight per metre of mean
     lag behind the goal-directed path). sense_hysteresis (m): the preferred side flips only once
-    a design's mean path lies this far on the other side (core.online.sense)."""
+    a design's mean path lies this far on the other side (core.online.sense). 'lexicographic'
+    (core.design.objective): the largest sets first (the size objective's solve), then the
+    progress objective's deviation with every step's size kept at least (1 -
+    lexicographic_tolerance) of that, in a second solve."""
 
     dt: float = 0.25
     steps: int = 20
@@ -64,6 +67,7 @@ class DesignSettings:
     forward_fraction: float = 0.0
     lag_fraction: float = 1.0
     sense_hysteresis: float = 1.0
+    lexicographic_tolerance: float = 0.05
 
     def __post_init__(self):
         as_positive(self.dt, "dt")
@@ -92,6 +96,8 @@ class DesignSettings:
             raise InvalidInput(f"objective {self.objective!r} is assembled for Clarabel: backend 'auto' or 'clarabel'")
         for name in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis"):
             as_positive(getattr(self, name), name, allow_zero=True)
+        if not 0.0 <= self.lexicographic_tolerance < 1.0:
+            raise InvalidInput(f"lexicographic_tolerance: expected a number in [0, 1), got {self.lexicographic_tolerance}")
         if self.sense_fraction ** 2 + self.forward_fraction ** 2 > 1 + 1e-12:
             raise InvalidInput(f"sense_fraction^2 + forward_fraction^2 must be <= 1 (the nominal path stays the "
                                f"optimum), got {self.sense_fraction}, {self.forward_fraction}")

@@ -62,7 +62,7 @@ class SenseKeeper:
         mean lateral displacement (m, + right) of its mean path from the goal-directed one;
         beyond `hysteresis` on the other side, the side follows the design."""
         goal = self.asked
-        if goal is None or designer.settings.objective != "progress" or goal.side == 0:
+        if goal is None or designer.settings.objective == "size" or goal.side == 0:
             return
         terms = designer.progress_terms(ego_initial, goal)
         z, _ = designer._normalised(design.controls)
@@ -90,4 +90,4 @@ class SenseKeeper:
         and the preferred sense as the plan declares it ('' with the size objective or without
         a goal)."""
         self.after(designer, design, ego_initial, designer.settings.sense_hysteresis)
-        return self.note if designer.settings.objective == "progress" and self.goal is not None else ""
+        return self.note if designer.settings.objective != "size" and self.goal is not None else ""

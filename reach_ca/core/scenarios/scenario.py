@@ -307,7 +307,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
     weights = _section(data, "weights", ("mu", "smoothness"))
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
                                        "constraint_phases", "penalty", "objective", "progress_weight",
-                                       "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis"))
+                                       "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis",
+                                       "lexicographic_tolerance"))
     defaults = DesignSettings()
     return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
@@ -321,7 +322,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
         penalty=_number(design, "penalty", "design", defaults.penalty),
         objective=str(design.get("objective", defaults.objective)),
         **{k: _number(design, k, "design", getattr(defaults, k))
-           for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis")},
+           for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis",
+                     "lexicographic_tolerance")},
         max_intruders=max(defaults.max_intruders, intruders),
     )
 
