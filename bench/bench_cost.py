@@ -5,13 +5,16 @@ Each scenario is flown twice on core.sim.closed_loop.fly with the same seed: nom
 MPC inside the plain bound, no avoider) and mitigated (the avoider on), and the mitigated flight
 is measured against the nominal (core.sim.cost). With several --objective values every scenario
 is flown once per objective, side by side (the design's `objective` setting, docs/math.md
-section 17). Printed per flight: separation kept, closest approach over the separation, extra
+section 17); `baseline` among them flies the constant-velocity DAIDALUS-like baseline instead of
+the avoider (core.sim.baseline: a turn to the right at the first predicted loss of well-clear),
+on the same flight. --set KEY=VALUE overrides a key of the scenarios' design section. Printed per flight: separation kept, closest approach over the separation, extra
 path, goal time and delay, largest deviation, distance flown away from the goal, time avoiding,
 the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
 more than 5 m away from the goal) as met or not.
 
-Run: .venv/bin/python bench/bench_cost.py [--objective size progress] [--scenarios NAME ...]
-                                          [--duration S] [--plant airframe|rotorpy] [--json FILE]
+Run: .venv/bin/python bench/bench_cost.py [--objective size progress lexicographic baseline]
+                                          [--scenarios NAME ...] [--duration S] [--plant airframe|rotorpy]
+                                          [--set KEY=VALUE ...] [--json FILE]
 
 With --plant rotorpy the ego flies rotorpy's multirotor (core.sim.rotorpy_plant; needs rotorpy).
 """
@@ -27,6 +30,7 @@ from pathlib import Path
 import yaml
 
 from reach_ca.core.scenarios.scenario import scenario_from_dict
+from reach_ca.core.sim.baseline import fly_baseline
 from reach_ca.core.sim.closed_loop import FlightSettings, fly
 from reach_ca.core.sim.cost import CostSettings, avoidance_cost, format_cost
 
@@ -34,13 +38,14 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ("realistic_head_on", "realistic_crossing", "realistic_overtaking", "realistic_two_intruders")
 
 
-def load(name: str, objective: str, plant: str):
+def load(name: str, objective: str, plant: str, overrides: dict | None = None):
     """The scenario `name`, with the objective (unless 'scenario') and on the plant: 'rotorpy'
     flies rotorpy's Hummingbird with the vehicle file written from its parameters
     (config/vehicles/rotorpy_hummingbird.yaml) and the thrust semi-axis scaled to its 0.5 kg."""
     data = yaml.safe_load((ROOT / "config" / "scenarios" / f"{name}.yaml").read_text())
-    if objective != "scenario":
+    if objective not in ("scenario", "baseline"):
         data["design"] = {**data.get("design", {}), "objective": objective}
+    data["design"] = {**data.get("design", {}), **(overrides or {})}
     if plant == "rotorpy":
         data["vehicle_file"] = "../vehicles/rotorpy_hummingbird.yaml"
         data["control_bound"]["semi_axes"][0] *= 0.5
@@ -48,11 +53,11 @@ def load(name: str, objective: str, plant: str):
     return scenario_from_dict(data, ROOT / "config" / "scenarios")
 
 
-def fly_one(name: str, objective: str, duration: float | None, plant: str) -> dict:
-    scenario = load(name, objective, plant)
+def fly_one(name: str, objective: str, duration: float | None, plant: str, overrides: dict | None = None) -> dict:
+    scenario = load(name, objective, plant, overrides)
     t0 = time.perf_counter()
     nominal = fly(scenario, FlightSettings(avoid=False, duration=duration))
-    flown = fly(scenario, FlightSettings(avoid=True, duration=duration))
+    flown = (fly_baseline if objective == "baseline" else fly)(scenario, FlightSettings(avoid=True, duration=duration))
     cost = avoidance_cost(flown.times, flown.ego, flown.intruders, nominal.times, nominal.ego, scenario.goal,
                           scenario.settings.separation, CostSettings())
     levels = [p[1] for p in flown.plans]
@@ -72,17 +77,20 @@ def main() -> int:
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--plant", choices=("airframe", "rotorpy"), default="airframe")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="design-section overrides, e.g. progress_weight=0.3")
     ap.add_argument("--json", default="")
     args = ap.parse_args()
+    overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     rows = []
     for name in args.scenarios:
         for objective in args.objective:
-            r = fly_one(name, objective, args.duration, args.plant)
+            r = fly_one(name, objective, args.duration, args.plant, overrides)
             c = r.pop("_cost")
             met = targets(c)
             r["targets"] = met
             rows.append(r)
-            print(f"{name} [{objective}, plant {args.plant}] ({r['wall_s']:.0f} s wall; plans {r['plans']}, "
+            print(f"{name} [{objective}, plant {args.plant}{', ' if overrides else ''}{args.set if overrides else ''}] ({r['wall_s']:.0f} s wall; plans {r['plans']}, "
                   f"unsafe {r['unsafe_plans']})")
             print("\n".join(format_cost(c)))
             print("  targets            " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in met.items()))
