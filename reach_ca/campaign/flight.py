@@ -19,6 +19,7 @@ from reach_ca.campaign.sampling import (
 )
 from reach_ca.campaign.cost import cost_columns
 from reach_ca.campaign.settings import CampaignSettings
+from reach_ca.core.sim.baseline import fly_baseline
 from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
 from reach_ca.core.sim.cost import CostSettings
 
@@ -154,7 +155,7 @@ class _Flown:
 
 def _base_of(settings: CampaignSettings, base) -> _Base:
     base_data, base_dir = base if base is not None else _base_dict(settings.base)
-    if settings.objective:
+    if settings.objective and settings.objective != "baseline":
         base_data = {**base_data, "design": {**(base_data.get("design") or {}), "objective": settings.objective}}
     dt = settings.physics_dt
     if scenario_level(base_data, base_dir) != "torque":
@@ -191,13 +192,17 @@ def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: Cam
     flight as _Flown with its plans)."""
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration + settings.extra, settings)
-    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
-                          max_solves=settings.max_solves)
+    avoider = None if settings.objective == "baseline" else \
+        avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
+                    max_solves=settings.max_solves)
     plans = _PlanRecord()
     watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings,
                         scenario.goal if settings.fly_to_goal else None)
-    log = fly(scenario, _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra),
-              avoider=avoider, on_step=watch, on_plan=plans)
+    flight = _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra)
+    if settings.objective == "baseline":        # the DAIDALUS-like baseline flies instead (core.sim.baseline)
+        log = fly_baseline(scenario, flight, on_step=watch, on_plan=plans)
+    else:
+        log = fly(scenario, flight, avoider=avoider, on_step=watch, on_plan=plans)
     return scenario, _Flown(log.times, log.ego, log.intruders, plans, log.stopped, time.perf_counter() - t0)
 
 

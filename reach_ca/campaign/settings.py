@@ -26,5 +26,6 @@ class CampaignSettings:
     clear_time: float = 1.0         # s the clear condition must hold
     base: str = ""                  # base scenario path ('' = the default)
     shadow_alerts: bool = False     # also run the avoider on the nominal flight (not flown) for its alerts
-    objective: str = ""             # the program's objective ('size' | 'progress'; '' = the base's)
+    objective: str = ""             # the program's objective ('size' | 'progress' | 'lexicographic'; '' = the
+    #                                 base's), or 'baseline': the DAIDALUS-like baseline flies instead of the avoider
     fly_to_goal: bool = True        # the mitigated flight ends early only once the ego reached its goal

@@ -85,10 +85,12 @@ def _add_settings_arguments(parser: argparse.ArgumentParser, d: CampaignSettings
                         help="base scenario for everything not drawn, and with a campaign: section the distribution "
                              "(default config/scenarios/realistic_head_on.yaml; the paper's: "
                              "config/scenarios/head_on.yaml)")
-    parser.add_argument("--objective", choices=("size", "progress"), default=None,
-                        help="the program's objective for every encounter: 'size' (the paper's) or 'progress' (the "
-                             "sets kept near the goal-directed input, docs/math.md section 17; default: the base "
-                             "scenario's design: objective)")
+    parser.add_argument("--objective", choices=("size", "progress", "lexicographic", "baseline"), default=None,
+                        help="the program's objective for every encounter: 'size' (the paper's), 'progress' (the "
+                             "sets kept near the goal-directed input) or 'lexicographic' (the largest sets, then the "
+                             "smallest deviation), docs/math.md section 17; default: the base scenario's design: "
+                             "objective. 'baseline' flies the constant-velocity DAIDALUS-like baseline (a turn to "
+                             "the right at the first predicted loss of well-clear) instead of the avoider")
     parser.add_argument("--shadow-alerts", action="store_const", const=True, default=None,
                         help="also run the avoider on every nominal flight without flying its tubes, and report "
                              "how far ahead of the nominal losses of separation its alerts came (nominal_* columns; "

@@ -175,23 +175,28 @@ class BaselinePilot(Pilot):
 
 @dataclass(frozen=True)
 class _Record:
+    """The plans as FlightLog keeps them, then the caller's on_plan."""
+
+    then: object = None
     plans: list = field(default_factory=list)
 
     def __call__(self, t, k, plan):
         self.plans.append((t, plan.level, plan.source, None, 0.0))
+        if self.then is not None:
+            self.then(t, k, plan)
 
 
 def fly_baseline(scenario: Scenario, settings: FlightSettings = FlightSettings(),
-                 baseline: BaselineSettings = BaselineSettings(), on_step=None) -> FlightLog:
+                 baseline: BaselineSettings = BaselineSettings(), on_step=None, on_plan=None) -> FlightLog:
     """Fly `scenario` with the baseline resolving (the same world, clock, seed, MPC and faults as
     core.sim.closed_loop.fly). The FlightLog's plans are the baseline's resolutions (no margin:
-    nothing is verified); `on_step(world, t)` as in fly."""
+    nothing is verified); `on_step(world, t)` and `on_plan(t, 0, plan)` as in fly."""
     world = World(scenario)
     timing = flight_timing(scenario, settings)
     pilot = BaselinePilot(scenario, settings.mpc)
     pilot.tube = ControlTube.constant(scenario.control_bound, scenario.settings.dt, scenario.settings.steps)
     resolver = BaselineResolver(scenario, pilot, baseline)
-    record = _Record()
+    record = _Record(on_plan)
     faults = Faults(settings.drop, int(round(settings.track_delay / settings.physics_dt)))
     log = fly_loop([Craft(scenario.name, world, pilot, resolver, flies_plans=False)], timing,
                    np.random.default_rng(settings.seed), faults=faults, on_plan=record,
