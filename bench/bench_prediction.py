@@ -51,7 +51,7 @@ class MissionPath:
         n = int(round(duration / dt)) + 1
         rate = np.zeros(n)
         i = int(rng.uniform(3.0, 8.0) / dt)
-        while i < n:                              # a turn, then a leg of 30 to 80 m
+        while i < n and turn_deg > 0 and a_lat > 0:   # a turn, then a leg of 30 to 80 m
             turn = np.deg2rad(rng.uniform(-turn_deg, turn_deg))
             k = int(abs(turn) * speed / a_lat / dt)
             rate[i:i + k] = np.sign(turn) * a_lat / speed
