@@ -2,10 +2,11 @@
 """The trade of the progress objective (docs/math.md section 17): set size against detour over
 the weight, on one design of the realistic head-on with the intruder 40 m ahead (closest in 4 s).
 
-For each progress_weight (and the paper's size objective beside them) one design from the same
-start: the mean set size (1/N) sum alpha_k, the RMS and largest deviation of the designed mean
+For each progress_weight (and the paper's size objective and the lexicographic form beside them)
+one design from the same start: the mean set size (1/N) sum alpha_k, the RMS and largest deviation of the designed mean
 path from the goal-directed one (m), its mean lateral (+ right) and along-goal (+ ahead) shift, and
-the verifier's margin. With --fly, the whole encounter is also flown at each weight in the core
+the verifier's margin, and the solver's time over the design's solves (the lexicographic form
+solves twice per solve). With --fly, the whole encounter is also flown at each weight in the core
 loop, and its extra path and closest approach printed (core.sim.cost). Writes the figure.
 
 Run: .venv/bin/python bench/bench_progress_weight.py [--weights 0 0.01 ...] [--fly] [--out FILE]
@@ -58,7 +59,8 @@ def one_design(data: dict, objective: str, weight: float) -> dict:
     sep = verify_separation(tube, intruders, avoider.settings.design.separation, 8)
     return {"objective": objective, "weight": weight, "size": float(design.controls.alpha.mean()),
             "rms_m": float(np.sqrt((dev ** 2).sum(axis=1).mean())), "max_m": float(np.linalg.norm(dev, axis=1).max()),
-            "lateral_m": float(-dev[:, 1].mean()), "ahead_m": float(dev[:, 0].mean()), "margin_m": sep.worst_margin}
+            "lateral_m": float(-dev[:, 1].mean()), "ahead_m": float(dev[:, 0].mean()), "margin_m": sep.worst_margin,
+            "solve_ms": 1e3 * design.solve_time, "solves": design.solutions}
 
 
 def one_flight(objective: str, weight: float) -> dict:
@@ -82,11 +84,14 @@ def main() -> int:
     args = ap.parse_args()
     data = encounter(args.ahead)
     rows = [one_design(data, "size", 0.0)] + [one_design(data, "progress", w) for w in args.weights]
+    # The lexicographic form (largest sets, then the smallest deviation): the weight only scales
+    # its second solve's terms, so one row; its solve time beside the weighted form's.
+    rows.append(one_design(data, "lexicographic", 0.3))
     print(f"{'objective':>9} {'weight':>7} {'size':>6} {'rms m':>7} {'max m':>7} {'right m':>8} {'ahead m':>8} "
-          f"{'margin m':>9}" + ("  flight: extra path %, closest sep, delay s, unsafe plans" if args.fly else ""))
+          f"{'margin m':>9} {'solve ms':>9} {'solves':>6}" + ("  flight: extra path %, closest sep, delay s, unsafe plans" if args.fly else ""))
     for r in rows:
         line = (f"{r['objective']:>9} {r['weight']:7.3f} {r['size']:6.3f} {r['rms_m']:7.2f} {r['max_m']:7.2f} "
-                f"{r['lateral_m']:8.2f} {r['ahead_m']:8.2f} {r['margin_m']:+9.3f}")
+                f"{r['lateral_m']:8.2f} {r['ahead_m']:8.2f} {r['margin_m']:+9.3f} {r['solve_ms']:9.1f} {r['solves']:6d}")
         if args.fly:
             f = one_flight(r["objective"], r["weight"])
             r.update(f)
@@ -102,6 +107,7 @@ def main() -> int:
         ax.annotate(f"w={r['weight']:g}", (r["rms_m"], r["size"]), textcoords="offset points", xytext=(5, 5),
                     fontsize=8)
     ax.plot([rows[0]["rms_m"]], [rows[0]["size"]], "s", color="tab:red", label="size objective (the paper's)")
+    ax.plot([rows[-1]["rms_m"]], [rows[-1]["size"]], "D", color="tab:green", label="lexicographic")
     ax.set_xlabel("detour: RMS deviation of the designed mean path from the goal-directed one (m)")
     ax.set_ylabel("set size: mean alpha_k")
     ax.set_title(f"realistic head-on, intruder {args.ahead:g} m ahead: size against detour over the weight")

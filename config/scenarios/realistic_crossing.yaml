@@ -36,7 +36,10 @@ confidence: 0.997
 weights:
   mu: {start: 1.0, end: 1.0}
   smoothness: 0.1
-design: {containment: soc, directions: refine, refine_iterations: 5, nodes: 8}
+# The progress objective (docs/math.md section 17): the sets kept near the path to the goal, one
+# metre of RMS detour worth 0.3 of mean set size; `objective: size` is the paper's.
+design: {containment: soc, directions: refine, refine_iterations: 5, nodes: 8, objective: progress,
+         progress_weight: 0.3}
 simulation: {duration: 25.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
 # The linear model must hold: measured under the full bound at hover, 5 and 8 m/s; up to 1 m it
 # is added to the separation.

@@ -36,7 +36,12 @@ confidence: 0.997
 weights:
   mu: {start: 1.0, end: 1.0}
   smoothness: 0.1
-design: {containment: soc, directions: refine, refine_iterations: 5, nodes: 8}
+# The paper's objective (size) here, as the reference recording replayed by the tests and the demo's
+# documented flight were made with it; `objective: progress` (docs/math.md section 17: the sets kept
+# near the path to the goal, one metre of RMS detour worth progress_weight of mean set size) is what
+# the other realistic encounters fly, and what --objective progress gives the campaign and the bench.
+design: {containment: soc, directions: refine, refine_iterations: 5, nodes: 8, objective: size,
+         progress_weight: 0.3}
 # 30 s: the encounter (about 7 s in) and the way on to the goal 75 m ahead, with time to arrive.
 simulation: {duration: 30.0, rate: 10.0, position_noise: 0.1, velocity_noise: 0.05, seed: 0}
 # The linear model must hold: measured under the full bound at hover, 5 and 8 m/s; up to 1 m it
