@@ -7,9 +7,9 @@ is measured against the nominal (core.sim.cost). With several --objective values
 is flown once per objective, side by side (the design's `objective` setting, docs/math.md
 section 17); `baseline` among them flies the constant-velocity DAIDALUS-like baseline instead of
 the avoider (core.sim.baseline: a turn to the right at the first predicted loss of well-clear),
-on the same flight. --set KEY=VALUE overrides a key of the scenarios' design section. Printed per flight: separation kept, closest approach over the separation, extra
-path, goal time and delay, largest deviation, distance flown away from the goal, time avoiding,
-the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
+on the same flight. --set KEY=VALUE overrides a key of the scenarios' design section. Printed
+per flight: separation kept, closest approach over the separation, extra path, goal time and
+delay, largest deviation, distance flown away from the goal, time avoiding, the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
 more than 5 m away from the goal) as met or not.
 
 Run: .venv/bin/python bench/bench_cost.py [--objective size progress lexicographic baseline]
@@ -17,6 +17,12 @@ Run: .venv/bin/python bench/bench_cost.py [--objective size progress lexicograph
                                           [--set KEY=VALUE ...] [--json FILE]
 
 With --plant rotorpy the ego flies rotorpy's multirotor (core.sim.rotorpy_plant; needs rotorpy).
+
+With --compare NAME=DIR ... it flies nothing: it reads campaign directories flown on the same seed
+(e.g. `reach-ca campaign --seed 23 --objective size|progress|baseline --out DIR`), keeps the
+encounters finished in all of them, and prints side by side the losses of separation, the median
+closest approach over the separation, the median and p95 extra path and the share of goals in
+time (campaign.cost.cost_summary on those encounters).
 """
 
 from __future__ import annotations
@@ -71,6 +77,30 @@ def targets(c) -> dict:
             "goal in nominal + 5 s": bool(c.in_time), "<= 5 m away from goal": c.away_from_goal <= 5.0}
 
 
+def compare(pairs: list[str]) -> int:
+    """The campaigns NAME=DIR side by side on the encounters all of them finished."""
+    from reach_ca.campaign.cost import cost_summary
+    from reach_ca.campaign.store import read_rows
+    runs = {}
+    for pair in pairs:
+        name, directory = pair.split("=", 1)
+        runs[name] = {r["index"]: r for r in read_rows(Path(directory) / "encounters.csv").rows if not r["error"]}
+    common = sorted(set.intersection(*(set(r) for r in runs.values())))
+    print(f"{len(common)} encounters finished in every campaign ({', '.join(runs)}); indices {common}")
+    if not common:
+        return 1
+    print(f"{'':>14} {'losses':>7} {'closest/sep':>12} {'extra path':>11} {'p95 extra':>10} {'in time':>9}")
+    for name, rows in runs.items():
+        ok = [rows[i] for i in common]
+        c = cost_summary(ok)
+        losses = sum(int(r["mitigated_violation"]) for r in ok)
+        it = c["in_time"]
+        print(f"{name:>14} {losses:>7d} {c['closest_ratio']['median']:12.2f} "
+              f"{100 * c['extra_path_ratio']['median']:10.1f}% {100 * c['extra_path_ratio']['p95']:9.1f}% "
+              f"{it['count']:>4d}/{it['of']:<4d}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--objective", nargs="+", default=["scenario"])
@@ -80,7 +110,10 @@ def main() -> int:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="design-section overrides, e.g. progress_weight=0.3")
     ap.add_argument("--json", default="")
+    ap.add_argument("--compare", nargs="+", default=[], metavar="NAME=DIR")
     args = ap.parse_args()
+    if args.compare:
+        return compare(args.compare)
     overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     rows = []
     for name in args.scenarios:
@@ -90,7 +123,8 @@ def main() -> int:
             met = targets(c)
             r["targets"] = met
             rows.append(r)
-            print(f"{name} [{objective}, plant {args.plant}{', ' if overrides else ''}{args.set if overrides else ''}] ({r['wall_s']:.0f} s wall; plans {r['plans']}, "
+            changed = f", {args.set}" if overrides else ""
+            print(f"{name} [{objective}, plant {args.plant}{changed}] ({r['wall_s']:.0f} s wall; plans {r['plans']}, "
                   f"unsafe {r['unsafe_plans']})")
             print("\n".join(format_cost(c)))
             print("  targets            " + ", ".join(f"{k}: {'met' if v else 'NOT met'}" for k, v in met.items()))

@@ -88,7 +88,8 @@ def main() -> int:
     # its second solve's terms, so one row; its solve time beside the weighted form's.
     rows.append(one_design(data, "lexicographic", 0.3))
     print(f"{'objective':>9} {'weight':>7} {'size':>6} {'rms m':>7} {'max m':>7} {'right m':>8} {'ahead m':>8} "
-          f"{'margin m':>9} {'solve ms':>9} {'solves':>6}" + ("  flight: extra path %, closest sep, delay s, unsafe plans" if args.fly else ""))
+          f"{'margin m':>9} {'solve ms':>9} {'solves':>6}"
+          + ("  flight: extra path %, closest sep, delay s, unsafe plans" if args.fly else ""))
     for r in rows:
         line = (f"{r['objective']:>9} {r['weight']:7.3f} {r['size']:6.3f} {r['rms_m']:7.2f} {r['max_m']:7.2f} "
                 f"{r['lateral_m']:8.2f} {r['ahead_m']:8.2f} {r['margin_m']:+9.3f} {r['solve_ms']:9.1f} {r['solves']:6d}")
