@@ -9,8 +9,9 @@ section 17); `baseline` among them flies the constant-velocity DAIDALUS-like bas
 the avoider (core.sim.baseline: a turn to the right at the first predicted loss of well-clear),
 on the same flight. --set KEY=VALUE overrides a key of the scenarios' design section. Printed
 per flight: separation kept, closest approach over the separation, extra path, goal time and
-delay, largest deviation, distance flown away from the goal, time avoiding, the plans' levels; and the targets (closest <= 2 separations, goal within nominal + 5 s, never
-more than 5 m away from the goal) as met or not.
+delay, largest deviation, distance flown away from the goal, time avoiding, the plans' levels;
+and the targets (closest <= 2 separations, goal within nominal + 5 s, never more than 5 m away
+from the goal) as met or not.
 
 Run: .venv/bin/python bench/bench_cost.py [--objective size progress lexicographic baseline]
                                           [--scenarios NAME ...] [--duration S] [--plant airframe|rotorpy]
