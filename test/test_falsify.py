@@ -142,7 +142,7 @@ def test_importance_estimate_without_a_hit_is_degenerate():
 CALLS = {"n": 0, "stop_at": None}
 
 
-def _synthetic(case, settings, sha) -> dict:
+def _synthetic(case, settings, sha, weakening=None) -> dict:
     """A test-only evaluator: the objective |z - 1.5|^2 - 1 of the case's point, no flight."""
     CALLS["n"] += 1
     if CALLS["stop_at"] is not None and CALLS["n"] >= CALLS["stop_at"]:
@@ -271,3 +271,83 @@ def test_a_worker_killed_mid_search_loses_no_evaluation(tmp_path):
     assert seen["at"] < 36
     assert summary["evaluations"] == 36
     assert sorted(_rows(out)[1:]) == sorted(_rows(tmp_path / "serial")[1:])
+
+
+_DRIVER = """
+import io, sys
+from pathlib import Path
+from reach_ca.campaign.falsify.methods import MethodSettings
+from reach_ca.campaign.falsify.run import SearchSettings, falsify
+from reach_ca.campaign.falsify.synthetic import sphere
+from reach_ca.campaign.settings import CampaignSettings
+s = SearchSettings(sys.argv[1], 36, 2, False, MethodSettings(population=6), CampaignSettings(base=sys.argv[2]))
+falsify(s, Path(sys.argv[3]), scheduler=sys.argv[4], evaluator=sphere, stream=io.StringIO())
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["cma", "cem"])
+def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method):
+    """A `dask scheduler` with two `dask worker` processes; the driver (its own process) is
+    SIGKILLed in its third generation, with evaluations in flight: the resume on the same cluster
+    continues the same search (the same points asked, generation after generation, for the same
+    seed) to the evaluations, line for line, of the search run serially at once, and flies only
+    the missing ones."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from reach_ca.campaign.processes import LocalDaskProcesses
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.falsify.store import read_records
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.settings import CampaignSettings
+
+    s = SearchSettings(method, 36, 2, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    falsify(s, tmp_path / "serial", workers=0, evaluator=sphere, stream=io.StringIO())
+    out = tmp_path / "killed"
+    with LocalDaskProcesses(tmp_path / "dask", env={"REACH_CA_SYNTHETIC_DELAY": "0.3"}) as c:
+        c.start_worker()
+        c.start_worker()
+        c.wait_for_workers(2)
+        driver = subprocess.Popen([sys.executable, "-c", _DRIVER, method, str(REALISTIC), str(out), c.address],
+                                  start_new_session=True)
+        deadline = time.monotonic() + 180
+        while not ((out / "evaluations.csv").exists() and len(_rows(out)) > 1 + 12):
+            assert driver.poll() is None, f"the driver ended ({driver.returncode}) before it was killed"
+            assert time.monotonic() < deadline, "the driver did not reach its third generation"
+            time.sleep(0.05)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(10)
+        stored = len(read_records(out, SearchSpace(_base_dict(str(REALISTIC))[0]).dim))   # a torn line left out
+        assert 12 <= stored < 36
+        summary = falsify(s, out, scheduler=c.address, resume=True, evaluator=sphere, stream=io.StringIO())
+    assert summary["evaluations"] == 36
+    assert sorted(_rows(out)[1:]) == sorted(_rows(tmp_path / "serial")[1:])
+    assert summary["session_evaluations"] == 36 - stored    # nothing stored is flown again
+    sessions = json.loads((out / "falsify.json").read_text())["sessions"]
+    assert [x["ended"] for x in sessions] == ["running", "finished"]  # the killed one never wrote its end
+
+
+def test_resume_from_the_command_line_restores_the_stored_search(tmp_path):
+    """`reach-ca falsify --resume DIR` rebuilds the stored search's settings (the method, its
+    settings, the flight settings, a weakening, stop-at-loss), and refuses a change to them."""
+    import argparse
+
+    from reach_ca.commands import falsify as command
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.falsify.weaken import Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+
+    s = SearchSettings("cem", 12, 3, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                       Weakening(separation=0.5, prediction=0.25), True)
+    falsify(s, tmp_path / "s", workers=0, evaluator=sphere, stream=io.StringIO())
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    assert command._search(parser.parse_args(["--resume", str(tmp_path / "s")])) == s
+    with pytest.raises(InvalidInput, match="--seed 4"):
+        command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--seed", "4"]))
+    with pytest.raises(InvalidInput, match="--weaken"):
+        command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--weaken", "separation=0.5"]))

@@ -20,8 +20,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from reach_ca.commands.argtypes import count, positive_float, positive_int
-from reach_ca.commands.campaign import _nonnegative_float, _scheduler_address
+from reach_ca.commands.argtypes import count, nonnegative_float, positive_float, positive_int
+from reach_ca.commands.campaign import _scheduler_address
 
 HELP = "search the encounter space for losses of separation (CMA-ES, cross-entropy, random) on the campaign engine"
 
@@ -48,14 +48,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="worst encounters written as scenario files with figures (default 3)")
     parser.add_argument("--compare", nargs="+", default=(), metavar="DIR",
                         help="other search directories drawn beside this one in search.png (e.g. uniform sampling's)")
-    parser.add_argument("--time-limit", type=_nonnegative_float, default=0.0, metavar="SEC",
+    parser.add_argument("--time-limit", type=nonnegative_float, default=0.0, metavar="SEC",
                         help="stop starting evaluations after SEC s (then --resume continues)")
     parser.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
                         help="estimate and plan rate (default the campaign's, 4 Hz)")
-    parser.add_argument("--tail", type=_nonnegative_float, default=None, metavar="SEC",
+    parser.add_argument("--tail", type=nonnegative_float, default=None, metavar="SEC",
                         help="nominal flight time after the latest closest time (default the campaign's)")
-    parser.add_argument("--extra", type=_nonnegative_float, default=None, metavar="SEC",
+    parser.add_argument("--extra", type=nonnegative_float, default=None, metavar="SEC",
                         help="longest mitigated flight beyond the nominal one (default the campaign's)")
+    parser.add_argument("--stop-at-loss", action="store_true",
+                        help="end the search after the generation that finds a reported-safe loss (the budget a bound)")
+    parser.add_argument("--weaken", default=None, metavar="separation=F,prediction=G",
+                        help="TEST OF THE SEARCH ONLY: fly a weakened avoider (its separation times F, the intruders' "
+                             "accel_sigma in its tracks times G, each in (0, 1]); the objective keeps the scenario's "
+                             "separation; no campaign rows are written")
     parser.add_argument("--reproduce", default=None, metavar="FILE",
                         help="fly a scenario file the search wrote again and compare with its recorded objective")
 
@@ -65,22 +71,27 @@ def _search(args):
     from reach_ca.campaign.falsify.methods import MethodSettings
     from reach_ca.campaign.falsify.run import SearchSettings
     from reach_ca.campaign.falsify.store import FalsifyManifest
+    from reach_ca.campaign.falsify.weaken import NONE, Weakening
     from reach_ca.campaign.settings import CampaignSettings
 
     if args.resume:
         m = FalsifyManifest.read(Path(args.resume))
-        given = {"method": args.method, "budget": args.budget, "seed": args.seed}
-        diff = [f"--{k} {v} (stored {getattr(m, k)})" for k, v in given.items() if v is not None and v != getattr(m, k)]
-        if diff or args.base or args.estimate and not m.estimate:
+        given = {"method": args.method, "budget": args.budget, "seed": args.seed,
+                 "stop_at_loss": args.stop_at_loss or None}
+        diff = [f"--{k.replace('_', '-')} {v} (stored {getattr(m, k)})" for k, v in given.items()
+                if v is not None and v != getattr(m, k)]
+        if diff or args.base or args.weaken or args.estimate and not m.estimate:
             raise InvalidInput(f"--resume {args.resume} continues the stored search; these differ or cannot be given: "
-                               f"{', '.join(diff) or 'BASE / --estimate'}")
-        return SearchSettings(m.method, m.budget, m.seed, m.estimate, MethodSettings(**m.method_settings), m.settings)
+                               f"{', '.join(diff) or 'BASE / --weaken / --estimate'}")
+        return SearchSettings(m.method, m.budget, m.seed, m.estimate, MethodSettings(**m.method_settings), m.settings,
+                              Weakening(**m.weakening), m.stop_at_loss)
     if not args.base:
         raise InvalidInput("falsify: expected a BASE scenario (or --resume DIR, or --reproduce FILE)")
     changes = {k: getattr(args, k) for k in ("rate", "tail", "extra") if getattr(args, k) is not None}
     settings = replace(CampaignSettings(base=str(Path(args.base).resolve())), **changes)
     methods = MethodSettings(population=args.population or MethodSettings().population)
-    return SearchSettings(args.method or "cma", args.budget or 60, args.seed or 0, args.estimate, methods, settings)
+    return SearchSettings(args.method or "cma", args.budget or 60, args.seed or 0, args.estimate, methods, settings,
+                          Weakening.parse(args.weaken) if args.weaken else NONE, args.stop_at_loss)
 
 
 def _reproduce(path: str) -> int:

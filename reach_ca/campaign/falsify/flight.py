@@ -6,6 +6,9 @@ objective (m) = the mitigated smallest distance minus the separation when the av
 safe at every plan (all_plans_safe); any other encounter (a plan at WARN or ERROR) is counted apart:
 its objective is max(margin, 0) + separation, so the search is pushed toward losses the avoider
 did not see coming, and a declared loss is never a failure found.
+
+`weakening` (weaken.py, `reach-ca falsify --weaken` only) flies a deliberately weakened avoider,
+to test the search; the objective keeps the scenario's separation.
 """
 
 from __future__ import annotations
@@ -23,11 +26,21 @@ from reach_ca.campaign.sampling import _placeholders, place_intruders, scenario_
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.falsify.space import Case
 from reach_ca.core.scenarios.scenario import scenario_from_dict
+from reach_ca.campaign.falsify.weaken import NONE, Weakening, weakened_design, weakened_scenario_dict
 from reach_ca.core.sim.closed_loop import avoider_for, fly
 
 # Evaluation k of search seed S is the campaign row (S, INDEX_BASE + k): never a campaign
 # encounter's index, so the rows of a search and of a campaign merge without colliding.
 INDEX_BASE = 1_000_000_000
+
+
+def search_avoider(scenario, settings: CampaignSettings, weakening: Weakening = NONE):
+    """The avoider an evaluation flies: the campaign's, its separation scaled by a weakening."""
+    kw = {"verify_samples": settings.verify_samples, "deadline": settings.deadline, "max_solves": settings.max_solves}
+    design = weakened_design(scenario, weakening)
+    if design is not None:
+        kw["design"] = design
+    return avoider_for(scenario, **kw)
 
 
 def objective_of(row: dict) -> float:
@@ -62,16 +75,19 @@ def case_dict(case: Case, intruders: list, b, duration: float, settings: Campaig
     return d
 
 
-def flight_record(case: Case, b, settings: CampaignSettings, duration: float, not_before: float) -> dict:
-    """What a written scenario file needs besides itself to be flown again exactly."""
-    return {"physics_dt": b.dt, "rate": settings.rate, "plan_every": settings.plan_every, "duration": duration,
+def flight_record(case: Case, b, settings: CampaignSettings, duration: float, not_before: float,
+                  weakening: Weakening = NONE) -> dict:
+    """What a written scenario file needs besides itself to be flown again exactly (a weakening's
+    prediction factor is in the file's intruders already: recorded, not applied again)."""
+    return {"weaken": {"separation": weakening.separation, "prediction": weakening.prediction},
+            "physics_dt": b.dt, "rate": settings.rate, "plan_every": settings.plan_every, "duration": duration,
             "track_delay": case.track_delay, "drop": case.drop, "verify_samples": settings.verify_samples,
             "max_solves": settings.max_solves, "deadline": settings.deadline,
             "clear_margin": settings.clear_margin, "clear_time": settings.clear_time, "not_before": not_before,
             "manoeuvres": [{"start": m.start, "accel": list(m.accel)} for m in case.manoeuvres]}
 
 
-def fly_case(case: Case, settings: CampaignSettings, base) -> dict:
+def fly_case(case: Case, settings: CampaignSettings, base, weakening: Weakening = NONE) -> dict:
     """Both flights of a feasible case: the campaign row's columns, plus 'logs' (the flights,
     for figures) and 'scenario_dict' / 'flight' (the file that reproduces the mitigated one)."""
     from dataclasses import replace
@@ -86,10 +102,9 @@ def fly_case(case: Case, settings: CampaignSettings, base) -> dict:
     nominal_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     duration = b.duration + settings.extra
-    d = case_dict(case, intruders, b, duration, settings)
+    d = weakened_scenario_dict(case_dict(case, intruders, b, duration, settings), weakening)
     scenario = scenario_from_dict(d, b.directory, source=d["name"])
-    avoider = avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
-                          max_solves=settings.max_solves)
+    avoider = search_avoider(scenario, settings, weakening)
     plans = _PlanRecord()
     not_before = max(it.cpa_time for it in case.spec.intruders)
     watch = _Manoeuvres(case.manoeuvres, _ClearWatch(b.separation, not_before, settings))
@@ -103,7 +118,7 @@ def fly_case(case: Case, settings: CampaignSettings, base) -> dict:
     out.update(nominal_time_s=nominal_s, mitigated_time_s=mitigated_s)
     out["logs"] = {"nominal": (nominal.times, nominal.ego, nom_intr), "log": log, "plans": plans}
     out["scenario_dict"] = d
-    out["flight"] = flight_record(case, b, settings, duration, not_before)
+    out["flight"] = flight_record(case, b, settings, duration, not_before, weakening)
     return out
 
 
@@ -114,16 +129,17 @@ class _Logged:
         self.times, self.ego, self.intr, self.ended_early = times, ego, intr, ended_early
 
 
-def evaluate(case: Case, settings: CampaignSettings, base, keep: bool = False) -> dict:
+def evaluate(case: Case, settings: CampaignSettings, base, keep: bool = False, weakening: Weakening = NONE) -> dict:
     """One evaluation's row: the campaign's columns (CSV_COLUMNS) and `objective`, `feasible`;
     an infeasible case is not flown (objective None). keep: also the logs and the scenario
-    mapping (fly_case). The flight's own exceptions become the row's `error`."""
+    mapping (fly_case). weakening: a weakened avoider (weaken.py).
+    The flight's own exceptions become the row's `error`."""
     t_wall = time.perf_counter()
     row = _spec_row(case.spec)
     row.update(feasible=int(case.feasible), objective=None, error="")
     if case.feasible:
         try:
-            flown = fly_case(case, settings, base)
+            flown = fly_case(case, settings, base, weakening)
             row.update(flown)
             row["objective"] = objective_of(row)
         except Exception as exc:  # noqa: BLE001 - a crash is a finding, reported in the row
@@ -151,10 +167,12 @@ def replay_file(path) -> dict:
     data = yaml.safe_load(path.read_text(encoding="utf-8"))
     rec = data["falsify"]["case"]["flight"]
     scenario = scenario_from_dict(data, path.parent, source=str(path))
-    avoider = avoider_for(scenario, verify_samples=int(rec["verify_samples"]), deadline=rec["deadline"],
+    cs = CampaignSettings(clear_margin=float(rec["clear_margin"]), clear_time=float(rec["clear_time"]),
+                          verify_samples=int(rec["verify_samples"]), deadline=rec["deadline"],
                           max_solves=int(rec["max_solves"]))
+    weak = rec.get("weaken") or {}
+    avoider = search_avoider(scenario, cs, Weakening(separation=float(weak.get("separation", 1.0))))
     sep = float(scenario.settings.separation)
-    cs = CampaignSettings(clear_margin=float(rec["clear_margin"]), clear_time=float(rec["clear_time"]))
     manoeuvres = [Manoeuvre(float(m["start"]), tuple(m["accel"])) for m in rec["manoeuvres"]]
     plans = _PlanRecord()
     fs = FlightSettings(duration=float(rec["duration"]), physics_dt=float(rec["physics_dt"]), rate=float(rec["rate"]),

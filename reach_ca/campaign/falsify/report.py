@@ -41,7 +41,11 @@ def summarise(records: dict, manifest: FalsifyManifest, feasible_fraction: tuple
     recs = [records[k] for k in sorted(records)]
     search = [r for r in recs if r["stage"] != "mc"]
     out = {"method": manifest.method, "budget": manifest.budget, "seed": manifest.seed,
-           "dimensions": manifest.dim, "absent_dimensions": manifest.absent, **_counts(search)}
+           "dimensions": manifest.dim, "absent_dimensions": manifest.absent,
+           "weakening": manifest.weakening, **_counts(search)}
+    first = min((r["k"] for r in search if r["violation"] and r["all_plans_safe"]), default=None)
+    # Evaluations (in the order asked) up to and including the first reported-safe loss.
+    out["first_reported_safe_loss_evaluations"] = None if first is None else first + 1
     best = [r for r in search if r["objective"] is not None]
     if best:
         b = min(best, key=lambda r: r["objective"])
@@ -75,7 +79,8 @@ def estimates(recs: list, feasible_fraction: tuple | None) -> dict:
     return out
 
 
-def write_worst(records: dict, out: Path, settings, base, space, seed: int, k_worst: int, note=print) -> list:
+def write_worst(records: dict, out: Path, settings, base, space, seed: int, k_worst: int, note=print,
+                weakening=None) -> list:
     """The k_worst flown evaluations (lowest objective) written as worst_<i>.yaml and
     worst_<i>.png, each flown again in this process and then once more from its file
     (replay_file): `reproduced` says whether the file gives the same objective, to the bit."""
@@ -84,7 +89,7 @@ def write_worst(records: dict, out: Path, settings, base, space, seed: int, k_wo
     written = []
     for i, rec in enumerate(flown, start=1):
         case = space.case(np.array(rec["z"]), seed, INDEX_BASE + rec["k"])
-        row = evaluate(case, settings, base, keep=True)
+        row = evaluate(case, settings, base, keep=True, **({} if weakening is None else {"weakening": weakening}))
         path = out / f"worst_{i}.yaml"
         entry = _write_case(path, case, row, rec, Path(base[1]))
         again = replay_file(path)
@@ -110,6 +115,9 @@ def _write_case(path: Path, case, row: dict, rec: dict, base_dir: Path) -> dict:
         d["vehicle"] = yaml.safe_load((vf if vf.is_absolute() else base_dir / vf).read_text(encoding="utf-8"))
     d["name"] = path.stem
     said = "reported safe" if row["all_plans_safe"] else "not reported safe"
+    weak = row["flight"]["weaken"]
+    said += (f"; flown by a WEAKENED avoider ({weak}: a test of the search; the intruders' accel_sigma here is the "
+             f"weakened one, and reach-ca design designs for the full separation)" if min(weak.values()) < 1.0 else "")
     d["description"] = (f"Falsification evaluation {rec['k']} ({rec['method']}): mitigated margin "
                         f"{row['mitigated_margin']:+.4f} m, {said} "
                         f"(reach-ca falsify --reproduce {path.name} flies it again on the core loop)")

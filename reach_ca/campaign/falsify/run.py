@@ -25,6 +25,7 @@ from reach_ca.campaign.falsify.flight import INDEX_BASE, evaluate
 from reach_ca.campaign.falsify.methods import METHODS, MethodSettings, RandomSearch, make_method
 from reach_ca.campaign.falsify.space import ABSENT, SearchSpace
 from reach_ca.campaign.falsify.store import EvaluationLog, FalsifyManifest
+from reach_ca.campaign.falsify.weaken import NONE, Weakening
 
 _BASES: dict = {}
 
@@ -34,9 +35,9 @@ class SearchStopped(Exception):
     the message says what is on disk and how to continue."""
 
 
-def evaluate_task(case, settings: CampaignSettings, sha: str) -> dict:
+def evaluate_task(case, settings: CampaignSettings, sha: str, weakening: Weakening = NONE) -> dict:
     """A worker's evaluation of one case (the base read once per process and checked against the
-    driver's SHA-256, as the campaign's tasks are)."""
+    driver's SHA-256, as the campaign's tasks are); weakening: a weakened avoider (weaken.py)."""
     cached = _BASES.get(settings.base)
     if cached is None:
         path = Path(settings.base) if settings.base else _default_base()
@@ -45,14 +46,16 @@ def evaluate_task(case, settings: CampaignSettings, sha: str) -> dict:
     if got != sha:
         raise RuntimeError(f"the base scenario on this worker has SHA-256 {got[:12]}..., the driver's {sha[:12]}...: "
                            f"install the same reach_ca and configuration on every worker")
-    return evaluate(case, settings, base)
+    return evaluate(case, settings, base, weakening=weakening)
 
 
 @dataclass(frozen=True)
 class SearchSettings:
     """method (METHODS), budget (evaluations; with estimate, the cross-entropy run's, and as many
     again for plain Monte Carlo), seed, estimate (rare-event estimation, cem only), method
-    settings, and the campaign's flight settings (base among them)."""
+    settings, and the campaign's flight settings (base among them). weakening: a deliberately weakened avoider
+    (weaken.py; NONE: as shipped), a test of the search. stop_at_loss: end the
+    search after the generation in which a reported-safe loss is found (the budget is a bound)."""
 
     method: str
     budget: int
@@ -60,6 +63,8 @@ class SearchSettings:
     estimate: bool = False
     methods: MethodSettings = MethodSettings()
     settings: CampaignSettings = CampaignSettings()
+    weakening: Weakening = NONE
+    stop_at_loss: bool = False
 
 
 def _now() -> str:
@@ -76,6 +81,9 @@ class FalsifyRun:
         if search.estimate and search.method != "cem":
             raise InvalidInput(f"--estimate is the cross-entropy method's importance sampling: it needs --method cem, "
                                f"got --method {search.method}")
+        if search.estimate and search.stop_at_loss:
+            raise InvalidInput("--stop-at-loss ends the search at its first loss; --estimate needs its whole budget "
+                               "(give one of the two)")
         self.search, self.out, self.engine = search, Path(out), engine
         self.evaluator = evaluator or evaluate_task
         self.stream = stream or sys.stderr
@@ -85,7 +93,8 @@ class FalsifyRun:
         sha = base_sha256(search.settings.base)
         self.manifest = FalsifyManifest(search.method, search.budget, search.seed, search.estimate,
                                         asdict(search.methods), search.settings, sha, self.space.dim,
-                                        self.space.table(), dict(ABSENT))
+                                        self.space.table(), dict(ABSENT), asdict(search.weakening),
+                                        search.stop_at_loss)
         self.out.mkdir(parents=True, exist_ok=True)
         self._open(resume)
         self.interrupted = False
@@ -104,7 +113,9 @@ class FalsifyRun:
         rows = self.out / ROWS
         got = read_rows(rows) if resume and rows.exists() else None
         present = {int(r["index"]) for r in got.rows} if got else set()
-        self.writer = RowWriter(rows, got.good_bytes if got else 0, present)
+        # A weakened avoider's flights are no campaign's encounters: they get no rows to merge.
+        self.writer = (RowWriter(rows, got.good_bytes if got else 0, present)
+                       if not self.search.weakening.active else None)
         self.session = {"started": _now(), "engine": getattr(self.engine, "description", ""), "evaluations": 0,
                         "ended": "running"}
         self.manifest.sessions.append(self.session)
@@ -134,9 +145,14 @@ class FalsifyRun:
                 self.note(f"falsify: {self.search.method}{' --estimate' if self.search.estimate else ''}, budget "
                           f"{self.search.budget}, {self.space.dim} dimensions ({', '.join(ABSENT) or 'none'} absent), "
                           f"{len(self.log.records)} evaluations already in {self.out}, on {self.engine.description}")
+                if self.search.weakening.active:
+                    self.note(f"falsify: a WEAKENED avoider ({self.search.weakening.describe()}): "
+                              f"a test of the search, not of the avoider; no campaign rows are written")
                 k = 0
                 for name, method, n in self.phases():
                     k = self._phase(name, method, n, k)
+                    if self._loss_found():
+                        break
             self.session["ended"] = "finished"
         except KeyboardInterrupt:
             self.session["ended"] = "interrupted"
@@ -152,7 +168,8 @@ class FalsifyRun:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
             self.log.close()
-            self.writer.close()
+            if self.writer is not None:
+                self.writer.close()
             self.manifest.write(self.out)
             lock.release()
         return self.log.records
@@ -165,10 +182,16 @@ class FalsifyRun:
         limit = self.time_limit
         return self.interrupted or (limit > 0 and time.perf_counter() - self.t0 > limit)
 
+    def _loss_found(self) -> bool:
+        """With stop_at_loss: a reported-safe loss of separation is among the evaluations."""
+        return self.search.stop_at_loss and any(r["violation"] and r["all_plans_safe"]
+                                                for r in self.log.records.values())
+
     def _phase(self, name: str, method, n: int, k: int) -> int:
-        """Ask, fly and tell generations until `n` evaluations of this phase; returns the next k."""
+        """Ask, fly and tell generations until `n` evaluations of this phase (with stop_at_loss,
+        until the generation that found a reported-safe loss); returns the next k."""
         done, gen = 0, 0
-        while done < n:
+        while done < n and not self._loss_found():
             z = method.ask(n - done)
             lw = method.log_weights(z) if hasattr(method, "log_weights") else np.zeros(len(z))
             stage = name if not getattr(method, "estimate", False) else ("final" if method.frozen else "adapt")
@@ -199,7 +222,7 @@ class FalsifyRun:
             meta[key] = {"k": key, "method": name, "stage": stage, "generation": gen, "log_weight": float(w),
                          "z": case.z}
             if case.feasible:
-                tasks[key] = (case, s.settings, self.manifest.base_sha256)
+                tasks[key] = (case, s.settings, self.manifest.base_sha256, s.weakening)
             else:
                 self._take(meta[key], {"feasible": 0, "objective": None, "error": ""})
         if tasks and self._over():
@@ -221,7 +244,7 @@ class FalsifyRun:
                    declared=row.get("declared_unsafe_in_advance"), violation=row.get("mitigated_violation"))
         if rec["mitigated_margin"] is None and row.get("mitigated_margin") is not None:
             rec["mitigated_margin"] = row["mitigated_margin"]
-        if flown:
+        if flown and self.writer is not None:
             self.writer.write(row)               # the campaign's schema first, then the search's record
         self.log.add(rec)
         self.session["evaluations"] += 1
@@ -268,7 +291,7 @@ def falsify(search: SearchSettings, out: Path, scheduler: str | None = None, wor
     summary["wall_s"] = time.perf_counter() - run.t0
     if evaluator is None and worst > 0:
         summary["worst"] = write_worst(records, out, search.settings, run.base, run.space, search.seed, worst,
-                                       note=run.note)
+                                       note=run.note, weakening=search.weakening)
     write_summary(summary, out)
     plot_search([out, *map(Path, compare)], out / "search.png")
     return summary

@@ -22,6 +22,9 @@ FIELDS = ("k", "method", "stage", "generation", "feasible", "objective", "mitiga
           "declared", "violation", "log_weight", "error")
 
 
+_AS_SHIPPED = {"separation": 1.0, "prediction": 1.0}      # no weakening (weaken.py)
+
+
 @dataclass
 class FalsifyManifest:
     """The search's identity (everything a resume must agree on) and its sessions."""
@@ -36,12 +39,15 @@ class FalsifyManifest:
     dim: int
     space: list = field(default_factory=list)
     absent: dict = field(default_factory=dict)
+    weakening: dict = field(default_factory=lambda: dict(_AS_SHIPPED))
+    stop_at_loss: bool = False
     sessions: list = field(default_factory=list)
 
     def identity(self) -> dict:
         return {"method": self.method, "budget": self.budget, "seed": self.seed, "estimate": self.estimate,
                 "method_settings": self.method_settings, "settings": asdict(self.settings),
-                "base_sha256": self.base_sha256, "dim": self.dim}
+                "base_sha256": self.base_sha256, "dim": self.dim, "weakening": self.weakening,
+                "stop_at_loss": self.stop_at_loss}
 
     def to_json(self) -> dict:
         return {"kind": "falsify", **self.identity(), "space": self.space, "absent": self.absent,
@@ -54,7 +60,8 @@ class FalsifyManifest:
             d = json.loads(path.read_text(encoding="utf-8"))
             return cls(d["method"], int(d["budget"]), int(d["seed"]), bool(d["estimate"]), dict(d["method_settings"]),
                        CampaignSettings(**d["settings"]), str(d["base_sha256"]), int(d["dim"]), list(d["space"]),
-                       dict(d["absent"]), list(d["sessions"]))
+                       dict(d["absent"]), dict(d.get("weakening", _AS_SHIPPED)), bool(d.get("stop_at_loss", False)),
+                       list(d["sessions"]))
         except FileNotFoundError as exc:
             raise InvalidInput(f"--resume {directory}: not a falsification directory (no {MANIFEST})") from exc
         except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 
-def sphere(case, settings, sha: str) -> dict:
+def sphere(case, settings, sha: str, weakening=None) -> dict:
     time.sleep(float(os.environ.get("REACH_CA_SYNTHETIC_DELAY", "0")))
     f = float(np.sum((np.array(case.z[:4]) - 1.5) ** 2) - 1.0)
     return {"feasible": 1, "objective": f, "all_plans_safe": 1, "mitigated_margin": f,
