@@ -186,6 +186,38 @@ def test_resume_continues_the_same_search(tmp_path, method):
         _search("random", part, resume=True)
 
 
+def _half_plane(case, settings, sha, weakening=None) -> dict:
+    """A test-only evaluator: a reported-safe loss wherever z_0 > 1 (nominal probability 0.16)."""
+    f = 1.0 - float(case.z[0])
+    return {"feasible": 1, "objective": f, "all_plans_safe": 1, "mitigated_margin": f,
+            "declared_unsafe_in_advance": 0, "mitigated_violation": int(f < 0), "error": ""}
+
+
+@pytest.mark.parametrize("method", ["random", "cma"])
+def test_stop_at_loss_ends_at_the_first_loss_and_flies_nothing_after_it(tmp_path, method):
+    """--stop-at-loss: the search ends once its first reported-safe loss is settled; that loss is
+    the full search's first (the same k), and no point asked after it is flown."""
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.settings import CampaignSettings
+
+    def run(out, stop):
+        s = SearchSettings(method, 40, 1, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                           stop_at_loss=stop)
+        return falsify(s, out, workers=0, evaluator=_half_plane, stream=io.StringIO())
+
+    full = run(tmp_path / "full", False)
+    first = full["first_reported_safe_loss_evaluations"]
+    assert first is not None and full["evaluations"] == 40
+    stopped = run(tmp_path / "stopped", True)
+    assert stopped["first_reported_safe_loss_evaluations"] == first
+    assert stopped["evaluations"] == first                       # nothing after the loss flew
+    assert _rows(tmp_path / "stopped")[1:] == _rows(tmp_path / "full")[1:first + 1]
+    again = falsify(SearchSettings(method, 40, 1, False, MethodSettings(population=6),
+                                   CampaignSettings(base=str(REALISTIC)), stop_at_loss=True),
+                    tmp_path / "stopped", workers=0, resume=True, evaluator=_half_plane, stream=io.StringIO())
+    assert again["session_evaluations"] == 0                    # a resume of a stopped search is done
+
+
 def test_estimate_runs_importance_sampling_and_monte_carlo(tmp_path):
     summary = _search("cem", tmp_path / "est", estimate=True)
     assert summary["evaluations"] == 30

@@ -54,8 +54,9 @@ class SearchSettings:
     """method (METHODS), budget (evaluations; with estimate, the cross-entropy run's, and as many
     again for plain Monte Carlo), seed, estimate (rare-event estimation, cem only), method
     settings, and the campaign's flight settings (base among them). weakening: a deliberately weakened avoider
-    (weaken.py; NONE: as shipped), a test of the search. stop_at_loss: end the
-    search after the generation in which a reported-safe loss is found (the budget is a bound)."""
+    (weaken.py; NONE: as shipped), a test of the search. stop_at_loss: end the search once its
+    first reported-safe loss is settled (it and every point asked before it evaluated; the later
+    points of its generation are not flown; the budget is then a bound)."""
 
     method: str
     budget: int
@@ -182,10 +183,20 @@ class FalsifyRun:
         limit = self.time_limit
         return self.interrupted or (limit > 0 and time.perf_counter() - self.t0 > limit)
 
+    def _first_loss(self):
+        """With stop_at_loss: the lowest k of a reported-safe loss of separation (None: none)."""
+        if not self.search.stop_at_loss:
+            return None
+        return min((k for k, r in self.log.records.items() if r["violation"] and r["all_plans_safe"]), default=None)
+
     def _loss_found(self) -> bool:
-        """With stop_at_loss: a reported-safe loss of separation is among the evaluations."""
-        return self.search.stop_at_loss and any(r["violation"] and r["all_plans_safe"]
-                                                for r in self.log.records.values())
+        return self._first_loss() is not None
+
+    def _loss_settled(self, keys: list) -> bool:
+        """A reported-safe loss is known and so is every point of `keys` asked before it: the
+        first loss cannot change, the rest of the generation need not fly."""
+        first = self._first_loss()
+        return first is not None and all(k in self.log.records for k in keys if k < first)
 
     def _phase(self, name: str, method, n: int, k: int) -> int:
         """Ask, fly and tell generations until `n` evaluations of this phase (with stop_at_loss,
@@ -197,6 +208,8 @@ class FalsifyRun:
             stage = name if not getattr(method, "estimate", False) else ("final" if method.frozen else "adapt")
             keys = list(range(k, k + len(z)))
             self._generation(keys, z, lw, name, stage, gen)
+            if self._loss_found():
+                break                    # its later points need not fly: the first loss is known
             f = self._told(keys)
             method.tell(z, f)
             k, done, gen = k + len(z), done + len(z), gen + 1
@@ -227,9 +240,11 @@ class FalsifyRun:
                 self._take(meta[key], {"feasible": 0, "objective": None, "error": ""})
         if tasks and self._over():
             raise SearchStopped(self._stopped_message())
-        left = self.engine.map(self.evaluator, tasks, lambda key, row: self._take(meta[key], row), self._over,
-                               label=f"falsify-{s.seed}")
-        if left:
+        if self._loss_settled(keys):
+            return
+        left = self.engine.map(self.evaluator, tasks, lambda key, row: self._take(meta[key], row),
+                               lambda: self._over() or self._loss_settled(keys), label=f"falsify-{s.seed}")
+        if left and not self._loss_settled(keys):
             raise SearchStopped(self._stopped_message())
 
     def _stopped_message(self) -> str:
