@@ -152,11 +152,13 @@ def _synthetic(case, settings, sha, weakening=None) -> dict:
             "declared_unsafe_in_advance": 0, "mitigated_violation": int(f < 0), "error": ""}
 
 
-def _search(method: str, out: Path, resume: bool = False, stop_at=None, estimate: bool = False) -> dict:
+def _search(method: str, out: Path, resume: bool = False, stop_at=None, estimate: bool = False, budget: int = 30,
+            population: int = 6) -> dict:
     from reach_ca.campaign.falsify.run import SearchSettings, falsify
     from reach_ca.campaign.settings import CampaignSettings
     CALLS.update(n=0, stop_at=stop_at)
-    s = SearchSettings(method, 30, 4, estimate, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    s = SearchSettings(method, budget, 4, estimate, MethodSettings(population=population),
+                       CampaignSettings(base=str(REALISTIC)))
     return falsify(s, out, workers=0, resume=resume, evaluator=_synthetic, stream=io.StringIO())
 
 
@@ -218,12 +220,21 @@ def test_stop_at_loss_ends_at_the_first_loss_and_flies_nothing_after_it(tmp_path
     assert again["session_evaluations"] == 0                    # a resume of a stopped search is done
 
 
+def test_estimate_refuses_stages_too_small_for_its_dimensions(tmp_path):
+    with pytest.raises(InvalidInput, match="at least 430 points"):
+        _search("cem", tmp_path / "small", estimate=True, budget=100, population=100)
+
+
+@pytest.mark.slow
 def test_estimate_runs_importance_sampling_and_monte_carlo(tmp_path):
-    summary = _search("cem", tmp_path / "est", estimate=True)
-    assert summary["evaluations"] == 30
+    """--estimate: one stage of 430 points (2 d / rho in 43 dimensions), the final stage on the
+    rest, plain Monte Carlo on the same budget."""
+    summary = _search("cem", tmp_path / "est", estimate=True, budget=1000, population=430)
+    assert summary["evaluations"] == 1000
     est = summary["estimate"]
-    assert est["loss"]["monte_carlo"]["n"] == 30
-    assert est["loss"]["importance_sampling"]["n"] + est["adapt_evaluations"] == 30
+    assert est["loss"]["monte_carlo"]["n"] == 1000
+    assert est["adapt_evaluations"] == 430
+    assert est["loss"]["importance_sampling"]["n"] == 570
 
 
 # ------------------------------------------------------------------ a worst case, held

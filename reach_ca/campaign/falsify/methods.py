@@ -145,6 +145,16 @@ class CrossEntropySearch:
         self.sigma = np.maximum(a * sigma + (1 - a) * self.sigma, self.s.min_sigma)
 
 
+def estimate_stage_floor(dim: int, elite: float) -> int:
+    """The fewest points a rare-event stage needs in `dim` dimensions: the elites' mean (rho n
+    points) carries a noise of variance 1 / (rho n) in every coordinate, the ones the event does
+    not depend on included, which adds about dim / (rho n) to the variance of the log weights;
+    above about 0.5 the final stage's estimate is biased low and its interval stops covering
+    (bench/bench_falsify_estimate.py: in 43 dimensions, 3 to 45 percent coverage with stages of 12
+    to 250 points, 90 to 95 percent with 500). So n >= 2 dim / rho."""
+    return math.ceil(2.0 * dim / elite)
+
+
 def make_method(name: str, dim: int, seed: int, settings: MethodSettings = MethodSettings(),
                 estimate: bool = False, budget: int = 0):
     if name == "random":

@@ -22,7 +22,9 @@ from reach_ca.campaign.sampling import _base_dict, _default_base
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.store import ROWS, DirectoryLock, RowWriter, base_sha256, read_rows
 from reach_ca.campaign.falsify.flight import INDEX_BASE, evaluate
-from reach_ca.campaign.falsify.methods import METHODS, MethodSettings, RandomSearch, make_method
+from reach_ca.campaign.falsify.methods import (
+    METHODS, MethodSettings, RandomSearch, estimate_stage_floor, make_method,
+)
 from reach_ca.campaign.falsify.space import ABSENT, SearchSpace
 from reach_ca.campaign.falsify.store import EvaluationLog, FalsifyManifest
 from reach_ca.campaign.falsify.weaken import NONE, Weakening
@@ -91,6 +93,11 @@ class FalsifyRun:
         self.time_limit, self.t0 = time_limit, time.perf_counter()
         self.base = _base_dict(search.settings.base)
         self.space = SearchSpace(self.base[0])
+        floor = estimate_stage_floor(self.space.dim, search.methods.elite)
+        if search.estimate and search.methods.population < floor:
+            raise InvalidInput(f"--estimate: the importance-sampling stages need at least {floor} points in "
+                               f"{self.space.dim} dimensions (2 d / rho; fewer give an estimate biased low with an "
+                               f"interval that does not cover), got --population {search.methods.population}")
         sha = base_sha256(search.settings.base)
         self.manifest = FalsifyManifest(search.method, search.budget, search.seed, search.estimate,
                                         asdict(search.methods), search.settings, sha, self.space.dim,
