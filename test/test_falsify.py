@@ -179,6 +179,8 @@ def test_resume_continues_the_same_search(tmp_path, method):
     with open(part / "evaluations.csv", "a") as fh:
         fh.write("14,cma,cma,2,1,0.5")                         # a torn write
     assert len(_rows(part)) == 1 + 14 + 1
+    stopped = json.loads((part / "summary.json").read_text())      # what was there when it stopped
+    assert stopped["stopped"] and stopped["evaluations"] == 14
     summary = _search(method, part, resume=True)
     assert sorted(_rows(part)[1:]) == sorted(_rows(full)[1:])
     assert CALLS["n"] == 30 - 14

@@ -299,14 +299,24 @@ def falsify(search: SearchSettings, out: Path, scheduler: str | None = None, wor
     """Run (or continue) the search into `out` and write what it found: summary.json, the `worst`
     worst encounters as scenario files with their flight figures (flights only: not with a
     test `evaluator`) and search.png beside the searches in `compare` (directories). Returns the
-    summary; SearchStopped when it ended before its budget (the rows stay for --resume)."""
+    summary; SearchStopped when it ended before its budget (the rows stay for --resume, and
+    summary.json then summarises them, `stopped` true)."""
     from reach_ca.campaign.falsify.report import plot_search, summarise, write_summary, write_worst
 
     stream = stream or sys.stderr
     out = Path(out)
     engine = open_engine(scheduler, workers, stream)
     run = FalsifyRun(search, out, engine, resume=resume, evaluator=evaluator, stream=stream, time_limit=time_limit)
-    records = run.run()
+    try:
+        records = run.run()
+    except (SearchStopped, KeyboardInterrupt):
+        # What is on disk so far, summarised (no worst cases, no estimate: the search goes on).
+        summary = summarise(run.log.records, run.manifest)
+        summary.pop("estimate", None)
+        summary.update(stopped=True, session_evaluations=run.session["evaluations"],
+                       wall_s=time.perf_counter() - run.t0)
+        write_summary(summary, out)
+        raise
     p_a = run.space.feasible_fraction() if search.estimate else None
     summary = summarise(records, run.manifest, p_a)
     summary["session_evaluations"] = run.session["evaluations"]
