@@ -331,13 +331,12 @@ falsify(s, Path(sys.argv[3]), scheduler=sys.argv[4], evaluator=sphere, stream=io
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["cma", "cem"])
-def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method):
+def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method="cma"):
     """A `dask scheduler` with two `dask worker` processes; the driver (its own process) is
     SIGKILLed in its third generation, with evaluations in flight: the resume on the same cluster
     continues the same search (the same points asked, generation after generation, for the same
     seed) to the evaluations, line for line, of the search run serially at once, and flies only
-    the missing ones."""
+    the missing ones (CMA-ES: the cross-entropy method's replay is the serial resume test's)."""
     import signal
     import subprocess
     import sys
