@@ -395,3 +395,58 @@ def test_resume_from_the_command_line_restores_the_stored_search(tmp_path):
         command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--seed", "4"]))
     with pytest.raises(InvalidInput, match="--weaken"):
         command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--weaken", "separation=0.5"]))
+
+
+# ------------------------------------------------------------------ the weakened avoider
+
+def test_weakening_is_parsed_checked_and_applied_to_the_avoider_only():
+    """--weaken: factors in (0, 1] by name; the prediction factor scales the intruders' accel_sigma
+    the tracks carry (the separation factor the avoider's designed, model-error inflated,
+    separation: the next test); as shipped nothing changes."""
+    from reach_ca.campaign.falsify.weaken import NONE, Weakening, weakened_scenario_dict
+
+    w = Weakening.parse("separation=0.4, prediction=0.05")
+    assert (w.separation, w.prediction, w.active) == (0.4, 0.05, True)
+    assert not NONE.active and Weakening.parse("") == NONE
+    for bad in ("separation=0", "prediction=1.5", "separation=x", "margin=0.5", "separation"):
+        with pytest.raises(InvalidInput, match="--weaken"):
+            Weakening.parse(bad)
+    d = {"intruders": [{"id": "a", "accel_sigma": 0.3}, {"id": "b", "accel_sigma": 0.2}]}
+    assert [it["accel_sigma"] for it in weakened_scenario_dict(d, w)["intruders"]] == pytest.approx([0.015, 0.01])
+    assert weakened_scenario_dict(d, NONE) is d and d["intruders"][0]["accel_sigma"] == 0.3
+
+
+@pytest.mark.slow
+def test_the_weakened_separation_is_the_avoiders():
+    from reach_ca.campaign.falsify.flight import search_avoider
+    from reach_ca.campaign.falsify.weaken import NONE, Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+    from reach_ca.core.scenarios.scenario import load_scenario
+    from reach_ca.core.sim.closed_loop import inflated_design
+
+    w = Weakening(separation=0.4, prediction=0.05)
+    scenario = load_scenario(REALISTIC)
+    full = inflated_design(scenario)[0].separation
+    assert full >= scenario.settings.separation
+    got = search_avoider(scenario, CampaignSettings(), w).settings.design.separation
+    assert got == pytest.approx(0.4 * full)
+    assert search_avoider(scenario, CampaignSettings(), NONE).settings.design.separation == full
+
+
+def test_a_weakened_search_says_so_and_writes_no_campaign_rows(tmp_path):
+    from reach_ca.campaign.engine import SerialEngine
+    from reach_ca.campaign.falsify.run import FalsifyRun, SearchSettings, falsify
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.falsify.weaken import Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+
+    stream = io.StringIO()
+    s = SearchSettings("random", 6, 0, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                       Weakening(separation=0.5))
+    summary = falsify(s, tmp_path / "w", workers=0, evaluator=sphere, stream=stream)
+    assert summary["weakening"] == {"separation": 0.5, "prediction": 1.0}
+    assert "WEAKENED avoider" in stream.getvalue()
+    shipped = SearchSettings("random", 6, 0, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    weak = FalsifyRun(s, tmp_path / "w2", SerialEngine(), evaluator=sphere, stream=io.StringIO())
+    assert weak.writer is None                      # a weakened avoider's flights never become campaign rows
+    assert FalsifyRun(shipped, tmp_path / "s", SerialEngine(), evaluator=sphere, stream=io.StringIO()).writer is not None
