@@ -450,3 +450,19 @@ def test_a_weakened_search_says_so_and_writes_no_campaign_rows(tmp_path):
     weak = FalsifyRun(s, tmp_path / "w2", SerialEngine(), evaluator=sphere, stream=io.StringIO())
     assert weak.writer is None                      # a weakened avoider's flights never become campaign rows
     assert FalsifyRun(shipped, tmp_path / "s", SerialEngine(), evaluator=sphere, stream=io.StringIO()).writer is not None
+
+
+@pytest.mark.slow
+def test_a_weakened_avoiders_loss_reproduces_from_its_file():
+    """A reported-safe loss the search found on the weakened avoider (separation times 0.4,
+    prediction times 0.05; CMA-ES seed 0, its first evaluation), written as a scenario file:
+    `--reproduce` flies it again, the weakening applied from the file, to the same objective."""
+    import yaml
+    from reach_ca.campaign.falsify.flight import replay_file
+
+    path = ROOT / "test" / "falsify" / "weakened_loss.yaml"
+    case = yaml.safe_load(path.read_text())["falsify"]["case"]
+    assert case["flight"]["weaken"] == {"separation": 0.4, "prediction": 0.05}
+    got = replay_file(path)
+    assert got["objective"] == case["objective"] < 0
+    assert got["all_plans_safe"]
