@@ -57,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra", type=nonnegative_float, default=None, metavar="SEC",
                         help="longest mitigated flight beyond the nominal one (default the campaign's)")
     parser.add_argument("--stop-at-loss", action="store_true",
-                        help="end the search after the generation that finds a reported-safe loss (the budget a bound)")
+                        help="end the search at its first reported-safe loss (once every point asked before it is flown; "
+                             "the budget a bound)")
     parser.add_argument("--weaken", default=None, metavar="separation=F,prediction=G",
                         help="TEST OF THE SEARCH ONLY: fly a weakened avoider (its separation times F, the intruders' "
                              "accel_sigma in its tracks times G, each in (0, 1]); the objective keeps the scenario's "
