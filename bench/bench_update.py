@@ -26,7 +26,12 @@ the one-thread run gives the same optimum.
 Targets (reported only): ours median <= 2.5 ms, >= 50x faster than the fresh-LMI baseline, and
 <= 1.5x Clarabel's own solve time inside it (the solver's floor; medians of the same run).
 
-Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw]
+Also, where qocogen and a C compiler are there (not with --no-generated): ours (fixed) with the
+program's generated solver (`solver: generated`, core.design.solver_generated), built or loaded
+from the cache before the timing; its optimum must equal Clarabel's (1e-6 relative) on every
+update. Its targets: one update at most 2.5 ms at the torque level, 4 ms at the attitude level.
+
+Run: .venv/bin/python bench/bench_update.py [--repeats 60] [--seed 0] [--no-raw] [--no-generated]
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ import cvxpy as cp
 from reach_ca import ControlSetDesigner, predict
 from reach_ca.core.design.designer import support_along
 from reach_ca.core.design.feedback import frame_disturbance
+from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.dynamics.disturbance import Disturbance
 from reach_ca.core.tubes.reach import affine_support
 
@@ -161,16 +167,17 @@ def raw_units_attempt(designer, ego, intruders, reference: float) -> None:
 
 # -- the whole plan, calm and with the disturbance ----------------------------------------------
 
-def plan_ratio(sc, repeats: int, rng) -> None:
+def plan_ratio(sc, w, repeats: int, rng) -> None:
     """The avoider's whole update (design, tube check, alerts: RecedingHorizonAvoider.plan) of the
-    scenario flown forward at its speed, calm and with W and the feedback, interleaved; prints the
-    medians and their ratio (reported beside the design's; target <= 1.3x)."""
+    scenario flown forward at its speed, calm and with W (the disturbed designer's) and the
+    feedback, interleaved; prints the medians and their ratio (reported beside the design's;
+    target <= 1.3x). Only plans that designed are timed: a plan refused before its design would
+    time nothing, so the bench stops if either variant designs none."""
     from dataclasses import replace
 
     from reach_ca.core.sim.closed_loop import avoider_for
     from reach_ca.core.tubes.tracks import EgoEstimate
 
-    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
     avs = {"calm": avoider_for(sc, measure_model=False), "W+K": avoider_for(sc, measure_model=False)}
     avs["calm"].set_disturbance(Disturbance.none())
     avs["W+K"].set_disturbance(w)
@@ -187,8 +194,10 @@ def plan_ratio(sc, repeats: int, rng) -> None:
             for tr in sc.tracks:
                 av.update_track(replace(tr, stamp=t, position=tr.position + tr.velocity * t))
             plan, dt_s = bl.timed(av.plan, t)
-            if i >= 3:
+            if i >= 3 and plan.design is not None:
                 times[k].append(dt_s)
+    for k, v in times.items():
+        bl.check(len(v) > 0, f"whole update ({k}): {len(v)} of {repeats} plans designed (timed)")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
     paired = np.median(np.asarray(times["W+K"]) / np.asarray(times["calm"]))
     print(f"whole avoider update (plan: design, tube check, alerts), {repeats} updates interleaved: calm "
@@ -201,12 +210,32 @@ def plan_ratio(sc, repeats: int, rng) -> None:
 
 # -- the run -------------------------------------------------------------------------------------
 
+def disturbed_designer(sc, model, base):
+    """The fixed-direction designer with W and the ancillary feedback, and the W it carries.
+
+    The vehicle file's W, or 0.6/0.6/0.4 m/s^2 for a calm vehicle; where the feedback needs all of
+    the control bound for that W (beta >= 1, refused by the designer), the bound halves until it
+    fits, and the bench says so: the cost measured is the term's, whatever its size.
+    """
+    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
+    designer = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed"))
+    for _ in range(6):
+        try:
+            designer.use_disturbance(frame_disturbance(model, sc.control_bound.shape, w, sc.yaw, base.feedback))
+            return designer, w
+        except InvalidInput as err:
+            print(f"disturbed variant: {err}; halving W's bound")
+            w = Disturbance(w.center / 2.0, w.shape / 4.0, w.quantile)
+    raise SystemExit("disturbed variant: no W down to 1/64 of the bound leaves input to design")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=60)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-raw", action="store_true", help="skip the raw-units baseline attempt")
+    ap.add_argument("--no-generated", action="store_true", help="leave the generated solver out")
     ap.add_argument("--scenario", default=None, metavar="FILE",
                     help="scenario file (default config/scenarios/head_on.yaml, the torque level; e.g. "
                          "config/scenarios/realistic_head_on.yaml for the attitude level, N = 25)")
@@ -231,12 +260,22 @@ def main() -> None:
                                                                                 backend="cvxpy"))
     # The same update with the disturbance W (the vehicle file's, or 0.6/0.6/0.4 m/s^2 for a
     # calm vehicle) and the ancillary feedback: its term in every row, the tightened containment.
-    w = sc.vehicle.disturbance if not sc.vehicle.disturbance.is_zero else Disturbance.from_bound([0.6, 0.6, 0.4])
-    ours["disturbed"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed"))
-    ours["disturbed"].use_disturbance(frame_disturbance(model, sc.control_bound.shape, w, sc.yaw, base.feedback))
+    ours["disturbed"], w = disturbed_designer(sc, model, base)
     print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
           f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
           f"{ours['disturbed'].beta.max():.3f}")
+    from reach_ca.core.design import solver_generated as gen
+    why = "--no-generated" if args.no_generated else gen.generator_available()
+    if why is None:
+        ours["generated"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
+                                                                                        solver="generated"))
+        impl = ours["generated"].program(1)._impl
+        t1 = time.perf_counter()
+        impl.dispatch.wait = True
+        impl.dispatch.ready(impl.q, impl.A.data, impl.b)
+        print(f"generated solver ready (built or loaded from {gen.cache_root()}): {time.perf_counter() - t1:.1f} s")
+    else:
+        print(f"generated solver left out: {why}")
     for d in ours.values():
         d.program(1)
     print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
@@ -250,6 +289,9 @@ def main() -> None:
     times = {"ours fixed": [], "ours refine": [], "ours cvxpy": [], "ours disturbed": [], "baseline": []}
     if bl.set_blas_threads(blas_default):
         times["ours fixed 1T"] = []   # numpy's/scipy's OpenBLAS held to one thread
+    if "generated" in ours:
+        times["ours generated"] = []
+    gen_solve = []
     parts = {k: [] for k in ("numbers", "construct", "solve", "clarabel")}
     ours_solve, cvxpy_solve, clarabel_own, gains, worst_rel, worst_a = [], [], [], [], 0.0, 0.0
     statuses = Counter()
@@ -279,6 +321,11 @@ def main() -> None:
         fixed, refine = res["ours fixed"], res["ours refine"]
         if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
+        got = res.get("ours generated")
+        if got is not None and abs(got.objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
+            raise bl.CheckFailed(f"update {rep}: generated solver's objective {got.objective} != {fixed.objective}")
+        if got is not None and rep >= args.warmup:
+            gen_solve.append(got.solve_time)
         one_thread = res.get("ours fixed 1T")
         if one_thread is not None and abs(one_thread.objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
             raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
@@ -322,6 +369,10 @@ def main() -> None:
           f"{bl.stats_ms(cvxpy_solve)[0]:.2f} ms")
     floor = bl.stats_ms(clarabel_own)[0]
     print(f"  ours fixed, Clarabel's own solve (DefaultSolver.solve alone): median {floor:.2f} ms")
+    if gen_solve:
+        print(f"  ours generated, program solve (numbers written + mapped + the generated solver): median "
+              f"{bl.stats_ms(gen_solve)[0]:.2f} ms; RATIO program solve Clarabel / generated: "
+              f"{bl.stats_ms(ours_solve)[0] / bl.stats_ms(gen_solve)[0]:.2f}x")
     print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
           "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
     med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
@@ -344,8 +395,12 @@ def main() -> None:
     bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
                                                 f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
 
+    if "ours generated" in med:
+        limit_g = 2.5 if sc.level == "torque" else 4.0
+        bl.target(med["ours generated"] <= limit_g, f"ours (generated solver) median {med['ours generated']:.2f} ms "
+                                                    f"<= {limit_g:g} ms")
     print()
-    plan_ratio(sc, max(10, args.repeats // 3), rng)
+    plan_ratio(sc, w, max(10, args.repeats // 3), rng)
 
     if not args.no_raw and sc.level == "torque":
         print()
