@@ -456,7 +456,9 @@ def test_a_weakened_search_says_so_and_writes_no_campaign_rows(tmp_path):
 def test_a_weakened_avoiders_loss_reproduces_from_its_file():
     """A reported-safe loss the search found on the weakened avoider (separation times 0.4,
     prediction times 0.05; CMA-ES seed 0, its first evaluation), written as a scenario file:
-    `--reproduce` flies it again, the weakening applied from the file, to the same objective."""
+    flown again from the file, the weakening applied from it, it is still a reported-safe loss
+    within 1 mm of the recorded objective (the bit-exact replay is the test of a file written and
+    replayed by one version: numerical changes elsewhere move a kept file by micrometres)."""
     import yaml
     from reach_ca.campaign.falsify.flight import replay_file
 
@@ -464,5 +466,5 @@ def test_a_weakened_avoiders_loss_reproduces_from_its_file():
     case = yaml.safe_load(path.read_text())["falsify"]["case"]
     assert case["flight"]["weaken"] == {"separation": 0.4, "prediction": 0.05}
     got = replay_file(path)
-    assert got["objective"] == case["objective"] < 0
-    assert got["all_plans_safe"]
+    assert got["objective"] < 0 and got["all_plans_safe"]
+    assert got["objective"] == pytest.approx(case["objective"], abs=1e-3)
