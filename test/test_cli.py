@@ -240,6 +240,28 @@ def test_broken_plugin_explains_and_exits_3(tmp_path, monkeypatch):
     assert run(["design", "--help"])[0] == 0                        # the rest still works
 
 
+def test_every_command_imports_where_its_dependencies_are_installed():
+    """A command may be unavailable only for a third-party module that is not installed (no rclpy,
+    no pyulog): one that fails on the package's own code (a name moved between modules) is broken
+    for every user, and the docs test below would only skip."""
+    import importlib
+
+    parser = cli.build_parser()
+    broken = {}
+    for name, module_name in cli.PLUGINS:
+        if name not in parser.unavailable:
+            continue
+        try:
+            importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.split(".")[0] != "reach_ca":
+                continue    # an optional dependency missing here
+            broken[name] = repr(exc)
+        except Exception as exc:  # noqa: BLE001 - every failure is the finding
+            broken[name] = repr(exc)
+    assert not broken, f"commands broken by the package's own code: {broken}"
+
+
 def test_docs_cli_lists_every_flag_of_every_subcommand():
     """docs/cli.md's flag reference is the parser's own (commands.clidoc): a flag added to a
     command and not to the page, or one left on the page after it went, fails here by name."""
