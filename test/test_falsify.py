@@ -142,7 +142,7 @@ def test_importance_estimate_without_a_hit_is_degenerate():
 CALLS = {"n": 0, "stop_at": None}
 
 
-def _synthetic(case, settings, sha) -> dict:
+def _synthetic(case, settings, sha, weakening=None) -> dict:
     """A test-only evaluator: the objective |z - 1.5|^2 - 1 of the case's point, no flight."""
     CALLS["n"] += 1
     if CALLS["stop_at"] is not None and CALLS["n"] >= CALLS["stop_at"]:
@@ -152,11 +152,13 @@ def _synthetic(case, settings, sha) -> dict:
             "declared_unsafe_in_advance": 0, "mitigated_violation": int(f < 0), "error": ""}
 
 
-def _search(method: str, out: Path, resume: bool = False, stop_at=None, estimate: bool = False) -> dict:
+def _search(method: str, out: Path, resume: bool = False, stop_at=None, estimate: bool = False, budget: int = 30,
+            population: int = 6) -> dict:
     from reach_ca.campaign.falsify.run import SearchSettings, falsify
     from reach_ca.campaign.settings import CampaignSettings
     CALLS.update(n=0, stop_at=stop_at)
-    s = SearchSettings(method, 30, 4, estimate, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    s = SearchSettings(method, budget, 4, estimate, MethodSettings(population=population),
+                       CampaignSettings(base=str(REALISTIC)))
     return falsify(s, out, workers=0, resume=resume, evaluator=_synthetic, stream=io.StringIO())
 
 
@@ -177,6 +179,8 @@ def test_resume_continues_the_same_search(tmp_path, method):
     with open(part / "evaluations.csv", "a") as fh:
         fh.write("14,cma,cma,2,1,0.5")                         # a torn write
     assert len(_rows(part)) == 1 + 14 + 1
+    stopped = json.loads((part / "summary.json").read_text())      # what was there when it stopped
+    assert stopped["stopped"] and stopped["evaluations"] == 14
     summary = _search(method, part, resume=True)
     assert sorted(_rows(part)[1:]) == sorted(_rows(full)[1:])
     assert CALLS["n"] == 30 - 14
@@ -186,12 +190,53 @@ def test_resume_continues_the_same_search(tmp_path, method):
         _search("random", part, resume=True)
 
 
+def _half_plane(case, settings, sha, weakening=None) -> dict:
+    """A test-only evaluator: a reported-safe loss wherever z_0 > 1 (nominal probability 0.16)."""
+    f = 1.0 - float(case.z[0])
+    return {"feasible": 1, "objective": f, "all_plans_safe": 1, "mitigated_margin": f,
+            "declared_unsafe_in_advance": 0, "mitigated_violation": int(f < 0), "error": ""}
+
+
+@pytest.mark.parametrize("method", ["random", "cma"])
+def test_stop_at_loss_ends_at_the_first_loss_and_flies_nothing_after_it(tmp_path, method):
+    """--stop-at-loss: the search ends once its first reported-safe loss is settled; that loss is
+    the full search's first (the same k), and no point asked after it is flown."""
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.settings import CampaignSettings
+
+    def run(out, stop):
+        s = SearchSettings(method, 40, 1, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                           stop_at_loss=stop)
+        return falsify(s, out, workers=0, evaluator=_half_plane, stream=io.StringIO())
+
+    full = run(tmp_path / "full", False)
+    first = full["first_reported_safe_loss_evaluations"]
+    assert first is not None and full["evaluations"] == 40
+    stopped = run(tmp_path / "stopped", True)
+    assert stopped["first_reported_safe_loss_evaluations"] == first
+    assert stopped["evaluations"] == first                       # nothing after the loss flew
+    assert _rows(tmp_path / "stopped")[1:] == _rows(tmp_path / "full")[1:first + 1]
+    again = falsify(SearchSettings(method, 40, 1, False, MethodSettings(population=6),
+                                   CampaignSettings(base=str(REALISTIC)), stop_at_loss=True),
+                    tmp_path / "stopped", workers=0, resume=True, evaluator=_half_plane, stream=io.StringIO())
+    assert again["session_evaluations"] == 0                    # a resume of a stopped search is done
+
+
+def test_estimate_refuses_stages_too_small_for_its_dimensions(tmp_path):
+    with pytest.raises(InvalidInput, match="at least 430 points"):
+        _search("cem", tmp_path / "small", estimate=True, budget=100, population=100)
+
+
+@pytest.mark.slow
 def test_estimate_runs_importance_sampling_and_monte_carlo(tmp_path):
-    summary = _search("cem", tmp_path / "est", estimate=True)
-    assert summary["evaluations"] == 30
+    """--estimate: one stage of 430 points (2 d / rho in 43 dimensions), the final stage on the
+    rest, plain Monte Carlo on the same budget."""
+    summary = _search("cem", tmp_path / "est", estimate=True, budget=1000, population=430)
+    assert summary["evaluations"] == 1000
     est = summary["estimate"]
-    assert est["loss"]["monte_carlo"]["n"] == 30
-    assert est["loss"]["importance_sampling"]["n"] + est["adapt_evaluations"] == 30
+    assert est["loss"]["monte_carlo"]["n"] == 1000
+    assert est["adapt_evaluations"] == 430
+    assert est["loss"]["importance_sampling"]["n"] == 570
 
 
 # ------------------------------------------------------------------ a worst case, held
@@ -271,3 +316,155 @@ def test_a_worker_killed_mid_search_loses_no_evaluation(tmp_path):
     assert seen["at"] < 36
     assert summary["evaluations"] == 36
     assert sorted(_rows(out)[1:]) == sorted(_rows(tmp_path / "serial")[1:])
+
+
+_DRIVER = """
+import io, sys
+from pathlib import Path
+from reach_ca.campaign.falsify.methods import MethodSettings
+from reach_ca.campaign.falsify.run import SearchSettings, falsify
+from reach_ca.campaign.falsify.synthetic import sphere
+from reach_ca.campaign.settings import CampaignSettings
+s = SearchSettings(sys.argv[1], 36, 2, False, MethodSettings(population=6), CampaignSettings(base=sys.argv[2]))
+falsify(s, Path(sys.argv[3]), scheduler=sys.argv[4], evaluator=sphere, stream=io.StringIO())
+"""
+
+
+@pytest.mark.slow
+def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method="cma"):
+    """A `dask scheduler` with two `dask worker` processes; the driver (its own process) is
+    SIGKILLed in its third generation, with evaluations in flight: the resume on the same cluster
+    continues the same search (the same points asked, generation after generation, for the same
+    seed) to the evaluations, line for line, of the search run serially at once, and flies only
+    the missing ones (CMA-ES: the cross-entropy method's replay is the serial resume test's)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from reach_ca.campaign.processes import LocalDaskProcesses
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.falsify.store import read_records
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.settings import CampaignSettings
+
+    s = SearchSettings(method, 36, 2, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    falsify(s, tmp_path / "serial", workers=0, evaluator=sphere, stream=io.StringIO())
+    out = tmp_path / "killed"
+    with LocalDaskProcesses(tmp_path / "dask", env={"REACH_CA_SYNTHETIC_DELAY": "0.3"}) as c:
+        c.start_worker()
+        c.start_worker()
+        c.wait_for_workers(2)
+        driver = subprocess.Popen([sys.executable, "-c", _DRIVER, method, str(REALISTIC), str(out), c.address],
+                                  start_new_session=True)
+        deadline = time.monotonic() + 180
+        while not ((out / "evaluations.csv").exists() and len(_rows(out)) > 1 + 12):
+            assert driver.poll() is None, f"the driver ended ({driver.returncode}) before it was killed"
+            assert time.monotonic() < deadline, "the driver did not reach its third generation"
+            time.sleep(0.05)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(10)
+        stored = len(read_records(out, SearchSpace(_base_dict(str(REALISTIC))[0]).dim))   # a torn line left out
+        assert 12 <= stored < 36
+        summary = falsify(s, out, scheduler=c.address, resume=True, evaluator=sphere, stream=io.StringIO())
+    assert summary["evaluations"] == 36
+    assert sorted(_rows(out)[1:]) == sorted(_rows(tmp_path / "serial")[1:])
+    assert summary["session_evaluations"] == 36 - stored    # nothing stored is flown again
+    sessions = json.loads((out / "falsify.json").read_text())["sessions"]
+    assert [x["ended"] for x in sessions] == ["running", "finished"]  # the killed one never wrote its end
+
+
+def test_resume_from_the_command_line_restores_the_stored_search(tmp_path):
+    """`reach-ca falsify --resume DIR` rebuilds the stored search's settings (the method, its
+    settings, the flight settings, a weakening, stop-at-loss), and refuses a change to them."""
+    import argparse
+
+    from reach_ca.commands import falsify as command
+    from reach_ca.campaign.falsify.run import SearchSettings, falsify
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.falsify.weaken import Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+
+    s = SearchSettings("cem", 12, 3, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                       Weakening(separation=0.5, prediction=0.25), True)
+    falsify(s, tmp_path / "s", workers=0, evaluator=sphere, stream=io.StringIO())
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    assert command._search(parser.parse_args(["--resume", str(tmp_path / "s")])) == s
+    with pytest.raises(InvalidInput, match="--seed 4"):
+        command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--seed", "4"]))
+    with pytest.raises(InvalidInput, match="--weaken"):
+        command._search(parser.parse_args(["--resume", str(tmp_path / "s"), "--weaken", "separation=0.5"]))
+
+
+# ------------------------------------------------------------------ the weakened avoider
+
+def test_weakening_is_parsed_checked_and_applied_to_the_avoider_only():
+    """--weaken: factors in (0, 1] by name; the prediction factor scales the intruders' accel_sigma
+    the tracks carry (the separation factor the avoider's designed, model-error inflated,
+    separation: the next test); as shipped nothing changes."""
+    from reach_ca.campaign.falsify.weaken import NONE, Weakening, weakened_scenario_dict
+
+    w = Weakening.parse("separation=0.4, prediction=0.05")
+    assert (w.separation, w.prediction, w.active) == (0.4, 0.05, True)
+    assert not NONE.active and Weakening.parse("") == NONE
+    for bad in ("separation=0", "prediction=1.5", "separation=x", "margin=0.5", "separation"):
+        with pytest.raises(InvalidInput, match="--weaken"):
+            Weakening.parse(bad)
+    d = {"intruders": [{"id": "a", "accel_sigma": 0.3}, {"id": "b", "accel_sigma": 0.2}]}
+    assert [it["accel_sigma"] for it in weakened_scenario_dict(d, w)["intruders"]] == pytest.approx([0.015, 0.01])
+    assert weakened_scenario_dict(d, NONE) is d and d["intruders"][0]["accel_sigma"] == 0.3
+
+
+@pytest.mark.slow
+def test_the_weakened_separation_is_the_avoiders():
+    from reach_ca.campaign.falsify.flight import search_avoider
+    from reach_ca.campaign.falsify.weaken import NONE, Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+    from reach_ca.core.scenarios.scenario import load_scenario
+    from reach_ca.core.sim.closed_loop import inflated_design
+
+    w = Weakening(separation=0.4, prediction=0.05)
+    scenario = load_scenario(REALISTIC)
+    full = inflated_design(scenario)[0].separation
+    assert full >= scenario.settings.separation
+    got = search_avoider(scenario, CampaignSettings(), w).settings.design.separation
+    assert got == pytest.approx(0.4 * full)
+    assert search_avoider(scenario, CampaignSettings(), NONE).settings.design.separation == full
+
+
+def test_a_weakened_search_says_so_and_writes_no_campaign_rows(tmp_path):
+    from reach_ca.campaign.engine import SerialEngine
+    from reach_ca.campaign.falsify.run import FalsifyRun, SearchSettings, falsify
+    from reach_ca.campaign.falsify.synthetic import sphere
+    from reach_ca.campaign.falsify.weaken import Weakening
+    from reach_ca.campaign.settings import CampaignSettings
+
+    stream = io.StringIO()
+    s = SearchSettings("random", 6, 0, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)),
+                       Weakening(separation=0.5))
+    summary = falsify(s, tmp_path / "w", workers=0, evaluator=sphere, stream=stream)
+    assert summary["weakening"] == {"separation": 0.5, "prediction": 1.0}
+    assert "WEAKENED avoider" in stream.getvalue()
+    shipped = SearchSettings("random", 6, 0, False, MethodSettings(population=6), CampaignSettings(base=str(REALISTIC)))
+    weak = FalsifyRun(s, tmp_path / "w2", SerialEngine(), evaluator=sphere, stream=io.StringIO())
+    assert weak.writer is None                      # a weakened avoider's flights never become campaign rows
+    assert FalsifyRun(shipped, tmp_path / "s", SerialEngine(), evaluator=sphere, stream=io.StringIO()).writer is not None
+
+
+@pytest.mark.slow
+def test_a_weakened_avoiders_loss_reproduces_from_its_file():
+    """A reported-safe loss the search found on the weakened avoider (separation times 0.4,
+    prediction times 0.05; CMA-ES seed 0, its first evaluation), written as a scenario file:
+    flown again from the file, the weakening applied from it, it is still a reported-safe loss
+    within 1 mm of the recorded objective (the bit-exact replay is the test of a file written and
+    replayed by one version: numerical changes elsewhere move a kept file by micrometres)."""
+    import yaml
+    from reach_ca.campaign.falsify.flight import replay_file
+
+    path = ROOT / "test" / "falsify" / "weakened_loss.yaml"
+    case = yaml.safe_load(path.read_text())["falsify"]["case"]
+    assert case["flight"]["weaken"] == {"separation": 0.4, "prediction": 0.05}
+    got = replay_file(path)
+    assert got["objective"] < 0 and got["all_plans_safe"]
+    assert got["objective"] == pytest.approx(case["objective"], abs=1e-3)
