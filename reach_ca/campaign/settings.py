@@ -26,7 +26,8 @@ class CampaignSettings:
     clear_time: float = 1.0         # s that clear condition must hold
     base: str = ""                  # base scenario path ('' = the default)
     shadow_alerts: bool = False     # also run the avoider on the nominal flight (not flown) for its alerts
-    objective: str = ""             # the program's objective ('size' | 'progress'; '' = the base's)
+    objective: str = ""             # the program's objective ('size' | 'progress' | 'lexicographic'; '' = the
+    #                                 base's), or 'baseline': the DAIDALUS-like baseline flies instead of the avoider
     # The mitigated flight ends once the encounter is over (flight._EncounterOver); True: it flies on
     # until the ego reached its goal and every intruder is clear by clear_margin for clear_time, so
     # the cost_* columns (goal times, path lengths) are measured.

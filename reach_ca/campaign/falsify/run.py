@@ -22,9 +22,12 @@ from reach_ca.campaign.sampling import _base_dict, _default_base
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.campaign.store import ROWS, DirectoryLock, RowWriter, base_sha256, read_rows
 from reach_ca.campaign.falsify.flight import INDEX_BASE, evaluate
-from reach_ca.campaign.falsify.methods import METHODS, MethodSettings, RandomSearch, make_method
+from reach_ca.campaign.falsify.methods import (
+    METHODS, MethodSettings, RandomSearch, estimate_stage_floor, make_method,
+)
 from reach_ca.campaign.falsify.space import ABSENT, SearchSpace
 from reach_ca.campaign.falsify.store import EvaluationLog, FalsifyManifest
+from reach_ca.campaign.falsify.weaken import NONE, Weakening
 
 _BASES: dict = {}
 
@@ -34,9 +37,9 @@ class SearchStopped(Exception):
     the message says what is on disk and how to continue."""
 
 
-def evaluate_task(case, settings: CampaignSettings, sha: str) -> dict:
+def evaluate_task(case, settings: CampaignSettings, sha: str, weakening: Weakening = NONE) -> dict:
     """A worker's evaluation of one case (the base read once per process and checked against the
-    driver's SHA-256, as the campaign's tasks are)."""
+    driver's SHA-256, as the campaign's tasks are); weakening: a weakened avoider (weaken.py)."""
     cached = _BASES.get(settings.base)
     if cached is None:
         path = Path(settings.base) if settings.base else _default_base()
@@ -45,14 +48,17 @@ def evaluate_task(case, settings: CampaignSettings, sha: str) -> dict:
     if got != sha:
         raise RuntimeError(f"the base scenario on this worker has SHA-256 {got[:12]}..., the driver's {sha[:12]}...: "
                            f"install the same reach_ca and configuration on every worker")
-    return evaluate(case, settings, base)
+    return evaluate(case, settings, base, weakening=weakening)
 
 
 @dataclass(frozen=True)
 class SearchSettings:
     """method (METHODS), budget (evaluations; with estimate, the cross-entropy run's, and as many
     again for plain Monte Carlo), seed, estimate (rare-event estimation, cem only), method
-    settings, and the campaign's flight settings (base among them)."""
+    settings, and the campaign's flight settings (base among them). weakening: a deliberately weakened avoider
+    (weaken.py; NONE: as shipped), a test of the search. stop_at_loss: end the search once its
+    first reported-safe loss is settled (it and every point asked before it evaluated; the later
+    points of its generation are not flown; the budget is then a bound)."""
 
     method: str
     budget: int
@@ -60,6 +66,8 @@ class SearchSettings:
     estimate: bool = False
     methods: MethodSettings = MethodSettings()
     settings: CampaignSettings = CampaignSettings()
+    weakening: Weakening = NONE
+    stop_at_loss: bool = False
 
 
 def _now() -> str:
@@ -76,16 +84,25 @@ class FalsifyRun:
         if search.estimate and search.method != "cem":
             raise InvalidInput(f"--estimate is the cross-entropy method's importance sampling: it needs --method cem, "
                                f"got --method {search.method}")
+        if search.estimate and search.stop_at_loss:
+            raise InvalidInput("--stop-at-loss ends the search at its first loss; --estimate needs its whole budget "
+                               "(give one of the two)")
         self.search, self.out, self.engine = search, Path(out), engine
         self.evaluator = evaluator or evaluate_task
         self.stream = stream or sys.stderr
         self.time_limit, self.t0 = time_limit, time.perf_counter()
         self.base = _base_dict(search.settings.base)
         self.space = SearchSpace(self.base[0])
+        floor = estimate_stage_floor(self.space.dim, search.methods.elite)
+        if search.estimate and search.methods.population < floor:
+            raise InvalidInput(f"--estimate: the importance-sampling stages need at least {floor} points in "
+                               f"{self.space.dim} dimensions (2 d / rho; fewer give an estimate biased low with an "
+                               f"interval that does not cover), got --population {search.methods.population}")
         sha = base_sha256(search.settings.base)
         self.manifest = FalsifyManifest(search.method, search.budget, search.seed, search.estimate,
                                         asdict(search.methods), search.settings, sha, self.space.dim,
-                                        self.space.table(), dict(ABSENT))
+                                        self.space.table(), dict(ABSENT), asdict(search.weakening),
+                                        search.stop_at_loss)
         self.out.mkdir(parents=True, exist_ok=True)
         self._open(resume)
         self.interrupted = False
@@ -104,7 +121,9 @@ class FalsifyRun:
         rows = self.out / ROWS
         got = read_rows(rows) if resume and rows.exists() else None
         present = {int(r["index"]) for r in got.rows} if got else set()
-        self.writer = RowWriter(rows, got.good_bytes if got else 0, present)
+        # A weakened avoider's flights are no campaign's encounters: they get no rows to merge.
+        self.writer = (RowWriter(rows, got.good_bytes if got else 0, present)
+                       if not self.search.weakening.active else None)
         self.session = {"started": _now(), "engine": getattr(self.engine, "description", ""), "evaluations": 0,
                         "ended": "running"}
         self.manifest.sessions.append(self.session)
@@ -134,9 +153,14 @@ class FalsifyRun:
                 self.note(f"falsify: {self.search.method}{' --estimate' if self.search.estimate else ''}, budget "
                           f"{self.search.budget}, {self.space.dim} dimensions ({', '.join(ABSENT) or 'none'} absent), "
                           f"{len(self.log.records)} evaluations already in {self.out}, on {self.engine.description}")
+                if self.search.weakening.active:
+                    self.note(f"falsify: a WEAKENED avoider ({self.search.weakening.describe()}): "
+                              f"a test of the search, not of the avoider; no campaign rows are written")
                 k = 0
                 for name, method, n in self.phases():
                     k = self._phase(name, method, n, k)
+                    if self._loss_found():
+                        break
             self.session["ended"] = "finished"
         except KeyboardInterrupt:
             self.session["ended"] = "interrupted"
@@ -152,7 +176,8 @@ class FalsifyRun:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
             self.log.close()
-            self.writer.close()
+            if self.writer is not None:
+                self.writer.close()
             self.manifest.write(self.out)
             lock.release()
         return self.log.records
@@ -165,15 +190,33 @@ class FalsifyRun:
         limit = self.time_limit
         return self.interrupted or (limit > 0 and time.perf_counter() - self.t0 > limit)
 
+    def _first_loss(self):
+        """With stop_at_loss: the lowest k of a reported-safe loss of separation (None: none)."""
+        if not self.search.stop_at_loss:
+            return None
+        return min((k for k, r in self.log.records.items() if r["violation"] and r["all_plans_safe"]), default=None)
+
+    def _loss_found(self) -> bool:
+        return self._first_loss() is not None
+
+    def _loss_settled(self, keys: list) -> bool:
+        """A reported-safe loss is known and so is every point of `keys` asked before it: the
+        first loss cannot change, the rest of the generation need not fly."""
+        first = self._first_loss()
+        return first is not None and all(k in self.log.records for k in keys if k < first)
+
     def _phase(self, name: str, method, n: int, k: int) -> int:
-        """Ask, fly and tell generations until `n` evaluations of this phase; returns the next k."""
+        """Ask, fly and tell generations until `n` evaluations of this phase (with stop_at_loss,
+        until the generation that found a reported-safe loss); returns the next k."""
         done, gen = 0, 0
-        while done < n:
+        while done < n and not self._loss_found():
             z = method.ask(n - done)
             lw = method.log_weights(z) if hasattr(method, "log_weights") else np.zeros(len(z))
             stage = name if not getattr(method, "estimate", False) else ("final" if method.frozen else "adapt")
             keys = list(range(k, k + len(z)))
             self._generation(keys, z, lw, name, stage, gen)
+            if self._loss_found():
+                break                    # its later points need not fly: the first loss is known
             f = self._told(keys)
             method.tell(z, f)
             k, done, gen = k + len(z), done + len(z), gen + 1
@@ -199,14 +242,16 @@ class FalsifyRun:
             meta[key] = {"k": key, "method": name, "stage": stage, "generation": gen, "log_weight": float(w),
                          "z": case.z}
             if case.feasible:
-                tasks[key] = (case, s.settings, self.manifest.base_sha256)
+                tasks[key] = (case, s.settings, self.manifest.base_sha256, s.weakening)
             else:
                 self._take(meta[key], {"feasible": 0, "objective": None, "error": ""})
         if tasks and self._over():
             raise SearchStopped(self._stopped_message())
-        left = self.engine.map(self.evaluator, tasks, lambda key, row: self._take(meta[key], row), self._over,
-                               label=f"falsify-{s.seed}")
-        if left:
+        if self._loss_settled(keys):
+            return
+        left = self.engine.map(self.evaluator, tasks, lambda key, row: self._take(meta[key], row),
+                               lambda: self._over() or self._loss_settled(keys), label=f"falsify-{s.seed}")
+        if left and not self._loss_settled(keys):
             raise SearchStopped(self._stopped_message())
 
     def _stopped_message(self) -> str:
@@ -221,7 +266,7 @@ class FalsifyRun:
                    declared=row.get("declared_unsafe_in_advance"), violation=row.get("mitigated_violation"))
         if rec["mitigated_margin"] is None and row.get("mitigated_margin") is not None:
             rec["mitigated_margin"] = row["mitigated_margin"]
-        if flown:
+        if flown and self.writer is not None:
             self.writer.write(row)               # the campaign's schema first, then the search's record
         self.log.add(rec)
         self.session["evaluations"] += 1
@@ -254,21 +299,31 @@ def falsify(search: SearchSettings, out: Path, scheduler: str | None = None, wor
     """Run (or continue) the search into `out` and write what it found: summary.json, the `worst`
     worst encounters as scenario files with their flight figures (flights only: not with a
     test `evaluator`) and search.png beside the searches in `compare` (directories). Returns the
-    summary; SearchStopped when it ended before its budget (the rows stay for --resume)."""
+    summary; SearchStopped when it ended before its budget (the rows stay for --resume, and
+    summary.json then summarises them, `stopped` true)."""
     from reach_ca.campaign.falsify.report import plot_search, summarise, write_summary, write_worst
 
     stream = stream or sys.stderr
     out = Path(out)
     engine = open_engine(scheduler, workers, stream)
     run = FalsifyRun(search, out, engine, resume=resume, evaluator=evaluator, stream=stream, time_limit=time_limit)
-    records = run.run()
+    try:
+        records = run.run()
+    except (SearchStopped, KeyboardInterrupt):
+        # What is on disk so far, summarised (no worst cases, no estimate: the search goes on).
+        summary = summarise(run.log.records, run.manifest)
+        summary.pop("estimate", None)
+        summary.update(stopped=True, session_evaluations=run.session["evaluations"],
+                       wall_s=time.perf_counter() - run.t0)
+        write_summary(summary, out)
+        raise
     p_a = run.space.feasible_fraction() if search.estimate else None
     summary = summarise(records, run.manifest, p_a)
     summary["session_evaluations"] = run.session["evaluations"]
     summary["wall_s"] = time.perf_counter() - run.t0
     if evaluator is None and worst > 0:
         summary["worst"] = write_worst(records, out, search.settings, run.base, run.space, search.seed, worst,
-                                       note=run.note)
+                                       note=run.note, weakening=search.weakening)
     write_summary(summary, out)
     plot_search([out, *map(Path, compare)], out / "search.png")
     return summary

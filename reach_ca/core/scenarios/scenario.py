@@ -308,7 +308,7 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
     design = _section(data, "design", ("containment", "directions", "refine_iterations", "nodes", "buffer",
                                        "constraint_phases", "penalty", "objective", "progress_weight",
                                        "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis",
-                                       "solver"))
+                                       "lexicographic_tolerance", "solver"))
     defaults = DesignSettings()
     return DesignSettings(
         dt=dt, steps=steps, separation=as_positive(_get(data, "separation", "scenario"), "separation"),
@@ -323,7 +323,8 @@ def _design_settings(data: dict, dt: float, steps: int, intruders: int) -> Desig
         objective=str(design.get("objective", defaults.objective)),
         solver=str(design.get("solver", defaults.solver)),
         **{k: _number(design, k, "design", getattr(defaults, k))
-           for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis")},
+           for k in ("progress_weight", "sense_fraction", "forward_fraction", "lag_fraction", "sense_hysteresis",
+                     "lexicographic_tolerance")},
         max_intruders=max(defaults.max_intruders, intruders),
     )
 
