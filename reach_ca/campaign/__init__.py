@@ -3,7 +3,7 @@
     reach-ca campaign [--encounters N] [--seed S] [--first I] [--workers W | --scheduler tcp://HOST:PORT]
                       [--out DIR | --resume DIR] [--overwrite] [--time-limit SEC] [--rate HZ]
                       [--refine-iterations R] [--verify-samples S] [--deadline SEC] [--cpa-min SEC]
-                      [--cpa-max SEC] [--tail SEC] [--extra SEC] [--base SCENARIO]
+                      [--cpa-max SEC] [--tail SEC] [--extra SEC] [--base SCENARIO] [--fly-to-goal]
                       [--progress auto|bar|lines|none] [--progress-every N] [--quiet]
     reach-ca campaign report DIR [DIR ...] [--out DIR]   (one summary over campaign directories)
     reach-ca campaign --seed S --replay I           (fly encounter I again, print every plan)
@@ -78,8 +78,11 @@ one). The nominal ego path does not depend on where the intruders are (without
 the avoider nothing reads them), so the nominal flight is flown once with as many far-away stand-ins
 (the track noise comes from the same generator) and the intruders are placed against its path
 afterwards, their nominal positions stepped as world.IntruderState.step steps them (test_campaign
-checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends early
-once every intruder is past its closest time, more than separation + 1 m away and opening, for 1 s.
+checks that this equals fly(avoid=False) on the final scenario). A mitigated flight ends when
+the encounter is over: every intruder past its closest time, receding, and beyond the reach of the
+ego's full-bound tube over the horizon (its computed alert 'none'), at the latest once the ego is
+at its goal and every intruder clear by 1 m and opening for 1 s; --fly-to-goal flies it on to
+that end for the cost_* columns (docs/campaign.md, "When an encounter is over").
 
 Distances are centre to centre, minimised over the piecewise-linear path between physics steps. An
 encounter is a violation when that minimum is below the separation. Plans are classified:
@@ -102,7 +105,7 @@ rows on disk stay, --resume continues).
 # encounter, nominal and mitigated, measured), statistics (intervals, risk ratio, the summary),
 # report (CSV, JSON, figure, text), store (the campaign directory: manifest, streamed rows, merge),
 # engine (serial or Dask), progress (bar or lines), runner (a campaign, resume, re-summaries, report,
-# replay), command (CLI).
+# replay), slice (the classification of a fixed slice under both ends of a flight), command (CLI).
 
 from reach_ca.campaign.flight import run_encounter, segment_min_distance
 from reach_ca.campaign.report import CSV_COLUMNS, format_summary, plot_summary, write_csv

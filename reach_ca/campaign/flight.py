@@ -17,7 +17,7 @@ from reach_ca.campaign.sampling import (
     EncounterSpec, MAX_INTRUDERS, _base_dict, _placeholders, cpa_range, place_intruders, sample_encounter,
     scenario_for, scenario_level
 )
-from reach_ca.campaign.cost import cost_columns
+from reach_ca.campaign.cost import COST_COLUMNS, cost_columns
 from reach_ca.campaign.settings import CampaignSettings
 from reach_ca.core.sim.baseline import fly_baseline
 from reach_ca.core.sim.closed_loop import FlightSettings, avoider_for, fly
@@ -56,10 +56,11 @@ def _min_over(times: np.ndarray, ego: np.ndarray, intr: np.ndarray) -> tuple[flo
 
 
 class _ClearWatch:
-    """Step hook of the mitigated flight: true (end the flight) once every intruder is clear and
-    opening for `clear_time`, not before `not_before` s (the last closest approach), and with
-    `goal` (3,) not before the ego has come within the cost's goal radius of it (so the cost of
-    avoiding sees when it arrives; the flight's duration still bounds it)."""
+    """Step hook of the falsifier's mitigated flights and of the campaign's flown to the goal: true
+    (end the flight) once every intruder is clear and opening for `clear_time`, not before
+    `not_before` s (the last closest approach), and with `goal` (3,) not before the ego has come
+    within the cost's goal radius of it (so the cost of avoiding sees when it arrives; the
+    flight's duration still bounds it)."""
 
     def __init__(self, separation: float, not_before: float, settings: CampaignSettings, goal=None):
         self.sep, self.not_before, self.s = separation, not_before, settings
@@ -83,6 +84,51 @@ class _ClearWatch:
         elif t - self.clear_since >= self.s.clear_time:
             return True
         return False
+
+
+class _EncounterOver:
+    """The mitigated flight's on_plan and on_step: every plan recorded (a _PlanRecord), and the
+    flight ended once the encounter is over (docs/campaign.md, "When an encounter is over"): on
+    the first tick after a plan at which every intruder is past its closest approach (t at or
+    after `not_before`, the last nominal closest time), receding (its true position relative to
+    the ego's moves away: r . v_rel > 0) and beyond the horizon's reach (that plan's computed
+    alert for its track is 'none': the ego's tube under the full bound Ubar stays at least the
+    separation from the track's tube over the whole horizon), and at the latest where the flight
+    to the goal would end (`to_goal`, a _ClearWatch with the goal: the ego at its goal and every
+    intruder clear), so a flight never lasts longer than before the rule. With `fly_to_goal`
+    (CampaignSettings.fly_to_goal) the flight goes on as before the rule, to that end. Either
+    way the two ends are recorded (over_time, goal_time, s). With `both` (and fly_to_goal) the
+    flight ends only once both have come (campaign.slice: one flight holds both as prefixes)."""
+
+    def __init__(self, not_before: float, to_goal: _ClearWatch, fly_to_goal: bool = False, both: bool = False):
+        self.not_before, self.to_goal, self.fly_to_goal, self.both = not_before, to_goal, fly_to_goal, both
+        self.plans = _PlanRecord()
+        self.seen = 0
+        self.over_time = self.goal_time = None
+
+    def on_plan(self, t: float, k: int, p) -> None:
+        self.plans(t, k, p)
+
+    def __call__(self, world, t) -> bool:
+        if len(self.plans) != self.seen:    # the reach is the last plan's: judged once per plan
+            self.seen = len(self.plans)
+            if self.over_time is None and self._over(world, t):
+                self.over_time = t
+        if self.goal_time is None and self.to_goal(world, t):
+            self.goal_time = t
+        if self.fly_to_goal:
+            return self.goal_time is not None and (self.over_time is not None or not self.both)
+        return self.over_time is not None or self.goal_time is not None
+
+    def _over(self, world, t) -> bool:
+        if t < self.not_before:
+            return False
+        computed = {a.track_id: a.computed for a in self.plans[-1]["alerts"]}
+        if not all(computed.get(it.track_id) == "none" for it in world.intruders):
+            return False
+        rel = np.array([it.position for it in world.intruders]) - world.ego_position
+        vel = np.array([it.velocity for it in world.intruders]) - world.ego[3:6]
+        return bool(np.all(np.einsum("ij,ij->i", rel, vel) > 0.0))
 
 
 class _PlanRecord(list):
@@ -113,13 +159,14 @@ def _nominal_intruders(intruders: list[dict], times: np.ndarray, dt: float, mano
 
 
 def run_encounter(spec: EncounterSpec, settings: CampaignSettings = CampaignSettings(),
-                  base: tuple | None = None, keep_logs: bool = False) -> dict:
+                  base: tuple | None = None, keep_logs: bool = False, both_ends: bool = False) -> dict:
     """Fly one encounter nominal and mitigated; the CSV row (a dict, CSV_COLUMNS), plus 'logs'
-    when keep_logs."""
+    when keep_logs. both_ends (with settings.fly_to_goal): the mitigated flight goes on until the
+    encounter is over and the flight to the goal would have ended (campaign.slice)."""
     t_wall = time.perf_counter()
     row = _spec_row(spec)
     try:
-        row.update(_fly_encounter(spec, settings, base, keep_logs))
+        row.update(_fly_encounter(spec, settings, base, keep_logs, both_ends))
         row["error"] = ""
     except Exception as exc:  # noqa: BLE001 - a crash is a finding, reported in the row
         row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
@@ -143,7 +190,9 @@ class _Base:
 @dataclass(frozen=True, eq=False)
 class _Flown:
     """One flight as the campaign measures it: times (T,) s, ego (T, 3) and intruders (J, T, 3)
-    true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s)."""
+    true positions (m), its plans (_PlanRecord dicts), whether it ended early, its wall time (s),
+    when the encounter was over and when the flight to the goal would have ended (s; None: not
+    within the flight, or not watched)."""
 
     times: np.ndarray
     ego: np.ndarray
@@ -151,6 +200,8 @@ class _Flown:
     plans: list
     ended_early: bool
     seconds: float
+    over_time: float | None = None
+    goal_time: float | None = None
 
 
 def _base_of(settings: CampaignSettings, base) -> _Base:
@@ -187,23 +238,24 @@ def _fly_nominal(spec: EncounterSpec, b: _Base, settings: CampaignSettings):
     return spec, intruders, flown
 
 
-def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings):
-    """The mitigated flight (avoider on, ended once every intruder is clear): (its scenario, the
-    flight as _Flown with its plans)."""
+def _fly_mitigated(spec: EncounterSpec, intruders: list, b: _Base, settings: CampaignSettings, both: bool = False):
+    """The mitigated flight (avoider on, ended once the encounter is over, _EncounterOver): (its
+    scenario, the flight as _Flown with its plans)."""
     t0 = time.perf_counter()
     scenario = scenario_for(spec, intruders, b.data, b.directory, b.duration + settings.extra, settings)
     avoider = None if settings.objective == "baseline" else \
         avoider_for(scenario, verify_samples=settings.verify_samples, deadline=settings.deadline,
                     max_solves=settings.max_solves)
-    plans = _PlanRecord()
-    watch = _ClearWatch(b.separation, max(it.cpa_time for it in spec.intruders), settings,
-                        scenario.goal if settings.fly_to_goal else None)
+    not_before = max(it.cpa_time for it in spec.intruders)
+    over = _EncounterOver(not_before, _ClearWatch(b.separation, not_before, settings, scenario.goal),
+                          settings.fly_to_goal, both)
     flight = _flight_settings(spec, b, settings, avoid=True, duration=b.duration + settings.extra)
     if settings.objective == "baseline":        # the DAIDALUS-like baseline flies instead (core.sim.baseline)
-        log = fly_baseline(scenario, flight, on_step=watch, on_plan=plans)
+        log = fly_baseline(scenario, flight, on_step=over, on_plan=over.on_plan)
     else:
-        log = fly(scenario, flight, avoider=avoider, on_step=watch, on_plan=plans)
-    return scenario, _Flown(log.times, log.ego, log.intruders, plans, log.stopped, time.perf_counter() - t0)
+        log = fly(scenario, flight, avoider=avoider, on_step=over, on_plan=over.on_plan)
+    return scenario, _Flown(log.times, log.ego, log.intruders, over.plans, log.stopped, time.perf_counter() - t0,
+                            over.over_time, over.goal_time)
 
 
 def _plan_columns(plans: list, closest_time: float) -> dict:
@@ -264,16 +316,19 @@ def _shadow_columns(spec: EncounterSpec, intruders: list, b: _Base, settings: Ca
     return out
 
 
-def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool) -> dict:
+def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_logs: bool, both_ends: bool = False) -> dict:
     """The measured columns of one encounter (and 'logs' when keep_logs)."""
     b = _base_of(settings, base)
     spec, intruders, nominal = _fly_nominal(spec, b, settings)
-    scenario, mitigated = _fly_mitigated(spec, intruders, b, settings)
+    scenario, mitigated = _fly_mitigated(spec, intruders, b, settings, both_ends)
     out = _spec_row(spec)
     out.update(_distance_columns(intruders, nominal, mitigated, b.separation))
     out.update(_plan_columns(mitigated.plans, out["mitigated_closest_time"]))
-    out.update(cost_columns(mitigated.times, mitigated.ego, mitigated.intr, nominal.times, nominal.ego, scenario.goal,
-                            b.separation))
+    if settings.fly_to_goal:
+        out.update(cost_columns(mitigated.times, mitigated.ego, mitigated.intr, nominal.times, nominal.ego,
+                                scenario.goal, b.separation))
+    else:       # not flown to the goal: no goal statistics (blank, not measured on a cut flight)
+        out.update(dict.fromkeys(COST_COLUMNS, ""))
     out.update({"nominal_time_s": nominal.seconds, "mitigated_time_s": mitigated.seconds})
     out.update(alert_columns(mitigated.plans, mitigated.times, mitigated.ego, mitigated.intr,
                              [it["id"] for it in intruders], b.separation))
@@ -282,7 +337,8 @@ def _fly_encounter(spec: EncounterSpec, settings: CampaignSettings, base, keep_l
     if keep_logs:
         out["logs"] = {"nominal": (nominal.times, nominal.ego, nominal.intr),
                        "mitigated": (mitigated.times, mitigated.ego, mitigated.intr),
-                       "plans": mitigated.plans, "intruders": intruders, "scenario": scenario}
+                       "plans": mitigated.plans, "intruders": intruders, "scenario": scenario,
+                       "over_time": mitigated.over_time, "goal_time": mitigated.goal_time}
     return out
 
 
