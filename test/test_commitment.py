@@ -212,3 +212,38 @@ def test_the_attitude_level_cannot_commit():
 def test_nest_values_hold_the_program_to_the_targets():
     a_old, z_old = np.array([0.5, 1.0]), np.array([[0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
     np.testing.assert_allclose(nest_values(a_old, z_old), [0.5, -0.1, 0, 0, 1.0, 0, 0, 0])
+
+
+def test_after_a_failed_design_the_vehicle_flies_on_in_its_commitment_and_says_so():
+    """A cooperating vehicle whose design fails flies its commitment on (what its peers pad for),
+    shifted to the plan's start, with a heartbeat (the same commitment, sent now) and the committed
+    plan's verdict; not the newest tube that passed its check, which may be older than the
+    commitment: here the first plan's, while the commitment is the second's (unsafe, committed)."""
+    from reach_ca.core.base.errors import SolverFailure
+
+    av = _avoider()
+    av.update_ego(_estimate(0.0, [0, 0, 20], [2.5, 0, 0]))
+    av.update_track(_track("uav9", 0.0, [40, 1, 20], [-2.5, 0, 0]))
+    first = av.plan(0.0)
+    assert first.check.safe and first.commitment is not None
+    # A non-cooperative intruder suddenly 3 m ahead: no tube keeps 3 m; the vehicle renews (yield)
+    # and commits that unsafe design.
+    av.update_ego(_estimate(DT, [2.5 * DT, 0, 20], [2.5, 0, 0]))
+    av.update_track(_track("uav9", DT, [2.5 * DT + 3.0, 0.2, 20], [-2.5, 0, 0]))
+    second = av.plan(DT)
+    assert second.commitment is not None and not second.check.safe, (second.source, second.rules)
+    committed = second.commitment
+
+    def failed(*args, **kwargs):
+        raise SolverFailure("forced")
+    av.designer.design = failed
+    av.update_ego(_estimate(2 * DT, [5 * DT, 0, 20], [2.5, 0, 0]))
+    third = av.plan(2 * DT)
+    assert third.source == "previous" and third.start == pytest.approx(2 * DT), third.message
+    shifted = committed.tube.controls.shifted(1, Ellipsoid(av.ubar.center, np.zeros_like(av.ubar.shape)))
+    np.testing.assert_allclose(third.tube.centers, shifted.centers)
+    np.testing.assert_allclose(third.tube.alpha, shifted.alpha)
+    assert third.commitment is not None and third.commitment.sequence == committed.sequence
+    assert third.commitment.sent == pytest.approx(2 * DT) and av.own is third.commitment
+    assert third.level == "ERROR" and third.check is second.check and "commitment" in third.message
+    assert any(r.startswith("hold: ") for r in third.rules), third.rules

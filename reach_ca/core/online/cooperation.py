@@ -17,6 +17,9 @@ fires (and on the node's diagnostics):
   by at most `allowance` (core.commitment.nesting_excess): `nested`.
 - hold: when the fresh estimate is farther than that, the vehicle flies on in its commitment
   (checked against the current predictions) while `min_previous_steps` of it are left: `hold`.
+  A design that fails (solver, overrun) flies the commitment on too, with the committed plan's
+  verdict (`hold: the design failed`), never an older tube that passed its check: the peers pad
+  for the commitment, and a vehicle that left it without a renewal would break their tubes.
 - renewal: when the commitment cannot be held (run out, off its grid, a changed model or a
   moved bound, `retrim`), or a
   nested design is unsafe against an intruder or a peer that has priority, the vehicle designs
@@ -47,6 +50,7 @@ from reach_ca.core.dynamics.models import LinearModel, Vehicle
 from reach_ca.core.design.static import NO_STATICS, StaticConstraints
 from reach_ca.core.tubes.disturbance_term import centre_drift
 from reach_ca.core.tubes.reach import ReachTube
+from reach_ca.core.online.plan import dropped_note
 from reach_ca.core.online.receding import AvoiderSettings, Plan, RecedingHorizonAvoider
 
 __all__ = ["CooperationSettings", "CooperativeAvoider", "RULES", "priority_key"]
@@ -98,6 +102,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         self._ids: list = []
         self._renew_reason = ""
         self._seen: dict = {}
+        self._own_plan: Plan | None = None       # the plan `own` was committed with (its check, feedback)
         self._active_mode, self._active_reason = "first contact", ""
         super().__init__(model, ubar, settings, vehicle, bound, statics)
         if vehicle is not None and vehicle.input_level not in ("acceleration", "torque"):
@@ -135,6 +140,31 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         return {p: c for p, c in self.commitments.items() if now - c.sent <= limit}
 
     # -- the hooks of RecedingHorizonAvoider ---------------------------------------------------
+    def plan(self, now: float) -> Plan:
+        plan = super().plan(now)
+        if plan.commitment is not None and plan.commitment is self.own and plan.source in ("designed", "bound"):
+            self._own_plan = plan
+        return plan
+
+    def _previous_or_fallback(self, s: AvoiderSettings, now: float, start: float, why: str, dropped: dict) -> Plan:
+        """After a failed design: the commitment flown on, shifted to `start`, while
+        `min_previous_steps` of it are left (a heartbeat: still committed to it), with the
+        committed plan's check and feedback; else the fallback. Without a commitment, the base's."""
+        own, committed = self.own, self._own_plan
+        if own is None or committed is None:
+            return super()._previous_or_fallback(s, now, start, why, dropped)
+        k = int(round((start - own.start) / own.dt))
+        left = own.tube.controls.steps - k
+        if k < 0 or left < s.min_previous_steps:
+            return self._fallback(s, now, f"{why}; {left} steps of the commitment left", dropped)
+        tube = own.tube.controls.shifted(k, Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape)))
+        self.own = replace(own, sent=now)
+        safe = committed.check is not None and committed.check.safe
+        msg = f"{why}; flying the commitment shifted by {k} steps ({left} left)"
+        return Plan(own.start + k * own.dt, tube, "previous", "WARN" if safe else "ERROR", dropped_note(msg, dropped),
+                    committed.check, committed.tracks_used, dropped, feedback=committed.feedback, yaw=committed.yaw,
+                    commitment=self.own, rules=("hold: the design failed",))
+
     def _families(self) -> tuple:
         return (nesting_rows,)
 
