@@ -1,8 +1,8 @@
-# small_quad without a disturbance bound: the vehicle the shipped fleets fly. A committed tube
-# (the commitment message, docs/fleet.md) does not carry the disturbance term yet, and over DDS
-# the two-drone swap with small_quad's bound came 0.04 to 0.38 m inside its 3 m separation; until
-# commitments carry W, cooperating fleets fly the model declared exact. Everything else is
-# small_quad.yaml's.
+# small_quad without a disturbance bound: the vehicle the shipped fleets fly. With the bound, W's
+# error set (0.64 m) is wider than the fleet's allowance and the feedback's tightening leaves too
+# little of the bound for the two-drone swap to keep its 3 m (docs/fleet.md, "Fleet files"); until
+# the allowance and the padding are made for W, cooperating fleets fly the model declared exact.
+# Everything else is small_quad.yaml's.
 # A small quadrotor as a flight stack flies it (about 1 kg, PX4/ArduPilot class), used by the
 # realistic scenarios. Units: kg, kg m^2 (body frame, principal axes), m/s^2, 1/s, N, N m, s.
 name: small_quad_calm
