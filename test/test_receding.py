@@ -131,6 +131,32 @@ def test_solver_failure_flies_the_previous_tube_then_the_fallback(avoider, scena
     assert plan.source == "fallback" and plan.level == "ERROR" and "no usable previous tube" in plan.message
 
 
+def test_after_an_unsafe_plan_a_failed_design_flies_that_plan_on_and_says_it_is_unsafe(avoider, scenario,
+                                                                                      monkeypatch):
+    """The tube flown on after a failed design is the one the controller was flying (the newest
+    design, UNSAFE too), with its own verdict (ERROR, its margin): not an older safe tube, whose
+    check was for a start the vehicle has left and predictions that are out of date (it used to
+    be flown as WARN with that tube's positive margin, the intruder then 0.1 m away)."""
+    avoider.update_ego(ego_at(scenario, 0.0))
+    avoider.update_track(track_at(scenario, 0.0))
+    assert avoider.plan(0.0).check.safe
+    dt = scenario.settings.dt
+    ego = ego_at(scenario, dt)
+    avoider.update_ego(ego)
+    avoider.update_track(track_at(scenario, dt, position=ego.state[:3] + [0.1, 0.0, 0.0]))
+    unsafe = avoider.plan(dt)
+    assert unsafe.source == "designed" and not unsafe.check.safe
+
+    def fail(*args, **kwargs):
+        raise SolverFailure("CLARABEL returned status 'user_limit' (expected optimal)")
+    monkeypatch.setattr(avoider.designer, "design", fail)
+    avoider.update_ego(ego_at(scenario, 2 * dt))
+    plan = avoider.plan(2 * dt)
+    assert plan.source == "previous" and "shifted by 1 steps" in plan.message
+    assert np.allclose(plan.tube.centers[:-1], unsafe.tube.centers[1:])
+    assert plan.level == "ERROR" and "UNSAFE" in plan.message and plan.verified_margin == unsafe.verified_margin
+
+
 def test_a_tiny_deadline_never_returns_an_unchecked_tube(scenario):
     avoider = avoider_for(scenario, deadline=1e-4)
     avoider.update_ego(ego_at(scenario, 0.0))

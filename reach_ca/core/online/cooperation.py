@@ -160,7 +160,7 @@ class CooperativeAvoider(RecedingHorizonAvoider):
         tube = own.tube.controls.shifted(k, Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape)))
         self.own = replace(own, sent=now)
         safe = committed.check is not None and committed.check.safe
-        msg = f"{why}; flying the commitment shifted by {k} steps ({left} left)"
+        msg = f"{'' if safe else 'UNSAFE: '}{why}; flying the commitment shifted by {k} steps ({left} left)"
         return Plan(own.start + k * own.dt, tube, "previous", "WARN" if safe else "ERROR", dropped_note(msg, dropped),
                     committed.check, committed.tracks_used, dropped, feedback=committed.feedback, yaw=committed.yaw,
                     commitment=self.own, rules=("hold: the design failed",))

@@ -105,7 +105,7 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         self.tracks: dict[str, Track] = {}
         self.last: Plan | None = None
         self._last_design: tuple | None = None      # (start, track ids, Design, directions for the next design)
-        self._last_good: Plan | None = None         # the newest designed tube that passed its check
+        self._last_flown: Plan | None = None        # the newest designed tube (the one flown), UNSAFE too
         self.alert_filter = AlertFilter(settings.alerts)
         # W (world frame) of the next plan; the in-flight estimate of it (core.online.wind)
         self.disturbance = Disturbance.none() if vehicle is None else vehicle.disturbance
@@ -196,8 +196,8 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         plan = with_time(plan, time.perf_counter() - t0, settings)
         if plan.tube is not None:
             self.last = plan
-            if plan.source in ("designed", "bound") and plan.check is not None and plan.check.safe:
-                self._last_good = plan
+            if plan.source in ("designed", "bound"):
+                self._last_flown = plan
         return plan
 
     def _plan(self, now: float, s: AvoiderSettings) -> Plan:
@@ -420,19 +420,19 @@ class RecedingHorizonAvoider(DisturbanceInputs):
         return tube.shifted(k, tube.set(tube.steps - 1))
 
     def _previous_or_fallback(self, s: AvoiderSettings, now: float, start: float, why: str, dropped: dict) -> Plan:
-        """The newest tube that passed its check, shifted to `start`, while enough of it is left
-        (WARN); else the fallback. Always shifted from that tube itself, never from a shifted
-        copy, so the steps left are real steps of a checked design."""
-        prev = self._last_good
+        """The newest designed tube, the one the controller flies, shifted to `start` while enough
+        of it is left (WARN; ERROR with its margin when it was UNSAFE: an older safe tube was
+        checked from a start the vehicle has left); else the fallback. Always shifted from that
+        tube itself, never from a shifted copy, so the steps left are real steps of a design."""
+        prev = self._last_flown
         if prev is not None:
             k = self._elapsed_steps(s, start, prev.start)
             left = prev.tube.steps - k
             if left >= s.min_previous_steps:
-                fill = Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape))
-                tube = prev.tube.shifted(k, fill)
-                new_start = prev.start + k * s.design.dt
-                msg = f"{why}; flying the previous tube shifted by {k} steps ({left} left)"
-                return Plan(new_start, tube, "previous", "WARN", dropped_note(msg, dropped), prev.check,
+                tube = prev.tube.shifted(k, Ellipsoid(self.ubar.center, np.zeros_like(self.ubar.shape)))
+                new_start, safe = prev.start + k * s.design.dt, prev.check is not None and prev.check.safe
+                msg = f"{'' if safe else 'UNSAFE: '}{why}; flying the previous tube shifted by {k} steps ({left} left)"
+                return Plan(new_start, tube, "previous", "WARN" if safe else "ERROR", dropped_note(msg, dropped), prev.check,
                             prev.tracks_used, dropped, feedback=prev.feedback)
         return self._fallback(s, now, f"{why}; no usable previous tube", dropped)
 
