@@ -517,3 +517,54 @@ def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess
     # the mpc's own estimate (its odometry, the commands it sent) agrees with the avoider's
     mine = loop.mpc.wind.estimate
     assert mine.converged and np.allclose(mine.disturbance, plan.wind.disturbance, atol=0.1)
+
+
+def test_a_backlog_of_tracks_is_taken_at_once_not_one_per_wake_up(ros_domain, scenario_path):
+    """The executor takes one message per subscription per wake-up; an avoider short of CPU that
+    wakes about once per arriving message then works its reliable track queue (depth 20) off no
+    faster than it fills, and plans on tracks that lag its newest odometry by the queue's 2 s,
+    all dropped as stale (seen in the killed-avoider fault flight at a load average of 50: the
+    restarted avoider, whose queue filled while it started, never designed again). Here 20
+    tracks wait in the queue of an avoider that is not being spun: its intruder callback takes
+    them all on its first call (one call per track without nodes.spin.queued)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from reach_ca.harness.ros import spin_until
+    from reach_ca.interface.contract import INTRUDERS_QOS
+    from reach_ca.nodes.avoider import AvoiderNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    nodes, n = [], 20
+    try:
+        avoider = AvoiderNode(context=ctx, parameter_overrides=[Parameter("scenario", value=scenario_path("head_on"))])
+        nodes.append(avoider)
+        calls = []
+        sub = avoider._intruder_sub
+        real = sub.callback
+        sub.callback = lambda msg: (calls.append(1), real(msg))
+        probe = Node("track_probe", context=ctx)
+        nodes.append(probe)
+        pub = probe.create_publisher(Odometry, "intruders", INTRUDERS_QOS)
+        got = []
+        probe.create_subscription(Odometry, "intruders", got.append, INTRUDERS_QOS)
+        probe_ex, avoider_ex = SingleThreadedExecutor(context=ctx), SingleThreadedExecutor(context=ctx)
+        probe_ex.add_node(probe)
+        avoider_ex.add_node(avoider)
+        spin_until(probe_ex, lambda: pub.get_subscription_count() >= 2, 30.0, "the avoider's track subscription")
+        now = avoider.now()
+        cov = np.diag([1e-4] * 3 + [2.5e-5] * 3)
+        for k in range(n):
+            pub.publish(track_to_odometry(Track(f"intruder_{k}", now, [1.0 + k, 0.0, 0.0], [-0.2, 0.0, 0.0], cov), "map"))
+        # Every track delivered (the probe's reader got all of them from the same writer) before
+        # the avoider is spun at all.
+        spin_until(probe_ex, lambda: len(got) >= n, 30.0, "the probe's copies of the tracks")
+        spin_until(avoider_ex, lambda: avoider.stats["tracks_accepted"] >= n, 30.0, "the avoider to take the tracks")
+        assert avoider.stats["tracks_accepted"] == n and sum(avoider.rejected["intruders"].values()) == 0
+        assert len(calls) <= n // 2, f"{len(calls)} callbacks for {n} queued tracks"
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        ctx.try_shutdown()
