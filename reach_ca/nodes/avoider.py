@@ -1,10 +1,11 @@
 """The `avoider` node: ego odometry and intruder tracks in, a checked control-set tube out.
 
-A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/math.md section 9): the numerics, the
-timeouts, the fallback, the reuse of the previous tube and the independent tube check live there. This node keeps the
-lifecycle, the input callbacks (validated at the boundary, interface.validation; converted, interface.convert), the
-hand-off to its planner thread and the publishing of what the core planned. Its pieces: nodes.avoider_startup (model
-error, warm-up, input validators), nodes.avoider_outputs (the checked control_set), nodes.avoider_commands (the
+A thin layer over reach_ca.core.online.receding.RecedingHorizonAvoider (docs/math.md section 9):
+the numerics, the timeouts, the fallback, the reuse of the previous tube and the independent tube
+check live there. This node keeps the lifecycle, the input callbacks (validated at the boundary,
+interface.validation; converted, interface.convert), the hand-off to its planner thread and the
+publishing of what the core planned. Its pieces: nodes.avoider_startup (model error, warm-up,
+input validators), nodes.avoider_outputs (the checked control_set), nodes.avoider_commands (the
 commands flown), nodes.avoider_diagnostics, nodes.markers, nodes.fleet_member (commitments).
 
 Topics (relative names, so a namespace per vehicle works):
@@ -20,20 +21,20 @@ Topics (relative names, so a namespace per vehicle works):
 A fleet member (scenario FLEET_FILE#VEHICLE_ID, `cooperate`) also publishes `commitment` and
 subscribes to `peers/commitments` (std_msgs/Float64MultiArray, interface.commitment_msg).
 
-Lifecycle (docs/ros.md, "Lifecycle"): configure measures the model error (within `model_error_tolerance` added to the
-separation, beyond it the node refuses to start, exit 2) and builds the programs; activate starts planning and
-publishing; deactivate publishes the declared fallback once and stops; cleanup and shutdown release everything. With
-`managed` false (the default) the node drives itself to active at construction, so it runs as a plain node.
+Lifecycle (docs/ros.md, "Lifecycle"): configure measures the model error (within
+`model_error_tolerance` added to the separation, beyond it the node refuses to start, exit 2) and
+builds the programs; activate starts planning and publishing; deactivate publishes the declared
+fallback once and stops; cleanup and shutdown release everything. With `managed` false (the
+default) the node drives itself to active at construction, so it runs as a plain node.
 
-Threading: a design takes tens of milliseconds. It runs in a planner thread of this node, so the executor takes
-messages meanwhile (an ego estimate arriving during a design replaces the waiting one, dropped and counted); it starts
-from the newest estimate and tracks and blocks no callback. The intruder callback takes every queued track
-(nodes.spin.queued).
+Threading: a design takes tens of milliseconds. It runs in a planner thread of this node, so the
+executor takes messages meanwhile (an ego estimate arriving during a design replaces the waiting
+one, dropped and counted); it starts from the newest estimate and tracks and blocks no callback.
 
-Bad, late or missing input (docs/faults.md): a rejected message is counted by reason, logged (throttled), never raised
-out of a callback; the last good state is kept until stale; nothing is published before the first valid ego odometry;
-with none for odom_timeout the core plans its fallback (hover-hold, ERROR) on the plan_period watchdog; only finite
-tubes are published.
+Bad, late or missing input (docs/faults.md): a rejected message is counted by reason, logged
+(throttled), never raised out of a callback; the last good state is kept until stale; nothing is
+published before the first valid ego odometry; with none for odom_timeout the core plans its
+fallback (hover-hold, ERROR) on the plan_period watchdog; only finite tubes are published.
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ from reach_ca.nodes.avoider_outputs import finite_or_raise, tube_message
 from reach_ca.nodes.avoider_startup import input_validators, model_error, update_validators, warm_up
 from reach_ca.nodes.fleet_member import FleetMember
 from reach_ca.nodes.markers import tube_markers
-from reach_ca.nodes.spin import queued, run_node
+from reach_ca.nodes.spin import run_node
 
 __all__ = ["AvoiderNode", "main", "TUBE_STATUS", "INPUTS_STATUS"]
 
@@ -298,23 +299,22 @@ class AvoiderNode(LifecycleNode):
             self.stats["odometry_accepted"] += 1
         self.request_plan()
 
-    def _on_intruder(self, first: Odometry) -> None:
+    def _on_intruder(self, msg: Odometry) -> None:
         cfg = self.config
-        for msg in (first, *queued(self._intruder_sub)):     # every track queued, not one per wake-up
-            try:
-                if msg.child_frame_id == cfg.body_frame:
-                    raise Rejected("child_frame_id", f"intruder child_frame_id is the ego's body frame {cfg.body_frame!r}")
-                valid = self._track_validator.check(msg, self.now())
-                model, accel_sigma, beta = cfg.track_class(valid.child_frame_id)
-                track = odometry_to_track(valid, model=model, accel_sigma=accel_sigma, beta=beta)
-            except Exception as exc:  # noqa: BLE001
-                self._reject("intruders", exc)
-                continue
-            with self._lock:
-                if track.track_id in self._pending_tracks:
-                    self.stats["track_superseded"] += 1
-                self._pending_tracks[track.track_id] = track
-                self.stats["tracks_accepted"] += 1
+        try:
+            if msg.child_frame_id == cfg.body_frame:
+                raise Rejected("child_frame_id", f"intruder child_frame_id is the ego's body frame {cfg.body_frame!r}")
+            valid = self._track_validator.check(msg, self.now())
+            model, accel_sigma, beta = cfg.track_class(valid.child_frame_id)
+            track = odometry_to_track(valid, model=model, accel_sigma=accel_sigma, beta=beta)
+        except Exception as exc:  # noqa: BLE001
+            self._reject("intruders", exc)
+            return
+        with self._lock:
+            if track.track_id in self._pending_tracks:
+                self.stats["track_superseded"] += 1
+            self._pending_tracks[track.track_id] = track
+            self.stats["tracks_accepted"] += 1
 
     def _on_time_jump(self, jump) -> None:
         """The clock went back (a restarted simulation, a bag looping) or changed source: forget

@@ -10,7 +10,7 @@ from rclpy.executors import ExternalShutdownException
 from reach_ca.core.base.errors import InvalidInput
 from reach_ca.core.design.validity import ModelInvalid
 
-__all__ = ["run_node", "queued"]
+__all__ = ["run_node"]
 
 
 def run_node(node_class, name: str, args=None) -> None:
@@ -49,16 +49,3 @@ def _quietly(step) -> None:
         step()
     except KeyboardInterrupt:
         pass
-
-
-def queued(sub):
-    """The messages waiting in subscription `sub`'s queue, taken now, oldest first. The executor
-    takes one message per subscription per wake-up: a node short of CPU that wakes about once per
-    arriving message then works a deep reliable queue off no faster than it fills, and lags it
-    behind its other inputs for good (tracks 2 s behind a keep-last-1 odometry, all stale)."""
-    while True:
-        with sub.handle:
-            info = sub.handle.take_message(sub.msg_type, sub.raw)
-        if info is None:
-            return
-        yield info[0]
