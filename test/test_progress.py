@@ -45,14 +45,20 @@ def reference_progress(lifts, ells, spread, b, mu, smooth, terms, floor=None):
     return prob.value, z.value, a.value
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_progress_program_matches_an_independent_statement(seed):
+def random_progress_case(seed):
+    """A random program's lifts, its numbers and progress terms toward a random unit goal."""
     lifts = random_lifts(seed)
     numbers = random_numbers(seed + 10, lifts)
     rng = np.random.default_rng(seed)
     g = rng.normal(size=3)
     terms = ProgressTerms(rng.normal(scale=0.5, size=(F, N, 3)), 0.3, np.array([0.1, -0.15, 0.05]), 0.4,
                           g / np.linalg.norm(g))
+    return lifts, numbers, terms
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_progress_program_matches_an_independent_statement(seed):
+    lifts, numbers, terms = random_progress_case(seed)
     prog = ControlSetProgram(lifts, M, J, "soc", objective="progress")
     size = prog.solve(*numbers)                     # no terms: the size decides (1e-6 on the deviation)
     sol = prog.solve(*numbers, progress=terms)
@@ -71,12 +77,7 @@ def test_lexicographic_keeps_the_largest_sets_then_the_smallest_deviation(seed):
     """The lexicographic form: the size objective's optimum a*, then the progress objective with
     a_k >= (1 - tol) a*_k, against the same two stages stated in CVXPY; the size rows are put back
     after (a progress solve after it is a fresh one's)."""
-    lifts = random_lifts(seed)
-    numbers = random_numbers(seed + 10, lifts)
-    rng = np.random.default_rng(seed)
-    g = rng.normal(size=3)
-    terms = ProgressTerms(rng.normal(scale=0.5, size=(F, N, 3)), 0.3, np.array([0.1, -0.15, 0.05]), 0.4,
-                          g / np.linalg.norm(g))
+    lifts, numbers, terms = random_progress_case(seed)
     prog = ControlSetProgram(lifts, M, J, "soc", objective="lexicographic")
     largest = prog.solve(*numbers).a
     lex = prog.solve(*numbers, progress=dataclasses.replace(terms, floor_tolerance=0.1))
