@@ -216,10 +216,17 @@ class MpcNode(Node):
             self.get_logger().error(f"command fault: {type(exc).__name__}: {exc}", throttle_duration_sec=2.0)
 
     def step(self) -> MPCCommand:
-        """Compute and publish one command for now (s); returns it."""
+        """Compute and publish one command for now (s); returns it. Under simulated time before the
+        first /clock (now 0) it publishes nothing and returns a hover command saying so."""
         cfg = self.config
         now = self.now()
         est = self.estimate
+        if now <= 0.0:
+            # Simulated time before the first /clock: a command stamped zero is a message with no
+            # time, refused by every reader (the avoider's wind estimate among them); send none.
+            self.stats["before clock"] += 1
+            self.get_logger().warning("no /clock yet (use_sim_time): no command sent", throttle_duration_sec=5.0)
+            return MPCCommand(np.zeros(3), None, "hover", "no /clock yet (use_sim_time): no command sent")
         if est is None or now - est.stamp > cfg.odom_timeout:
             age = "none yet" if est is None else f"{now - est.stamp:.2f} s old"
             cmd = MPCCommand(np.zeros(3), None, "no_odometry",

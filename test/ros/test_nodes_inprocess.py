@@ -520,3 +520,34 @@ def test_diagnostics_carry_the_wind_estimate_and_the_disturbance_bound(inprocess
     # the mpc's own estimate (its odometry, the commands it sent) agrees with the avoider's
     mine = loop.mpc.wind.estimate
     assert mine.converged and np.allclose(mine.disturbance, plan.wind.disturbance, atol=0.1)
+
+
+def test_the_mpc_sends_no_command_before_the_first_clock(ros_domain, scenario_path):
+    """Under simulated time, before /clock has ticked, the node's time is zero: a command stamped
+    so has no time and every reader refuses it (the avoider counts it under 'rejected cmd
+    stamp_zero'). The mpc sends none then and says why; once the clock runs, it commands."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.time import Time
+
+    from reach_ca.nodes.mpc import MpcNode
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
+    node = None
+    try:
+        node = MpcNode(context=ctx, parameter_overrides=[
+            Parameter("scenario", value=scenario_path("head_on")), Parameter("use_sim_time", value=True)])
+        sent = []
+        node._cmd_pub.publish = sent.append           # what leaves the node, without a reader
+        before = node.step()
+        assert not sent and node.stats["commands"] == 0
+        assert before.status == "hover" and "/clock" in before.message
+        node.get_clock().set_ros_time_override(Time(nanoseconds=2 * 10**9))
+        node.step()
+        assert len(sent) == 1 and node.stats["commands"] == 1
+        assert sent[0].header.stamp.sec == 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        ctx.try_shutdown()
