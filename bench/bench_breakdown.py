@@ -140,28 +140,10 @@ def instrument(timers: Timers) -> None:
 
 def _time_clarabel(timers: Timers, program_mod) -> None:
     """Clarabel's own solve inside the assembled program, as the piece 'solve'."""
-    soc = getattr(program_mod, "_SocClarabel", None)
-    if soc is None:
+    if getattr(program_mod, "_SocClarabel", None) is None:
         print("solve: no _SocClarabel in this version: Clarabel's own time is left in 'numbers'")
         return
-    init = soc.__init__
-
-    class Timed:
-        def __init__(self, solver):
-            self._solver = solver
-
-        def update(self, **kw):
-            return self._solver.update(**kw)
-
-        def solve(self):
-            with timers.piece("solve"):
-                return self._solver.solve()
-
-    def timed_init(obj, *args, **kwargs):
-        init(obj, *args, **kwargs)
-        obj.solver = Timed(obj.solver)
-
-    soc.__init__ = timed_init
+    bl.wrap_clarabel_solve(lambda: timers.piece("solve"))
 
 
 def time_plans(timers: Timers, on_plan=None) -> None:

@@ -10,6 +10,7 @@ checks raise `CheckFailed`, and `main_guard` turns that into a non-zero exit sta
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import sys
@@ -168,31 +169,43 @@ class SolverClock:
         self.total, self.calls = 0.0, 0
 
     def install(self) -> "SolverClock":
-        from reach_ca.core.design import program
-
-        clock, init = self, program._SocClarabel.__init__
-
-        class Timed:
-            def __init__(self, solver):
-                self._solver = solver
-
-            def update(self, **kw):
-                return self._solver.update(**kw)
-
-            def solve(self):
-                t0 = time.perf_counter()
-                try:
-                    return self._solver.solve()
-                finally:
-                    clock.total += time.perf_counter() - t0
-                    clock.calls += 1
-
-        def timed_init(obj, *args, **kwargs):
-            init(obj, *args, **kwargs)
-            obj.solver = Timed(obj.solver)
-
-        program._SocClarabel.__init__ = timed_init
+        wrap_clarabel_solve(self._timed)
         return self
+
+    @contextlib.contextmanager
+    def _timed(self):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.total += time.perf_counter() - t0
+            self.calls += 1
+
+
+def wrap_clarabel_solve(around) -> None:
+    """Every `_SocClarabel` built from now on runs each Clarabel `solve()` inside `around()`, a
+    context manager (a timer); `update` passes through. The one place the benches reach into the
+    assembled program's solver."""
+    from reach_ca.core.design import program
+
+    init = program._SocClarabel.__init__
+
+    class Timed:
+        def __init__(self, solver):
+            self._solver = solver
+
+        def update(self, **kw):
+            return self._solver.update(**kw)
+
+        def solve(self):
+            with around():
+                return self._solver.solve()
+
+    def timed_init(obj, *args, **kwargs):
+        init(obj, *args, **kwargs)
+        obj.solver = Timed(obj.solver)
+
+    program._SocClarabel.__init__ = timed_init
 
 
 # -- scenario pieces ----------------------------------------------------------------------------
