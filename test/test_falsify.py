@@ -166,6 +166,20 @@ def _rows(out: Path) -> list:
     return (out / "evaluations.csv").read_text().splitlines()
 
 
+def _wait_for_evaluations(out: Path, count: int, timeout: float, alive=lambda: True) -> bool:
+    """Polls the store until it holds more than `count` evaluations: True then; False when
+    `timeout` (s) passes first. `alive()` is asserted on every poll (a process that must not end)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not ((out / "evaluations.csv").exists() and len(_rows(out)) > 1 + count):
+        alive()
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 @pytest.mark.parametrize("method", ["cma", "cem"])
 def test_resume_continues_the_same_search(tmp_path, method):
     """Interrupted in its third generation, a torn line left behind: the resume replays the
@@ -279,7 +293,6 @@ def test_a_worker_killed_mid_search_loses_no_evaluation(tmp_path):
     for line those of the serial run."""
     import signal
     import threading
-    import time
 
     from reach_ca.campaign.processes import LocalDaskProcesses
     from reach_ca.campaign.falsify.run import SearchSettings, falsify
@@ -297,16 +310,13 @@ def test_a_worker_killed_mid_search_loses_no_evaluation(tmp_path):
         out = tmp_path / "killed"
 
         def kill_a_quarter_in():
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                if (out / "evaluations.csv").exists() and len(_rows(out)) > 1 + 36 // 4:
-                    seen["busy"] = c.executing(c.workers[0])
-                    c.workers[0].send_signal(signal.SIGKILL)
-                    c.workers[0].wait(10)
-                    seen["at"] = len(_rows(out)) - 1
-                    c.start_worker()
-                    return
-                time.sleep(0.05)
+            if not _wait_for_evaluations(out, 36 // 4, 120):
+                return
+            seen["busy"] = c.executing(c.workers[0])
+            c.workers[0].send_signal(signal.SIGKILL)
+            c.workers[0].wait(10)
+            seen["at"] = len(_rows(out)) - 1
+            c.start_worker()
 
         killer = threading.Thread(target=kill_a_quarter_in)
         killer.start()
@@ -340,7 +350,6 @@ def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method="
     import signal
     import subprocess
     import sys
-    import time
 
     from reach_ca.campaign.processes import LocalDaskProcesses
     from reach_ca.campaign.falsify.run import SearchSettings, falsify
@@ -357,11 +366,10 @@ def test_a_driver_killed_on_a_cluster_resumes_the_same_search(tmp_path, method="
         c.wait_for_workers(2)
         driver = subprocess.Popen([sys.executable, "-c", _DRIVER, method, str(REALISTIC), str(out), c.address],
                                   start_new_session=True)
-        deadline = time.monotonic() + 180
-        while not ((out / "evaluations.csv").exists() and len(_rows(out)) > 1 + 12):
+        def driving():
             assert driver.poll() is None, f"the driver ended ({driver.returncode}) before it was killed"
-            assert time.monotonic() < deadline, "the driver did not reach its third generation"
-            time.sleep(0.05)
+
+        assert _wait_for_evaluations(out, 12, 180, driving), "the driver did not reach its third generation"
         driver.send_signal(signal.SIGKILL)
         driver.wait(10)
         stored = len(read_records(out, SearchSpace(_base_dict(str(REALISTIC))[0]).dim))   # a torn line left out
