@@ -229,6 +229,91 @@ def disturbed_designer(sc, model, base):
     raise SystemExit("disturbed variant: no W down to 1/64 of the bound leaves input to design")
 
 
+def build_designers(sc, model, base, no_generated: bool):
+    """The designers timed side by side (fixed, refine, through CVXPY, with W and K, and the
+    generated solver where it is available), each program built once; returns them and the W of
+    the disturbed one."""
+    t0 = time.perf_counter()
+    ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
+            for mode in ("fixed", "refine")}
+    ours["cvxpy"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
+                                                                                backend="cvxpy"))
+    # The same update with the disturbance W (the vehicle file's, or 0.6/0.6/0.4 m/s^2 for a
+    # calm vehicle) and the ancillary feedback: its term in every row, the tightened containment.
+    ours["disturbed"], w = disturbed_designer(sc, model, base)
+    print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
+          f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
+          f"{ours['disturbed'].beta.max():.3f}")
+    from reach_ca.core.design import solver_generated as gen
+    why = "--no-generated" if no_generated else gen.generator_available()
+    if why is None:
+        ours["generated"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
+                                                                                        solver="generated"))
+        impl = ours["generated"].program(1)._impl
+        t1 = time.perf_counter()
+        impl.dispatch.wait = True
+        impl.dispatch.ready(impl.q, impl.A.data, impl.b)
+        print(f"generated solver ready (built or loaded from {gen.cache_root()}): {time.perf_counter() - t1:.1f} s")
+    else:
+        print(f"generated solver left out: {why}")
+    for d in ours.values():
+        d.program(1)
+    print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
+    return ours, w
+
+
+def check_update(rep: int, res: dict) -> float:
+    """Every variant's optimum against ours (fixed) on one update; raises bl.CheckFailed on a
+    mismatch, returns the baseline's relative objective difference."""
+    fixed, refine = res["ours fixed"], res["ours refine"]
+    if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
+        raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
+    got = res.get("ours generated")
+    if got is not None and abs(got.objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
+        raise bl.CheckFailed(f"update {rep}: generated solver's objective {got.objective} != {fixed.objective}")
+    one_thread = res.get("ours fixed 1T")
+    if one_thread is not None and abs(one_thread.objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
+        raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
+    obj_b, a_b, tb = res["baseline"]
+    rel = abs(obj_b - fixed.objective) / max(1.0, abs(fixed.objective))
+    if not rel <= OBJ_RTOL:
+        raise bl.CheckFailed(f"update {rep}: baseline optimum {obj_b:.8f} != ours {fixed.objective:.8f} "
+                             f"(relative {rel:.2e} > {OBJ_RTOL})")
+    if np.any(a_b < -1e-6) or np.any(a_b > 1 + 1e-6):
+        raise bl.CheckFailed(f"update {rep}: baseline a outside [0, 1]: {a_b.min():.3g}..{a_b.max():.3g}")
+    if not refine.objective >= fixed.objective - 1e-6 * max(1.0, abs(fixed.objective)):
+        raise bl.CheckFailed(f"update {rep}: refine objective {refine.objective} below fixed {fixed.objective}")
+    return rel
+
+
+def print_targets(sc, ours: dict, times: dict, floor: float) -> None:
+    """The ratios side by side and the targets (floor: Clarabel's own solve, median ms)."""
+    med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
+    paired = np.median(np.asarray(times["baseline"]) / np.asarray(times["ours fixed"]))
+    ratio = med["baseline"] / med["ours fixed"]
+    print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
+    cost = med["ours disturbed"] / med["ours fixed"]
+    paired_w = np.median(np.asarray(times["ours disturbed"]) / np.asarray(times["ours fixed"]))
+    print(f"RATIO ours with disturbance and feedback / ours calm (fixed): {cost:.2f}x (ratio of medians), "
+          f"{paired_w:.2f}x (median of per-update ratios)")
+    bl.target(cost <= 1.3, f"the update with disturbance and feedback {cost:.2f}x the calm one (<= 1.3x)")
+    print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
+          f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
+    # The torque level's targets are the solver floor's; a setpoint level's (N = 25 on the
+    # realistic vehicle) those it was built to: 10 ms and 20x.
+    limit, times_faster = (2.5, 50.0) if sc.level == "torque" else (10.0, 20.0)
+    bl.target(med["ours fixed"] <= limit, f"ours (fixed) median {med['ours fixed']:.2f} ms <= {limit:g} ms")
+    bl.target(ratio >= times_faster, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline "
+                                     f"(>= {times_faster:g}x)")
+    bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
+                                                f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
+
+    if "ours generated" in med:
+        limit_g = 2.5 if sc.level == "torque" else 4.0
+        bl.target(med["ours generated"] <= limit_g, f"ours (generated solver) median {med['ours generated']:.2f} ms "
+                                                    f"<= {limit_g:g} ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=60)
@@ -253,32 +338,7 @@ def main() -> None:
     print(f"N = {base.steps}, dt = {base.dt} s, constraint phases = {base.rows_per_step}, "
           f"nodes = {base.nodes}, containment (ours) = {base.containment}")
     clock = bl.SolverClock().install()     # Clarabel's own time inside each assembled program
-    t0 = time.perf_counter()
-    ours = {mode: ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions=mode))
-            for mode in ("fixed", "refine")}
-    ours["cvxpy"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
-                                                                                backend="cvxpy"))
-    # The same update with the disturbance W (the vehicle file's, or 0.6/0.6/0.4 m/s^2 for a
-    # calm vehicle) and the ancillary feedback: its term in every row, the tightened containment.
-    ours["disturbed"], w = disturbed_designer(sc, model, base)
-    print(f"disturbed variant: W bound {np.round(w.semi_axes, 3).tolist()} m/s^2 (semi-axes), feedback "
-          f"{'on' if ours['disturbed'].disturbance.feedback else 'off'}, largest tightening beta "
-          f"{ours['disturbed'].beta.max():.3f}")
-    from reach_ca.core.design import solver_generated as gen
-    why = "--no-generated" if args.no_generated else gen.generator_available()
-    if why is None:
-        ours["generated"] = ControlSetDesigner(model, sc.control_bound, bl.with_settings(base, directions="fixed",
-                                                                                        solver="generated"))
-        impl = ours["generated"].program(1)._impl
-        t1 = time.perf_counter()
-        impl.dispatch.wait = True
-        impl.dispatch.ready(impl.q, impl.A.data, impl.b)
-        print(f"generated solver ready (built or loaded from {gen.cache_root()}): {time.perf_counter() - t1:.1f} s")
-    else:
-        print(f"generated solver left out: {why}")
-    for d in ours.values():
-        d.program(1)
-    print(f"designers built once (all programs): {time.perf_counter() - t0:.2f} s (not in the update times)")
+    ours, w = build_designers(sc, model, base, args.no_generated)
 
     def make_update():
         ego = bl.perturbed_ego(sc.ego_initial, rng)
@@ -319,25 +379,10 @@ def main() -> None:
             if rep >= args.warmup:
                 times[name].append(dt_s)
         fixed, refine = res["ours fixed"], res["ours refine"]
-        if abs(res["ours cvxpy"].objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
-            raise bl.CheckFailed(f"update {rep}: CVXPY-backed objective {res['ours cvxpy'].objective} != {fixed.objective}")
-        got = res.get("ours generated")
-        if got is not None and abs(got.objective - fixed.objective) > 1e-6 * max(1.0, abs(fixed.objective)):
-            raise bl.CheckFailed(f"update {rep}: generated solver's objective {got.objective} != {fixed.objective}")
-        if got is not None and rep >= args.warmup:
-            gen_solve.append(got.solve_time)
-        one_thread = res.get("ours fixed 1T")
-        if one_thread is not None and abs(one_thread.objective - fixed.objective) > 1e-7 * max(1.0, abs(fixed.objective)):
-            raise bl.CheckFailed(f"update {rep}: 1-thread objective {res['ours fixed 1T'].objective} != {fixed.objective}")
+        rel = check_update(rep, res)
+        if "ours generated" in res and rep >= args.warmup:
+            gen_solve.append(res["ours generated"].solve_time)
         obj_b, a_b, tb = res["baseline"]
-        rel = abs(obj_b - fixed.objective) / max(1.0, abs(fixed.objective))
-        if not rel <= OBJ_RTOL:
-            raise bl.CheckFailed(f"update {rep}: baseline optimum {obj_b:.8f} != ours {fixed.objective:.8f} "
-                                 f"(relative {rel:.2e} > {OBJ_RTOL})")
-        if np.any(a_b < -1e-6) or np.any(a_b > 1 + 1e-6):
-            raise bl.CheckFailed(f"update {rep}: baseline a outside [0, 1]: {a_b.min():.3g}..{a_b.max():.3g}")
-        if not refine.objective >= fixed.objective - 1e-6 * max(1.0, abs(fixed.objective)):
-            raise bl.CheckFailed(f"update {rep}: refine objective {refine.objective} below fixed {fixed.objective}")
         worst_rel = max(worst_rel, rel)
         statuses[tb["status"]] += 1
         worst_a = max(worst_a, float(np.max(np.abs(a_b - fixed.controls.a))))
@@ -375,30 +420,7 @@ def main() -> None:
               f"{bl.stats_ms(ours_solve)[0] / bl.stats_ms(gen_solve)[0]:.2f}x")
     print("  baseline: normalised coordinates w = L^-1 (u - cbar) (raw physical units make Clarabel fail, "
           "see below), LMI containment, dense separation rows, fresh cvxpy problem per update, Clarabel")
-    med = {k: bl.stats_ms(v)[0] for k, v in times.items()}
-    paired = np.median(np.asarray(times["baseline"]) / np.asarray(times["ours fixed"]))
-    ratio = med["baseline"] / med["ours fixed"]
-    print(f"RATIO baseline/ours (fixed): {ratio:.1f}x (ratio of medians), {paired:.1f}x (median of per-update ratios)")
-    cost = med["ours disturbed"] / med["ours fixed"]
-    paired_w = np.median(np.asarray(times["ours disturbed"]) / np.asarray(times["ours fixed"]))
-    print(f"RATIO ours with disturbance and feedback / ours calm (fixed): {cost:.2f}x (ratio of medians), "
-          f"{paired_w:.2f}x (median of per-update ratios)")
-    bl.target(cost <= 1.3, f"the update with disturbance and feedback {cost:.2f}x the calm one (<= 1.3x)")
-    print(f"RATIO baseline/ours (refine): {med['baseline'] / med['ours refine']:.2f}x "
-          f"(refine runs up to {ours['refine'].settings.refine_iterations} extra solves; no target)")
-    # The torque level's targets are the solver floor's; a setpoint level's (N = 25 on the
-    # realistic vehicle) those it was built to: 10 ms and 20x.
-    limit, times_faster = (2.5, 50.0) if sc.level == "torque" else (10.0, 20.0)
-    bl.target(med["ours fixed"] <= limit, f"ours (fixed) median {med['ours fixed']:.2f} ms <= {limit:g} ms")
-    bl.target(ratio >= times_faster, f"ours (fixed) {ratio:.1f}x faster than the fresh-LMI baseline "
-                                     f"(>= {times_faster:g}x)")
-    bl.target(med["ours fixed"] <= 1.5 * floor, f"ours (fixed) median {med['ours fixed']:.2f} ms <= 1.5 x Clarabel's "
-                                                f"own {floor:.2f} ms (ratio {med['ours fixed'] / floor:.2f})")
-
-    if "ours generated" in med:
-        limit_g = 2.5 if sc.level == "torque" else 4.0
-        bl.target(med["ours generated"] <= limit_g, f"ours (generated solver) median {med['ours generated']:.2f} ms "
-                                                    f"<= {limit_g:g} ms")
+    print_targets(sc, ours, times, floor)
     print()
     plan_ratio(sc, w, max(10, args.repeats // 3), rng)
 
