@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reach_ca.core.base.errors import InvalidInput
+from reach_ca.core.base.checks import as_positive
 from reach_ca.core.online.plan import Plan
 from reach_ca.core.scenarios.scenario import Scenario
 from reach_ca.core.sim.closed_loop import FlightLog, FlightSettings, Pilot, flight_timing
@@ -49,9 +49,7 @@ class BaselineSettings:
 
     def __post_init__(self):
         for name in ("lookahead", "well_clear", "turn_step_deg", "max_turn_deg", "carrot"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise InvalidInput(f"BaselineSettings {name}: expected a finite number > 0, got {v}")
+            as_positive(getattr(self, name), f"BaselineSettings {name}")
 
 
 @dataclass(frozen=True)
