@@ -9,6 +9,7 @@ messages and dropped tracks). That config/*.yaml and docs/ros.md match the decla
 test/test_paramdoc.py's job.
 """
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -409,19 +410,13 @@ def test_unmanaged_is_active_at_once_and_managed_waits_unconfigured(ros_domain, 
         ctx.try_shutdown()
 
 
-def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_domain, scenario_path):
-    """The mpc node (on its timer) picks each input for the time until its next command: the
-    timer's next tick, or the tube's next step boundary when that comes first, where it then
-    commands again (a one-shot timer). A command off the timer's grid (a tube's arrival, a late
-    tick) right before a boundary is so chosen inside U_k alone and replaced at the boundary: no
-    hold crosses it (where U_k and U_k+1 do not meet, a crossing hold has no input in both)."""
+@contextlib.contextmanager
+def _sim_time_mpc(ros_domain, scenario_path):
+    """An mpc node on head_on under simulated time (no /clock: the test sets the time), in its
+    own context, destroyed after."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.time import Time
 
-    from reach_ca.core.sets.ellipsoid import Ellipsoid
-    from reach_ca.core.tubes.control_tube import ControlTube
-    from reach_ca.core.tubes.tracks import EgoEstimate
     from reach_ca.nodes.mpc import MpcNode
 
     ctx = Context()
@@ -430,6 +425,26 @@ def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_doma
     try:
         node = MpcNode(context=ctx, parameter_overrides=[
             Parameter("scenario", value=scenario_path("head_on")), Parameter("use_sim_time", value=True)])
+        yield node
+    finally:
+        if node is not None:
+            node.destroy_node()
+        ctx.try_shutdown()
+
+
+def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_domain, scenario_path):
+    """The mpc node (on its timer) picks each input for the time until its next command: the
+    timer's next tick, or the tube's next step boundary when that comes first, where it then
+    commands again (a one-shot timer). A command off the timer's grid (a tube's arrival, a late
+    tick) right before a boundary is so chosen inside U_k alone and replaced at the boundary: no
+    hold crosses it (where U_k and U_k+1 do not meet, a crossing hold has no input in both)."""
+    from rclpy.time import Time
+
+    from reach_ca.core.sets.ellipsoid import Ellipsoid
+    from reach_ca.core.tubes.control_tube import ControlTube
+    from reach_ca.core.tubes.tracks import EgoEstimate
+
+    with _sim_time_mpc(ros_domain, scenario_path) as node:
         clock = node.get_clock()
         clock.set_ros_time_override(Time(nanoseconds=10 * 10**9))
         ubar = node.config.ubar
@@ -461,10 +476,6 @@ def test_the_mpc_never_holds_an_input_into_a_step_it_was_not_chosen_for(ros_doma
                 assert node._boundary_timer is not None
                 assert node._boundary_timer.timer_period_ns == pytest.approx((boundary - now) * 1e9, abs=1e3)
             assert Ellipsoid(tube.centers[k0], tube.alpha[k0] * tube.shape).contains(cmd.u, tol=1e-6), (now, cmd)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        ctx.try_shutdown()
 
 
 def _axes(value: str) -> np.ndarray:
@@ -526,18 +537,9 @@ def test_the_mpc_sends_no_command_before_the_first_clock(ros_domain, scenario_pa
     """Under simulated time, before /clock has ticked, the node's time is zero: a command stamped
     so has no time and every reader refuses it (the avoider counts it under 'rejected cmd
     stamp_zero'). The mpc sends none then and says why; once the clock runs, it commands."""
-    import rclpy
-    from rclpy.context import Context
     from rclpy.time import Time
 
-    from reach_ca.nodes.mpc import MpcNode
-
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=ros_domain)
-    node = None
-    try:
-        node = MpcNode(context=ctx, parameter_overrides=[
-            Parameter("scenario", value=scenario_path("head_on")), Parameter("use_sim_time", value=True)])
+    with _sim_time_mpc(ros_domain, scenario_path) as node:
         sent = []
         node._cmd_pub.publish = sent.append           # what leaves the node, without a reader
         before = node.step()
@@ -547,7 +549,3 @@ def test_the_mpc_sends_no_command_before_the_first_clock(ros_domain, scenario_pa
         node.step()
         assert len(sent) == 1 and node.stats["commands"] == 1
         assert sent[0].header.stamp.sec == 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        ctx.try_shutdown()
